@@ -1,0 +1,19 @@
+"""kbm_torch: learn a robot's kinematics with Kinematic Bézier Maps in PyTorch."""
+from . import basis, solvers
+from .models import KBM, NotFittedError
+from .poses import features_to_pose, pose_to_features, project_to_so3
+from .solvers import RankDeficientWarning, UnderdeterminedWarning
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "KBM",
+    "NotFittedError",
+    "UnderdeterminedWarning",
+    "RankDeficientWarning",
+    "features_to_pose",
+    "pose_to_features",
+    "project_to_so3",
+    "basis",
+    "solvers",
+]

@@ -1,0 +1,29 @@
+"""Pure tensor maths of the KBM basis: per-joint functions, tensor products, derivatives."""
+from .joint import (
+    SPLINE_CENTRES,
+    bezier_matrix,
+    check_alpha,
+    joint_basis,
+    joint_basis_derivative,
+    linear_init_points,
+    spline_matrix,
+    trig_features,
+    trig_features_derivative,
+)
+from .tensor import contract, contract_with_jacobian, kron_apply, tensor_product_rows
+
+__all__ = [
+    "SPLINE_CENTRES",
+    "bezier_matrix",
+    "check_alpha",
+    "joint_basis",
+    "joint_basis_derivative",
+    "linear_init_points",
+    "spline_matrix",
+    "trig_features",
+    "trig_features_derivative",
+    "contract",
+    "contract_with_jacobian",
+    "kron_apply",
+    "tensor_product_rows",
+]

@@ -1,0 +1,432 @@
+"""Kinematic Bézier Map: a rational tensor-product Bézier model, linear in its control points.
+
+Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with the normalised basis
+``B_hat_i = prod_j beta_hat_{i_j}(theta_j)`` and control points ``c_i`` in R^out.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+from torch import nn
+
+from .. import basis
+from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
+from ..poses import features_to_pose
+from ..solvers import NormalEquations, nlms_sequence, pls1
+
+VARIANTS = ("bezier", "spline")
+METHODS = ("lstsq", "pls")
+RIDGE_SPACES = ("trig", "bezier")
+
+# Bound on the elements of one materialised chunk (basis rows in fits, partial contractions in
+# prediction): 2**23 float64 = 64 MiB.
+CHUNK_ELEMENTS = 2**23
+
+
+class NotFittedError(RuntimeError):
+    """The model has no learned control points yet."""
+
+
+class KBM(nn.Module):
+    """Kinematic Bézier Map ``(..., dof) -> (..., out_features)``.
+
+    Args:
+        dof: number of revolute joints.
+        out_features: output width: 3 (position), 9 (rotation entries), 12 (3x4 pose), any.
+        alpha: opening angle(s) of the Bézier variant, scalar or ``(dof,)``, radians in (0, pi),
+            not pi/2. Least-squares predictions do not depend on it; NLMS, PLS-1 and the
+            geometry of the control net do.
+        variant: ``"bezier"`` (thesis eq. 3.16) or ``"spline"`` (hyperparameter-free, eq. 3.25 ff.).
+        dtype, device: of the buffers.
+
+    Buffers: ``control_points (3**dof, out_features)``, ``matrices (dof, 3, 3)`` (per-joint map from
+    ``(1, cos, sin)`` to the normalised basis), ``alpha (dof,)``, ``fitted ()``.
+
+    Example:
+        >>> import torch
+        >>> from kbm_torch import KBM
+        >>> theta = torch.rand(200, 2, dtype=torch.float64) - 0.5
+        >>> x = torch.stack((theta[:, 0].cos() + (theta.sum(1)).cos(),
+        ...                  theta[:, 0].sin() + (theta.sum(1)).sin()), dim=1)
+        >>> model = KBM(2, 2, dtype=torch.float64).fit(theta, x)
+        >>> bool((model.predict(theta) - x).abs().max() < 1e-10)
+        True
+    """
+
+    def __init__(
+        self,
+        dof: int,
+        out_features: int = 3,
+        *,
+        alpha: float | torch.Tensor = math.pi / 4,
+        variant: str = "bezier",
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+    ):
+        super().__init__()
+        if not isinstance(dof, int) or dof < 1:
+            raise ValueError(f"dof must be a positive int, got {dof!r}")
+        if not isinstance(out_features, int) or out_features < 1:
+            raise ValueError(f"out_features must be a positive int, got {out_features!r}")
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        if dof > 12:
+            raise ValueError(f"dof = {dof} means 3**{dof} = {3**dof} control points; use a decomposition")
+        dtype = dtype or torch.get_default_dtype()
+        self.dof = dof
+        self.out_features = out_features
+        self.variant = variant
+        if variant == "bezier":
+            a = torch.as_tensor(alpha, dtype=torch.float64).flatten()
+            if a.numel() == 1:
+                a = a.expand(dof).clone()
+            if a.numel() != dof:
+                raise ValueError(f"alpha must be a scalar or have {dof} entries (one per joint), got {a.numel()}")
+            basis.check_alpha(a)
+            mats = basis.bezier_matrix(a)
+        else:
+            a = torch.full((dof,), math.pi / 3, dtype=torch.float64)
+            mats = basis.spline_matrix(dtype=torch.float64).expand(dof, 3, 3).clone()
+        self.register_buffer("alpha", a.to(dtype=dtype, device=device))
+        self.register_buffer("matrices", mats.to(dtype=dtype, device=device))
+        self.register_buffer("control_points", torch.zeros(3**dof, out_features, dtype=dtype, device=device))
+        # Per-joint preconditioner of the fit statistics: features W_j (1, cos, sin). Set from the
+        # training angles by set_feature_map(); default: orthonormal for uniform angles on the circle.
+        uniform = torch.diag(torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64))
+        self.register_buffer("feature_map", uniform.expand(dof, 3, 3).to(dtype=torch.float64, device=device).clone())
+        self.register_buffer("fitted", torch.tensor(False, device=device))
+        self.fit_info_ = None
+
+    # ----------------------------------------------------------------- structure
+    @property
+    def n_parameters(self) -> int:
+        """Control points per output, ``3**dof``."""
+        return 3**self.dof
+
+    def extra_repr(self) -> str:
+        return f"dof={self.dof}, out_features={self.out_features}, variant={self.variant!r}"
+
+    def get_extra_state(self):
+        return {"dof": self.dof, "out_features": self.out_features, "variant": self.variant}
+
+    def set_extra_state(self, state):
+        if not isinstance(state, dict):
+            raise ValueError(f"corrupt KBM checkpoint: extra state is {type(state).__name__}, expected dict")
+        mine = self.get_extra_state()
+        if state != mine:
+            raise ValueError(f"checkpoint is for a KBM with {state}, this model has {mine}; build a matching KBM")
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "control_points"
+        if key in state_dict:
+            cp = state_dict[key]
+            if not isinstance(cp, torch.Tensor) or cp.shape != self.control_points.shape:
+                got = tuple(cp.shape) if isinstance(cp, torch.Tensor) else type(cp).__name__
+                raise ValueError(
+                    f"corrupt or mismatched checkpoint: control_points {got}, expected "
+                    f"{tuple(self.control_points.shape)} for dof={self.dof}, out_features={self.out_features}"
+                )
+            if not bool(torch.isfinite(cp).all()):
+                raise ValueError("corrupt checkpoint: control_points contain NaN or inf")
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    # ----------------------------------------------------------------- validation
+    def _theta(self, theta) -> torch.Tensor:
+        theta = as_tensor(theta, name="theta", like=self.control_points)
+        check_last_dim(theta, self.dof, "theta", "joint angles in radians")
+        check_finite(theta, "theta")
+        return theta
+
+    def _targets(self, theta: torch.Tensor, x) -> torch.Tensor:
+        x = as_tensor(x, name="x", like=self.control_points)
+        check_last_dim(x, self.out_features, "x", "targets, one column per output")
+        check_same_batch(theta, x, "theta", "x")
+        check_finite(x, "x")
+        return x
+
+    def _require_fitted(self) -> None:
+        if not bool(self.fitted):
+            raise NotFittedError(
+                "KBM is not fitted yet: call fit(), partial_fit(), init_linear() or init_from() first"
+            )
+
+    def _chunk_rows(self, per_row: int) -> int:
+        return max(1, CHUNK_ELEMENTS // max(per_row, 1))
+
+    # ----------------------------------------------------------------- prediction
+    def forward(self, theta: torch.Tensor) -> torch.Tensor:
+        """Predict ``(..., dof) -> (..., out_features)``; differentiable in theta and control points."""
+        theta = self._theta(theta)
+        self._require_fitted()
+        flat = theta.reshape(-1, self.dof)
+        step = self._chunk_rows(3 ** (self.dof - 1) * self.out_features)
+        parts = [
+            basis.contract(self.control_points, basis.joint_basis(flat[i : i + step], self.matrices))
+            for i in range(0, flat.shape[0], step)
+        ]
+        out = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features)
+        return out.reshape(*theta.shape[:-1], self.out_features)
+
+    @torch.no_grad()
+    def predict(self, theta: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` without autograd."""
+        return self.forward(theta)
+
+    def jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+        """Analytic Jacobian ``d b / d theta``, ``(..., dof) -> (..., out_features, dof)``."""
+        theta = self._theta(theta)
+        self._require_fitted()
+        flat = theta.reshape(-1, self.dof)
+        step = self._chunk_rows(3 ** (self.dof - 1) * self.out_features * (self.dof + 1))
+        parts = []
+        for i in range(0, flat.shape[0], step):
+            t = flat[i : i + step]
+            phi = basis.joint_basis(t, self.matrices)
+            dphi = basis.joint_basis_derivative(t, self.matrices)
+            parts.append(basis.contract_with_jacobian(self.control_points, phi, dphi)[1])
+        jac = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features, self.dof)
+        return jac.reshape(*theta.shape[:-1], self.out_features, self.dof)
+
+    def pose(self, theta: torch.Tensor) -> torch.Tensor:
+        """Proper SE(3) poses ``(..., 4, 4)`` from a 12-output model (rotation projected by SVD)."""
+        if self.out_features != 12:
+            raise ValueError(
+                f"pose() needs a model with out_features=12 (rows of [R | p]), this one has {self.out_features}"
+            )
+        return features_to_pose(self.predict(theta))
+
+    # ----------------------------------------------------------------- basis rows
+    def basis_rows(self, theta: torch.Tensor) -> torch.Tensor:
+        """Materialised normalised basis ``(n, dof) -> (n, 3**dof)`` (for fits and NLMS; chunk it)."""
+        return basis.tensor_product_rows(basis.joint_basis(theta, self.matrices))
+
+    # ----------------------------------------------------------------- batch learning
+    @torch.no_grad()
+    def set_feature_map(self, theta) -> "KBM":
+        """Precondition the fit statistics for the distribution of ``theta``.
+
+        Normal equations square the condition number, and in the plain ``(1, cos, sin)`` or Bézier
+        coordinates small training regions are badly conditioned (for |theta| <= 45 deg the 6-joint
+        Gram matrix has condition ~1e15 in trig coordinates). The statistics are therefore
+        accumulated for the features ``W_j (1, cos theta_j, sin theta_j)`` with ``W_j`` whitening the
+        empirical per-joint second moments. This changes no result in exact arithmetic, only the
+        rounding. :meth:`fit` calls it; call it yourself before streaming :meth:`fit_statistics`
+        (every process of a distributed fit must use the same map).
+
+        Args:
+            theta: ``(..., dof)`` representative joint angles (e.g. the first chunk).
+        """
+        theta = self._theta(theta).reshape(-1, self.dof).double()
+        if theta.shape[0] == 0:
+            raise ValueError("set_feature_map needs at least one sample")
+        t = basis.trig_features(theta)  # (n, dof, 3)
+        second = torch.einsum("njk,njl->jkl", t, t) / t.shape[0]  # (dof, 3, 3)
+        jitter = 1e-10 * second.diagonal(dim1=-2, dim2=-1).sum(-1)
+        second = second + jitter[:, None, None] * torch.eye(3, dtype=second.dtype, device=second.device)
+        chol = torch.linalg.cholesky(second)
+        eye = torch.eye(3, dtype=second.dtype, device=second.device).expand_as(chol)
+        self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye, upper=False))
+        return self
+
+    def fit_statistics(self, theta, x, stats: NormalEquations | None = None) -> NormalEquations:
+        """Accumulate the normal equations of ``(theta, x)`` (features preconditioned by ``feature_map``).
+
+        The statistics are in float64 on the model's device and mergeable
+        (:meth:`NormalEquations.merge`), e.g. across processes; finish with
+        :meth:`fit_from_statistics` under the same ``feature_map``.
+
+        Args:
+            theta: ``(..., dof)``; x: ``(..., out_features)``.
+            stats: accumulator to add to (a new one when None).
+        """
+        theta = self._theta(theta)
+        x = self._targets(theta, x)
+        if stats is None:
+            stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
+        elif (stats.n_features, stats.n_outputs) != (self.n_parameters, self.out_features):
+            raise ValueError(
+                f"statistics of shape ({stats.n_features}, {stats.n_outputs}) do not fit this model "
+                f"({self.n_parameters}, {self.out_features})"
+            )
+        flat_t = theta.reshape(-1, self.dof).to(stats.gram.dtype)
+        flat_x = x.reshape(-1, self.out_features)
+        step = self._chunk_rows(self.n_parameters)
+        for i in range(0, flat_t.shape[0], step):
+            phi = basis.joint_basis(flat_t[i : i + step], self.feature_map)  # (n, dof, 3)
+            stats.update(basis.tensor_product_rows(phi), flat_x[i : i + step])
+        return stats
+
+    def fit_from_statistics(
+        self,
+        stats: NormalEquations,
+        *,
+        method: str = "lstsq",
+        ridge: float = 0.0,
+        ridge_space: str = "trig",
+        e_max: float | None = None,
+    ) -> "KBM":
+        """Set the control points from accumulated statistics (see :meth:`fit` for the options)."""
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if ridge_space not in RIDGE_SPACES:
+            raise ValueError(f"ridge_space must be one of {RIDGE_SPACES}, got {ridge_space!r}")
+        if not (ridge >= 0 and math.isfinite(ridge)):
+            raise ValueError(f"ridge must be a finite number >= 0, got {ridge}")
+        if stats.count == 0:
+            raise ValueError("no samples: fit() needs at least one (theta, x) pair")
+        if method == "lstsq" and e_max is not None:
+            raise ValueError("e_max applies to method='pls' only")
+        if method == "pls" and ridge > 0:
+            raise ValueError("ridge applies to method='lstsq' only; PLS-1 regularises by stopping early (e_max)")
+        bez = self.matrices.to(stats.gram)  # A_j: Bézier basis = A_j (1, cos, sin)
+        wmap = self.feature_map.to(stats.gram)  # W_j: accumulated features = W_j (1, cos, sin)
+        # Solve in coordinates u = kron(U_j) (1, cos, sin): the preconditioned ones for plain LLMS,
+        # those the penalty acts on for ridge (trig: U = I; control points: U = A), the Bézier basis
+        # for PLS-1 (defined there). Control points are then C = kron(A_j^-T U_j^T) v.
+        if method == "pls" or (ridge > 0 and ridge_space == "bezier"):
+            coords = bez
+        elif ridge > 0:
+            coords = torch.eye(3, dtype=bez.dtype, device=bez.device).expand_as(bez)
+        else:
+            coords = wmap
+        if coords is not wmap:
+            stats = _transformed(stats, coords @ torch.linalg.inv(wmap))
+        to_cp = torch.linalg.solve(bez.transpose(-1, -2), coords.transpose(-1, -2))
+        if method == "lstsq":
+            # ridge is per sample: mean squared error + ridge * ||v||^2.
+            v, info = stats.solve(ridge * stats.count if ridge > 0 else None)
+        else:
+            v, info = pls1(stats, e_max=0.0 if e_max is None else float(e_max))
+        cp = basis.kron_apply(to_cp, v)
+        self.control_points.copy_(cp.to(self.control_points))
+        self.fitted.fill_(True)
+        self.fit_info_ = info
+        return self
+
+    def fit(
+        self,
+        theta,
+        x,
+        *,
+        method: str = "lstsq",
+        ridge: float = 0.0,
+        ridge_space: str = "trig",
+        e_max: float | None = None,
+    ) -> "KBM":
+        """Batch learning from samples (thesis ch. 4.1, 4.2).
+
+        ``"lstsq"`` (LLMS) solves the normal equations, streamed in bounded chunks, by Cholesky;
+        with fewer samples than ``3**dof`` or a rank-deficient design it returns the minimum-norm
+        solution and warns. ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error, acting on
+        the trigonometric coefficients ``w`` (``ridge_space="trig"``, the default and the better
+        extrapolator, KBM_NOTES §2) or on the control points (``"bezier"``). ``"pls"`` is PLS-1 per
+        output, stopping once the RMS training residual is <= ``e_max`` (0: all components = LLMS).
+
+        Args:
+            theta: ``(..., dof)`` joint angles (radians).
+            x: ``(..., out_features)`` targets.
+
+        Returns:
+            ``self``; details of the solve in ``self.fit_info_``.
+        """
+        self.set_feature_map(theta)
+        stats = self.fit_statistics(theta, x)
+        return self.fit_from_statistics(stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max)
+
+    # ----------------------------------------------------------------- incremental learning
+    @torch.no_grad()
+    def partial_fit(self, theta, x, *, lr: float = 1.0, passes: int = 1) -> "KBM":
+        """Delta rule / NLMS (thesis eq. 4.9), one update per sample, in the given order.
+
+        Starting from the current control points (zeros for a new model). With ``lr = 1`` the
+        model reproduces each sample right after its update. ``passes > 1`` repeats the sweep over
+        this batch (the thesis's mini-batch variant).
+
+        Args:
+            theta: ``(..., dof)``; samples are taken in row-major order of the leading dims.
+            x: ``(..., out_features)``.
+            lr: step size nu in (0, 2); (0, 1] does not overshoot.
+            passes: sweeps over the batch.
+        """
+        if not (0 < lr < 2):
+            raise ValueError(f"lr (NLMS step size nu) must lie in (0, 2) for a stable update, got {lr}")
+        if not isinstance(passes, int) or passes < 1:
+            raise ValueError(f"passes must be a positive int, got {passes!r}")
+        theta = self._theta(theta)
+        x = self._targets(theta, x)
+        flat_t = theta.reshape(-1, self.dof)
+        flat_x = x.reshape(-1, self.out_features)
+        step = self._chunk_rows(self.n_parameters)
+        cp = self.control_points
+        for _ in range(passes):
+            for i in range(0, flat_t.shape[0], step):
+                nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], lr)
+        if flat_t.shape[0] > 0:
+            self.fitted.fill_(True)
+        return self
+
+    # ----------------------------------------------------------------- initialisation
+    @torch.no_grad()
+    def init_linear(self, theta, x) -> "KBM":
+        """Linear initialisation (thesis Alg. 8, corrected): fit ``x ~ L (theta, 1)`` on small-angle
+        data and place control point ``i`` at ``L (rho_i, 1)``, where ``rho_i[j]`` makes the net
+        reproduce ``sin(theta_j)`` (``+-sin(alpha)``, 0 for the Bézier variant). The model then equals
+        ``L (sin theta, 1)``: the linear fit to first order.
+
+        Args:
+            theta: ``(..., dof)`` small joint angles, at least ``dof + 1`` samples.
+            x: ``(..., out_features)``.
+        """
+        theta = self._theta(theta)
+        x = self._targets(theta, x)
+        a = theta.reshape(-1, self.dof).double()
+        if a.shape[0] < self.dof + 1:
+            raise ValueError(f"init_linear needs at least dof + 1 = {self.dof + 1} samples, got {a.shape[0]}")
+        design = torch.cat((a, torch.ones_like(a[:, :1])), dim=1)
+        if int(torch.linalg.matrix_rank(design)) < self.dof + 1:
+            raise ValueError("init_linear: the joint angles do not span all joints (rank-deficient design)")
+        lin = torch.linalg.lstsq(design, x.reshape(-1, self.out_features).double()).solution  # (dof+1, out)
+        rho = basis.linear_init_points(self.matrices.double())  # (dof, 3)
+        digits = _digits(self.dof, a.device)  # (3**dof, dof)
+        points = torch.gather(rho.T, 0, digits)  # (3**dof, dof): rho[j, i_j]
+        cp = points @ lin[: self.dof] + lin[self.dof]
+        self.control_points.copy_(cp.to(self.control_points))
+        self.fitted.fill_(True)
+        return self
+
+    @torch.no_grad()
+    def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta=None) -> "KBM":
+        """Fit a prior model exactly, e.g. a robot's nominal forward kinematics.
+
+        Args:
+            fn: maps ``(n, dof)`` joint angles to ``(n, out_features)`` targets (e.g. ``robot.position``).
+            theta: where to sample ``fn``; default the tensor grid ``{-2pi/3, 0, 2pi/3}^dof``
+                (3**dof points, a perfectly conditioned interpolation: exact for any ``fn`` in the
+                KBM space, i.e. any revolute serial chain's position or rotation entries).
+        """
+        if theta is None:
+            nodes = torch.tensor(basis.SPLINE_CENTRES, dtype=self.control_points.dtype, device=self.control_points.device)
+            theta = nodes[_digits(self.dof, nodes.device)]
+        theta = self._theta(theta)
+        x = fn(theta)
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"fn must return a tensor, got {type(x).__name__}")
+        return self.fit(theta, x.to(self.control_points))
+
+
+def _digits(dof: int, device) -> torch.Tensor:
+    """Base-3 digits of every control point index, ``(3**dof, dof)``; column j is joint j."""
+    idx = torch.arange(3**dof, device=device)
+    return torch.stack([(idx // 3**j) % 3 for j in range(dof)], dim=1)
+
+
+def _transformed(stats: NormalEquations, mats: torch.Tensor) -> NormalEquations:
+    """Statistics of the features ``g = kron(M_j) f`` from those of ``f``."""
+    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
+    out.gram = basis.kron_apply(mats, basis.kron_apply(mats, stats.gram).T)
+    out.moment = basis.kron_apply(mats, stats.moment)
+    out.sq = stats.sq.clone()
+    out.count = stats.count
+    return out

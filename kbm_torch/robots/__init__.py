@@ -1,0 +1,6 @@
+"""Robot kinematics: URDF and Denavit-Hartenberg serial chains with float64-exact FK and Jacobians."""
+from .dh import dh_to_urdf, from_dh, thesis_arm
+from .robot import Robot
+from .urdf import from_urdf
+
+__all__ = ["Robot", "from_urdf", "from_dh", "dh_to_urdf", "thesis_arm"]

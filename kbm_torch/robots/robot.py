@@ -1,0 +1,190 @@
+"""A serial robot arm from a URDF: float64-exact forward kinematics and geometric Jacobian."""
+from __future__ import annotations
+
+import contextlib
+import io
+
+import torch
+
+from .._validation import as_tensor, check_finite, check_last_dim
+from ._geometry import rodrigues, skew
+from ._urdf_parse import parse_urdf, read_urdf_source, serial_path
+
+
+class Robot:
+    """Serial chain of revolute/prismatic joints between two links of a URDF.
+
+    The kinematics are computed here, not by pytorch-kinematics, because pytorch-kinematics 0.10
+    rounds URDF origins to float32 while parsing (~2e-8 m off in float64). The float64 transforms
+    are kept on the CPU as masters, so ``.to(float32).to(float64)`` loses nothing.
+
+    Args:
+        urdf: a path (str or pathlib.Path), the file's bytes, or the XML as a str.
+        end_link: name of the end-effector link.
+        root_link: name of the base link; None means the URDF root. Poses are in this frame.
+        dtype: floating dtype of the kinematics; default ``torch.get_default_dtype()``.
+        device: device of the kinematics; default CPU.
+
+    Attributes:
+        dof: number of movable joints on the path.
+        joint_names: their names, root to tip.
+        joint_types: ``"revolute"`` or ``"prismatic"`` per joint.
+        joint_limits: ``(dof, 2)`` ``[lower, upper]`` (continuous joints, missing limits: ``[-pi, pi]``).
+        urdf: the URDF document as text (for Pinocchio).
+        root_link, end_link: link names.
+        dtype, device: where the kinematics live.
+        chain: the pytorch-kinematics ``SerialChain`` of the same path (built on first use).
+
+    Example:
+        >>> robot = from_urdf("panda.urdf", "panda_link8")  # doctest: +SKIP
+        >>> robot.position(torch.zeros(robot.dof)).shape  # doctest: +SKIP
+        torch.Size([3])
+    """
+
+    def __init__(self, urdf, end_link: str, root_link: str | None = None, *, dtype=None, device=None):
+        self.urdf, self._xml_bytes = read_urdf_source(urdf)
+        path = serial_path(parse_urdf(self._xml_bytes), end_link, root_link)
+        self.root_link, self.end_link = path.root_link, path.end_link
+        self.joint_names = list(path.joint_names)
+        self.joint_types = list(path.joint_types)
+        self.dof = len(self.joint_names)
+        # float64 CPU masters; working copies follow dtype/device.
+        self._fixed64 = path.fixed  # (dof + 1, 4, 4)
+        self._axes64 = path.axes  # (dof, 3)
+        self._limits64 = path.limits  # (dof, 2)
+        self._is_revolute = torch.tensor([t == "revolute" for t in self.joint_types])
+        self._chain = None
+        self.dh: dict[str, torch.Tensor] | None = None
+        self._dh64: dict[str, torch.Tensor] | None = None
+        self.dtype = torch.get_default_dtype()
+        self.device = torch.device("cpu")
+        self.to(dtype=dtype or self.dtype, device=device or self.device)
+
+    # ------------------------------------------------------------------ state
+    def to(self, dtype=None, device=None) -> "Robot":
+        """Move the kinematics (and ``chain``, if built) to ``dtype``/``device``; returns self."""
+        if dtype is not None:
+            if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+                raise TypeError(f"expected a floating torch dtype such as torch.float64, got {dtype!r}")
+            self.dtype = dtype
+        if device is not None:
+            self.device = torch.device(device)
+        kw = dict(dtype=self.dtype, device=self.device)
+        self._fixed = self._fixed64.to(**kw)  # (dof + 1, 4, 4)
+        self._axes = self._axes64.to(**kw)  # (dof, 3)
+        self._k = skew(self._axes64).to(**kw)  # (dof, 3, 3)
+        self._k2 = (skew(self._axes64) @ skew(self._axes64)).to(**kw)
+        self._rev = self._is_revolute.to(self.device)
+        self.joint_limits = self._limits64.to(**kw)
+        if self._dh64 is not None:
+            self.dh = {k: v.to(**kw) for k, v in self._dh64.items()}
+        if self._chain is not None:
+            self._chain = self._chain.to(dtype=self.dtype, device=self.device)
+        return self
+
+    @property
+    def chain(self):
+        """The pytorch-kinematics ``SerialChain`` of the same path, in this robot's dtype/device.
+
+        Its origins were rounded to float32 by pytorch-kinematics: use it as a structural
+        reference, not as float64 ground truth.
+        """
+        if self._chain is None:
+            import pytorch_kinematics as pk
+
+            sink = io.StringIO()
+            with contextlib.redirect_stderr(sink), contextlib.redirect_stdout(sink):
+                chain = pk.build_serial_chain_from_urdf(self._xml_bytes, self.end_link, self.root_link)
+            self._chain = chain.to(dtype=self.dtype, device=self.device)
+        return self._chain
+
+    def __repr__(self) -> str:
+        return (
+            f"Robot(dof={self.dof}, {self.root_link!r} -> {self.end_link!r}, "
+            f"dtype={self.dtype}, device={self.device})"
+        )
+
+    # ------------------------------------------------------------- kinematics
+    def _check_theta(self, theta) -> torch.Tensor:
+        if isinstance(theta, torch.Tensor) and not theta.is_floating_point():
+            theta = theta.to(self.dtype)
+        theta = as_tensor(theta, name="theta", like=self._axes, owner="the robot")
+        check_last_dim(theta, self.dof, "theta", "joint angles in radians")
+        check_finite(theta, "theta")
+        return theta
+
+    def _frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World transforms of each joint frame and of the end effector.
+
+        Args:
+            q: ``(B, dof)`` validated joint values.
+
+        Returns:
+            ``(B, dof, 4, 4)`` joint frames (where each axis is expressed) and ``(B, 4, 4)`` pose.
+        """
+        b = q.shape[0]
+        rot = rodrigues(self._k, self._k2, q)  # (B, dof, 3, 3)
+        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand_as(rot)
+        rev = self._rev[:, None, None]
+        rot = torch.where(rev, rot, eye)
+        trans = torch.where(self._rev[:, None], torch.zeros_like(self._axes), self._axes) * q[..., None]  # (B, dof, 3)
+        top = torch.cat([rot, trans[..., None]], dim=-1)  # (B, dof, 3, 4)
+        bottom = self._fixed[0, 3:].expand(b, self.dof, 1, 4)
+        motion = torch.cat([top, bottom], dim=-2)  # (B, dof, 4, 4)
+
+        t = self._fixed[0].expand(b, 4, 4)
+        frames = []
+        for j in range(self.dof):
+            frames.append(t)
+            t = t @ motion[:, j] @ self._fixed[j + 1]
+        return torch.stack(frames, dim=1), t
+
+    def _flat(self, theta):
+        theta = self._check_theta(theta)
+        batch = theta.shape[:-1]
+        return theta.reshape(-1, self.dof), batch
+
+    def fk(self, theta) -> torch.Tensor:
+        """End-effector pose in the root frame.
+
+        Args:
+            theta: ``(..., dof)`` joint values (radians; metres for prismatic joints).
+
+        Returns:
+            ``(..., 4, 4)`` homogeneous transforms.
+        """
+        q, batch = self._flat(theta)
+        return self._frames(q)[1].reshape(*batch, 4, 4)
+
+    def position(self, theta) -> torch.Tensor:
+        """End-effector position in the root frame.
+
+        Args:
+            theta: ``(..., dof)`` joint values.
+
+        Returns:
+            ``(..., 3)`` positions in metres.
+        """
+        return self.fk(theta)[..., :3, 3]
+
+    def jacobian(self, theta) -> torch.Tensor:
+        """Geometric Jacobian of the end effector in the root frame (pytorch-kinematics convention).
+
+        Rows are ``(v; w)``: revolute joint j with world axis ``z_j`` at ``p_j`` gives
+        ``v = z_j x (p_ee - p_j), w = z_j``; prismatic gives ``v = z_j, w = 0``.
+
+        Args:
+            theta: ``(..., dof)`` joint values.
+
+        Returns:
+            ``(..., 6, dof)``.
+        """
+        q, batch = self._flat(theta)
+        frames, pose = self._frames(q)  # (B, dof, 4, 4), (B, 4, 4)
+        z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, dof, 3)
+        dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, dof, 3)
+        rev = self._rev[:, None]
+        v = torch.where(rev, torch.linalg.cross(z, dp), z)
+        w = torch.where(rev, z, torch.zeros_like(z))
+        jac = torch.cat([v, w], dim=-1).transpose(-1, -2)  # (B, 6, dof)
+        return jac.reshape(*batch, 6, self.dof)

@@ -1,0 +1,28 @@
+"""Build a :class:`Robot` from a URDF file, bytes or XML string."""
+from __future__ import annotations
+
+from .robot import Robot
+
+
+def from_urdf(urdf, end_link: str, root_link: str | None = None, *, dtype=None, device=None) -> Robot:
+    """Load the serial chain ``root_link -> end_link`` of a URDF.
+
+    Args:
+        urdf: path (str or pathlib.Path) to an existing file, the file's bytes, or the XML as a str.
+        end_link: name of the end-effector link.
+        root_link: name of the base link; None means the URDF root.
+        dtype: floating dtype; default ``torch.get_default_dtype()``.
+        device: default CPU.
+
+    Returns:
+        A :class:`Robot`.
+
+    Raises:
+        ValueError: malformed XML, a document that is not a URDF, unknown links (the message lists
+            the available ones), or unsupported joint types on the path.
+        FileNotFoundError: a pathlib.Path that does not exist.
+
+    Example:
+        >>> robot = from_urdf(urdf_text, "ee_link", "base_link", dtype=torch.float64)  # doctest: +SKIP
+    """
+    return Robot(urdf, end_link, root_link, dtype=dtype, device=device)

@@ -1,0 +1,177 @@
+"""Streaming, mergeable normal equations for linear least squares (LLMS, thesis ch. 4.1).
+
+``gram = F^T F``, ``moment = F^T X`` and ``sq = diag(X^T X)`` are sufficient statistics: accumulate
+them chunk by chunk (bounded memory), sum them across processes (:meth:`merge`, or an
+``all_reduce`` of :meth:`tensors`), then :meth:`solve` once.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import torch
+
+
+class UnderdeterminedWarning(UserWarning):
+    """Fewer samples than parameters: the minimum-norm solution is returned."""
+
+
+class RankDeficientWarning(UserWarning):
+    """The normal equations are (numerically) singular: the minimum-norm solution is returned."""
+
+
+@dataclass
+class SolveInfo:
+    """What :meth:`NormalEquations.solve` did.
+
+    Attributes:
+        method: ``"cholesky"`` or ``"eigh"`` (minimum-norm pseudo-inverse).
+        rank: numerical rank of the (penalised) Gram matrix.
+        n_samples: number of accumulated samples.
+        n_parameters: number of unknowns per output.
+        rms_residual: ``(out,)`` root mean squared training residual per output.
+    """
+
+    method: str
+    rank: int
+    n_samples: int
+    n_parameters: int
+    rms_residual: torch.Tensor
+
+
+class NormalEquations:
+    """Accumulator of ``F^T F``, ``F^T X`` and ``sum X**2``.
+
+    Args:
+        n_features: P, number of columns of F.
+        n_outputs: number of columns of X.
+        dtype, device: of the statistics (float64 is advised: normal equations square the
+            condition number).
+
+    Example:
+        >>> ne = NormalEquations(3, 1, dtype=torch.float64)
+        >>> f = torch.randn(10, 3, dtype=torch.float64)
+        >>> _ = ne.update(f, f @ torch.ones(3, 1, dtype=torch.float64))
+        >>> w, info = ne.solve()
+    """
+
+    def __init__(self, n_features: int, n_outputs: int, *, dtype=torch.float64, device=None):
+        self.gram = torch.zeros(n_features, n_features, dtype=dtype, device=device)
+        self.moment = torch.zeros(n_features, n_outputs, dtype=dtype, device=device)
+        self.sq = torch.zeros(n_outputs, dtype=dtype, device=device)
+        self.count = 0
+
+    @property
+    def n_features(self) -> int:
+        return self.gram.shape[0]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.moment.shape[1]
+
+    def update(self, features: torch.Tensor, targets: torch.Tensor) -> "NormalEquations":
+        """Add a chunk of rows in place; returns ``self``.
+
+        Args:
+            features: ``(n, P)``.
+            targets: ``(n, out)``.
+        """
+        f = features.to(self.gram.dtype)
+        x = targets.to(self.gram.dtype)
+        self.gram.addmm_(f.T, f)
+        self.moment.addmm_(f.T, x)
+        self.sq += (x * x).sum(0)
+        self.count += f.shape[0]
+        return self
+
+    def merge(self, other: "NormalEquations") -> "NormalEquations":
+        """Sum of two accumulators (statistics of the union of their samples), a new object."""
+        if (other.n_features, other.n_outputs) != (self.n_features, self.n_outputs):
+            raise ValueError(
+                f"cannot merge normal equations of shape ({other.n_features}, {other.n_outputs}) "
+                f"into ({self.n_features}, {self.n_outputs})"
+            )
+        out = NormalEquations(self.n_features, self.n_outputs, dtype=self.gram.dtype, device=self.gram.device)
+        out.gram = self.gram + other.gram.to(self.gram)
+        out.moment = self.moment + other.moment.to(self.moment)
+        out.sq = self.sq + other.sq.to(self.sq)
+        out.count = self.count + other.count
+        return out
+
+    def tensors(self) -> list[torch.Tensor]:
+        """The statistics as tensors, e.g. for ``torch.distributed.all_reduce`` (count included)."""
+        count = torch.tensor([float(self.count)], dtype=self.gram.dtype, device=self.gram.device)
+        return [self.gram, self.moment, self.sq, count]
+
+    def load_tensors(self, tensors: list[torch.Tensor]) -> "NormalEquations":
+        """Inverse of :meth:`tensors` (after a reduction); returns ``self``."""
+        self.gram, self.moment, self.sq, count = tensors
+        self.count = int(round(float(count.item())))
+        return self
+
+    def residual_sq(self, solution: torch.Tensor) -> torch.Tensor:
+        """Sum of squared training residuals ``||X - F W||^2`` per output, from the statistics."""
+        w = solution.to(self.gram.dtype)
+        return (self.sq - 2 * (w * self.moment).sum(0) + (w * (self.gram @ w)).sum(0)).clamp_min(0)
+
+    def solve(self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True):
+        """Solve ``(F^T F + penalty) W = F^T X``.
+
+        Cholesky when the system is well posed; otherwise (fewer samples than unknowns without a
+        penalty, or a numerically singular matrix) the minimum-norm solution via an
+        eigendecomposition, with an :class:`UnderdeterminedWarning` / :class:`RankDeficientWarning`.
+
+        Args:
+            penalty: None, a scalar ``lambda`` (adds ``lambda I``), or a ``(P, P)`` PSD matrix.
+            rtol: eigenvalues below ``rtol * max`` count as zero (default ``P * eps``... see code).
+            warn: emit warnings for underdetermined / rank-deficient systems.
+
+        Returns:
+            ``W (P, out)`` and a :class:`SolveInfo`.
+        """
+        p = self.n_features
+        if self.count == 0:
+            raise ValueError("no samples accumulated: call update() before solve()")
+        a = self.gram.clone()
+        has_penalty = penalty is not None and not (isinstance(penalty, (int, float)) and penalty == 0)
+        if has_penalty:
+            if isinstance(penalty, torch.Tensor) and penalty.ndim == 2:
+                a += penalty.to(a)
+            else:
+                a.diagonal().add_(float(penalty))
+        eps = torch.finfo(a.dtype).eps
+        rtol = p * eps * 10 if rtol is None else rtol
+        underdetermined = self.count < p and not has_penalty
+        if not underdetermined:
+            chol, info = torch.linalg.cholesky_ex(a)
+            if int(info) == 0:
+                # Pivots of the factor estimate how close to singular the system is.
+                pivots = chol.diagonal() ** 2
+                if float(pivots.min()) > rtol * float(a.diagonal().max()):
+                    w = torch.cholesky_solve(self.moment, chol)
+                    return w, self._info("cholesky", p, w)
+        if warn:
+            if underdetermined:
+                warnings.warn(
+                    f"underdetermined fit: {self.count} samples for {p} parameters per output; "
+                    "returning the minimum-norm solution (add samples or set ridge > 0)",
+                    UnderdeterminedWarning,
+                    stacklevel=3,
+                )
+            else:
+                warnings.warn(
+                    f"rank-deficient fit: the {p}x{p} normal equations are numerically singular "
+                    f"({self.count} samples); returning the minimum-norm solution "
+                    "(spread the samples over more configurations or set ridge > 0)",
+                    RankDeficientWarning,
+                    stacklevel=3,
+                )
+        evals, evecs = torch.linalg.eigh(a)
+        keep = evals > rtol * evals.max().clamp_min(torch.finfo(a.dtype).tiny)
+        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
+        w = evecs @ (inv[:, None] * (evecs.T @ self.moment))
+        return w, self._info("eigh", int(keep.sum()), w)
+
+    def _info(self, method: str, rank: int, w: torch.Tensor) -> SolveInfo:
+        rms = (self.residual_sq(w) / max(self.count, 1)).sqrt()
+        return SolveInfo(method, rank, self.count, self.n_features, rms)

@@ -1,0 +1,82 @@
+"""KBM_NOTES §1: revolute serial chains lie exactly in the KBM function space."""
+import math
+
+import pytest
+import torch
+
+from kbm_torch import KBM
+from kbm_torch.data import sample_intra
+from kbm_torch.robots import thesis_arm
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return thesis_arm(6, dtype=F64)
+
+
+@pytest.fixture(scope="module")
+def train(arm):
+    g = torch.Generator().manual_seed(0)
+    theta = sample_intra(3 * 3**6, 6, math.radians(45), generator=g, dtype=F64)
+    return theta, arm.fk(theta)
+
+
+@pytest.fixture(scope="module")
+def far(arm):
+    g = torch.Generator().manual_seed(1)
+    return sample_intra(3000, 6, math.radians(160), generator=g, dtype=F64)
+
+
+def test_positions_exact_far_outside_training_box(arm, train, far):
+    theta, pose = train
+    model = KBM(6, 3, dtype=F64).fit(theta, pose[..., :3, 3])
+    assert model.fit_info_.method == "cholesky"
+    err = (model.predict(far) - arm.position(far)).abs().max()
+    assert err < 1e-6
+
+
+def test_rotation_entries_exact(arm, train, far):
+    theta, pose = train
+    model = KBM(6, 9, dtype=F64).fit(theta, pose[..., :3, :3].reshape(-1, 9))
+    err = (model.predict(far) - arm.fk(far)[..., :3, :3].reshape(-1, 9)).abs().max()
+    assert err < 1e-6
+
+
+def test_pose_model_gives_proper_se3(arm, train, far):
+    theta, pose = train
+    model = KBM(6, 12, dtype=F64).fit(theta, pose[..., :3, :].reshape(-1, 12))
+    pred = model.pose(far)
+    torch.testing.assert_close(pred, arm.fk(far), atol=1e-6, rtol=0)
+    r = pred[..., :3, :3]
+    torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(3, dtype=F64).expand_as(r), atol=1e-12, rtol=0)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(r.shape[0], dtype=F64))
+
+
+def test_spline_variant_exact_on_full_circle(arm):
+    g = torch.Generator().manual_seed(2)
+    theta = sample_intra(3 * 3**6, 6, math.pi, generator=g, dtype=F64)
+    test = sample_intra(3000, 6, math.pi, generator=g, dtype=F64)
+    model = KBM(6, 3, variant="spline", dtype=F64).fit(theta, arm.position(theta))
+    assert (model.predict(test) - arm.position(test)).abs().max() < 1e-9
+
+
+@pytest.mark.parametrize("alpha", [0.3, math.pi / 4, 1.2])
+def test_lstsq_prediction_does_not_depend_on_alpha(alpha, train, far):
+    theta, pose = train
+    ref = KBM(6, 3, dtype=F64).fit(theta[:800], pose[:800, :3, 3])
+    other = KBM(6, 3, alpha=alpha, dtype=F64).fit(theta[:800], pose[:800, :3, 3])
+    torch.testing.assert_close(other.predict(far[:100]), ref.predict(far[:100]), atol=1e-7, rtol=0)
+
+
+def test_init_from_robot_is_exact(arm, far):
+    model = KBM(6, 3, dtype=F64).init_from(arm.position)
+    assert (model.predict(far) - arm.position(far)).abs().max() < 1e-10
+
+
+def test_jacobian_of_exact_model_is_robot_linear_jacobian(arm, train, far):
+    theta, pose = train
+    model = KBM(6, 3, dtype=F64).fit(theta, pose[..., :3, 3])
+    pts = far[:50]
+    torch.testing.assert_close(model.jacobian(pts), arm.jacobian(pts)[..., :3, :], atol=1e-6, rtol=0)
