@@ -10,7 +10,14 @@ from .joint import (
     trig_features,
     trig_features_derivative,
 )
-from .tensor import contract, contract_with_jacobian, kron_apply, tensor_product_rows
+from .tensor import (
+    contract,
+    contract_with_jacobian,
+    kron_apply,
+    split_point,
+    tensor_product_row_derivatives,
+    tensor_product_rows,
+)
 
 __all__ = [
     "SPLINE_CENTRES",
@@ -26,4 +33,6 @@ __all__ = [
     "contract_with_jacobian",
     "kron_apply",
     "tensor_product_rows",
+    "tensor_product_row_derivatives",
+    "split_point",
 ]

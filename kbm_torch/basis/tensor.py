@@ -4,9 +4,10 @@ Index convention (thesis eq. 3.17, 0-based): the basis function with digit vecto
 ``(i_0, ..., i_{d-1})`` has index ``iota = sum_j i_j 3**j``; joint 0 is the least significant digit.
 Viewed as a C-ordered ``(3,) * d`` array, axis 0 is joint ``d-1`` and axis ``d-1`` is joint 0.
 
-Prediction never materialises the ``3**d`` basis: :func:`contract` folds the control net with one
-joint's 3-vector at a time (cost ~1.5 * 3**d * out per sample, memory 3**(d-1) * out per sample).
-Fits may materialise rows in bounded chunks with :func:`tensor_product_rows`.
+Prediction never materialises the ``3**d`` basis: :func:`contract` builds the small tensor products
+of the two halves of the joints (``3**(d//2)`` and ``3**(d - d//2)`` columns) and meets in the middle
+with one GEMM (cost ~2 * 3**d * out flops, memory 3**(d//2) * out per sample). Fits may materialise
+rows in bounded chunks with :func:`tensor_product_rows`.
 """
 from __future__ import annotations
 
@@ -29,8 +30,30 @@ def tensor_product_rows(phi: torch.Tensor) -> torch.Tensor:
     return rows
 
 
+def tensor_product_row_derivatives(phi: torch.Tensor, dphi: torch.Tensor) -> torch.Tensor:
+    """Partial derivatives of :func:`tensor_product_rows`, ``(n, dof, k) x2 -> (n, dof, k**dof)``.
+
+    Entry ``[:, j]`` is the product with ``dphi`` at joint ``j`` and ``phi`` elsewhere.
+    """
+    rows = []
+    for j in range(phi.shape[1]):
+        swapped = torch.cat((phi[:, :j], dphi[:, j : j + 1], phi[:, j + 1 :]), dim=1)
+        rows.append(tensor_product_rows(swapped))
+    return torch.stack(rows, dim=1)
+
+
+def split_point(dof: int) -> int:
+    """Joints ``0..h-1`` form the low half, ``h..dof-1`` the high half of a contraction."""
+    return dof // 2
+
+
 def contract(coeffs: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-    """Evaluate ``sum_i coeffs[i] prod_j phi[:, j, i_j]`` without building the basis.
+    """Evaluate ``sum_i coeffs[i] prod_j phi[:, j, i_j]`` without building the ``k**dof`` basis.
+
+    Meet in the middle: the index splits as ``iota = iota_high * k**h + iota_low``, so with the
+    small tensor products of each half (``k**h`` and ``k**(dof-h)`` columns) the sum is one GEMM
+    ``high @ coeffs.view(k**(dof-h), k**h * out)`` followed by a contraction with ``low``. Memory
+    per sample is ``k**h * out``; the GEMM has a long inner dimension, unlike a joint-by-joint sweep.
 
     Args:
         coeffs: ``(k**dof, out)`` control points / coefficients.
@@ -41,20 +64,19 @@ def contract(coeffs: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
     """
     n, dof, k = phi.shape
     out = coeffs.shape[-1]
-    t = phi[:, dof - 1] @ coeffs.reshape(k, -1)  # (n, k**(dof-1) * out)
-    for j in range(dof - 2, -1, -1):
-        t = torch.einsum("nk,nkr->nr", phi[:, j], t.reshape(n, k, -1))
-    return t.reshape(n, out)
+    h = split_point(dof)
+    high = tensor_product_rows(phi[:, h:])  # (n, k**(dof-h))
+    t = high @ coeffs.reshape(k ** (dof - h), -1)  # (n, k**h * out)
+    if h == 0:
+        return t
+    low = tensor_product_rows(phi[:, :h])  # (n, k**h)
+    return torch.einsum("nl,nlo->no", low, t.reshape(n, k**h, out))
 
 
 def contract_with_jacobian(
     coeffs: torch.Tensor, phi: torch.Tensor, dphi: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Values and all partial derivatives in one sweep (shared partial contractions).
-
-    The derivative with respect to joint ``j`` is the contraction with ``dphi`` at joint ``j`` and
-    ``phi`` elsewhere. Contracting from joint ``d-1`` down, the derivatives of the joints already
-    folded share every later step, so the total cost is ~2.25x one :func:`contract`, not ``d`` x.
+    """Values and all partial derivatives, sharing the GEMM of :func:`contract`.
 
     Args:
         coeffs: ``(k**dof, out)``.
@@ -65,17 +87,19 @@ def contract_with_jacobian(
     """
     n, dof, k = phi.shape
     out = coeffs.shape[-1]
-    flat = coeffs.reshape(k, -1)
-    value = phi[:, dof - 1] @ flat  # (n, R)
-    deriv = (dphi[:, dof - 1] @ flat)[:, None]  # (n, 1, R): derivatives of joints d-1, d-2, ...
-    for j in range(dof - 2, -1, -1):
-        v = value.reshape(n, k, -1)
-        d = deriv.reshape(n, deriv.shape[1], k, -1)
-        new_d = torch.einsum("nk,nmkr->nmr", phi[:, j], d)
-        value = torch.einsum("nk,nkr->nr", phi[:, j], v)
-        deriv = torch.cat((new_d, torch.einsum("nk,nkr->nr", dphi[:, j], v)[:, None]), dim=1)
-    jac = deriv.reshape(n, dof, out).flip(1).transpose(1, 2)  # joints back to 0..d-1
-    return value.reshape(n, out), jac
+    h = split_point(dof)
+    high = tensor_product_rows(phi[:, h:])[:, None]  # (n, 1, K)
+    high_d = tensor_product_row_derivatives(phi[:, h:], dphi[:, h:])  # (n, dof-h, K)
+    stack = torch.cat((high, high_d), dim=1)
+    t = (stack.reshape(-1, stack.shape[-1]) @ coeffs.reshape(k ** (dof - h), -1)).reshape(n, dof - h + 1, k**h, out)
+    if h == 0:
+        return t[:, 0, 0], t[:, 1:, 0].transpose(1, 2)
+    low = tensor_product_rows(phi[:, :h])  # (n, k**h)
+    low_d = tensor_product_row_derivatives(phi[:, :h], dphi[:, :h])  # (n, h, k**h)
+    value = torch.einsum("nl,nlo->no", low, t[:, 0])
+    jac_low = torch.einsum("nml,nlo->nom", low_d, t[:, 0])
+    jac_high = torch.einsum("nl,nmlo->nom", low, t[:, 1:])
+    return value, torch.cat((jac_low, jac_high), dim=2)
 
 
 def kron_apply(matrices: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

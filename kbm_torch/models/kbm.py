@@ -152,6 +152,11 @@ class KBM(nn.Module):
                 "KBM is not fitted yet: call fit(), partial_fit(), init_linear() or init_from() first"
             )
 
+    def _contraction_width(self) -> int:
+        """Elements per sample of the intermediates of :func:`basis.contract`."""
+        h = basis.split_point(self.dof)
+        return 3**h * self.out_features + 3 ** (self.dof - h) + 3**h
+
     def _chunk_rows(self, per_row: int) -> int:
         return max(1, CHUNK_ELEMENTS // max(per_row, 1))
 
@@ -161,7 +166,7 @@ class KBM(nn.Module):
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
-        step = self._chunk_rows(3 ** (self.dof - 1) * self.out_features)
+        step = self._chunk_rows(self._contraction_width())
         parts = [
             basis.contract(self.control_points, basis.joint_basis(flat[i : i + step], self.matrices))
             for i in range(0, flat.shape[0], step)
@@ -179,7 +184,7 @@ class KBM(nn.Module):
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
-        step = self._chunk_rows(3 ** (self.dof - 1) * self.out_features * (self.dof + 1))
+        step = self._chunk_rows(self._contraction_width() * (self.dof + 1))
         parts = []
         for i in range(0, flat.shape[0], step):
             t = flat[i : i + step]

@@ -27,14 +27,14 @@ def test_rows_equal_naive(dof, gen):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("dof", [1, 3, 5])
+@pytest.mark.parametrize("dof", [1, 2, 3, 5, 6])
 def test_contract_equals_materialised(dtype, dof, gen):
     phi = torch.rand(9, dof, 3, generator=gen, dtype=torch.float64).to(dtype)
     c = torch.randn(3**dof, 4, generator=gen, dtype=torch.float64).to(dtype)
     torch.testing.assert_close(basis.contract(c, phi), basis.tensor_product_rows(phi) @ c, atol=tol(dtype, 1e-12, 1e-4), rtol=0)
 
 
-@pytest.mark.parametrize("dof", [1, 2, 4])
+@pytest.mark.parametrize("dof", [1, 2, 3, 4, 7])
 def test_contract_with_jacobian(dof, gen):
     mats = basis.bezier_matrix(torch.full((dof,), math.pi / 4, dtype=torch.float64))
     c = torch.randn(3**dof, 2, generator=gen, dtype=torch.float64)
@@ -62,3 +62,13 @@ def test_function_space_is_trig_tensor_product(gen):
     trig = basis.tensor_product_rows(basis.trig_features(theta))
     k = torch.kron(torch.kron(mats[2], mats[1]), mats[0])
     torch.testing.assert_close(bez, trig @ k.T)
+
+
+def test_row_derivatives(gen):
+    phi = torch.rand(4, 3, 3, generator=gen, dtype=torch.float64)
+    dphi = torch.rand(4, 3, 3, generator=gen, dtype=torch.float64)
+    d = basis.tensor_product_row_derivatives(phi, dphi)
+    for j in range(3):
+        swapped = phi.clone()
+        swapped[:, j] = dphi[:, j]
+        torch.testing.assert_close(d[:, j], naive_rows(swapped))

@@ -80,3 +80,23 @@ def test_jacobian_of_exact_model_is_robot_linear_jacobian(arm, train, far):
     model = KBM(6, 3, dtype=F64).fit(theta, pose[..., :3, 3])
     pts = far[:50]
     torch.testing.assert_close(model.jacobian(pts), arm.jacobian(pts)[..., :3, :], atol=1e-6, rtol=0)
+
+
+def test_panda_pose_exact_from_samples_within_joint_limits():
+    """A real 7-dof URDF arm (example-robot-data's Panda): learned from samples inside its joint
+    limits, the 12-output KBM reproduces the full pose on the whole circle."""
+    from kbm_torch.data import sample_uniform
+    from kbm_torch.poses import pose_to_features
+    from kbm_torch.robots import panda
+
+    try:
+        robot = panda(dtype=F64)
+    except FileNotFoundError:
+        pytest.skip("example-robot-data not installed")
+    g = torch.Generator().manual_seed(3)
+    lim = robot.joint_limits
+    theta = sample_uniform(2 * 3**7, lim[:, 0], lim[:, 1], generator=g, dtype=F64)
+    model = KBM(7, 12, dtype=F64).fit(theta, pose_to_features(robot.fk(theta)))
+    test = sample_intra(500, 7, math.pi, generator=g, dtype=F64)
+    assert (model.predict(test) - pose_to_features(robot.fk(test))).abs().max() < 1e-8
+    torch.testing.assert_close(model.jacobian(test[:20])[:, [3, 7, 11]], robot.jacobian(test[:20])[:, :3], atol=1e-8, rtol=0)

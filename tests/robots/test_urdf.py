@@ -1,16 +1,13 @@
 """URDF robots: float64 FK against an independent reference, pytorch-kinematics, autograd, Panda."""
-import importlib.metadata
 import math
 import pathlib
-import site
-import sysconfig
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 import torch
 
-from kbm_torch.robots import from_urdf
+from kbm_torch.robots import example_robot_data_path, from_urdf, panda
 
 BATCHES = [(), (10,), (4, 5)]
 DTYPES = [torch.float32, torch.float64]
@@ -301,24 +298,15 @@ def test_unsupported_joint_type_on_path():
 
 
 # ---------------------------------------------------------------------------------- Panda
-PANDA_REL = "cmeel.prefix/share/example-robot-data/robots/panda_description/urdf/panda.urdf"
 PANDA_LIMITS = [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
                 (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
 
 
 def panda_urdf() -> pathlib.Path:
-    """example-robot-data 6 (cmeel) ships no Python module; find its data files via the dist."""
-    candidates = []
     try:
-        candidates.append(pathlib.Path(importlib.metadata.distribution("example-robot-data").locate_file(PANDA_REL)))
-    except importlib.metadata.PackageNotFoundError:
-        pass
-    bases = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
-    candidates += [pathlib.Path(b) / PANDA_REL for b in sorted(bases)]
-    for c in candidates:
-        if c.is_file():
-            return c
-    pytest.skip("example-robot-data's panda.urdf not found")
+        return example_robot_data_path("panda_description/urdf/panda.urdf")
+    except FileNotFoundError:
+        pytest.skip("example-robot-data's panda.urdf not found")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -347,3 +335,17 @@ def test_panda_float64_reference_and_rest_pose():
     torch.testing.assert_close(robot.position(torch.zeros(7, dtype=torch.float64)),
                                torch.tensor([0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], dtype=torch.float64),
                                atol=1e-12, rtol=0)
+
+
+def test_panda_helper_matches_from_urdf():
+    path = panda_urdf()
+    a = panda(dtype=torch.float64)
+    b = from_urdf(path, "panda_link8", "panda_link0", dtype=torch.float64)
+    q = torch.linspace(-1, 1, 7, dtype=torch.float64)
+    assert a.dof == 7
+    torch.testing.assert_close(a.fk(q), b.fk(q), rtol=0, atol=0)
+
+
+def test_example_robot_data_missing_file_message():
+    with pytest.raises(FileNotFoundError, match="pip install example-robot-data"):
+        example_robot_data_path("no_such_robot/urdf/none.urdf")
