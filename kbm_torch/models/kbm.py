@@ -257,9 +257,10 @@ class KBM(nn.Module):
             )
         flat_t = theta.reshape(-1, self.dof).to(stats.gram.dtype)
         flat_x = x.reshape(-1, self.out_features)
+        wmap = self.feature_map.to(stats.gram)
         step = self._chunk_rows(self.n_parameters)
         for i in range(0, flat_t.shape[0], step):
-            phi = basis.joint_basis(flat_t[i : i + step], self.feature_map)  # (n, dof, 3)
+            phi = basis.joint_basis(flat_t[i : i + step], wmap)  # (n, dof, 3)
             stats.update(basis.tensor_product_rows(phi), flat_x[i : i + step])
         return stats
 

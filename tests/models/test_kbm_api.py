@@ -257,3 +257,12 @@ def test_double_descent_peak_at_3_pow_dof():
     peak = counts[max(range(len(counts)), key=lambda i: mean_err[i])]
     assert peak == 27, dict(zip(counts, mean_err))
     assert mean_err[-1] < mean_err[3] / 3
+
+
+@pytest.mark.parametrize("first,second", [(torch.float32, torch.float64), (torch.float64, torch.float32)])
+def test_fit_after_dtype_change(first, second, gen):
+    arm = thesis_arm(3, dtype=second)
+    theta = sample_intra(100, 3, 1.0, generator=gen, dtype=second)
+    model = KBM(3, dtype=first).to(second).fit(theta, arm.position(theta))
+    assert model.control_points.dtype == second
+    torch.testing.assert_close(model.predict(theta), arm.position(theta), atol=tol(second, 1e-9, 1e-4), rtol=0)

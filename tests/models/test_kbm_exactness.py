@@ -100,3 +100,14 @@ def test_panda_pose_exact_from_samples_within_joint_limits():
     test = sample_intra(500, 7, math.pi, generator=g, dtype=F64)
     assert (model.predict(test) - pose_to_features(robot.fk(test))).abs().max() < 1e-8
     torch.testing.assert_close(model.jacobian(test[:20])[:, [3, 7, 11]], robot.jacobian(test[:20])[:, :3], atol=1e-8, rtol=0)
+
+
+@pytest.mark.parametrize("variant", ["bezier", "spline"])
+def test_exact_at_plus_minus_pi(arm, train, variant):
+    """The thesis's tan(theta/2) parameter blows up at +-pi; the trig form used here does not."""
+    theta, pose = train
+    model = KBM(6, 3, variant=variant, dtype=F64).fit(theta, pose[..., :3, 3])
+    corners = torch.tensor([[math.pi] * 6, [-math.pi] * 6, [math.pi, -math.pi] * 3], dtype=F64)
+    pred = model.predict(corners)
+    assert torch.isfinite(pred).all()
+    assert (pred - arm.position(corners)).abs().max() < 1e-6
