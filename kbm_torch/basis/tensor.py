@@ -24,9 +24,11 @@ def tensor_product_rows(phi: torch.Tensor) -> torch.Tensor:
         ``(n, k**dof)`` with column ``iota(i)`` equal to ``prod_j phi[:, j, i_j]``.
     """
     n, dof, k = phi.shape
-    rows = phi[:, dof - 1]
-    for j in range(dof - 2, -1, -1):
-        rows = (rows[:, :, None] * phi[:, j, None, :]).reshape(n, -1)
+    rows = phi[:, 0]
+    for j in range(1, dof):
+        # joint j is the more significant digit: put it on the slow axis, so the long axis of the
+        # broadcast product stays contiguous
+        rows = (phi[:, j, :, None] * rows[:, None, :]).reshape(n, -1)
     return rows
 
 

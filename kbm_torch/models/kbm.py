@@ -223,16 +223,22 @@ class KBM(nn.Module):
         Args:
             theta: ``(..., dof)`` representative joint angles (e.g. the first chunk).
         """
-        theta = self._theta(theta).reshape(-1, self.dof).double()
-        if theta.shape[0] == 0:
+        return self._set_feature_map(self._theta(theta))
+
+    def _set_feature_map(self, theta: torch.Tensor) -> "KBM":
+        flat = theta.reshape(-1, self.dof)
+        if flat.shape[0] == 0:
             raise ValueError("set_feature_map needs at least one sample")
-        t = basis.trig_features(theta)  # (n, dof, 3)
-        second = torch.einsum("njk,njl->jkl", t, t) / t.shape[0]  # (dof, 3, 3)
+        second = torch.zeros(self.dof, 3, 3, dtype=torch.float64, device=flat.device)
+        step = self._chunk_rows(3 * self.dof)
+        for i in range(0, flat.shape[0], step):
+            t = basis.trig_features(flat[i : i + step].double())  # (n, dof, 3)
+            second += torch.einsum("njk,njl->jkl", t, t)
+        second /= flat.shape[0]
         jitter = 1e-10 * second.diagonal(dim1=-2, dim2=-1).sum(-1)
-        second = second + jitter[:, None, None] * torch.eye(3, dtype=second.dtype, device=second.device)
-        chol = torch.linalg.cholesky(second)
-        eye = torch.eye(3, dtype=second.dtype, device=second.device).expand_as(chol)
-        self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye, upper=False))
+        eye = torch.eye(3, dtype=second.dtype, device=second.device)
+        chol = torch.linalg.cholesky(second + jitter[:, None, None] * eye)
+        self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False))
         return self
 
     def fit_statistics(self, theta, x, stats: NormalEquations | None = None) -> NormalEquations:
@@ -247,7 +253,9 @@ class KBM(nn.Module):
             stats: accumulator to add to (a new one when None).
         """
         theta = self._theta(theta)
-        x = self._targets(theta, x)
+        return self._accumulate(theta, self._targets(theta, x), stats)
+
+    def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats: NormalEquations | None) -> NormalEquations:
         if stats is None:
             stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
         elif (stats.n_features, stats.n_outputs) != (self.n_parameters, self.out_features):
@@ -337,8 +345,10 @@ class KBM(nn.Module):
         Returns:
             ``self``; details of the solve in ``self.fit_info_``.
         """
-        self.set_feature_map(theta)
-        stats = self.fit_statistics(theta, x)
+        theta = self._theta(theta)
+        x = self._targets(theta, x)
+        self._set_feature_map(theta)
+        stats = self._accumulate(theta, x, None)
         return self.fit_from_statistics(stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max)
 
     # ----------------------------------------------------------------- incremental learning

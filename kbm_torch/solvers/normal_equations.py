@@ -29,7 +29,9 @@ class SolveInfo:
         rank: numerical rank of the (penalised) Gram matrix.
         n_samples: number of accumulated samples.
         n_parameters: number of unknowns per output.
-        rms_residual: ``(out,)`` root mean squared training residual per output.
+        rms_residual: ``(out,)`` root mean squared training residual per output, computed from the
+            statistics: it cancels below about ``sqrt(eps) * |x|``, so it cannot resolve residuals
+            of near-exact fits (evaluate the data for that).
     """
 
     method: str
@@ -60,10 +62,24 @@ class NormalEquations:
         self.moment = torch.zeros(n_features, n_outputs, dtype=dtype, device=device)
         self.sq = torch.zeros(n_outputs, dtype=dtype, device=device)
         self.count = 0
+        self._symmetric = True  # update() fills only the upper block triangle of gram
+
+    @property
+    def gram(self) -> torch.Tensor:
+        """``F^T F``, ``(P, P)`` (symmetrised on access)."""
+        if not self._symmetric:
+            _mirror_upper(self._gram)
+            self._symmetric = True
+        return self._gram
+
+    @gram.setter
+    def gram(self, value: torch.Tensor) -> None:
+        self._gram = value
+        self._symmetric = True
 
     @property
     def n_features(self) -> int:
-        return self.gram.shape[0]
+        return self._gram.shape[0]
 
     @property
     def n_outputs(self) -> int:
@@ -76,12 +92,13 @@ class NormalEquations:
             features: ``(n, P)``.
             targets: ``(n, out)``.
         """
-        f = features.to(self.gram.dtype)
-        x = targets.to(self.gram.dtype)
-        self.gram.addmm_(f.T, f)
+        f = features.to(self._gram.dtype)
+        x = targets.to(self._gram.dtype)
+        _add_upper_gram(self._gram, f)
         self.moment.addmm_(f.T, x)
         self.sq += (x * x).sum(0)
         self.count += f.shape[0]
+        self._symmetric = False
         return self
 
     def merge(self, other: "NormalEquations") -> "NormalEquations":
@@ -132,12 +149,13 @@ class NormalEquations:
         p = self.n_features
         if self.count == 0:
             raise ValueError("no samples accumulated: call update() before solve()")
-        a = self.gram.clone()
         has_penalty = penalty is not None and not (isinstance(penalty, (int, float)) and penalty == 0)
-        if has_penalty:
+        a = self.gram
+        if has_penalty:  # copy only when the matrix changes (P x P temporaries dominate the memory)
             if isinstance(penalty, torch.Tensor) and penalty.ndim == 2:
-                a += penalty.to(a)
+                a = a + penalty.to(a)
             else:
+                a = a.clone()
                 a.diagonal().add_(float(penalty))
         eps = torch.finfo(a.dtype).eps
         rtol = p * eps * 10 if rtol is None else rtol
@@ -148,7 +166,8 @@ class NormalEquations:
                 # Pivots of the factor estimate how close to singular the system is.
                 pivots = chol.diagonal() ** 2
                 if float(pivots.min()) > rtol * float(a.diagonal().max()):
-                    w = torch.cholesky_solve(self.moment, chol)
+                    y = torch.linalg.solve_triangular(chol, self.moment, upper=False)
+                    w = torch.linalg.solve_triangular(chol.T, y, upper=True)
                     return w, self._info("cholesky", p, w)
         if warn:
             if underdetermined:
@@ -173,5 +192,30 @@ class NormalEquations:
         return w, self._info("eigh", int(keep.sum()), w)
 
     def _info(self, method: str, rank: int, w: torch.Tensor) -> SolveInfo:
+        # From the statistics: cancels below ~sqrt(eps) * |x| (an exact fit reports ~1e-8, not 1e-15).
         rms = (self.residual_sq(w) / max(self.count, 1)).sqrt()
         return SolveInfo(method, rank, self.count, self.n_features, rms)
+
+
+# Column blocks of the Gram update: only blocks on or above the diagonal are computed (~0.6x the
+# flops of F^T F); the lower triangle is mirrored once, when gram is read.
+_GRAM_BLOCKS = 4
+
+
+def _add_upper_gram(gram: torch.Tensor, f: torch.Tensor) -> None:
+    p = gram.shape[0]
+    if p < 128:
+        gram.addmm_(f.T, f)
+        return
+    edges = [round(i * p / _GRAM_BLOCKS) for i in range(_GRAM_BLOCKS + 1)]
+    for a, b in zip(edges[:-1], edges[1:]):
+        gram[a:b, a:].addmm_(f[:, a:b].T, f[:, a:])
+
+
+def _mirror_upper(gram: torch.Tensor) -> None:
+    p = gram.shape[0]
+    if p < 128:
+        return
+    edges = [round(i * p / _GRAM_BLOCKS) for i in range(_GRAM_BLOCKS + 1)]
+    for a, b in zip(edges[:-1], edges[1:]):
+        gram[b:, a:b] = gram[a:b, b:].T

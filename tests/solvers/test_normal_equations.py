@@ -78,3 +78,14 @@ def test_errors(gen):
         NormalEquations(3, 1).solve()
     with pytest.raises(ValueError, match="cannot merge"):
         NormalEquations(3, 1).merge(NormalEquations(4, 1))
+
+
+def test_blocked_upper_gram_is_symmetric_and_exact(gen):
+    """update() computes only the upper block triangle; reads mirror it, also between updates."""
+    f = torch.randn(300, 200, generator=gen, dtype=torch.float64)
+    x = torch.randn(300, 1, generator=gen, dtype=torch.float64)
+    ne = NormalEquations(200, 1).update(f[:100], x[:100])
+    torch.testing.assert_close(ne.gram, f[:100].T @ f[:100])
+    ne.update(f[100:], x[100:])  # after a read: the lower triangle must not go stale
+    torch.testing.assert_close(ne.gram, f.T @ f)
+    torch.testing.assert_close(ne.solve()[0], torch.linalg.lstsq(f, x).solution)
