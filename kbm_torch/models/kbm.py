@@ -14,10 +14,12 @@ from torch import nn
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
 from ..poses import features_to_pose
-from ..solvers import NormalEquations, nlms_sequence, pls1
+from ..solvers import BayesHyper, NormalEquations, nlms_sequence, pls1
+from ._bayes import BayesMixin
 
 VARIANTS = ("bezier", "spline")
-METHODS = ("lstsq", "pls")
+METHODS = ("lstsq", "pls", "bayes")
+INCREMENTAL_METHODS = ("nlms", "rls")
 RIDGE_SPACES = ("trig", "bezier")
 
 # Bound on the elements of one materialised chunk (basis rows in fits, partial contractions in
@@ -29,7 +31,7 @@ class NotFittedError(RuntimeError):
     """The model has no learned control points yet."""
 
 
-class KBM(nn.Module):
+class KBM(BayesMixin, nn.Module):
     """Kinematic Bézier Map ``(..., dof) -> (..., out_features)``.
 
     Args:
@@ -97,6 +99,7 @@ class KBM(nn.Module):
         uniform = torch.diag(torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64))
         self.register_buffer("feature_map", uniform.expand(dof, 3, 3).to(dtype=torch.float64, device=device).clone())
         self.register_buffer("fitted", torch.tensor(False, device=device))
+        self._init_posterior()  # posterior_mean, posterior_cov, noise_std: set by Bayesian fits
         self.fit_info_ = None
 
     # ----------------------------------------------------------------- structure
@@ -130,6 +133,7 @@ class KBM(nn.Module):
                 )
             if not bool(torch.isfinite(cp).all()):
                 raise ValueError("corrupt checkpoint: control_points contain NaN or inf")
+        self._prepare_posterior_load(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ----------------------------------------------------------------- validation
@@ -175,9 +179,16 @@ class KBM(nn.Module):
         return out.reshape(*theta.shape[:-1], self.out_features)
 
     @torch.no_grad()
-    def predict(self, theta: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` without autograd."""
-        return self.forward(theta)
+    def predict(self, theta: torch.Tensor, *, return_std: bool = False, include_noise: bool = True):
+        """:meth:`forward` without autograd.
+
+        With ``return_std`` (after ``fit(method="bayes")``) also the predictive standard deviation
+        per output, epistemic plus (``include_noise``) observation noise: returns ``(mean, std)``.
+        """
+        mean = self.forward(theta)
+        if return_std:
+            return mean, self.predict_std(theta, include_noise=include_noise)
+        return mean
 
     def jacobian(self, theta: torch.Tensor) -> torch.Tensor:
         """Analytic Jacobian ``d b / d theta``, ``(..., dof) -> (..., out_features, dof)``."""
@@ -280,6 +291,8 @@ class KBM(nn.Module):
         ridge: float = 0.0,
         ridge_space: str = "trig",
         e_max: float | None = None,
+        hyper: BayesHyper | None = None,
+        prior_mean=None,
     ) -> "KBM":
         """Set the control points from accumulated statistics (see :meth:`fit` for the options)."""
         if method not in METHODS:
@@ -294,6 +307,13 @@ class KBM(nn.Module):
             raise ValueError("e_max applies to method='pls' only")
         if method == "pls" and ridge > 0:
             raise ValueError("ridge applies to method='lstsq' only; PLS-1 regularises by stopping early (e_max)")
+        if method != "bayes" and (hyper is not None or prior_mean is not None):
+            raise ValueError("hyper and prior_mean apply to method='bayes' only")
+        if method == "bayes":
+            if ridge > 0 or e_max is not None:
+                raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
+            return self._fit_bayes(stats, hyper=hyper, prior_mean=prior_mean)
+        self._clear_posterior()
         bez = self.matrices.to(stats.gram)  # A_j: Bézier basis = A_j (1, cos, sin)
         wmap = self.feature_map.to(stats.gram)  # W_j: accumulated features = W_j (1, cos, sin)
         # Solve in coordinates u = kron(U_j) (1, cos, sin): the preconditioned ones for plain LLMS,
@@ -328,8 +348,10 @@ class KBM(nn.Module):
         ridge: float = 0.0,
         ridge_space: str = "trig",
         e_max: float | None = None,
+        hyper: BayesHyper | None = None,
+        prior_mean=None,
     ) -> "KBM":
-        """Batch learning from samples (thesis ch. 4.1, 4.2).
+        """Batch learning from samples (thesis ch. 4.1, 4.2; Bayesian: beyond the thesis).
 
         ``"lstsq"`` (LLMS) solves the normal equations, streamed in bounded chunks, by Cholesky;
         with fewer samples than ``3**dof`` or a rank-deficient design it returns the minimum-norm
@@ -337,6 +359,11 @@ class KBM(nn.Module):
         the trigonometric coefficients ``w`` (``ridge_space="trig"``, the default and the better
         extrapolator, KBM_NOTES §2) or on the control points (``"bezier"``). ``"pls"`` is PLS-1 per
         output, stopping once the RMS training residual is <= ``e_max`` (0: all components = LLMS).
+        ``"bayes"`` is the posterior under a Gaussian prior on the trigonometric coefficients
+        (kernel ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``, mean ``prior_mean``, e.g. a nominal
+        KBM), with hyperparameters ``hyper`` or, when None, those maximising the evidence
+        (``fit_info_`` is then a :class:`~kbm_torch.solvers.BayesInfo`); ``predict(...,
+        return_std=True)`` gives the predictive spread.
 
         Args:
             theta: ``(..., dof)`` joint angles (radians).
@@ -349,12 +376,20 @@ class KBM(nn.Module):
         x = self._targets(theta, x)
         self._set_feature_map(theta)
         stats = self._accumulate(theta, x, None)
-        return self.fit_from_statistics(stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max)
+        return self.fit_from_statistics(
+            stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
+        )
 
     # ----------------------------------------------------------------- incremental learning
     @torch.no_grad()
-    def partial_fit(self, theta, x, *, lr: float = 1.0, passes: int = 1) -> "KBM":
+    def partial_fit(
+        self, theta, x, *, lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0
+    ) -> "KBM":
         """Delta rule / NLMS (thesis eq. 4.9), one update per sample, in the given order.
+
+        ``method="rls"`` instead updates the Bayesian posterior exactly, sample by sample (recursive
+        least squares / Kalman; after ``fit(method="bayes")`` or :meth:`set_prior`), discounting
+        old samples by ``forgetting`` in (0, 1]; ``lr`` and ``passes`` do not apply to it.
 
         Starting from the current control points (zeros for a new model). With ``lr = 1`` the
         model reproduces each sample right after its update. ``passes > 1`` repeats the sweep over
@@ -366,6 +401,12 @@ class KBM(nn.Module):
             lr: step size nu in (0, 2); (0, 1] does not overshoot.
             passes: sweeps over the batch.
         """
+        if method not in INCREMENTAL_METHODS:
+            raise ValueError(f"method must be one of {INCREMENTAL_METHODS}, got {method!r}")
+        if method == "rls":
+            theta = self._theta(theta)
+            self._partial_fit_rls(theta, self._targets(theta, x), forgetting)
+            return self
         if not (0 < lr < 2):
             raise ValueError(f"lr (NLMS step size nu) must lie in (0, 2) for a stable update, got {lr}")
         if not isinstance(passes, int) or passes < 1:
@@ -376,6 +417,7 @@ class KBM(nn.Module):
         flat_x = x.reshape(-1, self.out_features)
         step = self._chunk_rows(self.n_parameters)
         cp = self.control_points
+        self._clear_posterior()  # the control points leave the posterior behind
         for _ in range(passes):
             for i in range(0, flat_t.shape[0], step):
                 nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], lr)
@@ -408,6 +450,7 @@ class KBM(nn.Module):
         digits = _digits(self.dof, a.device)  # (3**dof, dof)
         points = torch.gather(rho.T, 0, digits)  # (3**dof, dof): rho[j, i_j]
         cp = points @ lin[: self.dof] + lin[self.dof]
+        self._clear_posterior()
         self.control_points.copy_(cp.to(self.control_points))
         self.fitted.fill_(True)
         return self
