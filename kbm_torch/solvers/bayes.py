@@ -165,43 +165,60 @@ def optimise_evidence(
         max_iter: cap on L-BFGS iterations.
         tolerance: stop when the negative log evidence changes by less than this (nats): differences
             of a few hundredths of a nat do not matter for the posterior.
-        min_noise: lower bound of the noise standard deviation (keeps noiseless data well posed).
+        min_noise: absolute lower bound of the noise standard deviation; the bound used is the larger
+            of this and 1e-6 times the RMS of each output (keeps noiseless data well posed).
 
     Returns:
-        the chosen :class:`BayesHyper` and a :class:`BayesInfo`.
+        the best evaluated :class:`BayesHyper` and a :class:`BayesInfo`.
     """
     init = initial_hyper(stats, dof) if init is None else init
     _check(stats, init)
-    floor = torch.as_tensor(min_noise, dtype=stats.gram.dtype, device=stats.gram.device)
+    dt, dev = stats.gram.dtype, stats.gram.device
+    rms = (stats.sq / stats.count).sqrt()
+    # floor of the noise: relative to the data (noiseless data would drive it to zero and the
+    # precision matrix to overflow) and at least min_noise
+    floor = torch.maximum(1e-6 * rms, torch.as_tensor(min_noise, dtype=dt, device=dev))
     params = [
         init.ratio.to(stats.gram).log().clone().requires_grad_(True),
         init.scale.to(stats.gram).log().clone().requires_grad_(True),
         (init.noise.to(stats.gram) - floor).clamp_min(1e-300).log().clone().requires_grad_(True),
     ]
 
-    def unpack():
-        return BayesHyper(params[0].exp(), params[1].exp(), floor + params[2].exp())
+    def unpack(ps):
+        return BayesHyper(ps[0].exp(), ps[1].exp(), floor + ps[2].exp())
 
     opt = torch.optim.LBFGS(
         params, lr=1.0, max_iter=max_iter, tolerance_change=tolerance, tolerance_grad=1e-5, line_search_fn="strong_wolfe"
     )
     history: list[float] = []
+    best = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
 
     def closure():
         opt.zero_grad()
-        try:
-            loss = -log_evidence(stats, unpack()).sum()
-        except torch.linalg.LinAlgError:  # a trial step left the well-posed region
-            loss = torch.tensor(float("inf"), dtype=stats.gram.dtype)
+        bad = torch.tensor(float("inf"), dtype=dt, device=dev)
+        if not all(bool(torch.isfinite(p).all()) for p in params):
             history.append(float("inf"))
-            return loss
+            return bad
+        try:
+            loss = -log_evidence(stats, unpack(params)).sum()
+        except (torch.linalg.LinAlgError, ValueError):  # a trial step left the well-posed region
+            history.append(float("inf"))
+            return bad
+        if not bool(torch.isfinite(loss)):
+            history.append(float("inf"))
+            return bad
         loss.backward()
-        history.append(float(loss.detach()))
+        value = float(loss.detach())
+        history.append(value)
+        if value < best["loss"]:
+            best["loss"], best["params"] = value, [p.detach().clone() for p in params]
         return loss
 
-    opt.step(closure)
+    try:
+        opt.step(closure)
+    except (torch.linalg.LinAlgError, ValueError, RuntimeError):
+        pass  # keep the best point evaluated so far
     with torch.no_grad():
-        hyper = unpack()
-        hyper = BayesHyper(hyper.ratio.detach(), hyper.scale.detach(), hyper.noise.detach())
+        hyper = unpack(best["params"])
         ev = log_evidence(stats, hyper)
     return hyper, BayesInfo(hyper, ev, True, history)
