@@ -62,6 +62,7 @@ class BayesMixin:
         """``w = kron_j A_j^T C`` of control points ``(P, out)``."""
         return basis.kron_apply(self.matrices.double().transpose(-1, -2), control_points.double())
 
+    @torch.no_grad()
     def _set_from_trig(self, w: torch.Tensor) -> None:
         self.control_points.copy_(basis.kron_apply(self._trig_to_cp().to(w), w).to(self.control_points))
         self.fitted.fill_(True)

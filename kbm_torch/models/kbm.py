@@ -102,6 +102,25 @@ class KBM(BayesMixin, nn.Module):
         self._init_posterior()  # posterior_mean, posterior_cov, noise_std: set by Bayesian fits
         self.fit_info_ = None
 
+    # ----------------------------------------------------------------- gradient mode
+    def trainable(self, mode: bool = True) -> "KBM":
+        """Make the control points an ``nn.Parameter`` (``mode=True``) or a buffer again.
+
+        In gradient mode the KBM is an ordinary differentiable layer: train it with any torch
+        optimizer inside a bigger network (its current control points are the starting point: zeros
+        for a new model, or a fit / ``init_from``). The closed-form and NLMS learners still work
+        and write the parameter in place.
+        """
+        cp = self.control_points.detach().clone()
+        if mode and not isinstance(self.control_points, nn.Parameter):
+            del self._buffers["control_points"]
+            self.control_points = nn.Parameter(cp)
+            self.fitted.fill_(True)
+        elif not mode and isinstance(self.control_points, nn.Parameter):
+            del self._parameters["control_points"]
+            self.register_buffer("control_points", cp)
+        return self
+
     # ----------------------------------------------------------------- structure
     @property
     def n_parameters(self) -> int:
@@ -236,6 +255,23 @@ class KBM(BayesMixin, nn.Module):
         """
         return self._set_feature_map(self._theta(theta))
 
+    @torch.no_grad()
+    def set_feature_map_box(self, low, high, *, points: int = 1025) -> "KBM":
+        """Precondition for joint angles uniform in the box ``[low, high]`` (deterministic: every
+        process of a distributed fit gets the same map from the same box).
+
+        Args:
+            low, high: scalars or ``(dof,)`` bounds in radians, ``low < high``.
+            points: quadrature nodes per joint (midpoint rule).
+        """
+        lo = torch.as_tensor(low, dtype=torch.float64).expand(self.dof)
+        hi = torch.as_tensor(high, dtype=torch.float64).expand(self.dof)
+        if not bool((hi > lo).all()):
+            raise ValueError(f"need low < high for every joint, got low={lo.tolist()}, high={hi.tolist()}")
+        u = (torch.arange(points, dtype=torch.float64) + 0.5) / points  # (points,)
+        nodes = lo + (hi - lo) * u[:, None]  # (points, dof): per-joint marginals, uniform
+        return self._set_feature_map(nodes.to(device=self.control_points.device, dtype=self.control_points.dtype))
+
     def _set_feature_map(self, theta: torch.Tensor) -> "KBM":
         flat = theta.reshape(-1, self.dof)
         if flat.shape[0] == 0:
@@ -334,7 +370,8 @@ class KBM(BayesMixin, nn.Module):
         else:
             v, info = pls1(stats, e_max=0.0 if e_max is None else float(e_max))
         cp = basis.kron_apply(to_cp, v)
-        self.control_points.copy_(cp.to(self.control_points))
+        with torch.no_grad():  # also when the control points are a Parameter (gradient mode)
+            self.control_points.copy_(cp.to(self.control_points))
         self.fitted.fill_(True)
         self.fit_info_ = info
         return self

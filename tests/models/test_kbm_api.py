@@ -266,3 +266,42 @@ def test_fit_after_dtype_change(first, second, gen):
     model = KBM(3, dtype=first).to(second).fit(theta, arm.position(theta))
     assert model.control_points.dtype == second
     torch.testing.assert_close(model.predict(theta), arm.position(theta), atol=tol(second, 1e-9, 1e-4), rtol=0)
+
+
+def test_gradient_mode_parameters_train_and_closed_form_still_works(gen):
+    arm = thesis_arm(2, dtype=torch.float64)
+    theta = sample_intra(200, 2, 1.0, generator=gen, dtype=torch.float64)
+    x = arm.position(theta)
+    model = KBM(2, dtype=torch.float64).trainable()
+    assert [n for n, _ in model.named_parameters()] == ["control_points"]
+    opt = torch.optim.Adam(model.parameters(), lr=0.05)
+    first = None
+    for _ in range(300):
+        loss = ((model(theta) - x) ** 2).mean()
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 1e-3 * first
+    model.fit(theta, x)  # closed form writes the parameter in place
+    assert isinstance(model.control_points, torch.nn.Parameter)
+    torch.testing.assert_close(model.predict(theta), x, atol=1e-9, rtol=0)
+    model.trainable(False)
+    assert not list(model.parameters()) and "control_points" in dict(model.named_buffers())
+
+
+def test_feature_map_box_is_deterministic_and_preconditions(gen):
+    arm = thesis_arm(4, dtype=torch.float64)
+    delta = math.radians(30)
+    theta = sample_intra(400, 4, delta, generator=gen, dtype=torch.float64)
+    a = KBM(4, dtype=torch.float64).set_feature_map_box(-delta, delta)
+    b = KBM(4, dtype=torch.float64).set_feature_map_box(-delta, delta)
+    torch.testing.assert_close(a.feature_map, b.feature_map, rtol=0, atol=0)
+    stats = a.fit_statistics(theta, arm.position(theta))
+    cond = torch.linalg.cond(stats.gram)
+    assert cond < 1e3  # whitened: the 81 x 81 Gram is well conditioned
+    a.fit_from_statistics(stats)
+    far = sample_intra(100, 4, 2.5, generator=gen, dtype=torch.float64)
+    assert (a.predict(far) - arm.position(far)).abs().max() < 1e-8
+    with pytest.raises(ValueError, match="low < high"):
+        a.set_feature_map_box(1.0, 0.5)
