@@ -1,0 +1,212 @@
+"""LightningDataModules: simulated robots (generated in ``setup``) and data sets on disk."""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, IterableDataset, TensorDataset
+
+from ..data import joint_noise, sample_extra, sample_intra
+from ..robots import Robot, from_urdf, thesis_arm
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def make_robot(robot: str = "thesis_arm", dof: int = 6, urdf: str | None = None, end_link: str | None = None,
+               root_link: str | None = None, dtype=torch.float64, tool: float = 0.0) -> Robot:
+    """``"thesis_arm"`` (the thesis's DH arm with ``dof`` joints, last link lengthened by ``tool``
+    metres), ``"panda"`` or ``"urdf"`` (a file)."""
+    if robot == "thesis_arm":
+        return thesis_arm(dof, tool=tool, dtype=dtype)
+    if robot == "panda":
+        from ..robots import panda
+
+        return panda(dtype=dtype)
+    if robot == "urdf":
+        if not urdf or not end_link:
+            raise ValueError("robot='urdf' needs urdf=<path> and end_link=<link name>")
+        return from_urdf(urdf, end_link, root_link, dtype=dtype)
+    raise ValueError(f"robot must be 'thesis_arm', 'panda' or 'urdf', got {robot!r}")
+
+
+class StreamingRobotDataset(IterableDataset):
+    """Samples generated on the fly in batches: bounded memory for any number of samples.
+
+    Batch ``k`` is generated from seed ``seed + k``; with several processes, rank ``r`` of ``W``
+    takes the batches ``r, r + W, ...``, so the union over processes equals a one-process run
+    (and summed normal equations are identical). Yields whole batches ``(theta, x)``.
+    """
+
+    def __init__(self, robot: Robot, n: int, batch_size: int, delta: float, noise: float, seed: int, rank: int = 0, world: int = 1):
+        self.robot, self.n, self.batch_size = robot, n, batch_size
+        self.delta, self.noise, self.seed, self.rank, self.world = delta, noise, seed, rank, world
+
+    def __len__(self):
+        n_batches = math.ceil(self.n / self.batch_size)
+        return len(range(self.rank, n_batches, self.world))
+
+    def __iter__(self):
+        n_batches = math.ceil(self.n / self.batch_size)
+        for k in range(self.rank, n_batches, self.world):
+            size = min(self.batch_size, self.n - k * self.batch_size)
+            g = torch.Generator().manual_seed(self.seed + k)
+            theta = sample_intra(size, self.robot.dof, self.delta, generator=g, dtype=self.robot.dtype)
+            x = self.robot.position(joint_noise(theta, self.noise, generator=g) if self.noise > 0 else theta)
+            yield theta, x
+
+
+class SimulatedRobotDataModule(L.LightningDataModule):
+    """Thesis-style data for a simulated robot: training angles uniform in Theta_intra(delta)
+    (eq. 6.2) with Gaussian joint noise (eq. 6.4) on the training angles; noise-free validation / test
+    sets in Theta_intra(delta) (interpolation, dataloader 0) and Theta_extra(delta) (eq. 6.5,
+    extrapolation, dataloader 1). Targets: end-effector positions.
+
+    Args:
+        robot, dof, urdf, end_link, root_link, tool: see :func:`make_robot`.
+        train_size, val_size, test_size: numbers of samples.
+        delta_deg: half-width of the training box in degrees.
+        noise_deg: joint noise standard deviation in degrees.
+        batch_size: samples per batch.
+        seed: everything is generated from it.
+        dtype: ``"float64"`` or ``"float32"``.
+        cache_dir: if given, generated sets are saved there and loaded on the next run.
+        streaming: generate training batches on the fly (:class:`StreamingRobotDataset`).
+        shuffle: shuffle training samples (keep False for the thesis's in-order NLMS).
+    """
+
+    def __init__(self, robot: str = "thesis_arm", dof: int = 6, urdf: str | None = None, end_link: str | None = None,
+                 root_link: str | None = None, train_size: int = 2187, val_size: int = 2000, test_size: int = 2000,
+                 delta_deg: float = 45.0, noise_deg: float = 2.0, batch_size: int = 512, seed: int = 0,
+                 dtype: str = "float64", cache_dir: str | None = None, streaming: bool = False, shuffle: bool = False,
+                 tool: float = 0.0):
+        super().__init__()
+        if dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        self.save_hyperparameters()
+        self.robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype], tool)
+        self.delta = math.radians(delta_deg)
+        self.noise = math.radians(noise_deg)
+
+    @property
+    def joint_box(self) -> tuple[float, float]:
+        """The training box (for a deterministic feature map, see ``KBM.set_feature_map_box``)."""
+        return (-self.delta, self.delta)
+
+    def _generate(self):
+        h = self.hparams
+        g = torch.Generator().manual_seed(h.seed)
+        dt, dof = self.robot.dtype, self.robot.dof
+        theta = sample_intra(h.train_size, dof, self.delta, generator=g, dtype=dt)
+        x = self.robot.position(joint_noise(theta, self.noise, generator=g) if self.noise > 0 else theta)
+        sets = {"train": (theta, x)}
+        for name, n in (("val", h.val_size), ("test", h.test_size)):
+            intra = sample_intra(n, dof, self.delta, generator=g, dtype=dt)
+            extra = sample_extra(n, dof, self.delta, generator=g, dtype=dt)
+            sets[name] = [(intra, self.robot.position(intra)), (extra, self.robot.position(extra))]
+        return sets
+
+    def setup(self, stage: str | None = None) -> None:
+        if getattr(self, "_sets", None) is not None:
+            return
+        path = None
+        if self.hparams.cache_dir:
+            key = "_".join(f"{k}-{v}" for k, v in sorted(self.hparams.items()) if k not in ("cache_dir", "batch_size", "shuffle"))
+            path = os.path.join(self.hparams.cache_dir, f"sim_{hashlib.sha1(key.encode()).hexdigest()[:16]}.pt")
+            if os.path.exists(path):
+                self._sets = torch.load(path)
+                return
+        self._sets = self._generate()
+        if path:
+            os.makedirs(self.hparams.cache_dir, exist_ok=True)
+            torch.save(self._sets, path)
+
+    def train_dataloader(self):
+        h = self.hparams
+        if h.streaming:
+            rank = self.trainer.global_rank if self.trainer else 0
+            world = self.trainer.world_size if self.trainer else 1
+            ds = StreamingRobotDataset(self.robot, h.train_size, h.batch_size, self.delta, self.noise, h.seed, rank, world)
+            return DataLoader(ds, batch_size=None)
+        return DataLoader(TensorDataset(*self._sets["train"]), batch_size=h.batch_size, shuffle=h.shuffle,
+                          generator=torch.Generator().manual_seed(h.seed))
+
+    def _eval_loaders(self, name):
+        return [DataLoader(TensorDataset(*s), batch_size=4096) for s in self._sets[name]]
+
+    def val_dataloader(self):
+        return self._eval_loaders("val")
+
+    def test_dataloader(self):
+        return self._eval_loaders("test")
+
+    def predict_dataloader(self):
+        return [DataLoader(TensorDataset(s[0]), batch_size=4096) for s in self._sets["test"]]
+
+
+def load_table(path: str, key: str | None = None) -> np.ndarray:
+    """A 2-D numeric table from ``.npz`` / ``.npy`` / ``.csv`` / ``.txt`` / ``.mat`` (``key``: the array name)."""
+    ext = os.path.splitext(path)[1].lower()
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"data file {path!r} not found")
+    if ext == ".npz":
+        with np.load(path) as z:
+            if key is None and len(z.files) != 1:
+                raise ValueError(f"{path} holds arrays {z.files}: pass key=")
+            arr = z[key or z.files[0]]
+    elif ext == ".npy":
+        arr = np.load(path)
+    elif ext in (".csv", ".txt"):
+        arr = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
+    elif ext == ".mat":
+        from scipy.io import loadmat
+
+        mat = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
+        if key is None and len(mat) != 1:
+            raise ValueError(f"{path} holds variables {sorted(mat)}: pass key=")
+        arr = mat[key or next(iter(mat))]
+    else:
+        raise ValueError(f"unsupported data file type {ext!r}: use .npz, .npy, .csv, .txt or .mat")
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim != 2:
+        raise ValueError(f"expected a 2-D table in {path}, got shape {arr.shape}")
+    return arr
+
+
+class FileDataModule(L.LightningDataModule):
+    """Input / target columns of a table on disk, split into train / validation by a seeded permutation.
+
+    Args:
+        path: ``.npz`` / ``.npy`` / ``.csv`` / ``.txt`` / ``.mat`` file.
+        inputs, targets: column indices (e.g. joint angles and end-effector coordinates).
+        key: array / variable name inside ``.npz`` or ``.mat``.
+        val_fraction: share of rows held out (validation dataloader 0).
+        input_scale: multiplies the inputs (e.g. ``pi / 180`` for degrees).
+    """
+
+    def __init__(self, path: str, inputs: list[int], targets: list[int], key: str | None = None, val_fraction: float = 0.2,
+                 batch_size: int = 1024, seed: int = 0, dtype: str = "float64", input_scale: float = 1.0):
+        super().__init__()
+        self.save_hyperparameters()
+
+    def setup(self, stage: str | None = None) -> None:
+        h = self.hparams
+        table = torch.from_numpy(load_table(h.path, h.key)).to(DTYPES[h.dtype])
+        ncol = table.shape[1]
+        for c in list(h.inputs) + list(h.targets):
+            if not -ncol <= c < ncol:
+                raise ValueError(f"column {c} out of range for a table with {ncol} columns")
+        theta, x = table[:, list(h.inputs)] * h.input_scale, table[:, list(h.targets)]
+        perm = torch.randperm(table.shape[0], generator=torch.Generator().manual_seed(h.seed))
+        n_val = int(round(h.val_fraction * table.shape[0]))
+        self.train_set = TensorDataset(theta[perm[n_val:]], x[perm[n_val:]])
+        self.val_set = TensorDataset(theta[perm[:n_val]], x[perm[:n_val]])
+
+    def train_dataloader(self):
+        return DataLoader(self.train_set, batch_size=self.hparams.batch_size)
+
+    def val_dataloader(self):
+        return [DataLoader(self.val_set, batch_size=4096)]

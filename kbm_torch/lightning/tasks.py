@@ -1,0 +1,214 @@
+"""LightningModules that train a KBM: closed-form batch fit, incremental NLMS / RLS, gradient mode.
+
+Validation / test dataloader 0 is interpolation, 1 extrapolation (as in
+:class:`~kbm_torch.lightning.SimulatedRobotDataModule`); the logged error is the mean Euclidean
+distance between prediction and target (metres for positions).
+"""
+from __future__ import annotations
+
+import math
+
+import lightning as L
+import torch
+from torch import nn
+
+from ..models import KBM
+from ..solvers import NormalEquations
+from .data import DTYPES
+
+SPLITS = ("interp", "extrap")
+
+
+class _KBMTask(L.LightningModule):
+    """Shared construction, evaluation and logging."""
+
+    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier", dtype: str = "float64"):
+        super().__init__()
+        if dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        self.model = KBM(dof, out_features, alpha=alpha, variant=variant, dtype=DTYPES[dtype])
+
+    def forward(self, theta):
+        return self.model(theta)
+
+    def _error(self, theta, x):
+        return (self.model(theta) - x).norm(dim=-1).mean()
+
+    def _eval_step(self, batch, dataloader_idx, stage):
+        if not bool(self.model.fitted):
+            return None  # e.g. Lightning's sanity check before the first fit
+        theta, x = batch
+        name = SPLITS[dataloader_idx] if dataloader_idx < len(SPLITS) else f"set{dataloader_idx}"
+        err = self._error(theta, x)
+        self.log(f"{stage}/{name}_error", err, add_dataloader_idx=False, batch_size=theta.shape[0], sync_dist=True)
+        return err
+
+    def validation_step(self, batch, batch_idx, dataloader_idx=0):
+        return self._eval_step(batch, dataloader_idx, "val")
+
+    def test_step(self, batch, batch_idx, dataloader_idx=0):
+        return self._eval_step(batch, dataloader_idx, "test")
+
+    def predict_step(self, batch, batch_idx, dataloader_idx=0):
+        return self.model.predict(batch[0])
+
+
+class KBMBatchFit(_KBMTask):
+    """Closed-form fit: no optimizer. Every training step adds its batch to the normal equations;
+    at the end of the epoch the statistics are summed over processes (``all_reduce`` through the
+    strategy) and solved once, so N DDP processes give the control points of one process.
+
+    Args:
+        dof, out_features, alpha, variant, dtype: of the :class:`~kbm_torch.KBM`.
+        method, ridge, ridge_space, e_max: passed to ``KBM.fit_from_statistics``.
+        feature_box: ``(low, high)`` joint box for the preconditioner (radians); default: the
+            datamodule's ``joint_box`` if it has one, else the full circle. It must be the same in
+            every process, which a fixed box guarantees.
+    """
+
+    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
+                 dtype: str = "float64", method: str = "lstsq", ridge: float = 0.0, ridge_space: str = "trig",
+                 e_max: float | None = None, feature_box: tuple[float, float] | None = None):
+        super().__init__(dof, out_features, alpha, variant, dtype)
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        self._stats: NormalEquations | None = None
+        # torch's DistributedDataParallel refuses modules without a trainable parameter; this empty
+        # one lets strategy="ddp" wrap the task (it is never used: the statistics are reduced by hand).
+        self._ddp_anchor = nn.Parameter(torch.zeros(0))
+
+    def configure_optimizers(self):
+        return None
+
+    def on_train_epoch_start(self):
+        box = self.hparams.feature_box
+        if box is None and self.trainer.datamodule is not None:
+            box = getattr(self.trainer.datamodule, "joint_box", None)
+        if box is not None:
+            self.model.set_feature_map_box(*box)
+        self._stats = None
+        self._pending = True
+
+    def training_step(self, batch, batch_idx):
+        theta, x = batch
+        self._stats = self.model.fit_statistics(theta, x, self._stats)
+        self.log("train/samples", float(self._stats.count), reduce_fx="max", on_step=True, on_epoch=False)
+
+    # Lightning runs the epoch-end validation before on_train_epoch_end: solve at whichever comes first.
+    def on_validation_epoch_start(self):
+        self._solve()
+
+    def on_train_epoch_end(self):
+        self._solve()
+        self.log("train/total_samples", float(self._fitted_on))
+
+    def _solve(self):
+        if not getattr(self, "_pending", False):
+            return
+        self._pending = False
+        stats = self._stats or NormalEquations(self.model.n_parameters, self.model.out_features, device=self.device)
+        reduced = [self.trainer.strategy.reduce(t.clone(), reduce_op="sum") for t in stats.tensors()]
+        total = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device).load_tensors(reduced)
+        h = self.hparams
+        self.model.fit_from_statistics(total, method=h.method, ridge=h.ridge, ridge_space=h.ridge_space, e_max=h.e_max)
+        self._fitted_on = total.count
+
+
+class KBMIncremental(_KBMTask):
+    """Incremental learning, batch by batch in order (manual optimization): the delta rule / NLMS
+    (thesis eq. 4.9) or, with ``method="rls"``, exact recursive Bayesian updates (the prior is
+    set from ``prior_ratio`` / ``prior_scale`` / ``noise`` when the model has no posterior yet).
+
+    Logs the prequential error (on each batch before it is learned) and, with the trainer's
+    ``val_check_interval``, validation errors as it learns. Sequential by nature: one process.
+
+    Args:
+        lr, passes: NLMS step size and sweeps per batch.
+        method: ``"nlms"`` or ``"rls"``; forgetting: RLS forgetting factor.
+        init: ``"zeros"`` or ``"thesis_arm"`` (start from the ideal thesis arm, e.g. for tool adaptation).
+    """
+
+    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
+                 dtype: str = "float64", lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0,
+                 prior_ratio: float = 1.0, prior_scale: float = 1e-3, noise: float = 0.01, init: str = "zeros"):
+        super().__init__(dof, out_features, alpha, variant, dtype)
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        if init == "thesis_arm":
+            from ..robots import thesis_arm
+
+            self.model.init_from(thesis_arm(dof, dtype=self.model.control_points.dtype).position)
+        elif init != "zeros":
+            raise ValueError(f"init must be 'zeros' or 'thesis_arm', got {init!r}")
+
+    def configure_optimizers(self):
+        return None
+
+    def on_train_start(self):
+        if self.trainer.world_size > 1:
+            raise RuntimeError("incremental learning is sequential: run KBMIncremental on one process (devices=1)")
+        h = self.hparams
+        if h.method == "rls" and not self.model.has_posterior:
+            from ..solvers import BayesHyper
+
+            dt = torch.float64
+            self.model.set_prior(BayesHyper(torch.full((h.dof,), h.prior_ratio, dtype=dt),
+                                            torch.full((h.out_features,), h.prior_scale, dtype=dt),
+                                            torch.full((h.out_features,), h.noise, dtype=dt)))
+
+    def training_step(self, batch, batch_idx):
+        theta, x = batch
+        if bool(self.model.fitted):
+            self.log("train/prequential_error", self._error(theta, x), batch_size=theta.shape[0], on_step=True, on_epoch=True)
+        h = self.hparams
+        if h.method == "rls":
+            self.model.partial_fit(theta, x, method="rls", forgetting=h.forgetting)
+        else:
+            self.model.partial_fit(theta, x, lr=h.lr, passes=h.passes)
+
+
+class KBMResidualNet(_KBMTask):
+    """Gradient mode: a KBM layer (control points are ``nn.Parameter``) plus a small MLP residual
+    for effects outside the KBM's function space, trained end to end by Adam on the mean squared
+    error. ``init_fit=True`` starts the KBM from a closed-form fit of the first training batch.
+
+    Args:
+        hidden: width of the residual MLP (0: KBM only).
+        lr: Adam step size.
+    """
+
+    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
+                 dtype: str = "float64", hidden: int = 32, lr: float = 1e-2, init_fit: bool = True):
+        super().__init__(dof, out_features, alpha, variant, dtype)
+        self.save_hyperparameters()
+        self.model.trainable()
+        dt = DTYPES[dtype]
+        self.residual = (
+            nn.Sequential(nn.Linear(dof, hidden, dtype=dt), nn.Tanh(), nn.Linear(hidden, out_features, dtype=dt))
+            if hidden > 0 else None
+        )
+        if self.residual is not None:
+            nn.init.zeros_(self.residual[2].weight)
+            nn.init.zeros_(self.residual[2].bias)
+
+    def forward(self, theta):
+        y = self.model(theta)
+        return y if self.residual is None else y + self.residual(theta)
+
+    def _error(self, theta, x):
+        return (self(theta) - x).norm(dim=-1).mean()
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.parameters(), lr=self.hparams.lr)
+
+    def training_step(self, batch, batch_idx):
+        theta, x = batch
+        if self.hparams.init_fit and self.global_step == 0 and batch_idx == 0:
+            self.model.fit(theta, x)
+        loss = ((self(theta) - x) ** 2).mean()
+        self.log("train/mse", loss, batch_size=theta.shape[0], on_step=True, on_epoch=True)
+        return loss
+
+    def predict_step(self, batch, batch_idx, dataloader_idx=0):
+        with torch.no_grad():
+            return self(batch[0])

@@ -1,0 +1,160 @@
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+L = pytest.importorskip("lightning")
+
+from kbm_torch.lightning import FileDataModule, KBMBatchFit, KBMIncremental, KBMResidualNet, SimulatedRobotDataModule  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def trainer(**kw):
+    opts = dict(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                enable_model_summary=False, max_epochs=1)
+    opts.update(kw)
+    return L.Trainer(**opts)
+
+
+@pytest.mark.parametrize("streaming", [False, True])
+def test_ddp_two_processes_equal_one(tmp_path, streaming):
+    """Statistics summed by all_reduce over 2 gloo processes give the one-process control points."""
+    outs = []
+    for devices in (1, 2):
+        out = tmp_path / f"cp{devices}.pt"
+        cmd = [sys.executable, os.path.join(HERE, "ddp_fit_script.py"), "--devices", str(devices), "--out", str(out)]
+        if streaming:
+            cmd.append("--streaming")
+        subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, timeout=300)
+        outs.append(torch.load(out))
+    assert outs[0]["count"] == outs[1]["count"] == 600
+    torch.testing.assert_close(outs[1]["control_points"], outs[0]["control_points"], atol=1e-10, rtol=0)
+
+
+def test_batch_fit_exact_logs_errors_and_checkpoint_restores(tmp_path):
+    dm = SimulatedRobotDataModule(dof=4, train_size=300, val_size=200, test_size=200, noise_deg=0.0, batch_size=64)
+    task = KBMBatchFit(4)
+    t = trainer()
+    t.fit(task, dm)
+    m = t.callback_metrics
+    assert float(m["val/interp_error"]) < 1e-9 and float(m["val/extrap_error"]) < 1e-9
+    assert float(m["train/total_samples"]) == 300
+    test = t.test(task, dm, verbose=False)
+    assert test[1]["test/extrap_error"] < 1e-9
+    ckpt = tmp_path / "batch.ckpt"
+    t.save_checkpoint(ckpt)
+    back = KBMBatchFit.load_from_checkpoint(ckpt)
+    theta = torch.randn(20, 4, dtype=torch.float64)
+    torch.testing.assert_close(back.model.predict(theta), task.model.predict(theta), rtol=0, atol=0)
+    preds = t.predict(task, dm)
+    assert preds[0][0].shape == (200, 3)
+
+
+def test_incremental_nlms_learns_and_logs_validation(tmp_path):
+    class Record(L.Callback):
+        def __init__(self):
+            self.errors = []
+
+        def on_validation_epoch_end(self, trainer, module):
+            if "val/interp_error" in trainer.callback_metrics:
+                self.errors.append(float(trainer.callback_metrics["val/interp_error"]))
+
+    rec = Record()
+    dm = SimulatedRobotDataModule(dof=3, train_size=2000, val_size=300, test_size=100, noise_deg=0.0, batch_size=20)
+    task = KBMIncremental(3, lr=0.5)
+    t = trainer(max_epochs=2, val_check_interval=25, callbacks=[rec], num_sanity_val_steps=0)
+    t.fit(task, dm)
+    assert len(rec.errors) >= 6
+    assert rec.errors[-1] < 0.2 * rec.errors[0]
+    assert "train/prequential_error_epoch" in t.callback_metrics
+    ckpt = tmp_path / "inc.ckpt"
+    t.save_checkpoint(ckpt)
+    back = KBMIncremental.load_from_checkpoint(ckpt)
+    torch.testing.assert_close(back.model.control_points, task.model.control_points, rtol=0, atol=0)
+
+
+def test_incremental_rls_matches_batch_bayes():
+    from kbm_torch import KBM
+    from kbm_torch.solvers import BayesHyper
+
+    dm = SimulatedRobotDataModule(dof=2, train_size=60, val_size=50, test_size=50, noise_deg=1.0, batch_size=7)
+    task = KBMIncremental(2, method="rls", prior_ratio=1.5, prior_scale=0.01, noise=0.02)
+    trainer(num_sanity_val_steps=0).fit(task, dm)
+    theta, x = dm._sets["train"]
+    d = torch.float64
+    hyper = BayesHyper(torch.full((2,), 1.5, dtype=d), torch.full((3,), 0.01, dtype=d), torch.full((3,), 0.02, dtype=d))
+    batch = KBM(2, 3, dtype=d).fit(theta, x, method="bayes", hyper=hyper)
+    torch.testing.assert_close(task.model.control_points, batch.control_points, atol=1e-10, rtol=0)
+
+
+def test_residual_net_gradients_flow_and_composite_beats_kbm_alone(tmp_path):
+    """Targets with an effect outside the KBM space (a joint-angle-squared offset): KBM + MLP, trained
+    end to end, fits them better than the closed-form KBM alone."""
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from kbm_torch import KBM
+    from kbm_torch.robots import thesis_arm
+
+    g = torch.Generator().manual_seed(0)
+    arm = thesis_arm(2, dtype=torch.float64)
+    theta = (torch.rand(1500, 2, generator=g, dtype=torch.float64) * 2 - 1) * 2.5
+    x = arm.position(theta) + 0.05 * torch.stack((theta[:, 0] ** 2, theta[:, 1] ** 3 / 4, theta[:, 0] * theta[:, 1]), 1)
+    train = DataLoader(TensorDataset(theta[:1200], x[:1200]), batch_size=100, shuffle=True, generator=g)
+    task = KBMResidualNet(2, hidden=32, lr=1e-2)
+    # one manual step: gradients reach both the KBM's control points and the MLP
+    loss = ((task(theta[:50]) - x[:50]) ** 2).mean()
+    loss.backward()
+    assert task.model.control_points.grad.abs().sum() > 0
+    assert task.residual[2].weight.grad.abs().sum() > 0
+    task.zero_grad()
+    trainer(max_epochs=60).fit(task, train)
+    kbm_only = KBM(2, 3, dtype=torch.float64).fit(theta[:1200], x[:1200])
+    with torch.no_grad():
+        err_net = (task(theta[1200:]) - x[1200:]).norm(dim=-1).mean()
+    err_kbm = (kbm_only.predict(theta[1200:]) - x[1200:]).norm(dim=-1).mean()
+    assert err_net < 0.5 * err_kbm, (float(err_net), float(err_kbm))
+    ckpt = tmp_path / "res.ckpt"
+    t = trainer(max_epochs=0)
+    t.fit(task, train)
+    t.save_checkpoint(ckpt)
+    back = KBMResidualNet.load_from_checkpoint(ckpt)
+    with torch.no_grad():
+        torch.testing.assert_close(back(theta[:10]), task(theta[:10]), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("ext", [".npz", ".csv", ".mat"])
+def test_file_datamodule(tmp_path, ext):
+    import numpy as np
+
+    from kbm_torch.robots import thesis_arm
+
+    arm = thesis_arm(3, dtype=torch.float64)
+    theta = (torch.rand(400, 3, dtype=torch.float64) * 2 - 1) * 1.2
+    table = torch.cat((theta.rad2deg(), arm.position(theta)), 1).numpy()
+    path = tmp_path / f"data{ext}"
+    if ext == ".npz":
+        np.savez(path, table=table)
+    elif ext == ".csv":
+        np.savetxt(path, table, delimiter=",")
+    else:
+        from scipy.io import savemat
+
+        savemat(path, {"table": table})
+    dm = FileDataModule(str(path), inputs=[0, 1, 2], targets=[3, 4, 5], input_scale=torch.pi / 180, batch_size=128)
+    task = KBMBatchFit(3)
+    t = trainer()
+    t.fit(task, dm)
+    assert float(t.callback_metrics["val/interp_error"]) < 1e-8
+    with pytest.raises(ValueError, match="out of range"):
+        FileDataModule(str(path), inputs=[0, 9], targets=[3]).setup()
+
+
+def test_file_datamodule_errors(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        FileDataModule(str(tmp_path / "none.npz"), inputs=[0], targets=[1]).setup()
+    (tmp_path / "x.json").write_text("{}")
+    with pytest.raises(ValueError, match="unsupported"):
+        FileDataModule(str(tmp_path / "x.json"), inputs=[0], targets=[1]).setup()
