@@ -38,7 +38,9 @@ class StreamingRobotDataset(IterableDataset):
 
     Batch ``k`` is generated from seed ``seed + k``; with several processes, rank ``r`` of ``W``
     takes the batches ``r, r + W, ...``, so the union over processes equals a one-process run
-    (and summed normal equations are identical). Yields whole batches ``(theta, x)``.
+    (and summed normal equations are identical). Every rank yields the same number of batches, empty
+    ones where the batches do not divide evenly: Lightning synchronises the ranks at every training
+    step, so unequal counts would hang. Yields whole batches ``(theta, x)``.
     """
 
     def __init__(self, robot: Robot, n: int, batch_size: int, delta: float, noise: float, seed: int, rank: int = 0, world: int = 1):
@@ -46,13 +48,11 @@ class StreamingRobotDataset(IterableDataset):
         self.delta, self.noise, self.seed, self.rank, self.world = delta, noise, seed, rank, world
 
     def __len__(self):
-        n_batches = math.ceil(self.n / self.batch_size)
-        return len(range(self.rank, n_batches, self.world))
+        return math.ceil(math.ceil(self.n / self.batch_size) / self.world)
 
     def __iter__(self):
-        n_batches = math.ceil(self.n / self.batch_size)
-        for k in range(self.rank, n_batches, self.world):
-            size = min(self.batch_size, self.n - k * self.batch_size)
+        for k in range(self.rank, len(self) * self.world, self.world):
+            size = max(0, min(self.batch_size, self.n - k * self.batch_size))  # 0: padding past the last batch
             g = torch.Generator().manual_seed(self.seed + k)
             theta = sample_intra(size, self.robot.dof, self.delta, generator=g, dtype=self.robot.dtype)
             x = self.robot.position(joint_noise(theta, self.noise, generator=g) if self.noise > 0 else theta)
@@ -100,9 +100,11 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         h = self.hparams
         g = torch.Generator().manual_seed(h.seed)
         dt, dof = self.robot.dtype, self.robot.dof
-        theta = sample_intra(h.train_size, dof, self.delta, generator=g, dtype=dt)
-        x = self.robot.position(joint_noise(theta, self.noise, generator=g) if self.noise > 0 else theta)
-        sets = {"train": (theta, x)}
+        sets = {}
+        if not h.streaming:  # streamed training batches are generated in train_dataloader, never all at once
+            theta = sample_intra(h.train_size, dof, self.delta, generator=g, dtype=dt)
+            x = self.robot.position(joint_noise(theta, self.noise, generator=g) if self.noise > 0 else theta)
+            sets["train"] = (theta, x)
         for name, n in (("val", h.val_size), ("test", h.test_size)):
             intra = sample_intra(n, dof, self.delta, generator=g, dtype=dt)
             extra = sample_extra(n, dof, self.delta, generator=g, dtype=dt)

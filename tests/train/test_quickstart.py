@@ -3,18 +3,18 @@ import json
 import math
 import os
 import re
+import subprocess
 import sys
 
 import pytest
 
+from kbm_torch import quickstart
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(ROOT, "train"))
 
 
 def test_quickstart_runs_and_reports(tmp_path, capsys):
     pytest.importorskip("matplotlib")
-    import quickstart
-
     out = tmp_path / "qs"
     summary = quickstart.main(["--out", str(out), "--mlp-seconds", "5"])
     printed = capsys.readouterr().out
@@ -50,3 +50,11 @@ def test_readme_quickstart_has_two_single_line_bash_commands():
     blocks = re.findall(r"```bash\n(.*?)```", section, flags=re.S)
     assert len(blocks) == 2 and all(b.strip().count("\n") == 0 for b in blocks)
     assert "pytest" in blocks[1]
+    assert blocks[0].strip().endswith("kbm quickstart")  # the console script of [project.scripts]
+
+
+def test_train_wrapper_runs_the_packaged_main_job(tmp_path):
+    """``python train/quickstart.py`` from a clone is the same program as ``kbm quickstart``, from any directory."""
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "quickstart.py"), "--help"], cwd=tmp_path,
+                         capture_output=True, text=True, check=True, timeout=120)
+    assert res.stdout.startswith("usage: kbm quickstart") and "--mlp-seconds" in res.stdout

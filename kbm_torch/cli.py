@@ -1,0 +1,96 @@
+"""The ``kbm`` command: the main job, and Lightning's ``fit`` / ``validate`` / ``test`` / ``predict``.
+
+    kbm quickstart [--mlp-seconds 5] [--no-plot] [--out out/quickstart]   # needs no Lightning
+    kbm fit --config train/configs/quickstart.yaml [--trainer.max_epochs 1 ...]
+    kbm validate --config train/configs/quickstart.yaml --ckpt_path <run>/checkpoints/<name>.ckpt
+    kbm fit --config train/configs/quickstart.yaml --print_config          # the resolved config
+
+Every command other than ``quickstart`` goes to :class:`lightning.pytorch.cli.LightningCLI` with any
+``LightningModule`` as ``--model`` and any ``LightningDataModule`` as ``--data`` (``class_path`` +
+``init_args``; the short names ``KBMBatchFit``, ``SimulatedRobotDataModule``, ... work too). The tasks
+bring their own ``configure_optimizers`` (none for the closed-form ones), so the CLI adds no
+``--optimizer`` / ``--lr_scheduler``. A logger's ``save_dir`` follows ``--trainer.default_root_dir``.
+
+``strategy: ddp`` re-launches the command line of this process once per extra device, so it needs
+a ``__main__`` entry point: the ``kbm`` console script or ``python -m kbm_torch.cli`` (not a notebook,
+and not ``main(argv)`` called with arguments that differ from ``sys.argv``).
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+LIGHTNING_COMMANDS = {
+    "fit": "train a model (closed-form, incremental or gradient) on a datamodule",
+    "validate": "evaluate on the validation sets (e.g. from --ckpt_path)",
+    "test": "evaluate on the test sets",
+    "predict": "predict on the datamodule's predict sets",
+}
+USAGE = "usage: kbm {quickstart,fit,validate,test,predict} [options]"
+
+
+def _help() -> str:
+    rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)")]
+    rows += list(LIGHTNING_COMMANDS.items())
+    lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
+    lines += [f"  {name:11s} {text}" for name, text in rows]
+    lines += [
+        "",
+        "Run 'kbm <command> --help' for a command's options. fit / validate / test / predict are",
+        "Lightning's CLI (pip install 'kbm_torch[lightning]'); configs are in train/configs/, e.g.",
+        "  kbm fit --config train/configs/quickstart.yaml",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``kbm <command> ...``; ``argv`` defaults to ``sys.argv[1:]``. Returns the exit status."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_help(), file=sys.stdout if args else sys.stderr)
+        return 0 if args else 2
+    command = args[0]
+    if command == "quickstart":
+        from .quickstart import main as quickstart
+
+        quickstart(args[1:])
+        return 0
+    if command in LIGHTNING_COMMANDS or command.startswith("-"):  # e.g. kbm --config all.yaml fit
+        _lightning_cli(command, None if argv is None else args)
+        return 0
+    print(f"{USAGE}\nkbm: error: unknown command {command!r} (run 'kbm --help')", file=sys.stderr)
+    return 2
+
+
+def _lightning_cli(command: str, args: list[str] | None) -> None:
+    """LightningCLI on ``args`` (``None``: ``sys.argv[1:]``, which keeps Lightning's DDP re-launch consistent)."""
+    try:
+        import lightning as L
+        from lightning.pytorch import cli as lightning_cli
+    except ImportError as err:
+        raise SystemExit(f"kbm {command}: needs Lightning: pip install 'kbm_torch[lightning]' ({err})") from err
+    if not getattr(lightning_cli, "_JSONARGPARSE_SIGNATURES_AVAILABLE", True):
+        raise SystemExit("kbm: Lightning's CLI needs jsonargparse[signatures]: pip install 'kbm_torch[lightning]'")
+    from . import lightning as _tasks  # noqa: F401 - registers the short class names (KBMBatchFit, ...)
+
+    class KBMLightningCLI(lightning_cli.LightningCLI):
+        def add_arguments_to_parser(self, parser):
+            # CSVLogger / TensorBoardLogger write where the trainer's default_root_dir says (as Lightning's
+            # default logger does), so one option moves the whole run.
+            parser.link_arguments("trainer.default_root_dir", "trainer.logger.init_args.save_dir",
+                                  compute_fn=lambda root: os.getcwd() if root is None else root)
+
+    KBMLightningCLI(
+        L.LightningModule,
+        L.LightningDataModule,
+        subclass_mode_model=True,
+        subclass_mode_data=True,
+        auto_configure_optimizers=False,  # KBMBatchFit / KBMIncremental solve in closed form: no optimizer
+        save_config_kwargs={"overwrite": True},  # with logger: false the config lands in default_root_dir each run
+        parser_kwargs={"prog": "kbm"},
+        args=args,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
