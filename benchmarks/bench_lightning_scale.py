@@ -67,7 +67,7 @@ def worker(args) -> None:
     import lightning as L
     import torch
 
-    from kbm_torch.lightning import KBMBatchFit, SimulatedRobotDataModule
+    from kbm_torch.lightning import KBMBatchFit, SimulatedRobotDataModule, close_process_group
 
     out = Path(args.out)
 
@@ -107,6 +107,7 @@ def worker(args) -> None:
         (out / "result.json").write_text(json.dumps(dict(
             fitted_on=int(task._fitted_on), val_interp_error_mm=1000 * float(m["val/interp_error"]),
             val_extrap_error_mm=1000 * float(m["val/extrap_error"]))))
+    close_process_group()
 
 
 # --------------------------------------------------------------------------- driver

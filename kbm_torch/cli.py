@@ -90,6 +90,9 @@ def _lightning_cli(command: str, args: list[str] | None) -> None:
         parser_kwargs={"prog": "kbm"},
         args=args,
     )
+    from .lightning import close_process_group
+
+    close_process_group()
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import warnings
 import lightning as L
 import torch
 
-from kbm_torch.lightning import KBMBatchFit, SimulatedRobotDataModule
+from kbm_torch.lightning import KBMBatchFit, SimulatedRobotDataModule, close_process_group
 
 
 def main():
@@ -28,6 +28,7 @@ def main():
     trainer.fit(model, dm)
     if trainer.global_rank == 0:
         torch.save({"control_points": model.model.control_points.detach().clone(), "count": model._fitted_on}, args.out)
+    close_process_group()
 
 
 if __name__ == "__main__":
