@@ -66,6 +66,7 @@ from kbm_torch import KBM, basis
 from kbm_torch.data import sample_intra
 from kbm_torch.models import kbm as kbm_module
 from kbm_torch.robots import thesis_arm
+from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "benchmarks" / "results" / "bench_core.json"
@@ -136,16 +137,6 @@ def git_state() -> dict:
 
     dirty = run("status", "--porcelain", "--", "kbm_torch")
     return {"commit": run("rev-parse", "--short", "HEAD"), "package_dirty": bool(dirty), "dirty_files": dirty.splitlines()}
-
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def position_in_chunks(arm, theta: torch.Tensor, rows: int = 8192) -> torch.Tensor:

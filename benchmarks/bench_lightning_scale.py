@@ -38,6 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "benchmarks" / "results" / "bench_lightning_scale.json"
@@ -132,16 +133,6 @@ def run_configuration(devices: int, args, out: Path) -> dict:
     return dict(processes=devices, strategy="ddp" if devices > 1 else "single process", wall_s=wall, fit_s=fit_s,
                 accumulate_s=max(r["accumulate_s"] for r in ranks), samples_per_s=args.samples / fit_s, **res,
                 ranks=ranks)
-
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main(argv=None) -> int:
