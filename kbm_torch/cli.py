@@ -8,7 +8,7 @@
 Every command other than ``quickstart`` goes to :class:`lightning.pytorch.cli.LightningCLI` with any
 ``LightningModule`` as ``--model`` and any ``LightningDataModule`` as ``--data`` (``class_path`` +
 ``init_args``; the short names ``KBMBatchFit``, ``SimulatedRobotDataModule``, ... work too). The tasks
-bring their own ``configure_optimizers`` (none for the closed-form ones), so the CLI adds no
+bring their own ``configure_optimizers`` (a no-op one for the closed-form ones), so the CLI adds no
 ``--optimizer`` / ``--lr_scheduler``. A logger's ``save_dir`` follows ``--trainer.default_root_dir``.
 
 ``strategy: ddp`` re-launches the command line of this process once per extra device, so it needs
@@ -85,7 +85,7 @@ def _lightning_cli(command: str, args: list[str] | None) -> None:
         L.LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
-        auto_configure_optimizers=False,  # KBMBatchFit / KBMIncremental solve in closed form: no optimizer
+        auto_configure_optimizers=False,  # the tasks configure their own (KBMBatchFit / KBMIncremental: a no-op one)
         save_config_kwargs={"overwrite": True},  # with logger: false the config lands in default_root_dir each run
         parser_kwargs={"prog": "kbm"},
         args=args,

@@ -53,7 +53,28 @@ class _KBMTask(L.LightningModule):
         return self.model.predict(batch[0])
 
 
-class KBMBatchFit(_KBMTask):
+class _UpdateCountingTask(_KBMTask):
+    """Base of the tasks that learn without gradients (manual optimization).
+
+    Each training step is one update of the model; it is reported to Lightning through the no-op
+    optimizer of an empty parameter, so ``trainer.global_step``, ``max_steps`` and
+    ``ModelCheckpoint`` behave as for any other run. The empty parameter also lets torch's
+    DistributedDataParallel wrap the task (it refuses modules without a trainable parameter).
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.automatic_optimization = False
+        self._update_anchor = nn.Parameter(torch.zeros(0))
+
+    def configure_optimizers(self):
+        return torch.optim.SGD([self._update_anchor], lr=0.0)
+
+    def _count_update(self):
+        self.optimizers().step()
+
+
+class KBMBatchFit(_UpdateCountingTask):
     """Closed-form fit: no optimizer. Every training step adds its batch to the normal equations;
     at the end of the epoch the statistics are summed over processes (``all_reduce`` through the
     strategy) and solved once, so N DDP processes give the control points of one process.
@@ -71,14 +92,7 @@ class KBMBatchFit(_KBMTask):
                  e_max: float | None = None, feature_box: tuple[float, float] | None = None):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
-        self.automatic_optimization = False
         self._stats: NormalEquations | None = None
-        # torch's DistributedDataParallel refuses modules without a trainable parameter; this empty
-        # one lets strategy="ddp" wrap the task (it is never used: the statistics are reduced by hand).
-        self._ddp_anchor = nn.Parameter(torch.zeros(0))
-
-    def configure_optimizers(self):
-        return None
 
     def on_train_epoch_start(self):
         box = self.hparams.feature_box
@@ -92,6 +106,7 @@ class KBMBatchFit(_KBMTask):
     def training_step(self, batch, batch_idx):
         theta, x = batch
         self._stats = self.model.fit_statistics(theta, x, self._stats)
+        self._count_update()
         self.log("train/samples", float(self._stats.count), reduce_fx="max", on_step=True, on_epoch=False)
 
     # Lightning runs the epoch-end validation before on_train_epoch_end: solve at whichever comes first.
@@ -114,7 +129,7 @@ class KBMBatchFit(_KBMTask):
         self._fitted_on = total.count
 
 
-class KBMIncremental(_KBMTask):
+class KBMIncremental(_UpdateCountingTask):
     """Incremental learning, batch by batch in order (manual optimization): the delta rule / NLMS
     (thesis eq. 4.9) or, with ``method="rls"``, exact recursive Bayesian updates (the prior is
     set from ``prior_ratio`` / ``prior_scale`` / ``noise`` when the model has no posterior yet).
@@ -133,16 +148,12 @@ class KBMIncremental(_KBMTask):
                  prior_ratio: float = 1.0, prior_scale: float = 1e-3, noise: float = 0.01, init: str = "zeros"):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
-        self.automatic_optimization = False
         if init == "thesis_arm":
             from ..robots import thesis_arm
 
             self.model.init_from(thesis_arm(dof, dtype=self.model.control_points.dtype).position)
         elif init != "zeros":
             raise ValueError(f"init must be 'zeros' or 'thesis_arm', got {init!r}")
-
-    def configure_optimizers(self):
-        return None
 
     def on_train_start(self):
         if self.trainer.world_size > 1:
@@ -165,6 +176,7 @@ class KBMIncremental(_KBMTask):
             self.model.partial_fit(theta, x, method="rls", forgetting=h.forgetting)
         else:
             self.model.partial_fit(theta, x, lr=h.lr, passes=h.passes)
+        self._count_update()
 
 
 class KBMResidualNet(_KBMTask):

@@ -158,3 +158,21 @@ def test_file_datamodule_errors(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(ValueError, match="unsupported"):
         FileDataModule(str(tmp_path / "x.json"), inputs=[0], targets=[1]).setup()
+
+
+def test_default_model_checkpoint_saves_and_steps_count(tmp_path):
+    """Each closed-form / NLMS update counts as a step, so Lightning's default ModelCheckpoint saves."""
+    dm = SimulatedRobotDataModule(dof=3, train_size=200, val_size=50, test_size=50, noise_deg=0.0, batch_size=50)
+    for task in (KBMBatchFit(3), KBMIncremental(3, lr=0.5)):
+        t = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_model_summary=False,
+                      max_epochs=1, default_root_dir=tmp_path / type(task).__name__)
+        t.fit(task, dm)
+        assert t.global_step == 4
+        ckpts = list((tmp_path / type(task).__name__).rglob("*.ckpt"))
+        assert len(ckpts) == 1
+        back = type(task).load_from_checkpoint(ckpts[0])
+        torch.testing.assert_close(back.model.control_points, task.model.control_points, rtol=0, atol=0)
+    limited = KBMIncremental(3, lr=0.5)
+    L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+              enable_model_summary=False, max_steps=2).fit(limited, dm)
+    assert limited.trainer.global_step == 2

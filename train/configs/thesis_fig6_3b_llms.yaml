@@ -14,8 +14,7 @@ trainer:
   num_sanity_val_steps: 0
   default_root_dir: runs
   callbacks:
-    # KBMBatchFit / KBMIncremental take no optimizer steps (global_step stays 0), so ModelCheckpoint's
-    # periodic saves never fire; save_last writes checkpoints/last.ckpt when training ends.
+    # every training step counts as one update (global_step); save_last also writes checkpoints/last.ckpt
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         save_last: true
