@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 from .. import basis
-from ..solvers import NormalEquations
+from ..solvers import NormalEquations, kron_transformed
 from ..solvers.bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
 from ..solvers.rls import rls_sequence
 
@@ -69,9 +69,7 @@ class BayesMixin:
 
     def trig_statistics(self, stats: NormalEquations) -> NormalEquations:
         """Statistics of the plain ``(1, cos, sin)`` features from those accumulated by :meth:`fit_statistics`."""
-        from .kbm import _transformed
-
-        return _transformed(stats, torch.linalg.inv(self.feature_map.to(stats.gram)))
+        return kron_transformed(stats, torch.linalg.inv(self.feature_map.to(stats.gram)))
 
     # ------------------------------------------------------------------ batch posterior
     def _fit_bayes(self, stats: NormalEquations, *, hyper: BayesHyper | None, prior_mean) -> "BayesMixin":

@@ -14,7 +14,7 @@ from torch import nn
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
 from ..poses import features_to_pose
-from ..solvers import BayesHyper, NormalEquations, nlms_sequence, pls1
+from ..solvers import BayesHyper, NormalEquations, kron_transformed, nlms_sequence, pls1
 from ._bayes import BayesMixin
 
 VARIANTS = ("bezier", "spline")
@@ -362,7 +362,7 @@ class KBM(BayesMixin, nn.Module):
         else:
             coords = wmap
         if coords is not wmap:
-            stats = _transformed(stats, coords @ torch.linalg.inv(wmap))
+            stats = kron_transformed(stats, coords @ torch.linalg.inv(wmap))
         to_cp = torch.linalg.solve(bez.transpose(-1, -2), coords.transpose(-1, -2))
         if method == "lstsq":
             # ridge is per sample: mean squared error + ridge * ||v||^2.
@@ -517,12 +517,3 @@ def _digits(dof: int, device) -> torch.Tensor:
     idx = torch.arange(3**dof, device=device)
     return torch.stack([(idx // 3**j) % 3 for j in range(dof)], dim=1)
 
-
-def _transformed(stats: NormalEquations, mats: torch.Tensor) -> NormalEquations:
-    """Statistics of the features ``g = kron(M_j) f`` from those of ``f``."""
-    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
-    out.gram = basis.kron_apply(mats, basis.kron_apply(mats, stats.gram).T)
-    out.moment = basis.kron_apply(mats, stats.moment)
-    out.sq = stats.sq.clone()
-    out.count = stats.count
-    return out

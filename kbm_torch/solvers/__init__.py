@@ -1,12 +1,13 @@
 """Solvers on tensors: they never import models and never mutate them."""
 from .bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
 from .nlms import nlms_sequence, nlms_step
-from .normal_equations import NormalEquations, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
+from .normal_equations import NormalEquations, kron_transformed, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
 from .pls import PLSInfo, pls1
 from .rls import rls_sequence
 
 __all__ = [
     "NormalEquations",
+    "kron_transformed",
     "SolveInfo",
     "UnderdeterminedWarning",
     "RankDeficientWarning",

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import torch
 
+from ..basis.tensor import kron_apply
+
 
 class UnderdeterminedWarning(UserWarning):
     """Fewer samples than parameters: the minimum-norm solution is returned."""
@@ -195,6 +197,21 @@ class NormalEquations:
         # From the statistics: cancels below ~sqrt(eps) * |x| (an exact fit reports ~1e-8, not 1e-15).
         rms = (self.residual_sq(w) / max(self.count, 1)).sqrt()
         return SolveInfo(method, rank, self.count, self.n_features, rms)
+
+
+def kron_transformed(stats: NormalEquations, mats: torch.Tensor) -> NormalEquations:
+    """Statistics of the features ``g = kron_j(M_j) f`` from those of ``f`` (a new object).
+
+    Args:
+        stats: statistics of tensor-product features ``f`` (``P = k**dof``).
+        mats: ``(dof, k, k)`` per-joint maps.
+    """
+    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
+    out.gram = kron_apply(mats, kron_apply(mats, stats.gram).T)
+    out.moment = kron_apply(mats, stats.moment)
+    out.sq = stats.sq.clone()
+    out.count = stats.count
+    return out
 
 
 # Column blocks of the Gram update: only blocks on or above the diagonal are computed (~0.6x the
