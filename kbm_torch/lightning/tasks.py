@@ -75,7 +75,7 @@ class _UpdateCountingTask(_KBMTask):
 
 
 class KBMBatchFit(_UpdateCountingTask):
-    """Closed-form fit: no optimizer. Every training step adds its batch to the normal equations;
+    """Closed-form fit: no gradients (only the no-op update counter). Every training step adds its batch to the normal equations;
     at the end of the epoch the statistics are summed over processes (``all_reduce`` through the
     strategy) and solved once, so N DDP processes give the control points of one process.
 
@@ -93,6 +93,8 @@ class KBMBatchFit(_UpdateCountingTask):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
         self._stats: NormalEquations | None = None
+        self._pending = False  # statistics accumulated this epoch and not yet solved
+        self._fitted_on = 0
 
     def on_train_epoch_start(self):
         box = self.hparams.feature_box
@@ -118,7 +120,7 @@ class KBMBatchFit(_UpdateCountingTask):
         self.log("train/total_samples", float(self._fitted_on))
 
     def _solve(self):
-        if not getattr(self, "_pending", False):
+        if not self._pending:
             return
         self._pending = False
         stats = self._stats or NormalEquations(self.model.n_parameters, self.model.out_features, device=self.device)
