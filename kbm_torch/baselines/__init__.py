@@ -1,4 +1,36 @@
-"""Baseline learners with the KBM's ``fit(theta, x)`` / ``predict(theta)`` interface (torch only)."""
-from .mlp import MLPRegressor
+"""Baseline learners with the KBM's ``fit(theta, x)`` / ``predict(theta)`` interface.
 
-__all__ = ["MLPRegressor"]
+All share :class:`~kbm_torch.baselines.base.Regressor` and are made by name with
+:func:`make_baseline`: ``"mlp"`` (torch), ``"gp"`` (scikit-learn exact GP), ``"gmr"`` (gmr
+Gaussian mixture regression), ``"psom+"`` (curvature-penalised Lagrange lattice, torch) and
+``"dh_calibration"`` (DH parameter identification, scipy). scikit-learn, gmr and scipy are imported
+only when such a model is fitted (``pip install "kbm_torch[baselines]"``).
+"""
+from .base import BaselineRegressor, Regressor, require
+from .calibration import DHCalibration, perturbed
+from .dh_kinematics import PANDA_MODIFIED_DH, dh_link_transforms, dh_positions
+from .gp import GPRegressor
+from .mixture import GMRRegressor
+from .mlp import MLPRegressor
+from .psom import PSOMPlusRegressor, curvature_penalty, lagrange_basis, lagrange_second_derivatives
+from .registry import BASELINES, make_baseline
+
+__all__ = [
+    "Regressor",
+    "BaselineRegressor",
+    "require",
+    "make_baseline",
+    "BASELINES",
+    "MLPRegressor",
+    "GPRegressor",
+    "GMRRegressor",
+    "PSOMPlusRegressor",
+    "DHCalibration",
+    "perturbed",
+    "PANDA_MODIFIED_DH",
+    "dh_positions",
+    "dh_link_transforms",
+    "curvature_penalty",
+    "lagrange_basis",
+    "lagrange_second_derivatives",
+]
