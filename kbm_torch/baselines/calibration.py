@@ -10,7 +10,8 @@ Levenberg-Marquardt, ``x_scale="jac"``) on
 
     sum_i ||fk(theta_i; p) - x_i||^2 + prior_weight * n * sum_k (p_k - p0_k)^2,
 
-forward kinematics and the Jacobian ``d fk / d p`` (``torch.func.jacfwd``) in float64.
+forward kinematics and the analytic identification Jacobian ``d fk / d p``
+(:func:`~kbm_torch.baselines.dh_kinematics.dh_positions_and_jacobian`) in float64.
 
 **Identifiability.** Positions do not determine every parameter. Standard DH with the end effector at
 the origin of the last frame: ``alpha_n`` (the last twist) acts after the last translation, so it
@@ -32,7 +33,15 @@ import math
 import torch
 
 from .base import BaselineRegressor, check_choice, check_int, require
-from .dh_kinematics import CONVENTIONS, PANDA_MODIFIED_DH, dh_positions, rotvec_to_rotmat
+from .dh_kinematics import (
+    CONVENTIONS,
+    PANDA_MODIFIED_DH,
+    dh_positions,
+    dh_positions_and_jacobian,
+    rotvec_left_jacobian,
+    rotvec_to_rotmat,
+    skew,
+)
 
 _DH_KEYS = ("a", "alpha", "d", "offset")
 METHODS = ("lm", "trf", "dogbox")
@@ -129,6 +138,23 @@ class DHCalibration(BaselineRegressor):
         return dh_positions(theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention,
                             base=q["base"], tool=q["tool"])
 
+    def positions_and_jacobian(self, theta: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positions ``(n, 3)`` and their Jacobian ``(n, 3, P)`` w.r.t. the parameter vector ``p (P,)``
+        (order of :meth:`parameter_names`), analytic."""
+        q = self._unpack(p)
+        pos, jac = dh_positions_and_jacobian(theta, q["a"], q["alpha"], q["d"], q["offset"],
+                                             convention=self.convention, base=q["base"], tool=q["tool"])
+        n4 = 4 * self.dof
+        cols = [jac[..., :n4]]
+        if self.fit_base:
+            t, r = p[n4 : n4 + 3], p[n4 + 3 : n4 + 6]
+            cols.append(torch.eye(3, dtype=p.dtype, device=p.device).expand(pos.shape[0], 3, 3))  # d/dt
+            # p = R(r) q + t  =>  dp/dr = -[R(r) q]_x J_l(r), with R(r) q = p - t
+            cols.append(-skew(pos - t) @ rotvec_left_jacobian(r))
+        if self.fit_tool:
+            cols.append(jac[..., n4:])
+        return pos, torch.cat(cols, dim=-1)
+
     # ---------------------------------------------------------------- fit / predict
     def min_samples(self, dof: int, out: int) -> int:
         return 1
@@ -144,21 +170,31 @@ class DHCalibration(BaselineRegressor):
         n = t.shape[0]
         p0 = self._initial_vector()
         sqrt_prior = math.sqrt(self.prior_weight * n)
+        n_p = p0.numel()
+        cache = {}
 
-        def residuals(p: torch.Tensor) -> torch.Tensor:
-            data = (self._positions(t, p) - target).reshape(-1)  # (3n,)
-            return torch.cat((data, sqrt_prior * (p - p0))) if sqrt_prior > 0 else data
+        def evaluate(v):  # scipy asks for fun(v) then jac(v) at the same v: compute both once
+            key = v.tobytes()
+            if key not in cache:
+                cache.clear()
+                p = torch.from_numpy(v.copy())
+                pos, jac = self.positions_and_jacobian(t, p)
+                r = (pos - target).reshape(-1)  # (3n,)
+                j = jac.reshape(-1, n_p)  # (3n, P)
+                if sqrt_prior > 0:
+                    r = torch.cat((r, sqrt_prior * (p - p0)))
+                    j = torch.cat((j, sqrt_prior * torch.eye(n_p, dtype=torch.float64)))
+                cache[key] = (r.numpy(), j.numpy())
+            return cache[key]
 
-        jac_fn = torch.func.jacfwd(residuals)
-        fun = lambda v: residuals(torch.from_numpy(v)).numpy()  # noqa: E731
-        jac = lambda v: jac_fn(torch.from_numpy(v)).numpy()  # noqa: E731
-        if self.method == "lm" and 3 * n + (p0.numel() if sqrt_prior > 0 else 0) < p0.numel():
+        if self.method == "lm" and 3 * n + (n_p if sqrt_prior > 0 else 0) < n_p:
             raise ValueError(
-                f"method='lm' needs at least as many residuals as unknowns ({p0.numel()}); got {3 * n} "
+                f"method='lm' needs at least as many residuals as unknowns ({n_p}); got {3 * n} "
                 "from the data and no prior: collect more samples or set prior_weight > 0"
             )
         tol = 1e-15
-        result = optimize.least_squares(fun, p0.numpy(), jac=jac, method=self.method, x_scale="jac",
+        result = optimize.least_squares(lambda v: evaluate(v)[0], p0.numpy(), jac=lambda v: evaluate(v)[1],
+                                        method=self.method, x_scale="jac",
                                         ftol=tol, xtol=tol, gtol=tol, max_nfev=self.max_nfev)
         p = torch.from_numpy(result.x)
         self.result_ = result
@@ -185,8 +221,8 @@ class DHCalibration(BaselineRegressor):
         }
 
     def _identifiability(self, t: torch.Tensor, p: torch.Tensor) -> dict:
-        j = torch.func.jacfwd(lambda v: self._positions(t, v).reshape(-1))(p)  # (3n, P) data Jacobian
-        _, s, vh = torch.linalg.svd(j, full_matrices=True)
+        j = self.positions_and_jacobian(t, p)[1].reshape(-1, p.numel())  # (3n, P) data Jacobian
+        _, s, vh = torch.linalg.svd(j, full_matrices=j.shape[0] < j.shape[1])  # all P rows of vh, no big U
         rank = int((s > self.rank_rtol * s[0]).sum()) if s.numel() else 0
         names = self.parameter_names()
         null = []

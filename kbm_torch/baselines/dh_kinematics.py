@@ -87,6 +87,81 @@ def dh_positions(theta: torch.Tensor, a, alpha, d, offset, *, convention: str = 
     return pose[:, :3, 3] + pose[:, :3, :3] @ tool
 
 
+def dh_positions_and_jacobian(theta: torch.Tensor, a, alpha, d, offset, *, convention: str = "standard",
+                              base: torch.Tensor | None = None, tool: torch.Tensor | None = None):
+    """Positions and their analytic derivatives with respect to the DH parameters and the tool point.
+
+    The classical identification Jacobian: each parameter moves the end effector ``p`` by a
+    translation along, or a rotation about, an axis of the chain's frames ``F_i = base T_1 ... T_i``
+    (columns in world coordinates). Standard DH, link i: ``offset_i`` rotates about ``z_{i-1}`` through
+    ``o_{i-1}`` (``z_{i-1} x (p - o_{i-1})``), ``d_i`` translates along ``z_{i-1}``, ``a_i`` along ``x_i``,
+    ``alpha_i`` rotates about ``x_i`` through ``o_i``. Modified DH: ``alpha_i`` rotates about ``x_{i-1}``
+    through ``o_{i-1}``, ``a_i`` translates along ``x_{i-1}``, ``offset_i`` rotates about ``z_i`` through
+    ``o_i``, ``d_i`` translates along ``z_i``. The tool point moves ``p`` by ``R_n``.
+
+    Args:
+        theta, a, alpha, d, offset, convention, base, tool: as :func:`dh_positions`.
+
+    Returns:
+        positions ``(n, 3)`` and the Jacobian ``(n, 3, 4 * dof + 3)``, columns ordered
+        ``a (dof), alpha (dof), d (dof), offset (dof), tool (3)``.
+    """
+    links = dh_link_transforms(theta, a, alpha, d, offset, convention)  # (n, dof, 4, 4)
+    n, dof = theta.shape
+    frames = []  # F_0 .. F_n, each (n, 4, 4)
+    pose = torch.eye(4, dtype=theta.dtype, device=theta.device).expand(n, 4, 4)
+    if base is not None:
+        pose = base.expand(n, 4, 4)
+    frames.append(pose)
+    for j in range(dof):
+        pose = pose @ links[:, j]
+        frames.append(pose)
+    f = torch.stack(frames, dim=1)  # (n, dof + 1, 4, 4)
+    x_axis, z_axis, origin = f[..., :3, 0], f[..., :3, 2], f[..., :3, 3]  # (n, dof + 1, 3)
+    rot_n = f[:, -1, :3, :3]  # (n, 3, 3)
+    p = origin[:, -1] if tool is None else origin[:, -1] + rot_n @ tool  # (n, 3)
+    lever = p[:, None, :] - origin  # (n, dof + 1, 3)
+    if convention == "standard":
+        da = x_axis[:, 1:]
+        dalpha = torch.linalg.cross(x_axis[:, 1:], lever[:, 1:])
+        dd = z_axis[:, :-1]
+        doffset = torch.linalg.cross(z_axis[:, :-1], lever[:, :-1])
+    elif convention == "modified":
+        da = x_axis[:, :-1]
+        dalpha = torch.linalg.cross(x_axis[:, :-1], lever[:, :-1])
+        dd = z_axis[:, 1:]
+        doffset = torch.linalg.cross(z_axis[:, 1:], lever[:, 1:])
+    else:
+        raise ValueError(f"expected convention as one of {CONVENTIONS}, got {convention!r}")
+    cols = torch.cat((da, dalpha, dd, doffset), dim=1).transpose(1, 2)  # (n, 3, 4 dof)
+    return p, torch.cat((cols, rot_n), dim=2)
+
+
+def rotvec_left_jacobian(r: torch.Tensor) -> torch.Tensor:
+    """``J_l(r)``, ``(3,) -> (3, 3)``: ``exp([r + e]_x) ~ exp([J_l(r) e]_x) exp([r]_x)`` for small ``e``.
+
+    Hence ``d (exp([r]_x) v) / d r = -[exp([r]_x) v]_x J_l(r)``.
+    """
+    t2 = (r * r).sum()
+    small = t2 < 1e-8
+    t2s = torch.where(small, torch.ones_like(t2), t2)
+    ts = t2s.sqrt()
+    b = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - torch.cos(ts)) / t2s)  # (1 - cos t) / t^2
+    c = torch.where(small, 1.0 / 6 - t2 / 120 + t2 * t2 / 5040, (ts - torch.sin(ts)) / (t2s * ts))  # (t - sin t) / t^3
+    k = skew(r)
+    return torch.eye(3, dtype=r.dtype, device=r.device) + b * k + c * (k @ k)
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """``[v]_x``, ``(..., 3) -> (..., 3, 3)``: ``[v]_x w = v x w``."""
+    zero = torch.zeros_like(v[..., 0])
+    return torch.stack((
+        torch.stack((zero, -v[..., 2], v[..., 1]), dim=-1),
+        torch.stack((v[..., 2], zero, -v[..., 0]), dim=-1),
+        torch.stack((-v[..., 1], v[..., 0], zero), dim=-1),
+    ), dim=-2)
+
+
 def rotvec_to_rotmat(r: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula ``exp([r]_x)``, ``(3,) -> (3, 3)``, smooth (and differentiable) at ``r = 0``."""
     t2 = (r * r).sum()
@@ -95,10 +170,5 @@ def rotvec_to_rotmat(r: torch.Tensor) -> torch.Tensor:
     ts = t2s.sqrt()
     a = torch.where(small, 1 - t2 / 6 + t2 * t2 / 120, torch.sin(ts) / ts)  # sin(t) / t
     b = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - torch.cos(ts)) / t2s)  # (1 - cos t) / t^2
-    zero = torch.zeros_like(r[0])
-    k = torch.stack((
-        torch.stack((zero, -r[2], r[1])),
-        torch.stack((r[2], zero, -r[0])),
-        torch.stack((-r[1], r[0], zero)),
-    ))
+    k = skew(r)
     return torch.eye(3, dtype=r.dtype, device=r.device) + a * k + b * (k @ k)
