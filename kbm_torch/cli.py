@@ -1,11 +1,13 @@
 """The ``kbm`` command: the main job, and Lightning's ``fit`` / ``validate`` / ``test`` / ``predict``.
 
     kbm quickstart [--mlp-seconds 5] [--no-plot] [--out out/quickstart]   # needs no Lightning
+    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis Fig. 6.3-6.8; --list
     kbm fit --config train/configs/quickstart.yaml [--trainer.max_epochs 1 ...]
     kbm validate --config train/configs/quickstart.yaml --ckpt_path <run>/checkpoints/<name>.ckpt
     kbm fit --config train/configs/quickstart.yaml --print_config          # the resolved config
 
-Every command other than ``quickstart`` goes to :class:`lightning.pytorch.cli.LightningCLI` with any
+Every command other than ``quickstart`` and ``reproduce`` goes to
+:class:`lightning.pytorch.cli.LightningCLI` with any
 ``LightningModule`` as ``--model`` and any ``LightningDataModule`` as ``--data`` (``class_path`` +
 ``init_args``; the short names ``KBMBatchFit``, ``SimulatedRobotDataModule``, ... work too). The tasks
 bring their own ``configure_optimizers`` (a no-op one for the closed-form ones), so the CLI adds no
@@ -26,11 +28,12 @@ LIGHTNING_COMMANDS = {
     "test": "evaluate on the test sets",
     "predict": "predict on the datamodule's predict sets",
 }
-USAGE = "usage: kbm {quickstart,fit,validate,test,predict} [options]"
+USAGE = "usage: kbm {quickstart,reproduce,fit,validate,test,predict} [options]"
 
 
 def _help() -> str:
-    rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)")]
+    rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
+            ("reproduce", "the thesis's kinematics experiments, Fig. 6.3-6.8, as JSON + PNG (kbm reproduce --list)")]
     rows += list(LIGHTNING_COMMANDS.items())
     lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
     lines += [f"  {name:11s} {text}" for name, text in rows]
@@ -55,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
 
         quickstart(args[1:])
         return 0
+    if command == "reproduce":
+        from .experiments.reproduce import main as reproduce
+
+        return reproduce(args[1:])
     if command in LIGHTNING_COMMANDS or command.startswith("-"):  # e.g. kbm --config all.yaml fit
         _lightning_cli(command, None if argv is None else args)
         return 0

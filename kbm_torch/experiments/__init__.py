@@ -1,0 +1,134 @@
+"""Reproductions of the thesis's kinematics experiments (ch. 6.1, Fig. 6.3-6.8).
+
+Each experiment writes ``<out>/<name>.json`` (setup, seeds, every plotted number, wall time and the
+thesis's own statements about the figure) and ``<out>/<name>.png``::
+
+    kbm reproduce --list
+    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]
+
+``train/make_results.py`` turns the JSON files into ``train/RESULTS.md`` with :func:`compare`.
+matplotlib is imported only to draw the figures.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import time
+
+import torch
+
+from ._common import write_json
+
+# name: (module, what it shows)
+EXPERIMENTS = {
+    "fig6_3a": ("fig6_3", "LLMS error vs samples, sigma = 3 deg: the peak at m = 3^6 = 729 (double descent)"),
+    "fig6_3b": ("fig6_3", "LLMS error statistics vs samples (m >= 729), sigma = 2 deg, against the noise error"),
+    "fig6_4a": ("fig6_4", "LLMS error vs joint noise for several m, delta = 90 deg"),
+    "fig6_4b": ("fig6_4", "LLMS error vs joint noise for several m, delta = 45 deg"),
+    "fig6_6a": ("fig6_6", "symmetry-constrained fit vs noise, delta = 90 deg, LLMS init, nu = 1.0"),
+    "fig6_6b": ("fig6_6", "symmetry-constrained fit vs noise, delta = 45 deg, LLMS init, nu = 0.5"),
+    "fig6_6c": ("fig6_6", "symmetry-constrained fit vs noise, delta = 45 deg, linear init, nu = 0.1"),
+    "fig6_7a": ("fig6_7", "LLMS vs PLS-1 (e_max = 0 and 38 mm) vs samples, sigma = 3 deg"),
+    "fig6_7b": ("fig6_7", "PLS-1 with e_max from the data vs joint noise, delta = 45 deg"),
+    "fig6_8": ("fig6_8", "NLMS adapting the tool-less model to a 200 mm tool, several delta, and mini-batches"),
+}
+DEFAULT_OUT = os.path.join("train", "results")
+
+
+def names() -> list[str]:
+    """The experiment names, in figure order."""
+    return list(EXPERIMENTS)
+
+
+def _module(name: str):
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)} (kbm reproduce --list)")
+    return importlib.import_module(f".{EXPERIMENTS[name][0]}", __name__)
+
+
+def command_line(name: str, *, quick: bool, seed: int, out: str) -> str:
+    """The ``kbm reproduce`` command that makes this result."""
+    cmd = f"kbm reproduce {name}"
+    if quick:
+        cmd += " --quick"
+    if seed != 0:
+        cmd += f" --seed {seed}"
+    if os.path.normpath(out) != os.path.normpath(DEFAULT_OUT):
+        cmd += f" --out {out}"
+    return cmd
+
+
+def run(name: str, *, quick: bool = False, out: str = DEFAULT_OUT, seed: int = 0) -> dict:
+    """Run one experiment and write ``<out>/<name>.json`` and ``<out>/<name>.png``.
+
+    Args:
+        name: one of :func:`names`.
+        quick: a shrunken setting (fewer sample counts, repetitions, test samples, noise levels)
+            that runs in seconds; the default is the thesis's setting (minutes).
+        out: output directory (created).
+        seed: base seed; every condition derives its own generator from it.
+
+    Returns:
+        The record written to the JSON file (a dict).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    module = _module(name)
+    # One intra-op thread: the experiments are loops of small ops (NLMS steps, PLS-1 components,
+    # 729 x 729 solves), which run ~10x faster single-threaded on a busy machine than with
+    # threads spinning for cores. The previous setting is restored.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        t0 = time.perf_counter()
+        part = module.run(name, quick=quick, seed=seed)
+        wall = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(threads)
+    record = {
+        "name": name,
+        "figure": module.THESIS[name]["figure"],
+        "description": EXPERIMENTS[name][1],
+        "command": command_line(name, quick=quick, seed=seed, out=out),
+        "quick": bool(quick),
+        "seed": seed,
+        "wall_seconds": wall,
+        "environment": _environment(),
+        "thesis": module.THESIS[name],
+        **part,
+    }
+    os.makedirs(out, exist_ok=True)
+    png = os.path.join(out, f"{name}.png")
+    record["png"] = f"{name}.png" if module.plot(record, png) else None
+    write_json(record, os.path.join(out, f"{name}.json"))
+    return record
+
+
+def compare(record: dict, others: dict | None = None) -> list[dict]:
+    """The thesis's claims for this record's figure beside our numbers, decided by code.
+
+    Args:
+        record: a JSON record written by :func:`run`.
+        others: the other records by name, for claims that compare figures (e.g. Fig. 6.4b vs 6.4a).
+
+    Returns:
+        rows ``{"claim", "thesis", "ours", "reproduces" ("yes" / "no" / "n/a"), "note"}``.
+    """
+    return _module(record["name"]).compare(record, others)
+
+
+def _environment() -> dict:
+    from .. import __version__
+
+    try:
+        here = os.path.dirname(os.path.abspath(__file__))
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                                timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"kbm_torch": __version__, "git_commit": commit, "torch": torch.__version__,
+            "torch_threads": 1, "dtype": "float64", "device": "cpu"}
+
+
+__all__ = ["EXPERIMENTS", "DEFAULT_OUT", "names", "run", "compare", "command_line"]
