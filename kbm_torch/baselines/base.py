@@ -98,6 +98,8 @@ class BaselineRegressor:
             ``self``, with ``fit_seconds_`` and ``params_`` set.
         """
         theta, x = self._check_fit_inputs(theta, x)
+        self.fit_seconds_ = None  # a fit that fails half-way leaves the model unfitted, not half-old
+        self.dof_, self.out_ = theta.shape[1], x.shape[1]
         start = time.perf_counter()
         self._fit(theta, x)
         self.fit_seconds_ = time.perf_counter() - start
@@ -167,7 +169,6 @@ class BaselineRegressor:
                 f"{type(self).__name__} needs at least {need} samples for dof={theta.shape[1]}, "
                 f"out={x.shape[1]}, got {theta.shape[0]}; collect more samples"
             )
-        self.dof_, self.out_ = theta.shape[1], x.shape[1]
         return theta, x
 
     def _check_predict_input(self, theta) -> torch.Tensor:

@@ -163,3 +163,32 @@ def test_mlp_learns_and_keeps_its_attributes():
     test, truth = arm_data(n=200, seed=2)
     err = float((model.predict(test) - truth).norm(dim=-1).mean())
     assert err < 0.1 * float((truth - truth.mean(0)).norm(dim=-1).mean())
+
+
+def test_a_failed_refit_leaves_the_model_unfitted():
+    theta, x = arm_data(n=40)
+    model = make("psom+").fit(theta, x)
+    const = theta.clone()
+    const[:, 1] = 0.3  # no range on joint 1: the PSOM+ lattice cannot be built
+    with pytest.raises(ValueError, match="lattice range"):
+        model.fit(const, x)
+    with pytest.raises(NotFittedError):
+        model.predict(theta)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_cuda_tensors_in_and_out(name):
+    theta, x = arm_data(n=60)
+    model = make(name).fit(theta.cuda(), x.cuda())
+    pred = model.predict(theta.cuda())
+    assert pred.device.type == "cuda" and pred.dtype == torch.float64
+    torch.testing.assert_close(pred.cpu(), make(name).fit(theta, x).predict(theta), rtol=1e-4, atol=1e-4)
+
+
+def test_perturbed_keeps_the_other_keys():
+    from kbm_torch.baselines import PANDA_MODIFIED_DH
+
+    p = perturbed(PANDA_MODIFIED_DH, 0.005, 0.01, generator=torch.Generator().manual_seed(0))
+    assert p["convention"] == "modified" and p["tool"] == PANDA_MODIFIED_DH["tool"]
+    assert 0 < float((p["a"] - torch.tensor(PANDA_MODIFIED_DH["a"], dtype=torch.float64)).abs().max()) < 0.05
