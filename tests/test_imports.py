@@ -2,7 +2,7 @@
 import subprocess
 import sys
 
-OPTIONAL = ("lightning", "pytorch_lightning", "matplotlib", "pinocchio", "sklearn")
+OPTIONAL = ("lightning", "pytorch_lightning", "matplotlib", "pinocchio", "sklearn", "gmr", "scipy")
 
 
 def run(code):
