@@ -53,7 +53,9 @@ def symmetry(*, weight: float, init: str, max_iter: int = 150):
         model = new_model()
         info = quiet_fit(model, ts.theta, ts.x, method="symmetry", symmetry_weight=weight, init=init, max_iter=max_iter)
         fi = model.fit_info_
-        info.update(iterations=int(getattr(fi, "iterations", -1)), converged=bool(getattr(fi, "converged", False)))
+        info.update(iterations=int(getattr(fi, "iterations", -1)), converged=bool(getattr(fi, "converged", False)),
+                    reason=str(getattr(fi, "reason", "")), data_term=_scalar(getattr(fi, "data_term", None)),
+                    symmetry_term=_scalar(getattr(fi, "symmetry_term", None)))
         history = list(getattr(fi, "history", []) or [])
         if history:
             info.update(objective_start=_scalar(history[0]), objective_end=_scalar(history[-1]))

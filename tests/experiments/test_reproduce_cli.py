@@ -1,0 +1,97 @@
+"""``kbm reproduce`` and ``train/make_results.py`` end to end, and the registry's input checks."""
+import json
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+from kbm_torch.experiments import EXPERIMENTS, command_line, run
+from kbm_torch.experiments.reproduce import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def python(*args, cwd):
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def test_list_names_every_experiment(capsys):
+    assert main(["--list"]) == 0
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert listed == list(EXPERIMENTS)
+    for name in ("fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_6a", "fig6_6b", "fig6_6c", "fig6_7a", "fig6_7b", "fig6_8"):
+        assert name in EXPERIMENTS
+
+
+def test_bad_arguments_are_refused_with_the_valid_names(capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["fig9_9"])
+    assert err.value.code == 2
+    msg = capsys.readouterr().err
+    assert "unknown experiment(s) fig9_9" in msg and "fig6_3a" in msg
+    with pytest.raises(SystemExit):
+        main([])
+    assert "name the experiment" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["fig6_3a", "--seed", "-1"])
+    with pytest.raises(ValueError, match="unknown experiment 'nope'"):
+        run("nope", quick=True)
+    with pytest.raises(ValueError, match="seed must be an int >= 0"):
+        run("fig6_4b", quick=True, seed=-3)
+
+
+def test_command_line_records_the_options():
+    assert command_line("fig6_8", quick=False, seed=0, out=os.path.join("train", "results")) == "kbm reproduce fig6_8"
+    assert command_line("fig6_8", quick=True, seed=2, out="/x") == "kbm reproduce fig6_8 --quick --seed 2 --out /x"
+
+
+def test_kbm_reproduce_from_the_console_and_the_train_wrapper(tmp_path):
+    pytest.importorskip("matplotlib")
+    res = python("-m", "kbm_torch.cli", "reproduce", "fig6_4b", "--quick", "--out", str(tmp_path / "a"), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    progress = [line for line in res.stderr.splitlines() if line.startswith("[fig6_4b] ")]
+    assert len(progress) == 6 and progress[-1].startswith("[fig6_4b] 6/6 sigma=4 deg, m=2187")
+    assert (tmp_path / "a" / "fig6_4b.png").stat().st_size > 10_000
+    first = json.loads((tmp_path / "a" / "fig6_4b.json").read_text())
+    # the wrapper from another directory: the same program, the same numbers for the same seed
+    res = python(os.path.join(ROOT, "train", "reproduce.py"), "fig6_4b", "--quick", "--out", str(tmp_path / "b"), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    again = json.loads((tmp_path / "b" / "fig6_4b.json").read_text())
+    curves = lambda r: (r["noise"], {m: {t: c[t] for t in ("interpolation", "extrapolation")}  # noqa: E731
+                                     for m, c in r["learners"]["LLMS"].items()})
+    assert curves(again["results"]) == curves(first["results"])  # fit_info differs: it holds fit times
+    other = run("fig6_4b", quick=True, out=str(tmp_path / "c"), seed=1)
+    assert other["results"]["noise"]["mean"] != first["results"]["noise"]["mean"]
+    assert other["command"].endswith("--seed 1 --out " + str(tmp_path / "c"))
+
+
+def test_make_results_on_quick_outputs(quick, quick_dir, tmp_path):
+    for name in ("fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_7a", "fig6_8"):
+        quick(name)
+    out = tmp_path / "RESULTS.md"
+    res = python(os.path.join(ROOT, "train", "make_results.py"), "--results", str(quick_dir), "--out", str(out), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    text = out.read_text()
+    assert text.startswith("# Thesis kinematics experiments")
+    for name in ("fig6_3a", "fig6_4b", "fig6_8"):
+        assert f"## {name}: " in text
+        assert f"Made by `kbm reproduce {name} --quick --out {quick_dir}`" in text
+        link = re.search(rf"!\[[^\]]*\]\(([^)]*{name}\.png)\)", text).group(1)
+        assert (tmp_path / link).resolve() == (quick_dir / f"{name}.png").resolve()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "**" in line]
+    assert rows and all(re.search(r"\*\*(yes|no|n/a)\*\*", line) for line in rows)
+    assert "| interpolation error peaks at m = 3^6 = 729 | peak at 729 | argmax m = 729" in text
+    assert "63.8 mm" in text and "KBM_NOTES" in text  # the thesis's noise error and our differing value
+    summary = re.search(r"\| fig6_3a \| Fig\. 6\.3a \| (\d+) \| (\d+) \| (\d+) \|", text)
+    assert summary and int(summary.group(1)) >= 3
+    missing = [n for n in EXPERIMENTS if not (quick_dir / f"{n}.json").exists()]
+    for name in missing:
+        assert f"Not run yet: `kbm reproduce {name}`" in text
+
+
+def test_make_results_refuses_an_empty_directory(tmp_path):
+    res = python(os.path.join(ROOT, "train", "make_results.py"), "--results", str(tmp_path), "--out", str(tmp_path / "R.md"),
+                 cwd=tmp_path)
+    assert res.returncode == 2 and "no experiment JSON" in res.stderr
