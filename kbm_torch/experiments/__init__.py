@@ -12,6 +12,7 @@ matplotlib is imported only to draw the figures.
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import subprocess
 import time
@@ -105,6 +106,24 @@ def run(name: str, *, quick: bool = False, out: str = DEFAULT_OUT, seed: int = 0
     return record
 
 
+def replot(name: str, *, out: str = DEFAULT_OUT) -> str:
+    """Redraw ``<out>/<name>.png`` from ``<out>/<name>.json`` without rerunning the experiment.
+
+    Returns:
+        the path of the PNG.
+    """
+    module = _module(name)
+    path = os.path.join(out, f"{name}.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no {path} to replot: run 'kbm reproduce {name}' first")
+    with open(path) as f:
+        record = json.load(f)
+    png = os.path.join(out, f"{name}.png")
+    if not module.plot(record, png):
+        raise RuntimeError("replot needs matplotlib: pip install 'kbm_torch[plot]'")
+    return png
+
+
 def compare(record: dict, others: dict | None = None) -> list[dict]:
     """The thesis's claims for this record's figure beside our numbers, decided by code.
 
@@ -131,4 +150,4 @@ def _environment() -> dict:
             "torch_threads": 1, "dtype": "float64", "device": "cpu"}
 
 
-__all__ = ["EXPERIMENTS", "DEFAULT_OUT", "names", "run", "compare", "command_line"]
+__all__ = ["EXPERIMENTS", "DEFAULT_OUT", "names", "run", "replot", "compare", "command_line"]

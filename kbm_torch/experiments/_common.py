@@ -206,26 +206,41 @@ def pyplot():
     return plt
 
 
-def save_figure(fig, path: str) -> None:
-    """Save a figure compactly (PNG, 100 dpi) and close it."""
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+def save_figure(fig, path: str, *, rect=(0, 0, 1, 1)) -> None:
+    """Save a figure compactly (PNG, 90 dpi, optimised) and close it; ``rect`` is the area the axes fill
+    (leave room for a figure legend)."""
+    fig.tight_layout(rect=rect)
+    fig.savefig(path, dpi=90, pil_kwargs={"optimize": True})
     import matplotlib.pyplot as plt
 
     plt.close(fig)
 
 
-def finish_axes(ax, *, xlabel: str, ylabel: str, title: str, logx: bool = False, logy: bool = True) -> None:
-    """Axis labels, log scales, grid and a compact legend."""
+SAMPLE_TICKS = (100, 200, 500, 729, 1000, 2000, 5000, 10000)
+
+
+def finish_axes(ax, *, xlabel: str, ylabel: str, title: str, logx: bool = False, logy: bool = True,
+                sample_ticks: bool = False, legend: bool = True) -> None:
+    """Axis labels, log scales, grid and a compact legend; ``sample_ticks`` labels a log axis of
+    sample counts at round numbers and 729 = 3^6."""
     if logx:
         ax.set_xscale("log")
+    if sample_ticks:
+        from matplotlib.ticker import NullFormatter
+
+        lo, hi = ax.get_xlim()
+        ticks = [t for t in SAMPLE_TICKS if lo <= t <= hi]
+        ax.set_xticks(ticks)
+        ax.set_xticklabels([str(t) for t in ticks])
+        ax.xaxis.set_minor_formatter(NullFormatter())
     if logy:
         ax.set_yscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, ncol=2)
+    if legend:
+        ax.legend(fontsize=7, ncol=2)
 
 
 # ---------------------------------------------------------------- comparison with the thesis

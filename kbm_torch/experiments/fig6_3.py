@@ -97,7 +97,7 @@ def plot(record: dict, path: str) -> bool:
         ax.plot(ms, curves[t]["mean"], color=color, ls=ls, marker=".", lw=1.6, label=f"LLMS {t} (mean; band: min-max of reps)")
     noise_line(ax, ms, res["noise"]["mean"], label=f"noise-induced error ({res['noise']['mean'][0]:.1f} mm)")
     ax.axvline(729, color="0.6", lw=0.8)
-    finish_axes(ax, xlabel="training samples m", ylabel="mean position error [mm]", logx=True,
+    finish_axes(ax, xlabel="training samples m", ylabel="mean position error [mm]", logx=True, sample_ticks=True,
                 title=f"Fig. 6.3a (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)")
     save_figure(fig, path)
     return True
@@ -122,7 +122,7 @@ def _plot_b(plt, record: dict, path: str) -> None:
         noise_line(ax, ms, nu, label=f"noise-induced error, ours ({sum(nu) / len(nu):.1f} mm)")
         tail = [q for m, q in zip(ms, c["q75"]) if m >= 3 * 729] or c["q75"]
         top = 6 * max(nu) if t == "interpolation" else 1.6 * max(tail)
-        finish_axes(ax, xlabel="training samples m", ylabel="position error [mm]", logx=True, logy=False,
+        finish_axes(ax, xlabel="training samples m", ylabel="position error [mm]", logx=True, sample_ticks=True, logy=False,
                     title=f"{t} (noise-free test set)")
         ax.set_ylim(0, top)
     fig.suptitle(f"Fig. 6.3b (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)", fontsize=11)

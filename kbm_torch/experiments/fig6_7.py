@@ -147,7 +147,7 @@ def plot(record: dict, path: str) -> bool:
                     ls=(":" if key == PLS0 else "-"), label=label)
         noise_line(ax, ms, res["noise"]["mean"], label=f"noise-induced error ({res['noise']['mean'][0]:.1f} mm)")
         ax.axvline(729, color="0.6", lw=0.8)
-        finish_axes(ax, xlabel="training samples m", ylabel="mean position error [mm]", logx=True,
+        finish_axes(ax, xlabel="training samples m", ylabel="mean position error [mm]", logx=True, sample_ticks=True,
                     title=f"{t} (noise-free test set)")
     fig.suptitle("Fig. 6.7a (ours): LLMS vs PLS-1, sigma = 3 deg, Theta_intra(45 deg)", fontsize=11)
     save_figure(fig, path)
@@ -224,9 +224,11 @@ def _compare_b(record: dict, others: dict) -> list[dict]:
     rows.append(row(f"PLS-1 needs fewer samples than LLMS (m = {m0})", "PLS-1 better",
                     f"interp. / noise at m = {m0}: PLS-1 {min(pls_r):.2f}..{max(pls_r):.2f}, LLMS {min(llms_r):.2f}..{max(llms_r):.2f}",
                     max(pls_r) < min(llms_r)))
+    above = [s for s, r in zip([s for s in res["sigma_deg"] if s > 0], pls_r) if r >= 1]
     rows.append(row("PLS-1 robust to sensor noise: interp. below the noise error", "below",
-                    f"interp. / noise at m = {m0}: {min(pls_r):.2f}..{max(pls_r):.2f}", max(pls_r) < 1,
-                    "decided at the smallest m, every sigma > 0"))
+                    f"interp. / noise at m = {m0}: {min(pls_r):.2f}..{max(pls_r):.2f}; below at {len(pls_r) - len(above)} "
+                    f"of {len(pls_r)} sigma > 0" + (f" (not at {', '.join(f'{s:g}' for s in above)} deg)" if above else ""),
+                    not above, "decided at the smallest m, every sigma > 0"))
     sym = others.get("fig6_6c")
     if sym is not None and sym["results"]["m"] == res["m"] and sym["results"]["sigma_deg"] == res["sigma_deg"]:
         key = next(k for k in sym["results"]["learners"] if k != "LLMS")

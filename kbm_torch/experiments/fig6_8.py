@@ -118,7 +118,7 @@ def plot(record: dict, path: str) -> bool:
         return False
     res = record["results"]
     x = [max(c, 1) for c in res["checkpoints"]]  # 0 samples drawn at 1 on the log axis
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.6), sharey=True)
     for ax, t in zip(axes, TEST_SETS):
         for j, delta in enumerate(res["deltas_deg"]):
             d = res["per_delta"][str(delta)]
@@ -132,10 +132,12 @@ def plot(record: dict, path: str) -> bool:
                    label="thesis 'position noise' 15 mm")
         ax.plot([], [], color="0.4", ls="-.", lw=0.8, label="noise-induced error per coordinate (ours, per delta)")
         finish_axes(ax, xlabel="samples seen (0 drawn at 1)", ylabel="mean position error [mm]", logx=True,
-                    title=f"{t} (noise-free test set, tool arm)")
+                    title=f"{t} (noise-free test set, tool arm)", legend=False)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8)
     fig.suptitle(f"Fig. 6.8 (ours): NLMS (nu = {record['setup']['learner'].split('lr=')[1].split(')')[0]}) adapting "
                  "the tool-less model to a 200 mm tool, sigma = 2 deg", fontsize=11)
-    save_figure(fig, path)
+    save_figure(fig, path, rect=(0, 0.14, 1, 1))
     return True
 
 
@@ -159,15 +161,22 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
             abs(noise_pc[small] - num["position_noise_mm"]) < 0.2 * num["position_noise_mm"],
             "the thesis's 15 mm noise does not come out of 2 deg joint noise (KBM_NOTES §5, >= 24 mm per coordinate); "
             f"the NLMS error itself is {'below' if end(small) < noise_pc[small] else 'above'} our per-coordinate noise"),
-        row("bigger delta: slower convergence, lower final precision", "final error grows with delta",
-            ", ".join(f"{d:g}: {end(d):.1f}" for d in deltas) + " mm",
-            all(end(a) < end(b) for a, b in zip(deltas, deltas[1:])), "interp. error after the last checkpoint"),
+        row("bigger delta: lower final precision", "final error grows with delta",
+            ", ".join(f"{d:g}: {end(d):.1f} +- {pd[d]['single pass']['interpolation'][-1]['std']:.1f}" for d in deltas) + " mm",
+            all(end(a) < end(b) + max(_std(pd[a]), _std(pd[b])) for a, b in zip(deltas, deltas[1:])),
+            "interp. error after the last checkpoint; decided as: non-decreasing within one std of the repetitions"),
     ]
+    reach = {d: _samples_to(pd[d]["single pass"]["interpolation"], res["checkpoints"], 0.25 * start(d)) for d in deltas}
+    rows.append(row("bigger delta: slower convergence", "slower", ", ".join(
+        f"{d:g} deg: {reach[d] if reach[d] is not None else f'> {n_max}'}" for d in deltas) + " samples",
+        all((reach[b] is None) or (reach[a] is not None and reach[a] <= reach[b]) for a, b in zip(deltas, deltas[1:])),
+        "samples seen until the interp. error first falls below 25 % of its start (50 mm)"))
     gain = {d: 1 - end(d, t="extrapolation") / start(d, "extrapolation") for d in deltas}
     rows.append(row("bigger delta: stronger improvement of the extrapolation", "grows with delta",
                     ", ".join(f"{d:g}: {100 * gain[d]:.0f} %" for d in deltas) + " lower",
                     all(gain[a] < gain[b] for a, b in zip(deltas, deltas[1:])),
-                    "relative reduction of the extrapolation error from the start"))
+                    "relative reduction of the extrapolation error from the start; our Theta_extra(delta) (eq. 6.5) "
+                    "grows with delta, so a wider region is also tested farther out (up to 3 delta)"))
     k = next(i for i, c in enumerate(res["checkpoints"]) if c > 0)
     early = {d: (pd[d]["mini-batch"]["interpolation"][k]["mean"], pd[d]["single pass"]["interpolation"][k]["mean"])
              for d in deltas}
@@ -176,3 +185,12 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
                     + ", ".join(f"{d:g} deg {a:.0f} vs {b:.0f} mm" for d, (a, b) in early.items()),
                     all(a < b for a, b in early.values()), "compared at the first checkpoint"))
     return rows
+
+
+def _std(d: dict) -> float:
+    return d["single pass"]["interpolation"][-1]["std"]
+
+
+def _samples_to(points: list, checkpoints: list, level: float):
+    """The first checkpoint at which the mean error is below ``level`` (None if never)."""
+    return next((c for c, p in zip(checkpoints, points) if p["mean"] < level), None)

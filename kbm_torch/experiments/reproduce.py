@@ -2,6 +2,7 @@
 
     kbm reproduce --list
     kbm reproduce fig6_3a [fig6_3b ...|all] [--quick] [--out train/results] [--seed 0]
+    kbm reproduce fig6_3a --replot      # redraw the PNG from the JSON already in --out
 
 (``python train/reproduce.py ...`` from a clone runs the same.)
 """
@@ -10,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import DEFAULT_OUT, EXPERIMENTS, run
+from . import DEFAULT_OUT, EXPERIMENTS, replot, run
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -23,6 +24,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a shrunken setting that runs in seconds (for tests)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT})")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--replot", action="store_true", help="redraw the PNG from the existing JSON in --out, run nothing")
     return p
 
 
@@ -43,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown experiment(s) {', '.join(unknown)}; expected 'all' or any of: {', '.join(EXPERIMENTS)}")
     if args.seed < 0:
         p.error(f"--seed must be >= 0, got {args.seed}")
+    if args.replot:
+        for name in chosen:
+            print(f"{name}: {replot(name, out=args.out)}")
+        return 0
     for name in chosen:
         record = run(name, quick=args.quick, out=args.out, seed=args.seed)
         png = f" and {record['png']}" if record["png"] else " (no plot: matplotlib is not installed)"
