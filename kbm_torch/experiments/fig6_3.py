@@ -7,8 +7,6 @@
 """
 from __future__ import annotations
 
-import math
-
 from ._common import Progress, finish_axes, pyplot, row, save_figure
 from ._learners import llms
 from ._plots import noise_line, rep_band

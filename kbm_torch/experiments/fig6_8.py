@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from ._common import (DTYPE, TEST_SETS, Progress, arm, evaluate, finish_axes, generator, mean_and_spread, noise_summary,
+from ._common import (TEST_SETS, Progress, arm, evaluate, finish_axes, generator, mean_and_spread, noise_summary,
                       pyplot, row, save_figure, test_sets, training_set)
 from ._learners import new_model
 from ._plots import COLORS
@@ -148,7 +148,7 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     pd = {d: res["per_delta"][str(d)] for d in deltas}
     end = lambda d, v="single pass", t="interpolation": pd[d][v][t][-1]["mean"]  # noqa: E731
     start = lambda d, t="interpolation": pd[d]["single pass"][t][0]["mean"]  # noqa: E731
-    small, big = deltas[0], deltas[-1]
+    small = deltas[0]
     noise_pc = {d: pd[d]["noise"]["per_coordinate_mean_abs"] for d in deltas}
     n_max = res["checkpoints"][-1]
     rows = [
