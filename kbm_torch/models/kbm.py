@@ -6,6 +6,7 @@ Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with 
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Callable
 
 import torch
@@ -14,11 +15,28 @@ from torch import nn
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
 from ..poses import features_to_pose
-from ..solvers import BayesHyper, NormalEquations, kron_transformed, nlms_sequence, pls1
+from ..solvers import (
+    BayesHyper,
+    NormalEquations,
+    RankDeficientWarning,
+    UnderdeterminedWarning,
+    kron_transformed,
+    nlms_sequence,
+    pls1,
+    shift_control_points,
+    symmetry_fit,
+)
+from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
+from ..solvers.symmetry import check_symmetry_options
 from ._bayes import BayesMixin
 
 VARIANTS = ("bezier", "spline")
 METHODS = ("lstsq", "pls", "bayes")
+FIT_METHODS = METHODS + ("symmetry",)  # symmetry needs the samples (normalisation), not only statistics
+SYMMETRY_INITS = ("lstsq", "linear", "current")
+# Ridge (per sample, trigonometric coordinates, normalised data) that defines the LLMS start of a
+# symmetry fit when the normal equations are singular (fewer samples than 3**dof).
+_SYMMETRY_START_RIDGE = 1e-9
 INCREMENTAL_METHODS = ("nlms", "rls")
 RIDGE_SPACES = ("trig", "bezier")
 
@@ -331,6 +349,11 @@ class KBM(BayesMixin, nn.Module):
         prior_mean=None,
     ) -> "KBM":
         """Set the control points from accumulated statistics (see :meth:`fit` for the options)."""
+        if method == "symmetry":
+            raise ValueError(
+                "method='symmetry' normalises the raw samples (thesis eq. 4.20/4.21), which the statistics "
+                "do not allow: call fit(theta, x, method='symmetry')"
+            )
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if ridge_space not in RIDGE_SPACES:
@@ -387,8 +410,12 @@ class KBM(BayesMixin, nn.Module):
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
         prior_mean=None,
+        symmetry_weight: float | None = None,
+        init: str | None = None,
+        max_iter: int | None = None,
+        tol: float | None = None,
     ) -> "KBM":
-        """Batch learning from samples (thesis ch. 4.1, 4.2; Bayesian: beyond the thesis).
+        """Batch learning from samples (thesis ch. 4.1, 4.2, 4.4; Bayesian: beyond the thesis).
 
         ``"lstsq"`` (LLMS) solves the normal equations, streamed in bounded chunks, by Cholesky;
         with fewer samples than ``3**dof`` or a rank-deficient design it returns the minimum-norm
@@ -402,6 +429,15 @@ class KBM(BayesMixin, nn.Module):
         (``fit_info_`` is then a :class:`~kbm_torch.solvers.BayesInfo`); ``predict(...,
         return_std=True)`` gives the predictive spread.
 
+        ``"symmetry"`` (thesis ch. 4.4, position models of the Bézier variant, dof <= 7) adds to the
+        mean squared error the residuals of the isosceles triangles of the control net, weighted by
+        ``symmetry_weight`` (nu, default 1.0), and minimises by Levenberg-Marquardt (at most
+        ``max_iter`` trial steps, default 150 as in the thesis; tolerance ``tol``, default 1e-10),
+        starting from ``init``: ``"lstsq"`` (default; LLMS, with a tiny ridge when the normal
+        equations are singular), ``"linear"`` (:meth:`init_linear`) or ``"current"`` (the present
+        control points). See :meth:`_fit_symmetry`; ``fit_info_`` is a
+        :class:`~kbm_torch.solvers.SymmetryInfo`.
+
         Args:
             theta: ``(..., dof)`` joint angles (radians).
             x: ``(..., out_features)`` targets.
@@ -411,11 +447,104 @@ class KBM(BayesMixin, nn.Module):
         """
         theta = self._theta(theta)
         x = self._targets(theta, x)
+        if method not in FIT_METHODS:
+            raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
+        if method == "symmetry":
+            if ridge != 0 or e_max is not None or hyper is not None or prior_mean is not None:
+                raise ValueError(
+                    "method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises"
+                )
+            return self._fit_symmetry(
+                theta,
+                x,
+                symmetry_weight=1.0 if symmetry_weight is None else symmetry_weight,
+                init="lstsq" if init is None else init,
+                max_iter=150 if max_iter is None else max_iter,
+                tol=1e-10 if tol is None else tol,
+            )
+        options = dict(symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol)
+        given = [k for k, v in options.items() if v is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
         self._set_feature_map(theta)
         stats = self._accumulate(theta, x, None)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
         )
+
+    @torch.no_grad()
+    def _fit_symmetry(
+        self, theta: torch.Tensor, x: torch.Tensor, *, symmetry_weight: float, init: str, max_iter: int, tol: float
+    ) -> "KBM":
+        """Symmetry-constrained fit (thesis ch. 4.4; :mod:`kbm_torch.solvers.symmetry`).
+
+        The optimisation runs in normalised coordinates: ``theta~ = theta - mean(theta)`` (eq. 4.21)
+        and ``x~ = (x - mean(x)) / s`` with ONE scalar ``s = max - min`` of all coordinates of the
+        centred targets (eq. 4.20). A scale per coordinate would distort the triangles of the net
+        (isosceles and opening angle are invariant only under similarities). A shift of the angles
+        keeps the model in the KBM space, so the result is transformed back exactly
+        (:func:`~kbm_torch.solvers.shift_control_points`): ``predict`` takes raw angles and gives
+        the targets' units. The residual guard is ``1e-6 s**2`` (``DEFAULT_GUARD``).
+        """
+        if self.variant != "bezier":
+            raise ValueError(
+                "method='symmetry' needs variant='bezier': the spline variant's control net has another "
+                "geometry (three congruent segments), without the isosceles triangles of eq. 3.19"
+            )
+        if self.out_features != 3:
+            raise ValueError(
+                "method='symmetry' constrains a net of positions: it needs out_features=3, "
+                f"this model has {self.out_features}"
+            )
+        if self.dof > SYMMETRY_MAX_DOF:
+            raise ValueError(
+                f"method='symmetry' supports dof <= {SYMMETRY_MAX_DOF} (a dense system of 3 * 3**dof unknowns), "
+                f"this model has dof = {self.dof}; use lstsq / ridge or a decomposition"
+            )
+        check_symmetry_options(symmetry_weight, max_iter, tol)
+        if init not in SYMMETRY_INITS:
+            raise ValueError(f"init must be one of {SYMMETRY_INITS}, got {init!r}")
+        t = theta.reshape(-1, self.dof).double()
+        y = x.reshape(-1, 3).double()
+        if init == "linear" and t.shape[0] < self.dof + 1:
+            raise ValueError(f"init='linear' needs at least dof + 1 = {self.dof + 1} samples, got {t.shape[0]}")
+        if init == "current":
+            self._require_fitted()
+        if t.shape[0] == 0:
+            raise ValueError("no samples: fit() needs at least one (theta, x) pair")
+        shift = t.mean(0)  # (dof,) eq. 4.21
+        centre = y.mean(0)  # (3,)
+        scale = float((y - centre).max() - (y - centre).min())  # eq. 4.20: one scalar for all coordinates
+        if not scale > 0:
+            raise ValueError("method='symmetry' needs targets that vary: all x are equal")
+        t_n, y_n = t - shift, (y - centre) / scale
+        # A float64 helper on the normalised data gives the statistics, the start and the basis maps.
+        helper = KBM(self.dof, 3, alpha=self.alpha.double(), dtype=torch.float64, device=t.device)
+        mats = helper.matrices  # (dof, 3, 3)
+        helper._set_feature_map(t_n)
+        stats = helper._accumulate(t_n, y_n, None)
+        if init == "lstsq":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", (UnderdeterminedWarning, RankDeficientWarning))
+                helper.fit_from_statistics(stats)
+            if helper.fit_info_.method != "cholesky":  # singular: a tiny ridge defines the start
+                helper.fit_from_statistics(stats, ridge=_SYMMETRY_START_RIDGE)
+            start = helper.control_points
+        elif init == "linear":
+            start = helper.init_linear(t_n, y_n).control_points
+        else:
+            start = (shift_control_points(self.control_points.double(), mats, shift) - centre) / scale
+        bezier = kron_transformed(stats, mats @ torch.linalg.inv(helper.feature_map))  # Bézier basis rows
+        cp, info = symmetry_fit(
+            bezier, torch.tan(helper.alpha) ** 2, start, symmetry_weight=symmetry_weight, max_iter=max_iter, tol=tol
+        )
+        cp = scale * shift_control_points(cp, mats, -shift) + centre  # b(theta) = s b~(theta - mean) + mean
+        self._set_feature_map(theta)
+        self._clear_posterior()
+        self.control_points.copy_(cp.to(self.control_points))
+        self.fitted.fill_(True)
+        self.fit_info_ = info
+        return self
 
     # ----------------------------------------------------------------- incremental learning
     @torch.no_grad()

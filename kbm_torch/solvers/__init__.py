@@ -4,6 +4,16 @@ from .nlms import nlms_sequence, nlms_step
 from .normal_equations import NormalEquations, kron_transformed, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
 from .pls import PLSInfo, pls1
 from .rls import rls_sequence
+from .symmetry import (
+    SymmetryInfo,
+    isosceles_triangles,
+    net_triangles,
+    shift_control_points,
+    symmetry_fit,
+    symmetry_objective,
+    triangle_residual_jacobian,
+    triangle_residuals,
+)
 
 __all__ = [
     "NormalEquations",
@@ -23,4 +33,12 @@ __all__ = [
     "prior_shape",
     "residual_statistics",
     "rls_sequence",
+    "SymmetryInfo",
+    "symmetry_fit",
+    "symmetry_objective",
+    "net_triangles",
+    "isosceles_triangles",
+    "triangle_residuals",
+    "triangle_residual_jacobian",
+    "shift_control_points",
 ]
