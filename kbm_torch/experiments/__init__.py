@@ -140,13 +140,19 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
 def _environment() -> dict:
     from .. import __version__
 
-    try:
-        here = os.path.dirname(os.path.abspath(__file__))
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
-                                timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    return {"kbm_torch": __version__, "git_commit": commit, "torch": torch.__version__,
+    here = os.path.dirname(os.path.abspath(__file__))
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10).stdout.rstrip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    commit = git("rev-parse", "--short", "HEAD").strip() or None
+    # library files that differ from that commit (the numbers then come from the working tree)
+    dirty = [line[3:] for line in git("status", "--porcelain", "--", os.path.dirname(here)).splitlines()
+             if line[3:].endswith(".py")] if commit else []
+    return {"kbm_torch": __version__, "git_commit": commit, "uncommitted_changes": dirty, "torch": torch.__version__,
             "torch_threads": 1, "dtype": "float64", "device": "cpu"}
 
 
