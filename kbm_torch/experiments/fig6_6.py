@@ -5,8 +5,9 @@
 - ``fig6_6c``: Theta_intra(45 deg), linear initialisation (Alg. 8), nu = 0.1.
 
 ``KBM.fit(method="symmetry", symmetry_weight=nu, init=..., max_iter=150)`` (150 iterations as in the
-thesis), with plain LLMS on the same data for comparison. One symmetry fit takes about a minute
-on one core, so the full setting uses every other noise level of Fig. 6.4 and three of its m.
+thesis), with plain LLMS on the same data for comparison. One symmetry fit takes about 25 s
+on one core when it runs all 150 iterations, so the full setting has one repetition per (sigma, m)
+on the grid of Fig. 6.4.
 """
 from __future__ import annotations
 
@@ -61,8 +62,7 @@ THESIS = {
 }
 
 SETTINGS = {
-    "full": {"sigmas": [0.0, 1.0, 2.0, 3.0, 4.0, 5.0], "ms": [1094, 2187, 3645], "reps": 1, "n_test": 2000,
-             "max_iter": 150},
+    "full": {**fig6_4.SETTINGS["full"], "reps": 1, "max_iter": 150},
     # a few iterations only: the quick run checks the plumbing and the direction of the effects
     "quick": {"sigmas": [0.0, 3.0], "ms": [1458], "reps": 1, "n_test": 300, "max_iter": 8},
 }
@@ -79,8 +79,7 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
                           n_test=cfg["n_test"], seed=seed, progress=progress)
     setup = fig6_4.sweep_setup(cfg, num["delta_deg"], f"KBM.fit(method='symmetry', symmetry_weight={num['weight']}, "
                                f"init={num['init']!r}, max_iter={cfg['max_iter']}); LLMS on the same data for comparison")
-    setup["grid_choice"] = ("sigma in {0, 1, ..., 5} deg and m in {1094, 2187, 3645} (every other noise level and three "
-                            "of the sample counts of Fig. 6.4): one symmetry fit takes ~1 min on one core")
+    setup["repetitions_choice"] = "one training set per (sigma, m): a symmetry fit of 150 iterations takes ~25 s on one core"
     return {"setup": setup, "results": results}
 
 
