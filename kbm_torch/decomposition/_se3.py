@@ -1,0 +1,190 @@
+"""Rigid transforms for the decomposition: a projection onto SO(3) with a stable derivative,
+inverses, products, checks of measured poses and pose errors.
+
+The projection is the polar factor ``R = U D V^T`` of ``M = U S V^T`` (``D = diag(1, 1, det(U V^T))``),
+the nearest rotation in the Frobenius norm (the same map as :func:`kbm_torch.poses.project_to_so3`).
+Its derivative is written out (:func:`project_to_so3_jvp`) instead of going through the SVD's own
+autograd, which divides by ``s_i^2 - s_j^2`` and so is NaN at an exact rotation (all ``s_i = 1``),
+the normal case for a sub-model that reproduces a kinematics exactly. With ``M = R H``,
+``H = V D S V^T``, the tangent is ``dR = R Omega`` where the skew ``Omega`` solves
+``H Omega + Omega H = A - A^T``, ``A = R^T dM``; in the basis of V that is
+``Omega'_ij = B_ij / (h_i + h_j)``, defined whenever ``h_i + h_j != 0`` (always near a rotation).
+"""
+from __future__ import annotations
+
+import torch
+
+from .._validation import check_finite
+
+FEATURES = 12  # rows of [R | p], row-major (kbm_torch.poses)
+
+
+def _polar(m: torch.Tensor):
+    """``(..., 3, 3) -> R (..., 3, 3), V (..., 3, 3), h (..., 3)`` with ``M = R V diag(h) V^T``."""
+    u, s, vh = torch.linalg.svd(m)
+    det = torch.linalg.det(u @ vh)
+    sign = torch.where(det < 0, -torch.ones_like(det), torch.ones_like(det))
+    d = torch.cat((torch.ones_like(s[..., :2]), sign[..., None]), dim=-1)  # (..., 3) no in-place: vmap
+    rot = (u * d[..., None, :]) @ vh
+    return rot, vh.transpose(-1, -2), s * d
+
+
+def _pair_sums(h: torch.Tensor) -> torch.Tensor:
+    return h[..., :, None] + h[..., None, :]  # (..., 3, 3): h_i + h_j
+
+
+class _ProjectSO3(torch.autograd.Function):
+    """Polar projection onto SO(3) with the closed-form derivative (module docstring).
+
+    Returns ``(R, V, h)``; only ``R`` is differentiable (``V, h`` are kept for the derivative)."""
+
+    generate_vmap_rule = True  # torch.func.jacrev / jacfwd / vmap
+
+    @staticmethod
+    def forward(m):
+        return _polar(m)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        rot, v, h = output
+        ctx.mark_non_differentiable(v, h)
+        ctx.save_for_backward(rot, v, h)
+        ctx.save_for_forward(rot, v, h)
+
+    @staticmethod
+    def backward(ctx, grad, _grad_v, _grad_h):
+        rot, v, h = ctx.saved_tensors
+        # <G, R Omega> = <R Z, dM> with Z = V (W - W^T) V^T, W_ij = (V^T R^T G V)_ij / (h_i + h_j)
+        k = v.transpose(-1, -2) @ rot.transpose(-1, -2) @ grad @ v
+        w = k / _pair_sums(h)
+        return rot @ v @ (w - w.transpose(-1, -2)) @ v.transpose(-1, -2)
+
+    @staticmethod
+    def jvp(ctx, dm):  # forward-mode AD (torch.func.jacfwd)
+        rot, v, h = ctx.saved_tensors
+        return _tangent(rot, v, h, dm), None, None
+
+
+def _tangent(rot, v, h, dm):
+    a = rot.transpose(-1, -2) @ dm
+    b = v.transpose(-1, -2) @ (a - a.transpose(-1, -2)) @ v
+    omega = v @ (b / _pair_sums(h)) @ v.transpose(-1, -2)
+    return rot @ omega
+
+
+def project_to_so3(m: torch.Tensor) -> torch.Tensor:
+    """Nearest rotation to each ``(..., 3, 3)`` matrix (polar factor, det +1), differentiable also
+    at exact rotations.
+
+    Args:
+        m: ``(..., 3, 3)``.
+
+    Returns:
+        ``(..., 3, 3)`` rotations; autograd (reverse and forward mode) uses the closed form above.
+    """
+    return _ProjectSO3.apply(m)[0]
+
+
+def project_to_so3_jvp(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The projection and its directional derivatives.
+
+    Args:
+        m: ``(..., 3, 3)`` matrices.
+        dm: ``(..., k, 3, 3)`` directions (k of them per matrix, e.g. one per joint).
+
+    Returns:
+        ``R (..., 3, 3)`` and ``dR (..., k, 3, 3)``, the derivative of the projection along each ``dm``.
+    """
+    rot, v, h = _polar(m)
+    return rot, _tangent(rot[..., None, :, :], v[..., None, :, :], h[..., None, :], dm)
+
+
+def features_to_se3(features: torch.Tensor) -> torch.Tensor:
+    """``(..., 12)`` rows of ``[R | p]`` -> proper ``(..., 4, 4)`` poses, the rotation projected by
+    :func:`project_to_so3` (differentiable)."""
+    m = features.reshape(*features.shape[:-1], 3, 4)
+    top = torch.cat((project_to_so3(m[..., :3]), m[..., 3:]), dim=-1)  # (..., 3, 4)
+    bottom = torch.zeros(*features.shape[:-1], 1, 4, dtype=features.dtype, device=features.device)
+    bottom[..., 0, 3] = 1
+    return torch.cat((top, bottom), dim=-2)
+
+
+def se3_to_features(pose: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` -> ``(..., 12)`` (rows of ``[R | p]``)."""
+    return pose[..., :3, :].reshape(*pose.shape[:-2], FEATURES)
+
+
+def identity_features(dtype=None, device=None) -> torch.Tensor:
+    """The identity pose as ``(12,)`` features."""
+    return se3_to_features(torch.eye(4, dtype=dtype, device=device))
+
+
+def inverse_se3(pose: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid transforms ``(..., 4, 4)``: ``[R^T | -R^T p]``."""
+    rt = pose[..., :3, :3].transpose(-1, -2)
+    top = torch.cat((rt, -(rt @ pose[..., :3, 3:])), dim=-1)  # (..., 3, 4)
+    return torch.cat((top, pose[..., 3:, :]), dim=-2)
+
+
+def orthonormality_tol(dtype: torch.dtype) -> float:
+    """How far ``R^T R`` of a measured pose may be from I (max abs entry)."""
+    return 1e-4 if dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-6
+
+
+def check_poses(pose: torch.Tensor, name: str = "poses") -> torch.Tensor:
+    """Validate rigid transforms given as ``(..., 4, 4)`` or ``(..., 3, 4)``; returns ``(..., 4, 4)``.
+
+    Raises:
+        ValueError: wrong shape, NaN/inf, a rotation block that is not orthonormal with det +1
+            (within :func:`orthonormality_tol`), or a bottom row other than ``(0, 0, 0, 1)``.
+    """
+    if pose.ndim < 2 or pose.shape[-1] != 4 or pose.shape[-2] not in (3, 4):
+        raise ValueError(
+            f"expected {name} as rigid transforms of shape (..., 4, 4) (or (..., 3, 4)), got {tuple(pose.shape)}"
+        )
+    check_finite(pose, name)
+    tol = orthonormality_tol(pose.dtype)
+    if pose.shape[-2] == 4:
+        bottom = pose[..., 3, :]
+        want = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=pose.dtype, device=pose.device)
+        if bottom.numel() and float((bottom - want).abs().max()) > tol:
+            raise ValueError(f"{name} are not homogeneous transforms: the bottom row must be (0, 0, 0, 1)")
+    else:
+        pose = torch.cat((pose, _bottom_like(pose)), dim=-2)
+    rot = pose[..., :3, :3]
+    if rot.numel():
+        gram = rot.transpose(-1, -2) @ rot
+        dev = float((gram - torch.eye(3, dtype=pose.dtype, device=pose.device)).abs().max())
+        det = torch.linalg.det(rot)
+        if dev > tol or bool((det <= 0).any()):
+            raise ValueError(
+                f"{name} must be rigid transforms (SE(3)): their rotation blocks must be orthonormal with "
+                f"det +1, but max |R^T R - I| = {dev:.3g} (tolerance {tol:g}) and min det = {float(det.min()):.3g}; "
+                "project noisy measurements first, e.g. with kbm_torch.poses.project_to_so3"
+            )
+    return pose
+
+
+def _bottom_like(pose: torch.Tensor) -> torch.Tensor:
+    bottom = torch.zeros(*pose.shape[:-2], 1, 4, dtype=pose.dtype, device=pose.device)
+    bottom[..., 0, 3] = 1
+    return bottom
+
+
+def pose_error(pose: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Position and rotation errors between rigid transforms.
+
+    Args:
+        pose, target: ``(..., 4, 4)``.
+
+    Returns:
+        ``(..., )`` position error (Euclidean, units of the poses) and ``(...,)`` rotation angle of
+        ``R_pose^T R_target`` in radians.
+    """
+    dp = (pose[..., :3, 3] - target[..., :3, 3]).norm(dim=-1)
+    rel = pose[..., :3, :3].transpose(-1, -2) @ target[..., :3, :3]
+    cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    # acos is ill-conditioned near 0: use atan2 of the skew part's norm
+    skew = rel - rel.transpose(-1, -2)
+    sin = torch.stack((skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]), -1).norm(dim=-1) / 2
+    return dp, torch.atan2(sin, cos)

@@ -1,0 +1,174 @@
+"""Concurrent learning of the parts from arbitrary samples (thesis Alg. 16, corrected).
+
+For a sample ``(theta, X)`` and the current parts ``n_1 .. n_m`` (SE(3), evaluated before any
+update), part i's target is ``T_i = (n_1 .. n_{i-1})^-1 X (n_{i+1} .. n_m)^-1``; for two parts
+``X n_2(mu)^-1`` and ``n_1(xi)^-1 X`` (eq. 5.13/5.14; the thesis's Alg. 16 writes ``T_i`` for ``X_i``
+and feeds an "error signal" ``n - X`` of the wrong sign). Each learning part receives the share
+``s_i`` of its error: its sub-model is trained towards ``f_i + s_i (T_i - f_i)`` (``f_i`` its raw
+12 features), the shares summing to one (thesis: ``nu`` and ``1 - nu``), so that to first order the
+updates together remove the residual once instead of overshooting. Besides the thesis's fixed
+shares, ``"auto"`` chooses them per sample (:func:`sample_shares`). Converges to ``n_1 = k_1 C^-1,
+n_2 = C k_2`` (eq. 5.15); :meth:`ComposedKBM.normalise` removes ``C``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+
+from ._parts import evaluate, fit_constant, is_fitted
+from ._se3 import identity_features, inverse_se3, pose_error, se3_to_features
+from .info import ConcurrentFitInfo
+
+
+def resolve_parts(parts, m: int) -> tuple[int, ...]:
+    """Indices of the learning parts (None: all), validated."""
+    if parts is None:
+        return tuple(range(m))
+    if isinstance(parts, int) and not isinstance(parts, bool):
+        parts = (parts,)
+    try:
+        out = tuple(parts)
+    except TypeError:
+        raise TypeError(f"expected parts as None, an int or a sequence of part indices, got {type(parts).__name__}") from None
+    if not out:
+        raise ValueError("parts is empty: name at least one part to learn (or None for all)")
+    for p in out:
+        if isinstance(p, bool) or not isinstance(p, int) or not -m <= p < m:
+            raise ValueError(f"expected part indices in [0, {m}) (or negative from the end), got {out!r}")
+    out = tuple(p % m for p in out)
+    if len(set(out)) != len(out):
+        raise ValueError(f"parts lists a part twice: {out!r}")
+    return out
+
+
+def resolve_shares(ratio, n_learning: int):
+    """Shares of the error per learning part.
+
+    ``"auto"``: per sample, proportional to each part's squared basis norm (see
+    :func:`sample_shares`); None: equal; nu: two parts (nu, 1 - nu); a sequence: one per learning part.
+    Returns ``"auto"`` or a tuple of floats summing to one.
+    """
+    if isinstance(ratio, str):
+        if ratio != "auto":
+            raise ValueError(f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}")
+        return "auto"
+    if ratio is None:
+        return (1.0 / n_learning,) * n_learning
+    if isinstance(ratio, (int, float)) and not isinstance(ratio, bool):
+        if n_learning == 1:
+            if float(ratio) != 1.0:
+                raise ValueError(f"one learning part takes the whole error: ratio must be None or 1, got {ratio!r}")
+            return (1.0,)
+        if n_learning != 2:
+            raise ValueError(
+                f"a scalar learn ratio nu splits the error between two parts (nu, 1 - nu); {n_learning} parts "
+                "learn here: give one share per learning part (summing to 1), None or 'auto'"
+            )
+        nu = float(ratio)
+        if not 0.0 < nu < 1.0:
+            raise ValueError(f"expected the learn ratio nu in (0, 1) (thesis ch. 5.4.2), got {ratio!r}")
+        return (nu, 1.0 - nu)
+    try:
+        shares = tuple(float(r) for r in ratio)
+    except (TypeError, ValueError):
+        raise TypeError(f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}") from None
+    if len(shares) != n_learning:
+        raise ValueError(f"expected one share per learning part ({n_learning}), got {len(shares)}")
+    if any(not (s > 0 and math.isfinite(s)) for s in shares) or abs(sum(shares) - 1.0) > 1e-9:
+        raise ValueError(f"expected positive shares summing to 1, got {shares!r} (sum {sum(shares)})")
+    return shares
+
+
+def sample_shares(learners, angles: list[torch.Tensor]) -> torch.Tensor:
+    """Per-sample shares ``s_i = |phi_i|^2 / sum_j |phi_j|^2`` of the learning parts, ``(c, k)``.
+
+    ``phi_i`` is part i's normalised basis vector at the sample (``basis_rows``; a learner without
+    one counts as ``|phi|^2 = 1``). With these shares the NLMS updates of all parts together are the
+    minimum-norm step of the stacked control points that removes the (linearised) residual, the
+    Kaczmarz projection in one fixed metric. Fixed shares instead project obliquely whenever the
+    parts' ``|phi_i|^2`` differ, and ``|phi|^2`` of a Bezier KBM varies by four orders of magnitude
+    over +-90 deg (t leaves [0, 1]): there fixed shares can make concurrent NLMS diverge.
+    """
+    norms = []
+    for learner, t in zip(learners, angles):
+        rows = getattr(learner, "basis_rows", None)
+        norms.append(rows(t).pow(2).sum(-1) if callable(rows) else torch.ones_like(t[:, 0]))
+    w = torch.stack(norms, dim=-1)  # (c, k)
+    return w / w.sum(-1, keepdim=True)
+
+
+def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float, shares, parts, chunk: int):
+    """Run Alg. 16 over validated samples; updates the parts of ``model`` in place.
+
+    Args:
+        model: the ComposedKBM.
+        theta: ``(n, dof)``; poses: ``(n, 4, 4)`` rigid transforms.
+        lr: step size handed to each learning part's ``partial_fit``.
+        shares: per learning part; parts: their indices.
+        chunk: samples whose targets are computed together (1: Alg. 16 exactly, every sample
+            sees the updates of the previous ones).
+
+    Returns:
+        :class:`ConcurrentFitInfo`.
+    """
+    learners = [model.parts[i] for i in parts]
+    for i, learner in zip(parts, learners):
+        if not callable(getattr(learner, "partial_fit", None)):
+            raise TypeError(f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online")
+    eye = identity_features(dtype=theta.dtype, device=theta.device)
+    for i, part in enumerate(model.parts):
+        if not is_fitted(part):
+            if i not in parts:
+                raise RuntimeError(
+                    f"part {i} is not fitted and does not learn here; fit the decomposition first or let it learn"
+                )
+            fit_constant(part, model.splits[i], eye)  # identity start: zeros would be a singular pose
+    pos_err, rot_err = [], []
+    left, right = model.gauge_left, model.gauge_right
+    inv_left, inv_right = inverse_se3(left), inverse_se3(right)
+    for a in range(0, theta.shape[0], chunk):
+        t, x = theta[a : a + chunk], poses[a : a + chunk]
+        with torch.no_grad():
+            raw = [evaluate(p, t[:, sl]) for p, sl in zip(model.parts, model.slices)]  # each (c, 12)
+            eff = model._effective(raw)  # each (c, 4, 4)
+            prefix, suffix = _prefix_suffix(eff)
+            dp, dr = pose_error(prefix[-1] @ eff[-1], x)
+            pos_err.append(dp)
+            rot_err.append(dr)
+            if shares == "auto":
+                share_cols = sample_shares(learners, [t[:, model.slices[i]] for i in parts]).unbind(-1)
+                share_cols = [c[:, None] for c in share_cols]  # each (c, 1)
+            else:
+                share_cols = shares
+            targets = []
+            for i, share in zip(parts, share_cols):
+                tgt = x if i == 0 else inverse_se3(prefix[i]) @ x  # effective n_i target
+                tgt = tgt if i == len(eff) - 1 else tgt @ inverse_se3(suffix[i])
+                tgt = inv_left[i] @ tgt @ inv_right[i]  # in the sub-model's own (raw) gauge
+                targets.append(raw[i] + share * (se3_to_features(tgt) - raw[i]))
+        for i, learner, target in zip(parts, learners, targets):
+            learner.partial_fit(t[:, model.slices[i]], target, lr=lr)
+    empty = theta.new_zeros(0)
+    return ConcurrentFitInfo(
+        tuple(parts),
+        shares if shares == "auto" else tuple(shares),
+        float(lr),
+        torch.cat(pos_err) if pos_err else empty,
+        torch.cat(rot_err) if rot_err else empty,
+    )
+
+
+def _prefix_suffix(eff: Sequence[torch.Tensor]):
+    """``prefix[i] = n_1 .. n_{i-1}`` and ``suffix[i] = n_{i+1} .. n_m`` (identity at the ends)."""
+    eye = torch.eye(4, dtype=eff[0].dtype, device=eff[0].device).expand_as(eff[0])
+    prefix, acc = [], eye
+    for e in eff:
+        prefix.append(acc)
+        acc = acc @ e
+    suffix, acc = [None] * len(eff), eye
+    for i in range(len(eff) - 1, -1, -1):
+        suffix[i] = acc
+        acc = eff[i] @ acc
+    return prefix, suffix
