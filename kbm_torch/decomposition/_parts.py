@@ -73,19 +73,20 @@ def build_part(factory: Callable | None, dof: int, *, alpha, dtype, device):
     missing = [m for m in ("fit", "predict") if not callable(getattr(model, m, None))]
     if missing:
         raise TypeError(
-            f"submodel({dof}) returned a {type(model).__name__} without {' and '.join(missing)}(); a sub-model "
+            f"submodel({dof}) returned a {type(model).__name__} without {' and '.join(m + '()' for m in missing)}; a sub-model "
             "needs fit(theta, x) and predict(theta) (and partial_fit(theta, x, lr=) for concurrent learning)"
         )
     return model
 
 
-def is_fitted(model) -> bool:
-    """Whether a learner has been fitted (KBM: its ``fitted`` flag; baselines: ``is_fitted``)."""
+def is_fitted(model) -> bool | None:
+    """Whether a learner has been fitted (KBM: its ``fitted`` flag; baselines: ``is_fitted``);
+    None when the learner does not say."""
     flag = getattr(model, "fitted", None)
     if isinstance(flag, torch.Tensor):
         return bool(flag)
     flag = getattr(model, "is_fitted", None)
-    return True if flag is None else bool(flag)
+    return None if flag is None or callable(flag) else bool(flag)
 
 
 def evaluate(model, theta: torch.Tensor) -> torch.Tensor:

@@ -46,6 +46,7 @@ class ComposedKBM(nn.Module):
         reference: buffer ``(dof,)``, the reference configuration theta~ (zeros until a fit).
         gauge_left, gauge_right: buffers ``(m, 4, 4)``.
         fit_info_: :class:`IndependentFitInfo` or :class:`ConcurrentFitInfo` of the last fit.
+        trained: per part, whether this composite has fitted it (for learners without a fitted flag).
 
     Example:
         >>> import torch
@@ -86,6 +87,8 @@ class ComposedKBM(nn.Module):
         self.register_buffer("gauge_left", eye.clone())
         self.register_buffer("gauge_right", eye)
         self.fit_info_: IndependentFitInfo | ConcurrentFitInfo | None = None
+        # which parts this composite has fitted, for learners that do not report it themselves
+        self.trained = [False] * m
 
     def extra_repr(self) -> str:
         return f"dof={self.dof}, splits={self.splits}"
@@ -238,6 +241,7 @@ class ComposedKBM(nn.Module):
         eye = identity_features(dtype=self.reference.dtype, device=self.reference.device)
         for part, d in zip(self.parts, self.splits):
             fit_constant(part, d, eye)
+        self.trained = [True] * self.n_parts
         return self.reset_gauge()
 
     # ----------------------------------------------------------------- learning
@@ -299,6 +303,7 @@ class ComposedKBM(nn.Module):
             if not isinstance(poses, torch.Tensor):
                 raise TypeError(f"fk must return a tensor of poses (n, 4, 4), got {type(poses).__name__}")
         self.fit_info_ = fit_parts(self, sets, poses, fit_kwargs)
+        self.trained = [True] * self.n_parts
         return self
 
     def partial_fit(self, theta, poses, *, lr: float = 1.0, ratio="auto", parts=None, chunk: int = 1) -> "ComposedKBM":

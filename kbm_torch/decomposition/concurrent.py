@@ -53,7 +53,7 @@ def resolve_shares(ratio, n_learning: int):
     if isinstance(ratio, str):
         if ratio != "auto":
             raise ValueError(f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}")
-        return "auto"
+        return "auto" if n_learning > 1 else (1.0,)
     if ratio is None:
         return (1.0 / n_learning,) * n_learning
     if isinstance(ratio, (int, float)) and not isinstance(ratio, bool):
@@ -119,12 +119,14 @@ def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float
             raise TypeError(f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online")
     eye = identity_features(dtype=theta.dtype, device=theta.device)
     for i, part in enumerate(model.parts):
-        if not is_fitted(part):
+        fitted = is_fitted(part)
+        if not (model.trained[i] if fitted is None else fitted):
             if i not in parts:
                 raise RuntimeError(
                     f"part {i} is not fitted and does not learn here; fit the decomposition first or let it learn"
                 )
             fit_constant(part, model.splits[i], eye)  # identity start: zeros would be a singular pose
+            model.trained[i] = True
     pos_err, rot_err = [], []
     left, right = model.gauge_left, model.gauge_right
     inv_left, inv_right = inverse_se3(left), inverse_se3(right)
