@@ -87,9 +87,12 @@ def sample_shares(learners, angles: list[torch.Tensor]) -> torch.Tensor:
     ``phi_i`` is part i's normalised basis vector at the sample (``basis_rows``; a learner without
     one counts as ``|phi|^2 = 1``). With these shares the NLMS updates of all parts together are the
     minimum-norm step of the stacked control points that removes the (linearised) residual, the
-    Kaczmarz projection in one fixed metric. Fixed shares instead project obliquely whenever the
-    parts' ``|phi_i|^2`` differ, and ``|phi|^2`` of a Bezier KBM varies by four orders of magnitude
-    over +-90 deg (t leaves [0, 1]): there fixed shares can make concurrent NLMS diverge.
+    Kaczmarz projection in one fixed metric (to first order, and up to the lever arm of the later
+    parts' translation in the earlier parts' targets). Fixed shares instead project obliquely
+    whenever the parts' ``|phi_i|^2`` differ, and ``|phi|^2`` of a 4-joint Bezier KBM (alpha = 45 deg)
+    ranges from 0.015 to 124 over +-90 deg (t leaves [0, 1]): there fixed shares (nu = 0.5) make
+    concurrent NLMS of the 8-dof thesis arm diverge where these converge
+    (``tests/decomposition/test_concurrent_learning.py``, the ``slow`` test).
     """
     norms = []
     for learner, t in zip(learners, angles):

@@ -36,7 +36,8 @@ def regions(dof, n=2000, seed=1):
     }
 
 
-# extrapolating +-45 deg data over the whole circle amplifies the rounding (measured: <= 4.4e-7)
+# extrapolating +-45 deg data over the whole circle amplifies the rounding (measured here: 6.7e-8 for
+# 8 dof, 1.8e-7 for 12 dof)
 TOL = {"inside": 1e-8, "outside": 1e-8, "whole circle": 1e-6}
 
 

@@ -78,7 +78,7 @@ def test_from_a_perturbed_independent_fit(arm4, independent4, ratio):
     theta, poses = samples(arm4, 800, 4)
     model.partial_fit(theta, poses, ratio=ratio)
     assert model.fit_info_.shares == ("auto" if ratio == "auto" else (0.5, 0.5))
-    assert max_error(model, arm4) < 1e-2 * start  # measured: 5e-6 (auto), 1.5e-3 (0.5) of the start
+    assert max_error(model, arm4) < 1e-2 * start  # measured: 8e-5 (auto), 1.5e-3 (0.5) of the start
     assert part_difference(model.normalise(), independent4, arm4) < 1e-3
 
 

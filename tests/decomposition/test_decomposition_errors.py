@@ -1,5 +1,4 @@
 """Bad input gets a clear error: what was expected, what came, what to do."""
-import math
 
 import pytest
 import torch
