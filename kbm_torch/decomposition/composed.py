@@ -251,6 +251,7 @@ class ComposedKBM(nn.Module):
         poses=None,
         *,
         n_per_part=None,
+        grid: int | None = None,
         reference=None,
         delta: float | None = None,
         low=None,
@@ -263,7 +264,7 @@ class ComposedKBM(nn.Module):
         Two forms:
         ``fit_independent(sets, poses)``: ``sets`` an :class:`ExplorationSets` and ``poses``
         ``(sets.n_samples, 4, 4)`` measured at ``sets.theta`` (a real robot: visit, record, fit);
-        ``fit_independent(fk, n_per_part=..., delta= | low=, high=, reference=, generator=)``:
+        ``fit_independent(fk, n_per_part=... | grid=..., delta= | low=, high=, reference=, generator=)``:
         ``fk`` a :class:`~kbm_torch.robots.Robot` (its ``fk``; joint limits as the default box) or
         a callable ``(n, dof) -> (n, 4, 4)``; the exploration is drawn by :func:`exploration_sets`
         and measured with ``fk``. The second positional argument may be ``n_per_part``.
@@ -276,7 +277,9 @@ class ComposedKBM(nn.Module):
             :attr:`reference` set to the exploration's reference.
         """
         if isinstance(source, ExplorationSets):
-            given = dict(n_per_part=n_per_part, reference=reference, delta=delta, low=low, high=high, generator=generator)
+            given = dict(
+                n_per_part=n_per_part, grid=grid, reference=reference, delta=delta, low=low, high=high, generator=generator
+            )
             extra = [k for k, v in given.items() if v is not None]
             if extra:
                 raise ValueError(f"{', '.join(extra)} draw an exploration: pass them with an fk, not with ExplorationSets")
@@ -293,10 +296,10 @@ class ComposedKBM(nn.Module):
             if poses is not None and n_per_part is not None:
                 raise ValueError("with an fk give n_per_part (the poses are measured), not poses")
             n_per_part = poses if n_per_part is None else n_per_part
-            if n_per_part is None:
-                raise ValueError("fit_independent(fk, n_per_part) needs n_per_part, the samples per part")
+            if n_per_part is None and grid is None:
+                raise ValueError("fit_independent(fk, n_per_part) needs n_per_part, the samples per part (or grid)")
             sets = exploration_sets(
-                source, self.splits, n_per_part, reference=reference, delta=delta, low=low, high=high,
+                source, self.splits, n_per_part, grid=grid, reference=reference, delta=delta, low=low, high=high,
                 generator=generator, dtype=self.reference.dtype, device=self.reference.device,
             )
             poses = fk(sets.theta)

@@ -83,8 +83,9 @@ class ExplorationSets:
 def exploration_sets(
     robot,
     splits,
-    n_per_part,
+    n_per_part=None,
     *,
+    grid: int | None = None,
     reference=None,
     delta: float | None = None,
     low=None,
@@ -102,7 +103,10 @@ def exploration_sets(
             or None (then give ``delta`` or ``low``/``high``, and ``splits`` as a sequence).
         splits: joints per part (see :func:`~kbm_torch.decomposition.ComposedKBM`), or an int /
             None when ``robot`` gives the dof.
-        n_per_part: samples per part, an int or one int per part (``3**d_i`` determine a KBM part).
+        n_per_part: samples per part, an int or one int per part (``3**d_i`` determine a KBM part),
+            drawn uniformly in the box.
+        grid: instead of ``n_per_part``: a regular lattice of ``grid`` nodes per joint spanning the
+            box (``grid**d_i`` configurations per part; the PSOM's regular sampling, thesis ch. 6.3.1).
         reference: ``(dof,)`` reference configuration; default the centre of the box.
         delta: the box ``|theta_j| <= delta`` (thesis eq. 6.2, ``Theta_intra(delta)``), radians.
         low, high: ``(dof,)`` (or scalar) bounds of the box instead of ``delta``.
@@ -125,7 +129,11 @@ def exploration_sets(
     dtype = dtype or getattr(robot, "dtype", None) or torch.get_default_dtype()
     device = device if device is not None else getattr(robot, "device", None)
     lo, hi = _box(robot, dof, delta, low, high, dtype, device)
-    counts = _counts(n_per_part, len(splits))
+    if (grid is None) == (n_per_part is None):
+        raise ValueError("give either n_per_part (random samples per part) or grid (nodes per joint), not both or neither")
+    if grid is not None:
+        check_count(grid, "grid", 1)
+    counts = _counts(n_per_part, len(splits)) if grid is None else tuple(grid**d for d in splits)
     if reference is None:
         ref = (lo + hi) / 2
     else:
@@ -136,7 +144,10 @@ def exploration_sets(
     parts = []
     for sl, n in zip(part_slices(splits), counts):
         theta = ref.expand(n, dof).clone()  # (n, dof)
-        theta[:, sl] = sample_uniform(n, lo[sl], hi[sl], generator=generator, dtype=dtype, device=device)
+        if grid is None:
+            theta[:, sl] = sample_uniform(n, lo[sl], hi[sl], generator=generator, dtype=dtype, device=device)
+        else:
+            theta[:, sl] = _lattice(lo[sl], hi[sl], grid)
         parts.append(theta)
     return ExplorationSets(splits, ref, tuple(parts))
 
@@ -164,6 +175,15 @@ def _box(robot, dof, delta, low, high, dtype, device):
     if bool((hi < lo).any()):
         raise ValueError(f"expected low <= high for every joint, got low={lo.tolist()}, high={hi.tolist()}")
     return lo, hi
+
+
+def _lattice(lo: torch.Tensor, hi: torch.Tensor, k: int) -> torch.Tensor:
+    """``(k**d, d)`` nodes ``lo + (hi - lo) * {0, 1/(k-1), .., 1}`` per joint (the centre for k = 1),
+    the first joint varying fastest."""
+    u = torch.linspace(0, 1, k, dtype=lo.dtype, device=lo.device) if k > 1 else lo.new_full((1,), 0.5)
+    axes = [lo[j] + (hi[j] - lo[j]) * u for j in range(lo.shape[0])]
+    mesh = torch.meshgrid(*reversed(axes), indexing="ij")  # last joint slowest
+    return torch.stack([g.reshape(-1) for g in reversed(mesh)], dim=1)
 
 
 def _counts(n_per_part, m: int) -> tuple[int, ...]:

@@ -94,3 +94,29 @@ def test_without_a_robot_the_box_must_be_given():
     with pytest.raises(ValueError, match="splits as a sequence"):
         exploration_sets(None, 2, 5, delta=0.5)
     assert isinstance(exploration_sets(None, (2, 2), 5, delta=0.5), ExplorationSets)
+
+
+def test_grid_exploration(gen):
+    ref = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=F64)
+    sets = exploration_sets(None, (2, 2), grid=3, reference=ref, delta=0.5, dtype=F64)
+    assert sets.counts == (9, 9)
+    nodes = torch.tensor([-0.5, 0.0, 0.5], dtype=F64)
+    assert torch.equal(sets.part_angles(0), torch.stack((nodes.repeat(3), nodes.repeat_interleave(3)), 1))
+    assert torch.equal(sets.parts[1][:, :2], ref[:2].expand(9, 2))
+    assert exploration_sets(None, (1, 3), grid=1, delta=0.5, dtype=F64).counts == (1, 1)
+    with pytest.raises(ValueError, match="either n_per_part .* or grid"):
+        exploration_sets(None, (2, 2), 5, grid=3, delta=0.5)
+    with pytest.raises(ValueError, match="either n_per_part .* or grid"):
+        exploration_sets(None, (2, 2), delta=0.5)
+
+
+def test_a_3_node_lattice_per_part_determines_the_decomposition():
+    # 1 + 2 * 3^4 = 163 poses, no margin: three distinct angles per joint make the KBM unisolvent
+    from kbm_torch.data import sample_extra
+    from kbm_torch.decomposition import ComposedKBM
+
+    arm = thesis_arm(8, dtype=F64)
+    model = ComposedKBM(8, dtype=F64).fit_independent(arm, grid=3, delta=math.radians(45))
+    assert model.fit_info_.n_samples == 163
+    theta = sample_extra(500, 8, math.radians(45), generator=torch.Generator().manual_seed(0), dtype=F64)
+    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
