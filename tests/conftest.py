@@ -22,3 +22,26 @@ def uniform(shape, low, high, gen, dtype=torch.float64):
 
 def deg(x):
     return math.radians(x)
+
+
+# ---- quick runs of the experiments (tests/experiments): one module named conftest for the whole
+# test tree, since the test files import helpers with `from conftest import ...`.
+@pytest.fixture(scope="session")
+def quick_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("quick_results")
+
+
+@pytest.fixture(scope="session")
+def quick(quick_dir):
+    """``quick(name)``: the record of ``kbm reproduce <name> --quick`` (run on first use)."""
+    pytest.importorskip("matplotlib")
+    from kbm_torch.experiments import run
+
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run(name, quick=True, out=str(quick_dir), seed=0)
+        return cache[name]
+
+    return get

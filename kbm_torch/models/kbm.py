@@ -19,6 +19,7 @@ from ..solvers import (
     BayesHyper,
     NormalEquations,
     RankDeficientWarning,
+    SolveInfo,
     UnderdeterminedWarning,
     kron_transformed,
     nlms_sequence,
@@ -467,10 +468,49 @@ class KBM(BayesMixin, nn.Module):
         if given:
             raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
         self._set_feature_map(theta)
+        n = theta.reshape(-1, self.dof).shape[0]
+        if method == "lstsq" and ridge == 0 and 0 < n < self.n_parameters:
+            return self._fit_min_norm(theta, x)
         stats = self._accumulate(theta, x, None)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
         )
+
+    @torch.no_grad()
+    def _fit_min_norm(self, theta: torch.Tensor, x: torch.Tensor) -> "KBM":
+        """Minimum-norm LLMS for ``n < 3**dof`` samples through the ``(n, n)`` kernel ``U U^T``.
+
+        The same solution as the ``eigh`` pseudo-inverse of the ``(P, P)`` normal equations that
+        :meth:`fit_from_statistics` computes (``v = U^T (U U^T)^+ X`` = ``(U^T U)^+ U^T X``, the same
+        nonzero eigenvalues and cut-off), in the same preconditioned coordinates, at ``O(n^2 P + n^3)``
+        instead of ``O(P^3)`` (an 8-joint fit on 181 samples: about a second instead of minutes).
+        """
+        p = self.n_parameters
+        wmap = self.feature_map.double()
+        flat_t = theta.reshape(-1, self.dof).double()
+        flat_x = x.reshape(-1, self.out_features).double()
+        n = flat_t.shape[0]
+        warnings.warn(
+            f"underdetermined fit: {n} samples for {p} parameters per output; "
+            "returning the minimum-norm solution (add samples or set ridge > 0)",
+            UnderdeterminedWarning,
+            stacklevel=3,
+        )
+        rows = basis.tensor_product_rows(basis.joint_basis(flat_t, wmap))  # (n, P), n < P: smaller than B^T B
+        kernel = rows @ rows.T  # (n, n)
+        evals, evecs = torch.linalg.eigh(kernel)
+        rtol = p * torch.finfo(kernel.dtype).eps * 10  # NormalEquations.solve's cut-off
+        keep = evals > rtol * evals.max().clamp_min(torch.finfo(kernel.dtype).tiny)
+        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
+        v = rows.T @ (evecs @ (inv[:, None] * (evecs.T @ flat_x)))  # (P, out)
+        rms = (rows @ v - flat_x).pow(2).mean(0).sqrt()
+        bez = self.matrices.double()
+        to_cp = torch.linalg.solve(bez.transpose(-1, -2), wmap.transpose(-1, -2))
+        self._clear_posterior()
+        self.control_points.copy_(basis.kron_apply(to_cp, v).to(self.control_points))
+        self.fitted.fill_(True)
+        self.fit_info_ = SolveInfo("eigh", int(keep.sum()), n, p, rms)
+        return self
 
     @torch.no_grad()
     def _fit_symmetry(

@@ -27,7 +27,8 @@ class SolveInfo:
     """What :meth:`NormalEquations.solve` did.
 
     Attributes:
-        method: ``"cholesky"`` or ``"eigh"`` (minimum-norm pseudo-inverse).
+        method: ``"cholesky"`` or ``"eigh"`` (minimum-norm pseudo-inverse; ``KBM.fit`` with fewer
+            samples than parameters takes it through the ``(n, n)`` kernel ``F F^T``).
         rank: numerical rank of the (penalised) Gram matrix.
         n_samples: number of accumulated samples.
         n_parameters: number of unknowns per output.
