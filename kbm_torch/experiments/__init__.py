@@ -33,6 +33,8 @@ EXPERIMENTS = {
     "fig6_7a": ("fig6_7", "LLMS vs PLS-1 (e_max = 0 and 38 mm) vs samples, sigma = 3 deg"),
     "fig6_7b": ("fig6_7", "PLS-1 with e_max from the data vs joint noise, delta = 45 deg"),
     "fig6_8": ("fig6_8", "NLMS adapting the tool-less model to a 200 mm tool, several delta, and mini-batches"),
+    "fig6_11": ("fig6_11", "Table 6.1: samples for given precisions with and without the (4, 4) decomposition, 8-dof arm, KBM and PSOM"),
+    "fig6_13": ("fig6_13", "12-dof arm with a triple decomposition (4, 4, 4): KBM and PSOM parts, a single KBM not fittable"),
 }
 DEFAULT_OUT = os.path.join("train", "results")
 
