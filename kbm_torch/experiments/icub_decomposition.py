@@ -245,7 +245,7 @@ def plot(record: dict, path: str) -> bool:
     width = 0.8 / len(labels)
     for ax, key, unit in zip(axes[:2], ("pos", "rot"), ("mm", "deg")):
         for j, label in enumerate(labels):
-            xs, ys, yerr = [], [], []
+            xs, ys = [], []
             for i, s in enumerate(sigmas):
                 for k, t in enumerate(TESTS):
                     xs.append(2 * i + k + (j - len(labels) / 2 + 0.5) * width)
