@@ -257,6 +257,12 @@ def plot(record: dict, path: str) -> bool:
                 for k, t in enumerate(TESTS):
                     mean = res[s][label][t][f"{key}_mean_{unit}"]["mean"]
                     ax.plot(2 * i + k + (j - len(labels) / 2 + 0.5) * width, max(mean, FLOOR), "k_", ms=8)
+        for i, s in enumerate(sigmas):
+            floor = res[s].get("noise effect [10dof]")
+            for k, t in enumerate(TESTS):
+                if floor is not None:  # what the joint noise itself does to the hand (mean)
+                    ax.hlines(floor[t][f"{key}_mean_{unit}"]["mean"], 2 * i + k - 0.45, 2 * i + k + 0.45,
+                              colors="k", linestyles="--", lw=1, label="noise effect (mean)" if (i, k) == (1, 0) else None)
         ax.set_xticks(range(2 * len(sigmas)))
         ax.set_xticklabels([f"{t}\nsigma={s} deg" for s in sigmas for t in TESTS], fontsize=8)
         finish_axes(ax, xlabel="", ylabel=f"{'position' if key == 'pos' else 'orientation'} error [{unit}]",
@@ -269,7 +275,8 @@ def plot(record: dict, path: str) -> bool:
     ax.axhline(3**10, color="k", ls="--", lw=0.8, label="3^10 = 59049 (single KBM, 10 dof: not fitted)")
     ax.axhline(3**7, color="0.5", ls=":", lw=0.8, label="3^7 = 2187 (single KBM, 7 dof)")
     ax.set_xticks(range(len(labels)))
-    ax.set_xticklabels([label.replace(" [", "\n[") for label in labels], fontsize=7)
+    ax.set_xticklabels([label.replace(" [", "\n[").replace("decomposition ", "decomposition\n") for label in labels],
+                       fontsize=7)
     ax.set_ylim(50, 3e5)
     finish_axes(ax, xlabel="", ylabel="poses used (noise-free)", title="samples", legend=False)
     ax.legend(fontsize=7, loc="upper right")
