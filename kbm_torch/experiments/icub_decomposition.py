@@ -42,10 +42,11 @@ THESIS = {
         "URDF from example-robot-data), learned from end-effector poses only; the thesis shows the decomposition "
         "on simulated DH arms (Fig. 6.11-6.13).",
         "quotes": [
-            "the number of training samples needed by the decomposed model is approximately the square root of the "
-            "number a single model needs (thesis ch. 6.3: ln(n_single) / ln(n_decomposed) ~ 2)",
-            "the sub-kinematics of a decomposition can be learned independently from end-effector poses only, by "
-            "varying the joints of one part with the others at a reference configuration (Alg. 14/15)",
+            "This reduces the dimension of input spaces of both partial kinematics and reduces of the number of "
+            "required training samples to its square root rendering learning more applicable.",
+            "In the first step, training data has to be generated such that the medial joints in the first training "
+            "set xi_i vary ... (e.g., are generated from random movements) and the lateral joint positions mu_i remain "
+            "at a reference configuration mu~. (ch. 5.4.1)",
         ],
         "numbers": {"log_ratio": 2.0, "single_kbm_control_points_10dof": 3**10},
     },
