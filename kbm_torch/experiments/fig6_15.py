@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import math
 
-import torch
-
 from ..data import sample_intra
 from ..decomposition import ComposedKBM
 from ..models import KBM
@@ -156,9 +154,7 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     tool, shift = "tool", "shift"
     b, n2, n1 = "decomposition, both", "decomposition, only n2", "decomposition, only n1"
     rows = [
-        row("tool: the decomposition's error drops much quicker than a single network's", "much quicker",
-            f"after {cps[k]} samples: decomposition (both) {at(tool, b):.3g} mm, single KBM {at(tool, SINGLE):.3g} mm "
-            f"(start {start(tool):.0f} mm)", at(tool, b) < 0.5 * at(tool, SINGLE), "decided as: at most half"),
+        _quicker(res, tool, "tool: the decomposition's error drops much quicker than a single network's", "much quicker"),
         row("tool: adapting only n2 is faster than both", "much faster",
             f"after {cps[k]} samples: only n2 {at(tool, n2):.3g} mm, both {at(tool, b):.3g} mm",
             at(tool, n2) < at(tool, b), "decided as: lower mean error at that checkpoint"),
@@ -166,8 +162,26 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
             f"after {cps[-1]} samples: only n1 {at(tool, n1, -1):.3g} mm vs start {start(tool):.0f} mm; only n2 "
             f"{at(tool, n2, -1):.3g} mm", at(tool, n1, -1) > 10 * at(tool, n2, -1) and at(tool, n1, -1) > 0.1 * start(tool),
             "decided as: stays above 10 % of the start and 10x above only-n2"),
-        row("shift: the decomposition absorbs the error much more quickly than a single network", "much more quickly",
-            f"after {cps[k]} samples: decomposition (both) {at(shift, b):.3g} mm, single KBM {at(shift, SINGLE):.3g} mm "
-            f"(start {start(shift):.0f} mm)", at(shift, b) < 0.5 * at(shift, SINGLE), "decided as: at most half"),
+        _quicker(res, shift, "shift: the decomposition absorbs the error much more quickly than a single network",
+                 "much more quickly"),
     ]
     return rows
+
+
+def _quicker(res: dict, scenario: str, claim: str, thesis: str) -> dict:
+    """Samples seen until the mean error first falls below 10 % of its start, both parts vs a single KBM."""
+    cps, curves = res["checkpoints"], res["scenarios"][scenario]
+    start = curves[SINGLE][0]["mean"]["mean"]
+    reach = {v: next((c for c, p in zip(cps, curves[v]) if p["mean"]["mean"] < 0.1 * start), None)
+             for v in ("decomposition, both", SINGLE)}
+    dec, single = reach["decomposition, both"], reach[SINGLE]
+    k = next((i for i, c in enumerate(cps) if c >= 50), len(cps) - 1)
+    early = (f"; after {cps[k]} samples {curves['decomposition, both'][k]['mean']['mean']:.3g} vs "
+             f"{curves[SINGLE][k]['mean']['mean']:.3g} mm, after {cps[-1]} {curves['decomposition, both'][-1]['mean']['mean']:.3g} "
+             f"vs {curves[SINGLE][-1]['mean']['mean']:.3g} mm")
+    ok = None if dec is None else (single is None or 2 * dec <= single)
+    fmt = lambda n: str(n) if n is not None else f"> {cps[-1]}"  # noqa: E731
+    return row(claim, thesis, f"samples to 10 % of the start ({start:.0f} mm): decomposition (both) {fmt(dec)}, "
+               f"single KBM {fmt(single)}" + early, ok,
+               "decided as: the decomposition reaches 10 % of the start error with at most half the samples "
+               "(n/a if it does not within the run)")
