@@ -128,7 +128,7 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
                 f"max error inside and outside < 0.01 mm from {exact} poses (3 * 3^4 + 1 = 244); a single KBM needs "
                 f"3^12 = {num['kbm_single_parameters']} (not fitted)" if exact else "never below 0.01 mm in the sweep",
                 exact is not None and exact <= 3 * 81 + 1,
-                "KBM parts are exact from 3^4 = 81 configurations each; ln(531441) / ln(244 / 3) = "
+                "KBM parts are exact from 3^4 = 81 configurations each; ln(3^12) / ln(3^4) = "
                 f"{math.log(3**DOF) / math.log(81):.2f} (= 3, the number of parts)")]
     single = curves["PSOM single"]
     if single:
