@@ -16,8 +16,9 @@ Errors are Euclidean end-effector position errors on noise-free test sets inside
 (``Theta_intra(45 deg)``) and outside (``Theta_extra(45 deg)``, eq. 6.5) the training region. For each
 precision the fewest samples of the sweep whose mean (or max) error is at or below it are reported,
 and the thesis's ratio ``ln(n_s) / ln(n_d / 2)`` (and ``ln(n_s) / ln(n_d)``).
-GMR (thesis Fig. 6.14) is not run here: its component count must be tuned per size (the thesis set
-it by hand), which the sweep does not afford.
+- **GMR, decomposition / single** (thesis Fig. 6.14 used GMR on a smaller arm; here the same 8-dof
+  arm): ``make_baseline("gmr")`` (component count chosen on a validation split per size), random
+  exploration / uniform samples as for the KBM.
 """
 from __future__ import annotations
 
@@ -61,13 +62,16 @@ THESIS = {
 
 SETTINGS = {
     "full": {"kbm_per_part": [20, 40, 60, 70, 78, 81, 90, 120], "kbm_single": [500, 1000, 2000, 4000, 6000, 6561, 13122],
-             "psom_grid_dec": [2, 3, 4, 5], "psom_grid_single": [2, 3], "n_test": 2000},
+             "psom_grid_dec": [2, 3, 4, 5], "psom_grid_single": [2, 3], "gmr_per_part": [200, 500, 1000, 2000],
+             "gmr_single": [500, 1000, 4000], "n_test": 2000},
     "quick": {"kbm_per_part": [40, 81, 90], "kbm_single": [1000, 6561], "psom_grid_dec": [2, 3, 4],
-              "psom_grid_single": [2], "n_test": 300},
+              "psom_grid_single": [2], "gmr_per_part": [200], "gmr_single": [], "n_test": 300},
 }
 PRECISIONS_MM = (500.0, 100.0, 50.0, 10.0, 1.0, 0.1)
 TEST_SETS = ("inside", "outside")
-CURVES = ("KBM decomposition", "KBM single", "PSOM decomposition", "PSOM single")
+CURVES = ("KBM decomposition", "KBM single", "PSOM decomposition", "PSOM single", "GMR decomposition", "GMR single")
+LEARNERS = ("KBM", "PSOM", "GMR")
+SWEEPS = ("kbm_per_part", "kbm_single", "psom_grid_dec", "psom_grid_single", "gmr_per_part", "gmr_single")
 
 
 def _arm():
@@ -78,6 +82,12 @@ def _psom(k: int):
     from ..baselines import make_baseline
 
     return make_baseline("psom+", n_knots=k, lam=0.0)
+
+
+def _gmr():
+    from ..baselines import make_baseline
+
+    return make_baseline("gmr")
 
 
 def _grid(k: int, dof: int, delta: float) -> torch.Tensor:
@@ -99,7 +109,7 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     tests = {"inside": sample_intra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE),
              "outside": sample_extra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE)}
     tests = {t: (th, robot.position(th)) for t, th in tests.items()}
-    total = sum(len(cfg[k]) for k in ("kbm_per_part", "kbm_single", "psom_grid_dec", "psom_grid_single"))
+    total = sum(len(cfg[k]) for k in SWEEPS)
     progress = Progress(name, total)
     curves = {c: [] for c in CURVES}
 
@@ -126,6 +136,14 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         theta = _grid(k, 8, delta)
         model = _psom(k).fit(theta, robot.position(theta))
         record("PSOM single", theta.shape[0], _errors(model.predict, tests), knots_per_joint=k)
+    for n in cfg["gmr_per_part"]:
+        model = ComposedKBM(8, num["splits"], submodel=lambda d: _gmr(), dtype=DTYPE)
+        model.fit_independent(robot, n, delta=delta, generator=generator(seed, "gmr-dec", n))
+        record("GMR decomposition", model.fit_info_.n_samples, _errors(model.position, tests), n_per_part=n)
+    for n in cfg["gmr_single"]:
+        theta = sample_intra(n, 8, delta, generator=generator(seed, "gmr-single", n), dtype=DTYPE)
+        model = _gmr().fit(theta, robot.position(theta))
+        record("GMR single", n, _errors(model.predict, tests), n_components=model.params_.get("n_components"))
     needed = {stat: _needed(curves, stat) for stat in ("mean", "max")}
     setup = {
         "robot": "thesis_arm(8): a_i = 200 mm, d_i = 0, alpha_i = 90 deg (eq. 6.1 with 8 joints), noise-free",
@@ -136,10 +154,11 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "kbm_single": "KBM(8, 3).fit on n uniform samples (minimum-norm least squares below 3^8 = 6561)",
         "psom": "make_baseline('psom+', n_knots=k, lam=0): plain PSOM, Lagrange interpolation through the regular "
         "k-grid over the box (the thesis's regular sampling); single PSOM on the k^8 grid",
-        "gmr": "not run (its component count needs per-size tuning; the thesis's Fig. 6.14 used a different arm)",
+        "gmr": "make_baseline('gmr') (components chosen by validation per size), random exploration / uniform "
+        "samples; the thesis's Fig. 6.14 used a smaller arm (100 mm links, Theta(22.5 deg))",
         "precisions_mm": list(PRECISIONS_MM),
         "n_test_per_set": cfg["n_test"],
-        **{k: cfg[k] for k in ("kbm_per_part", "kbm_single", "psom_grid_dec", "psom_grid_single")},
+        **{k: cfg[k] for k in SWEEPS},
     }
     return {"setup": setup, "results": {"curves": curves, "needed": needed}}
 
@@ -149,7 +168,7 @@ def _needed(curves: dict, stat: str) -> dict:
     out = {}
     for t in TEST_SETS:
         per = {}
-        for learner in ("KBM", "PSOM"):
+        for learner in LEARNERS:
             rows = []
             for p in PRECISIONS_MM:
                 n = {kind: min((c["n_samples"] for c in curves[f"{learner} {kind}"] if c[t][stat] <= p), default=None)
@@ -171,10 +190,11 @@ def plot(record: dict, path: str) -> bool:
         return False
     curves = record["results"]["curves"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
-    styles = dict(zip(CURVES, (("C0", "-", "o"), ("C0", "--", "s"), ("C1", "-", "o"), ("C1", "--", "s"))))
+    styles = dict(zip(CURVES, (("C0", "-", "o"), ("C0", "--", "s"), ("C1", "-", "o"), ("C1", "--", "s"),
+                               ("C2", "-", "o"), ("C2", "--", "s"))))
     for ax, t in zip(axes, TEST_SETS):
         for c in CURVES:
-            pts = curves[c]
+            pts = curves.get(c, [])
             if not pts:
                 continue
             color, ls, mk = styles[c]
@@ -198,7 +218,7 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     res, num = record["results"], record["thesis"]["numbers"]
     need = res["needed"]["mean"]["inside"]
     rows = []
-    for learner in ("KBM", "PSOM"):
+    for learner in (n for n in LEARNERS if n in need):
         ratios = [r["ratio_ln_ns_over_ln_half_nd"] for r in need[learner] if r["ratio_ln_ns_over_ln_half_nd"]]
         text = "; ".join(f"<= {r['precision_mm']:g} mm: n_s = {r['n_single'] or '> sweep'}, n_d = "
                          f"{r['n_decomposed'] or '> sweep'}" for r in need[learner])
