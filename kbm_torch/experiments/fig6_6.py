@@ -116,10 +116,12 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
         pairs = _pairs(res, test)
         better = sum(a < b for a, b in pairs)
         ratio = [a / b for a, b in pairs]
-        rows.append(row(f"symmetry fit improves on LLMS ({test})", "greatly improves" if name != "fig6_6b" else "(degenerate)",
-                        f"better at {better} of {len(pairs)} (sigma > 0, m); symmetry / LLMS = {min(ratio):.2f} .. {max(ratio):.2f}",
-                        better == len(pairs) if name != "fig6_6b" else None,
-                        "" if name != "fig6_6b" else "the thesis reports no improvement here; shown for judgement"))
+        ours = f"better at {better} of {len(pairs)} (sigma > 0, m); symmetry / LLMS = {min(ratio):.2f} .. {max(ratio):.2f}"
+        if name != "fig6_6b":
+            rows.append(row(f"symmetry fit improves on LLMS ({test})", "greatly improves", ours, better == len(pairs)))
+        else:
+            rows.append(row(f"LLMS start degenerates: no valid solution ({test})", "degenerate", ours,
+                            better <= len(pairs) / 2, "decided as: not better than LLMS at most (sigma, m)"))
     below = [(res["learners"][SYM][str(m)]["extrapolation"]["mean"][i], res["noise"]["mean"][i], m, s)
              for i, s in enumerate(res["sigma_deg"]) if s > 0 for m in res["m"]]
     n_below = sum(e < nu for e, nu, _, _ in below)
