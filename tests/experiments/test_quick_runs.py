@@ -14,7 +14,8 @@ def symmetry_available() -> bool:
     return "symmetry" in getattr(kbm_module, "FIT_METHODS", ())
 
 
-NAMES = list(EXPERIMENTS)
+# the kinematics experiments of ch. 6.1 (the registry also holds others, tested beside their modules)
+NAMES = ["fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_6a", "fig6_6b", "fig6_6c", "fig6_7a", "fig6_7b", "fig6_8"]
 VERDICTS = {"yes", "no", "n/a"}
 
 
@@ -28,6 +29,10 @@ def _strict(path):
 
 def mean(curves, test="interpolation"):
     return curves[test]["mean"]
+
+
+def test_every_chapter_6_1_experiment_is_registered():
+    assert set(NAMES) <= set(EXPERIMENTS)
 
 
 @pytest.mark.parametrize("name", NAMES)

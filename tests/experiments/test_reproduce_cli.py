@@ -21,8 +21,7 @@ def test_list_names_every_experiment(capsys):
     assert main(["--list"]) == 0
     listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
     assert listed == list(EXPERIMENTS)
-    for name in ("fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_6a", "fig6_6b", "fig6_6c", "fig6_7a", "fig6_7b", "fig6_8"):
-        assert name in EXPERIMENTS
+    assert {"fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_6a", "fig6_6b", "fig6_6c", "fig6_7a", "fig6_7b", "fig6_8"} <= set(listed)
 
 
 def test_bad_arguments_are_refused_with_the_valid_names(capsys):
