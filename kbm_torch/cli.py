@@ -1,7 +1,7 @@
 """The ``kbm`` command: the main job, and Lightning's ``fit`` / ``validate`` / ``test`` / ``predict``.
 
     kbm quickstart [--mlp-seconds 5] [--no-plot] [--out out/quickstart]   # needs no Lightning
-    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis Fig. 6.3-6.8; --list
+    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis ch. 6.1 and 6.3; --list
     kbm fit --config train/configs/quickstart.yaml [--trainer.max_epochs 1 ...]
     kbm validate --config train/configs/quickstart.yaml --ckpt_path <run>/checkpoints/<name>.ckpt
     kbm fit --config train/configs/quickstart.yaml --print_config          # the resolved config
@@ -33,7 +33,7 @@ USAGE = "usage: kbm {quickstart,reproduce,fit,validate,test,predict} [options]"
 
 def _help() -> str:
     rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
-            ("reproduce", "the thesis's kinematics experiments, Fig. 6.3-6.8, as JSON + PNG (kbm reproduce --list)")]
+            ("reproduce", "the thesis's kinematics experiments, ch. 6.1 and 6.3, as JSON + PNG (kbm reproduce --list)")]
     rows += list(LIGHTNING_COMMANDS.items())
     lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
     lines += [f"  {name:11s} {text}" for name, text in rows]

@@ -11,19 +11,20 @@ def run(code):
 
 def test_core_imports_none_of_the_extras():
     run(
-        "import sys, kbm_torch, kbm_torch.data, kbm_torch.active, kbm_torch.solvers, kbm_torch.basis;"
+        "import sys, kbm_torch, kbm_torch.data, kbm_torch.active, kbm_torch.solvers, kbm_torch.basis, kbm_torch.baselines;"
         f"bad = [m for m in {OPTIONAL!r} if m in sys.modules]; assert not bad, bad"
     )
 
 
 def test_core_works_with_extras_blocked():
-    # matplotlib is a hard dependency of pytorch-kinematics (robots/), so only the others are blocked there
+    # matplotlib and scipy are dependencies of pytorch-kinematics (robots/), so only the others are blocked there
     run(
         "import sys\n"
-        "for m in ('lightning', 'pytorch_lightning', 'pinocchio', 'sklearn'): sys.modules[m] = None\n"
+        "for m in ('lightning', 'pytorch_lightning', 'pinocchio', 'sklearn', 'gmr'): sys.modules[m] = None\n"
         "import torch\n"
         "from kbm_torch import KBM\n"
         "from kbm_torch.robots import thesis_arm\n"
+        "from kbm_torch.decomposition import ComposedKBM\n"
         "arm = thesis_arm(2, dtype=torch.float64)\n"
         "m = KBM(2, dtype=torch.float64).init_from(arm.position)\n"
         "assert float((m.predict(torch.ones(2, dtype=torch.float64)) - arm.position(torch.ones(2, dtype=torch.float64))).abs().max()) < 1e-12\n"
