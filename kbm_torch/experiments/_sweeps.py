@@ -61,16 +61,7 @@ def sample_sweep(
     curves = {name: {**_empty_curves(), "fit_info": []} for name in learners}
     noise_curve: dict = {}
     for m in ms:
-        errors = {name: {t: [] for t in TEST_SETS} for name in learners}
-        infos = {name: [] for name in learners}
-        noise = []
-        for r in range(reps):
-            ts = training_set(m, delta_deg, sigma_deg, generator(seed, "train", delta_deg, sigma_deg, m, r))
-            noise.append(ts.noise)
-            for name, (errs, info) in _fit_all(learners, ts, tests[r]).items():
-                for t in TEST_SETS:
-                    errors[name][t].append(errs[t])
-                infos[name].append(info)
+        errors, infos, noise = _repetitions(learners, m, delta_deg, sigma_deg, tests, seed)
         for name in learners:
             _append_point(curves[name], errors[name])
             curves[name]["fit_info"].append(infos[name])
@@ -80,6 +71,26 @@ def sample_sweep(
                           for n in learners)
         progress.step(f"m={m}: mean error interp/extrap [mm] {brief}")
     return {"m": list(ms), "noise": noise_curve, "learners": curves}
+
+
+def _repetitions(learners, m, delta_deg, sigma_deg, tests, seed):
+    """Fit every learner on one training set per repetition (one per entry of ``tests``).
+
+    Returns:
+        ``errors {name: {test set: [per rep]}}``, ``infos {name: [per rep]}`` and the training sets'
+        noise-induced errors ``[per rep]``.
+    """
+    errors = {name: {t: [] for t in TEST_SETS} for name in learners}
+    infos = {name: [] for name in learners}
+    noise = []
+    for r, test in enumerate(tests):
+        ts = training_set(m, delta_deg, sigma_deg, generator(seed, "train", delta_deg, sigma_deg, m, r))
+        noise.append(ts.noise)
+        for name, (errs, info) in _fit_all(learners, ts, test).items():
+            for t in TEST_SETS:
+                errors[name][t].append(errs[t])
+            infos[name].append(info)
+    return errors, infos, noise
 
 
 def noise_sweep(
@@ -106,15 +117,8 @@ def noise_sweep(
     for sigma in sigmas_deg:
         noise = []
         for m in ms:
-            errors = {name: {t: [] for t in TEST_SETS} for name in learners}
-            infos = {name: [] for name in learners}
-            for r in range(reps):
-                ts = training_set(m, delta_deg, sigma, generator(seed, "train", delta_deg, sigma, m, r))
-                noise.append(ts.noise)
-                for name, (errs, info) in _fit_all(learners, ts, tests[r]).items():
-                    for t in TEST_SETS:
-                        errors[name][t].append(errs[t])
-                    infos[name].append(info)
+            errors, infos, rep_noise = _repetitions(learners, m, delta_deg, sigma, tests, seed)
+            noise += rep_noise
             for name in learners:
                 _append_point(curves[name][str(m)], errors[name])
                 curves[name][str(m)]["fit_info"].append(infos[name])
