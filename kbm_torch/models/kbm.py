@@ -21,11 +21,14 @@ from ..solvers import (
     RankDeficientWarning,
     SolveInfo,
     UnderdeterminedWarning,
+    default_rtol,
     kron_transformed,
     nlms_sequence,
+    pinv_eigh_apply,
     pls1,
     shift_control_points,
     symmetry_fit,
+    warn_underdetermined,
 )
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
@@ -387,15 +390,21 @@ class KBM(BayesMixin, nn.Module):
             coords = wmap
         if coords is not wmap:
             stats = kron_transformed(stats, coords @ torch.linalg.inv(wmap))
-        to_cp = torch.linalg.solve(bez.transpose(-1, -2), coords.transpose(-1, -2))
         if method == "lstsq":
             # ridge is per sample: mean squared error + ridge * ||v||^2.
             v, info = stats.solve(ridge * stats.count if ridge > 0 else None)
         else:
             v, info = pls1(stats, e_max=0.0 if e_max is None else float(e_max))
-        cp = basis.kron_apply(to_cp, v)
-        with torch.no_grad():  # also when the control points are a Parameter (gradient mode)
-            self.control_points.copy_(cp.to(self.control_points))
+        return self._set_from_coordinates(v, coords, info)
+
+    @torch.no_grad()  # also when the control points are a Parameter (gradient mode)
+    def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info) -> "KBM":
+        """Set the control points from coefficients ``v (P, out)`` of the features
+        ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
+        ``C = kron(A_j^-T U_j^T) v``."""
+        bez = self.matrices.to(v)
+        to_cp = torch.linalg.solve(bez.transpose(-1, -2), coords.to(v).transpose(-1, -2))
+        self.control_points.copy_(basis.kron_apply(to_cp, v).to(self.control_points))
         self.fitted.fill_(True)
         self.fit_info_ = info
         return self
@@ -490,27 +499,14 @@ class KBM(BayesMixin, nn.Module):
         flat_t = theta.reshape(-1, self.dof).double()
         flat_x = x.reshape(-1, self.out_features).double()
         n = flat_t.shape[0]
-        warnings.warn(
-            f"underdetermined fit: {n} samples for {p} parameters per output; "
-            "returning the minimum-norm solution (add samples or set ridge > 0)",
-            UnderdeterminedWarning,
-            stacklevel=3,
-        )
+        warn_underdetermined(n, p, stacklevel=3)
         rows = basis.tensor_product_rows(basis.joint_basis(flat_t, wmap))  # (n, P), n < P: smaller than B^T B
         kernel = rows @ rows.T  # (n, n)
-        evals, evecs = torch.linalg.eigh(kernel)
-        rtol = p * torch.finfo(kernel.dtype).eps * 10  # NormalEquations.solve's cut-off
-        keep = evals > rtol * evals.max().clamp_min(torch.finfo(kernel.dtype).tiny)
-        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
-        v = rows.T @ (evecs @ (inv[:, None] * (evecs.T @ flat_x)))  # (P, out)
+        coef, rank = pinv_eigh_apply(kernel, flat_x, default_rtol(p, kernel.dtype))  # NormalEquations.solve's cut-off
+        v = rows.T @ coef  # (P, out)
         rms = (rows @ v - flat_x).pow(2).mean(0).sqrt()
-        bez = self.matrices.double()
-        to_cp = torch.linalg.solve(bez.transpose(-1, -2), wmap.transpose(-1, -2))
         self._clear_posterior()
-        self.control_points.copy_(basis.kron_apply(to_cp, v).to(self.control_points))
-        self.fitted.fill_(True)
-        self.fit_info_ = SolveInfo("eigh", int(keep.sum()), n, p, rms)
-        return self
+        return self._set_from_coordinates(v, wmap, SolveInfo("eigh", rank, n, p, rms))
 
     @torch.no_grad()
     def _fit_symmetry(

@@ -1,7 +1,16 @@
 """Solvers on tensors: they never import models and never mutate them."""
 from .bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
 from .nlms import nlms_sequence, nlms_step
-from .normal_equations import NormalEquations, kron_transformed, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
+from .normal_equations import (
+    NormalEquations,
+    RankDeficientWarning,
+    SolveInfo,
+    UnderdeterminedWarning,
+    default_rtol,
+    kron_transformed,
+    pinv_eigh_apply,
+    warn_underdetermined,
+)
 from .pls import PLSInfo, pls1
 from .rls import rls_sequence
 from .symmetry import (
@@ -19,6 +28,9 @@ __all__ = [
     "NormalEquations",
     "kron_transformed",
     "SolveInfo",
+    "default_rtol",
+    "pinv_eigh_apply",
+    "warn_underdetermined",
     "UnderdeterminedWarning",
     "RankDeficientWarning",
     "PLSInfo",

@@ -160,8 +160,7 @@ class NormalEquations:
             else:
                 a = a.clone()
                 a.diagonal().add_(float(penalty))
-        eps = torch.finfo(a.dtype).eps
-        rtol = p * eps * 10 if rtol is None else rtol
+        rtol = default_rtol(p, a.dtype) if rtol is None else rtol
         underdetermined = self.count < p and not has_penalty
         if not underdetermined:
             chol, info = torch.linalg.cholesky_ex(a)
@@ -174,12 +173,7 @@ class NormalEquations:
                     return w, self._info("cholesky", p, w)
         if warn:
             if underdetermined:
-                warnings.warn(
-                    f"underdetermined fit: {self.count} samples for {p} parameters per output; "
-                    "returning the minimum-norm solution (add samples or set ridge > 0)",
-                    UnderdeterminedWarning,
-                    stacklevel=3,
-                )
+                warn_underdetermined(self.count, p, stacklevel=3)
             else:
                 warnings.warn(
                     f"rank-deficient fit: the {p}x{p} normal equations are numerically singular "
@@ -188,16 +182,39 @@ class NormalEquations:
                     RankDeficientWarning,
                     stacklevel=3,
                 )
-        evals, evecs = torch.linalg.eigh(a)
-        keep = evals > rtol * evals.max().clamp_min(torch.finfo(a.dtype).tiny)
-        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
-        w = evecs @ (inv[:, None] * (evecs.T @ self.moment))
-        return w, self._info("eigh", int(keep.sum()), w)
+        w, rank = pinv_eigh_apply(a, self.moment, rtol)
+        return w, self._info("eigh", rank, w)
 
     def _info(self, method: str, rank: int, w: torch.Tensor) -> SolveInfo:
         # From the statistics: cancels below ~sqrt(eps) * |x| (an exact fit reports ~1e-8, not 1e-15).
         rms = (self.residual_sq(w) / max(self.count, 1)).sqrt()
         return SolveInfo(method, rank, self.count, self.n_features, rms)
+
+
+def default_rtol(n_parameters: int, dtype: torch.dtype) -> float:
+    """Relative eigenvalue cut-off of the minimum-norm solves: ``10 * P * eps``."""
+    return n_parameters * torch.finfo(dtype).eps * 10
+
+
+def pinv_eigh_apply(a: torch.Tensor, b: torch.Tensor, rtol: float) -> tuple[torch.Tensor, int]:
+    """``a^+ b`` for a symmetric PSD ``a`` by an eigendecomposition, and the numerical rank.
+
+    Eigenvalues at or below ``rtol * max`` count as zero (minimum-norm solution).
+    """
+    evals, evecs = torch.linalg.eigh(a)
+    keep = evals > rtol * evals.max().clamp_min(torch.finfo(a.dtype).tiny)
+    inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
+    return evecs @ (inv[:, None] * (evecs.T @ b)), int(keep.sum())
+
+
+def warn_underdetermined(count: int, n_parameters: int, *, stacklevel: int = 2) -> None:
+    """Emit the :class:`UnderdeterminedWarning` of a fit with fewer samples than parameters."""
+    warnings.warn(
+        f"underdetermined fit: {count} samples for {n_parameters} parameters per output; "
+        "returning the minimum-norm solution (add samples or set ridge > 0)",
+        UnderdeterminedWarning,
+        stacklevel=stacklevel + 1,
+    )
 
 
 def kron_transformed(stats: NormalEquations, mats: torch.Tensor) -> NormalEquations:
