@@ -189,3 +189,21 @@ def test_missing_pinocchio_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "pinocchio", None)
     with pytest.raises(ImportError, match=r'pip install "kbm_torch\[dynamics\]"'):
         from_urdf(PLANAR_URDF, "tip").gravity(torch.zeros(2))
+
+
+def test_device_mix_is_refused(arm7):
+    z = torch.zeros(7, dtype=torch.float64)
+    with pytest.raises(ValueError, match="qd is on device meta but q is on cpu"):
+        arm7.inverse_dynamics(z, z.to("meta"), z)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_results_follow_the_input_device(arm7, gen, dtype):
+    q, qd, qdd = _states(7, (3,), gen)
+    cuda = [x.to("cuda", dtype) for x in (q, qd, qdd)]
+    tau = arm7.inverse_dynamics(*cuda)
+    assert tau.device.type == "cuda" and tau.dtype == dtype
+    torch.testing.assert_close(tau.cpu().double(), arm7.inverse_dynamics(q, qd, qdd), rtol=tol(dtype, 1e-12, 1e-5), atol=tol(dtype, 1e-12, 1e-4))
+    assert arm7.mass_matrix(cuda[0]).device.type == "cuda"
+    assert arm7.torque_regressor(*cuda).device.type == "cuda"
