@@ -13,6 +13,7 @@ from .normal_equations import (
 )
 from .pls import PLSInfo, pls1
 from .rls import rls_sequence
+from .streaming_qr import StreamingQR
 from .symmetry import (
     SymmetryInfo,
     isosceles_triangles,
@@ -26,6 +27,7 @@ from .symmetry import (
 
 __all__ = [
     "NormalEquations",
+    "StreamingQR",
     "kron_transformed",
     "SolveInfo",
     "default_rtol",

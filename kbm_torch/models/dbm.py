@@ -1,0 +1,521 @@
+"""Dynamic Bézier Map: inverse dynamics ``tau = f(q, qd, qdd)`` as a linear model (thesis ch. 3.2.2).
+
+``tau = M(q) qdd + C(q, qd) qd + g(q)`` (friction neglected). Every torque is a sum of regressor
+blocks (:mod:`kbm_torch.models.dbm_structure`): gravity, ``qdd_j`` times a basis in ``q`` (inertia)
+and ``qd_j qd_k`` times a basis in ``q`` (Coriolis/centripetal), each basis a tensor product of
+per-joint functions of trigonometric order 0, 1 or 2 (rational Bézier functions of degree 0, 2, 4:
+the same spaces, :mod:`kbm_torch.basis.harmonic`). The weights are kept in the trigonometric
+coordinates, which are safe to evaluate on the whole circle; the Bézier functions of opening angle
+``alpha`` define the metric of the delta rule (NLMS), as in the thesis.
+
+Fits stream: ``"lstsq"`` accumulates a ``P x P`` QR factor (``P`` = parameters per torque; the
+normal equations would square design condition numbers of ~1e7, :mod:`kbm_torch.solvers.streaming_qr`),
+``"kernel"`` solves the same ridge problem through the ``n x n`` Gram matrix of the samples, whose
+entries are products of ``1 + cos(q_l - q'_l) [+ cos 2(q_l - q'_l)]`` (no features materialised),
+and recovers the weights in chunks. Which is feasible (float64; the model itself may be float32):
+
+======  ==========================  =======================================================
+dof     parameters per torque       feasible on a 24 GiB machine
+======  ==========================  =======================================================
+4       1,831                       lstsq (27 MB Gram), kernel
+5       12,743                      lstsq (1.3 GB Gram), kernel
+6       85,104 (serial: <= 40,755)  kernel with n <= ~35,000 samples (lstsq needs 58 GB)
+7       549,062 (serial: <= 241,015) kernel with n <= ~35,000 samples (lstsq needs 2.4 TB)
+======  ==========================  =======================================================
+
+``partial_fit`` (NLMS) needs only the weights (``P x dof``) at any dof.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .._validation import as_tensor, check_finite, check_last_dim
+from ..basis import check_alpha
+from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
+from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pinv_eigh_apply, pls1, warn_underdetermined
+from .dbm_structure import STRUCTURES, Block, layout
+from .kbm import NotFittedError
+
+FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
+KINDS = ("gravity", "inertia", "coriolis")
+# Bound on the elements of one materialised chunk of regressor rows or kernel rows.
+CHUNK_ELEMENTS = 2**23
+# Default bound on the bytes of the one big float64 matrix of a fit (Gram or kernel).
+MEMORY_BUDGET = 8 * 2**30
+
+
+class _Group:
+    """Torques that share one block layout (all of them for ``"full"``), and their columns."""
+
+    def __init__(self, blocks: tuple[Block, ...], outputs: list[int]):
+        self.blocks = blocks
+        self.outputs = outputs
+        sizes = [b.size for b in blocks]
+        self.offsets = [0]
+        for s in sizes:
+            self.offsets.append(self.offsets[-1] + s)
+        self.size = self.offsets[-1]
+
+    def select(self, kinds) -> list[int]:
+        return [i for i, b in enumerate(self.blocks) if b.kind in kinds]
+
+    def columns(self, blocks: list[int], device) -> torch.Tensor:
+        idx = [torch.arange(self.offsets[i], self.offsets[i + 1]) for i in blocks]
+        return torch.cat(idx).to(device) if idx else torch.zeros(0, dtype=torch.long, device=device)
+
+
+class DBM(nn.Module):
+    """Dynamic Bézier Map for ``dof`` revolute joints.
+
+    Args:
+        dof: number of joints (>= 1).
+        alpha: opening angle of the Bézier functions (scalar or per joint, radians, in (0, pi) and
+            away from pi/2); it sets the NLMS metric only (least-squares predictions do not depend on it).
+        structure: ``"full"`` (the thesis's Table 3.1 basis) or ``"serial"`` (a smaller basis that is
+            still exact for serial revolute chains, :mod:`~kbm_torch.models.dbm_structure`).
+        dtype, device: of the weights (default ``torch.get_default_dtype()``, CPU).
+
+    Attributes:
+        n_parameters: parameters (basis functions) of the largest torque model; Table 3.1 for "full".
+        n_parameters_per_torque: one count per torque.
+        fit_info_: after :meth:`fit`, one :class:`~kbm_torch.solvers.SolveInfo` per group of torques
+            sharing a basis (``PLSInfo`` for ``"pls"``).
+
+    Example:
+        >>> model = DBM(2, dtype=torch.float64)
+        >>> model.n_parameters
+        34
+        >>> q, qd, qdd = torch.randn(3, 200, 2, dtype=torch.float64)
+        >>> tau = torch.stack([qdd[:, 0] * (2 + torch.cos(q[:, 1])), 9.81 * torch.sin(q[:, 1])], -1)
+        >>> model = model.fit(q, qd, qdd, tau)
+        >>> bool((model.predict(q, qd, qdd) - tau).abs().max() < 1e-9)
+        True
+    """
+
+    def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", dtype=None, device=None):
+        super().__init__()
+        if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
+            raise ValueError(f"dof must be a positive int, got {dof!r}")
+        if structure not in STRUCTURES:
+            raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+        dtype = dtype or torch.get_default_dtype()
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise TypeError(f"expected a floating torch dtype such as torch.float64, got {dtype!r}")
+        a = torch.as_tensor(alpha, dtype=torch.float64)
+        if a.ndim == 0:
+            a = a.expand(dof).clone()
+        if a.shape != (dof,):
+            raise ValueError(f"alpha must be a scalar or have shape ({dof},), got {tuple(a.shape)}")
+        check_alpha(a)
+        self.dof = dof
+        self.structure = structure
+        per_torque = layout(dof, structure)
+        groups: dict[tuple[Block, ...], list[int]] = {}
+        for i, blocks in enumerate(per_torque):
+            groups.setdefault(blocks, []).append(i)
+        self._groups = [_Group(blocks, outs) for blocks, outs in groups.items()]
+        self._group_of = {i: (g, g_.outputs.index(i)) for g, g_ in enumerate(self._groups) for i in g_.outputs}
+        self.n_parameters_per_torque = [self._groups[self._group_of[i][0]].size for i in range(dof)]
+        self.n_parameters = max(self.n_parameters_per_torque)
+        self.register_buffer("alpha", a.to(dtype=dtype, device=device))
+        for g, group in enumerate(self._groups):
+            w = torch.zeros(group.size, len(group.outputs), dtype=dtype, device=device)
+            self.register_parameter(f"weights_{g}", nn.Parameter(w, requires_grad=False))
+        self.register_buffer("fitted", torch.tensor(False, device=device))
+        self.fit_info_ = None
+
+    def extra_repr(self) -> str:
+        return f"dof={self.dof}, structure={self.structure!r}, n_parameters={self.n_parameters}"
+
+    # ------------------------------------------------------------------ state
+    def _weights(self, g: int) -> torch.Tensor:
+        return getattr(self, f"weights_{g}")
+
+    @property
+    def n_parameters_total(self) -> int:
+        """All weights of the model (every torque)."""
+        return sum(g.size * len(g.outputs) for g in self._groups)
+
+    def trainable(self, mode: bool = True) -> "DBM":
+        """Let gradient-based optimisers update the weights (``mode=True``) or freeze them."""
+        for g in range(len(self._groups)):
+            self._weights(g).requires_grad_(mode)
+        return self
+
+    # ------------------------------------------------------------- validation
+    def _inputs(self, *arrays, names) -> list[torch.Tensor]:
+        like = self.alpha
+        out = []
+        for x, name in zip(arrays, names):
+            x = as_tensor(x, name=name, like=like)
+            check_last_dim(x, self.dof, name, "one value per joint")
+            check_finite(x, name)
+            out.append(x)
+        for x, name in zip(out[1:], names[1:]):
+            if x.shape != out[0].shape:
+                raise ValueError(
+                    f"{names[0]} and {name} must have the same shape (..., {self.dof}), "
+                    f"got {tuple(out[0].shape)} and {tuple(x.shape)}"
+                )
+        return out
+
+    def _require_fitted(self) -> None:
+        if not bool(self.fitted):
+            raise NotFittedError("this DBM has not been fitted: call fit() or partial_fit() first")
+
+    # ------------------------------------------------------------- regressors
+    def _joint_factors(self, q: torch.Tensor, *, metric: bool = False) -> list[torch.Tensor]:
+        """Per-joint functions by order, each ``(n, dof, width)``.
+
+        ``metric=False``: trigonometric features (the coordinates of the weights).
+        ``metric=True``: the Bézier values ``b = A f`` and ``A^T b`` (for the delta rule), as pairs.
+        """
+        f = harmonic_features(q)  # (n, dof, 5)
+        trig = [f[..., : ORDER_WIDTH[o]] for o in range(3)]
+        if not metric:
+            return trig
+        mats = [m.to(q) for m in order_matrices(self.alpha.to(torch.float64))]
+        bez = [torch.einsum("jkl,njl->njk", m, t) for m, t in zip(mats, trig)]
+        back = [torch.einsum("jlk,njl->njk", m, b) for m, b in zip(mats, bez)]
+        return list(zip(bez, back))
+
+    @staticmethod
+    def _scalars(block: Block, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+        if block.kind == "gravity":
+            return torch.ones_like(qd[:, 0])
+        if block.kind == "inertia":
+            return qdd[:, block.joints[0]]
+        j, k = block.joints
+        return qd[:, j] * qd[:, k]
+
+    @staticmethod
+    def _block_rows(block: Block, factors: list[torch.Tensor], scalar: torch.Tensor) -> torch.Tensor:
+        parts = [factors[o][:, l] for l, o in enumerate(block.orders) if o > 0]
+        if not parts:
+            return scalar[:, None]
+        return kron_rows(parts) * scalar[:, None]
+
+    def _rows(self, g: int, blocks: list[int], q, qd, qdd) -> torch.Tensor:
+        """Regressor rows of group ``g`` restricted to ``blocks``: ``(n, sum of block sizes)``."""
+        group = self._groups[g]
+        factors = self._joint_factors(q)
+        return torch.cat([self._block_rows(group.blocks[b], factors, self._scalars(group.blocks[b], qd, qdd))
+                          for b in blocks], dim=1)
+
+    def _chunk(self, width: int) -> int:
+        return max(1, CHUNK_ELEMENTS // max(width, 1))
+
+    def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
+        """Sum of the selected kinds of terms, ``(n, dof)``, in the inputs' dtype."""
+        n = q.shape[0]
+        out = q.new_zeros(n, self.dof)
+        for g, group in enumerate(self._groups):
+            blocks = group.select(kinds)
+            if not blocks:
+                continue
+            cols = group.columns(blocks, q.device)
+            w = self._weights(g)[cols]
+            step = self._chunk(len(cols))
+            parts = [self._rows(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step]) @ w
+                     for s in range(0, n, step)]
+            out[:, group.outputs] = torch.cat(parts, dim=0)
+        return out
+
+    # ------------------------------------------------------------- prediction
+    def forward(self, q, qd, qdd) -> torch.Tensor:
+        """Predicted joint torques (differentiable in the inputs and, when trainable, the weights).
+
+        Args:
+            q, qd, qdd: ``(..., dof)`` joint positions (rad), velocities and accelerations.
+
+        Returns:
+            ``(..., dof)`` torques in the units of the training targets.
+        """
+        q, qd, qdd = self._inputs(q, qd, qdd, names=("q", "qd", "qdd"))
+        batch = q.shape[:-1]
+        flat = [x.reshape(-1, self.dof) for x in (q, qd, qdd)]
+        return self._evaluate(KINDS, *flat).reshape(*batch, self.dof)
+
+    @torch.no_grad()
+    def predict(self, q, qd, qdd) -> torch.Tensor:
+        """:meth:`forward` without autograd, after a fit."""
+        self._require_fitted()
+        return self.forward(q, qd, qdd)
+
+    @torch.no_grad()
+    def gravity(self, q) -> torch.Tensor:
+        """The learned gravity torques ``g(q)``: ``(..., dof) -> (..., dof)``."""
+        self._require_fitted()
+        (q,) = self._inputs(q, names=("q",))
+        zero = q.new_zeros(q.reshape(-1, self.dof).shape)
+        return self._evaluate(("gravity",), q.reshape(-1, self.dof), zero, zero).reshape(q.shape)
+
+    @torch.no_grad()
+    def coriolis(self, q, qd) -> torch.Tensor:
+        """The learned Coriolis and centripetal torques ``C(q, qd) qd``: ``(..., dof)`` each."""
+        self._require_fitted()
+        q, qd = self._inputs(q, qd, names=("q", "qd"))
+        flat_q, flat_qd = q.reshape(-1, self.dof), qd.reshape(-1, self.dof)
+        return self._evaluate(("coriolis",), flat_q, flat_qd, torch.zeros_like(flat_q)).reshape(q.shape)
+
+    @torch.no_grad()
+    def inertia(self, q) -> torch.Tensor:
+        """The learned joint-space inertia matrix: ``(..., dof) -> (..., dof, dof)``.
+
+        Entry ``[i, j]`` is the coefficient of ``qdd_j`` in torque ``i``. It is learned per torque,
+        so it is symmetric only as far as the data make it so.
+        """
+        self._require_fitted()
+        (q,) = self._inputs(q, names=("q",))
+        flat = q.reshape(-1, self.dof)
+        zero = torch.zeros_like(flat)
+        cols = []
+        for j in range(self.dof):
+            unit = torch.zeros_like(flat)
+            unit[:, j] = 1
+            cols.append(self._evaluate(("inertia",), flat, zero, unit))
+        return torch.stack(cols, dim=-1).reshape(*q.shape, self.dof)
+
+    # ------------------------------------------------------------------- fits
+    @torch.no_grad()
+    def fit(self, q, qd, qdd, tau, *, method: str = "auto", ridge: float = 0.0, e_max: float | None = None,
+            max_memory: int = MEMORY_BUDGET) -> "DBM":
+        """Batch learning of all terms from samples of the inverse dynamics.
+
+        ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error of each torque, ``w`` the
+        trigonometric coefficients. ``"lstsq"`` streams the normal equations (Cholesky; with fewer
+        samples than parameters or a rank-deficient design, the minimum-norm solution and a
+        warning). ``"kernel"`` gives the same solution through the samples' ``n x n`` Gram matrix
+        (for large dof). ``"pls"`` is PLS-1 per torque, stopping at RMS residual ``e_max``
+        (0: all components, = lstsq). ``"auto"`` takes the smaller of the two matrices, within
+        ``max_memory`` bytes.
+
+        Args:
+            q, qd, qdd: ``(..., dof)`` joint positions, velocities, accelerations.
+            tau: ``(..., dof)`` measured torques.
+
+        Returns:
+            ``self``.
+        """
+        return self._fit_kinds(KINDS, q, qd, qdd, tau, method=method, ridge=ridge, e_max=e_max,
+                               max_memory=max_memory)
+
+    @torch.no_grad()
+    def fit_staged(self, static=None, no_acceleration=None, dynamic=None, *, method: str = "auto",
+                   ridge: float = 0.0, max_memory: int = MEMORY_BUDGET) -> "DBM":
+        """The thesis's staged learning: gravity, then Coriolis, then inertia (ch. 3.2.2).
+
+        Args:
+            static: ``(q, tau)`` at rest (``qd = qdd = 0``): fits the gravity terms.
+            no_acceleration: ``(q, qd, tau)`` with ``qdd = 0``: fits the Coriolis terms to
+                ``tau - g(q)``.
+            dynamic: ``(q, qd, qdd, tau)``: fits the inertia terms to ``tau - g - C qd``.
+            Each stage is optional and uses the terms learned before it.
+
+        Returns:
+            ``self``.
+        """
+        kw = dict(method=method, ridge=ridge, e_max=None, max_memory=max_memory)
+        if static is not None:
+            q, tau = static
+            zero = torch.zeros_like(torch.as_tensor(q))
+            self._fit_kinds(("gravity",), q, zero, zero, tau, **kw)
+        if no_acceleration is not None:
+            q, qd, tau = no_acceleration
+            self._fit_kinds(("coriolis",), q, qd, torch.zeros_like(torch.as_tensor(q)), tau, **kw)
+        if dynamic is not None:
+            self._fit_kinds(("inertia",), *dynamic, **kw)
+        return self
+
+    def _fit_kinds(self, kinds, q, qd, qdd, tau, *, method, ridge, e_max, max_memory) -> "DBM":
+        if method not in FIT_METHODS:
+            raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
+        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
+            raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
+        if method == "pls":
+            e_max = 0.0 if e_max is None else float(e_max)
+        elif e_max is not None:
+            raise ValueError("e_max applies to method='pls' only")
+        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
+        n = q.shape[0]
+        if n == 0:
+            raise ValueError("no samples given: q has zero rows")
+        others = tuple(k for k in KINDS if k not in kinds)
+        if others and bool(self.fitted):
+            target = tau - self._evaluate(others, q, qd, qdd)
+        else:
+            target = tau
+        infos = []
+        for g, group in enumerate(self._groups):
+            blocks = group.select(kinds)
+            cols = group.columns(blocks, q.device)
+            p = len(cols)
+            chosen = self._choose(method, n, p, max_memory)
+            y = target[:, group.outputs].double()
+            if chosen == "kernel":
+                w, info = self._solve_kernel(g, blocks, q, qd, qdd, y, ridge)
+            else:
+                w, info = self._solve_dense(g, blocks, q, qd, qdd, y, ridge, chosen, e_max)
+            weights = self._weights(g)
+            if not bool(self.fitted):
+                weights.zero_()
+            weights[cols] = w.to(weights)
+            infos.append(info)
+        self.fitted.fill_(True)
+        self.fit_info_ = infos
+        return self
+
+    @staticmethod
+    def _choose(method: str, n: int, p: int, max_memory: int) -> str:
+        dense_bytes, kernel_bytes = 8 * p * p, 8 * n * n
+        if method == "pls" or method == "lstsq":
+            if dense_bytes > max_memory:
+                raise MemoryError(
+                    f"method={method!r} needs a {p} x {p} float64 Gram matrix ({dense_bytes / 2**30:.1f} GiB > "
+                    f"max_memory {max_memory / 2**30:.1f} GiB); use method='kernel' (n x n: "
+                    f"{kernel_bytes / 2**30:.1f} GiB), structure='serial', or partial_fit"
+                )
+            return method
+        if method == "kernel":
+            if kernel_bytes > max_memory:
+                raise MemoryError(
+                    f"method='kernel' needs a {n} x {n} float64 matrix ({kernel_bytes / 2**30:.1f} GiB > max_memory "
+                    f"{max_memory / 2**30:.1f} GiB); fit on fewer samples or raise max_memory"
+                )
+            return method
+        if min(dense_bytes, kernel_bytes) > max_memory:
+            raise MemoryError(
+                f"no fit fits into max_memory = {max_memory / 2**30:.1f} GiB: the Gram matrix of the {p} parameters "
+                f"needs {dense_bytes / 2**30:.1f} GiB and the kernel of the {n} samples {kernel_bytes / 2**30:.1f} GiB; "
+                "subsample, use structure='serial', partial_fit, or raise max_memory"
+            )
+        if dense_bytes <= max_memory and (dense_bytes <= kernel_bytes or kernel_bytes > max_memory):
+            return "lstsq"
+        return "kernel"
+
+    def _solve_dense(self, g, blocks, q, qd, qdd, y, ridge, method, e_max):
+        p = int(sum(self._groups[g].blocks[b].size for b in blocks))
+        n = q.shape[0]
+        if method == "pls" and ridge:
+            raise ValueError("method='pls' regularises by stopping early (e_max); it takes no ridge")
+        # PLS-1 works on the normal equations; LLMS on a streamed QR factor (the DBM's designs are too
+        # ill-conditioned to square, see kbm_torch.solvers.streaming_qr). Chunks of ~P rows keep QR cheap.
+        if method == "pls":
+            stats = NormalEquations(p, y.shape[1], dtype=torch.float64, device=q.device)
+        else:
+            stats = StreamingQR(p, y.shape[1], dtype=torch.float64, device=q.device)
+        step = max(self._chunk(p), p)
+        for s in range(0, n, step):
+            rows = self._rows(g, blocks, q[s:s + step].double(), qd[s:s + step].double(), qdd[s:s + step].double())
+            stats.update(rows, y[s:s + step])
+        if method == "pls":
+            return pls1(stats, e_max=e_max)
+        return stats.solve(ridge * n if ridge else None)
+
+    def _kernel(self, g, blocks, xa, xb) -> torch.Tensor:
+        """Gram matrix of the group's regressors between two sample sets, ``(na, nb)`` float64."""
+        group = self._groups[g]
+        qa, qda, qdda = xa
+        qb, qdb, qddb = xb
+        by_orders: dict[tuple[int, ...], list[Block]] = {}
+        for b in blocks:
+            by_orders.setdefault(group.blocks[b].orders, []).append(group.blocks[b])
+        c1 = torch.cos(qa[:, None, :] - qb[None, :, :])  # (na, nb, dof)
+        per_order = (torch.ones_like(c1), 1 + c1, 1 + c1 + (2 * c1 * c1 - 1))
+        k = qa.new_zeros(qa.shape[0], qb.shape[0])
+        for orders, members in by_orders.items():
+            sa = torch.stack([self._scalars(b, qda, qdda) for b in members], dim=1)
+            sb = torch.stack([self._scalars(b, qdb, qddb) for b in members], dim=1)
+            part = sa @ sb.T
+            for l, o in enumerate(orders):
+                if o > 0:
+                    part = part * per_order[o][..., l]
+            k += part
+        return k
+
+    def _solve_kernel(self, g, blocks, q, qd, qdd, y, ridge):
+        n = q.shape[0]
+        p = int(sum(self._groups[g].blocks[b].size for b in blocks))
+        x = tuple(t.double() for t in (q, qd, qdd))
+        gram = q.new_zeros(n, n, dtype=torch.float64)
+        step = self._chunk(n * (self.dof + 2))
+        for s in range(0, n, step):
+            gram[s:s + step] = self._kernel(g, blocks, tuple(t[s:s + step] for t in x), x)
+        gram = (gram + gram.T) / 2
+        solved = None
+        if ridge:
+            gram.diagonal().add_(ridge * n)
+            chol, info = torch.linalg.cholesky_ex(gram)
+            if int(info) == 0:
+                solved = torch.cholesky_solve(y, chol)
+        if solved is None:
+            if n < p and not ridge:
+                warn_underdetermined(n, p, stacklevel=4)
+            solved, _ = pinv_eigh_apply(gram, y, default_rtol(n, torch.float64))
+        # weights w = Phi^T alpha, accumulated over chunks of samples
+        w = y.new_zeros(p, y.shape[1])
+        step = self._chunk(p)
+        for s in range(0, n, step):
+            rows = self._rows(g, blocks, *(t[s:s + step] for t in x))
+            w += rows.T @ solved[s:s + step]
+        resid = y - torch.cat([self._rows(g, blocks, *(t[s:s + step] for t in x)) @ w for s in range(0, n, step)])
+        rank = min(n, p)
+        return w, SolveInfo("kernel", rank, n, p, (resid.pow(2).mean(0)).sqrt())
+
+    # ----------------------------------------------------------- incremental
+    @torch.no_grad()
+    def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "DBM":
+        """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.
+
+        The step is taken in the Bézier coordinates (the thesis's metric): for the Bézier regressor
+        ``phi``, ``c <- c + lr * phi * r / (phi^T phi)`` with residual ``r``; ``lr = 1`` reproduces
+        the sample exactly after the update.
+
+        Args:
+            q, qd, qdd, tau: ``(..., dof)`` samples, processed in order.
+            lr: learning rate in (0, 1].
+
+        Returns:
+            ``self``.
+        """
+        if not (isinstance(lr, (int, float)) and 0 < lr <= 1):
+            raise ValueError(f"lr must be in (0, 1], got {lr!r}")
+        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
+        for g, group in enumerate(self._groups):
+            weights = self._weights(g)
+            w = weights.detach().clone()
+            step = self._chunk(3 * group.size)
+            for s in range(0, q.shape[0], step):
+                rows, direction, norm = self._nlms_rows(g, q[s:s + step], qd[s:s + step], qdd[s:s + step])
+                target = tau[s:s + step, group.outputs]
+                for t in range(rows.shape[0]):
+                    if float(norm[t]) <= 0:
+                        continue  # an all-zero regressor carries no information
+                    r = target[t] - rows[t] @ w
+                    w.addr_(direction[t], r, alpha=lr / float(norm[t]))
+            weights.copy_(w)
+        self.fitted.fill_(True)
+        return self
+
+    def _nlms_rows(self, g, q, qd, qdd):
+        """Trig rows, NLMS directions ``K^T phi`` and ``phi^T phi`` for a chunk of samples."""
+        group = self._groups[g]
+        trig = self._joint_factors(q)
+        metric = self._joint_factors(q, metric=True)
+        rows, dirs = [], []
+        norm = q.new_zeros(q.shape[0])
+        for block in group.blocks:
+            s = self._scalars(block, qd, qdd)
+            rows.append(self._block_rows(block, trig, s))
+            dirs.append(self._block_rows(block, [m[1] for m in metric], s))
+            sq = s * s
+            for l, o in enumerate(block.orders):
+                if o > 0:
+                    sq = sq * metric[o][0][:, l].pow(2).sum(-1)
+            norm += sq
+        return torch.cat(rows, 1), torch.cat(dirs, 1), norm
