@@ -53,6 +53,10 @@ def _inertial(mass: float, xyz, rpy, inertia) -> str:
     )
 
 
+def _dh(p: dict) -> tuple[float, float, float, float]:
+    return p["a"], p["alpha"], p["d"], p["offset"]
+
+
 def _link_inertial(p: dict) -> str:
     # rtb gives COM r and inertia I (about the COM) in DH frame i = (URDF frame of link_i) @ F_i with
     # F_i = Rz(offset) Tz(d) Tx(a) Rx(alpha): so the inertial origin is F_i r with rpy (alpha, 0, offset).
@@ -104,17 +108,17 @@ def _puma560_urdf(dof: int, tool_mass: float, tool_offset: tuple[float, float, f
     lines.append('  <link name="flange"/>')
     for i, p in enumerate(links, start=1):
         parent = "base_link" if i == 1 else f"link_{i - 1}"
-        origin = _origin(0.0, 0.0, 0.0, 0.0) if i == 1 else _origin(*(links[i - 2][k] for k in ("a", "alpha", "d", "offset")))
+        origin = _origin(0.0, 0.0, 0.0, 0.0) if i == 1 else _origin(*_dh(links[i - 2]))
         kind = "revolute" if i <= dof else "fixed"
         lines += [f'  <joint name="joint_{i}" type="{kind}">', f'    <parent link="{parent}"/>',
                   f'    <child link="link_{i}"/>', f"    {origin}"]
         if kind == "revolute":
             lo, hi = p["qlim"]
-            lines += ['    <axis xyz="0 0 1"/>', f'    <limit lower="{_fmt([lo])}" upper="{_fmt([hi])}" effort="0" velocity="0"/>']
+            lines += ['    <axis xyz="0 0 1"/>',
+                      f'    <limit lower="{_fmt([lo])}" upper="{_fmt([hi])}" effort="0" velocity="0"/>']
         lines.append("  </joint>")
-    last = links[-1]
     lines += ['  <joint name="flange_joint" type="fixed">', '    <parent link="link_6"/>', '    <child link="flange"/>',
-              f'    {_origin(*(last[k] for k in ("a", "alpha", "d", "offset")))}', "  </joint>"]
+              f"    {_origin(*_dh(links[-1]))}", "  </joint>"]
     if tool_mass > 0.0:
         i_tool = tool_mass * TOOL_GYRATION_RADIUS**2
         eye = ((i_tool, 0.0, 0.0), (0.0, i_tool, 0.0), (0.0, 0.0, i_tool))

@@ -192,11 +192,13 @@ class Robot:
     # --------------------------------------------------------------- dynamics
     # Thin wrappers over kbm_torch.robots.dynamics (Pinocchio, imported only when called).
     def inverse_dynamics(self, q, qd, qdd, *, gravity=None) -> torch.Tensor:
-        """Rigid-body joint torques ``M(q) qdd + C(q, qd) qd + g(q)``: see :func:`kbm_torch.robots.dynamics.inverse_dynamics`.
+        """Rigid-body joint torques ``M(q) qdd + C(q, qd) qd + g(q)`` (Pinocchio RNEA).
+
+        See :func:`kbm_torch.robots.dynamics.inverse_dynamics`.
 
         Args:
             q, qd, qdd: ``(..., dof)``.
-            gravity: ``(3,)`` in the URDF root frame; default ``(0, 0, -9.81)``.
+            gravity: ``(3,)`` m/s^2 in the URDF root frame; default ``self.gravity_vector`` if set, else ``(0, 0, -9.81)``.
 
         Returns:
             ``(..., dof)`` torques.
@@ -206,25 +208,25 @@ class Robot:
         return inverse_dynamics(self, q, qd, qdd, gravity=gravity)
 
     def mass_matrix(self, q) -> torch.Tensor:
-        """Joint-space inertia ``M(q)``, ``(..., dof)`` -> ``(..., dof, dof)``: see :func:`kbm_torch.robots.dynamics.mass_matrix`."""
+        """Joint-space inertia ``M(q)``, ``(..., dof)`` -> ``(..., dof, dof)``: see :func:`.dynamics.mass_matrix`."""
         from .dynamics import mass_matrix
 
         return mass_matrix(self, q)
 
     def gravity(self, q, *, gravity=None) -> torch.Tensor:
-        """Gravity torques ``g(q)``, ``(..., dof)`` -> ``(..., dof)``: see :func:`kbm_torch.robots.dynamics.gravity`."""
+        """Gravity torques ``g(q)``, ``(..., dof)`` -> ``(..., dof)``: see :func:`.dynamics.gravity`."""
         from .dynamics import gravity as gravity_torques
 
         return gravity_torques(self, q, gravity=gravity)
 
     def coriolis(self, q, qd) -> torch.Tensor:
-        """Coriolis/centripetal torques ``C(q, qd) qd``, ``(..., dof)``: see :func:`kbm_torch.robots.dynamics.coriolis`."""
+        """Coriolis/centripetal torques ``C(q, qd) qd``, ``(..., dof)``: see :func:`.dynamics.coriolis`."""
         from .dynamics import coriolis
 
         return coriolis(self, q, qd)
 
     def torque_regressor(self, q, qd, qdd, *, gravity=None) -> torch.Tensor:
-        """Joint torque regressor ``(..., dof, 10 * dof)``: see :func:`kbm_torch.robots.dynamics.torque_regressor`.
+        """Joint torque regressor ``(..., dof, 10 * dof)``: see :func:`.dynamics.torque_regressor`.
 
         ``torque_regressor(q, qd, qdd) @ inertial_parameters(robot) == inverse_dynamics(q, qd, qdd)``.
         """

@@ -1,4 +1,4 @@
-"""puma560(dof): kinematics and rigid-body dynamics equal roboticstoolbox-python's Puma560 (no friction, no motor inertia)."""
+"""puma560(dof): FK and rigid-body dynamics equal roboticstoolbox's Puma560 (no friction, no motor inertia)."""
 import math
 
 import numpy as np
