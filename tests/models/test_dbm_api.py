@@ -1,0 +1,184 @@
+"""DBM surface: shapes, dtypes, errors, NLMS, PLS, state."""
+import math
+import warnings
+
+import pytest
+import torch
+
+from conftest import BATCH_SHAPES, DTYPES
+from kbm_torch import DBM, NotFittedError, UnderdeterminedWarning
+
+
+def toy_dynamics(q, qd, qdd):
+    """A 2-joint arm-like system inside the DBM's function space."""
+    c1, s1 = torch.cos(q[..., 1]), torch.sin(q[..., 1])
+    m00, m01, m11 = 3 + 2 * c1, 1 + c1, torch.ones_like(c1)
+    h = s1 * (2 * qd[..., 0] * qd[..., 1] + qd[..., 1] ** 2)
+    g0 = 9.81 * (2 * torch.cos(q[..., 0]) + torch.cos(q[..., 0] + q[..., 1]))
+    g1 = 9.81 * torch.cos(q[..., 0] + q[..., 1])
+    t0 = m00 * qdd[..., 0] + m01 * qdd[..., 1] - h + g0
+    t1 = m01 * qdd[..., 0] + m11 * qdd[..., 1] + s1 * qd[..., 0] ** 2 + g1
+    return torch.stack([t0, t1], dim=-1)
+
+
+def data(n, seed=0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    q, qd, qdd = ((torch.rand(3, n, 2, generator=g, dtype=torch.float64) * 2 - 1) * torch.tensor([2.0, 1.0, 2.0],
+                                                                                             dtype=torch.float64)[:, None, None])
+    return [x.to(dtype) for x in (q, qd, qdd, toy_dynamics(q, qd, qdd))]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return DBM(2, dtype=torch.float64).fit(*data(300))
+
+
+@pytest.mark.parametrize("batch", BATCH_SHAPES)
+def test_batched_shapes(model, batch):
+    q = torch.zeros(*batch, 2, dtype=torch.float64)
+    assert model.predict(q, q, q).shape == (*batch, 2)
+    assert model.gravity(q).shape == (*batch, 2)
+    assert model.coriolis(q, q).shape == (*batch, 2)
+    assert model.inertia(q).shape == (*batch, 2, 2)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("structure", ["full", "serial"])
+def test_fits_the_toy_system_in_both_dtypes(dtype, structure):
+    q, qd, qdd, tau = data(300, dtype=dtype)
+    m = DBM(2, structure=structure, dtype=dtype).fit(q, qd, qdd, tau)
+    assert m.weights_0.dtype == dtype
+    qt, qdt, qddt, taut = data(100, seed=1, dtype=dtype)
+    err = (m.predict(qt, qdt, qddt) - taut).abs().max()
+    assert float(err) < (1e-9 if dtype == torch.float64 else 1e-3)
+
+
+def test_components_of_the_toy_system(model):
+    q, qd, _, _ = data(50, seed=2)
+    zero = torch.zeros_like(q)
+    assert torch.allclose(model.gravity(q), toy_dynamics(q, zero, zero), atol=1e-9)
+    assert torch.allclose(model.coriolis(q, qd), toy_dynamics(q, qd, zero) - toy_dynamics(q, zero, zero), atol=1e-9)
+    m = model.inertia(q)
+    assert torch.allclose(m[:, 0, 1], 1 + torch.cos(q[:, 1]), atol=1e-9)
+    assert torch.allclose(m, m.transpose(-1, -2), atol=1e-9)
+
+
+def test_forward_is_differentiable_in_the_inputs(model):
+    q, qd, qdd, _ = data(5, seed=3)
+    qdd = qdd.clone().requires_grad_(True)
+    model(q, qd, qdd).sum().backward()
+    # d tau / d qdd summed over torques = column sums of M
+    assert torch.allclose(qdd.grad, model.inertia(q).sum(-2), atol=1e-9)
+
+
+def test_trainable_weights_get_gradients():
+    q, qd, qdd, tau = data(64)
+    m = DBM(2, dtype=torch.float64).trainable()
+    loss = (m(q, qd, qdd) - tau).pow(2).mean()
+    loss.backward()
+    assert m.weights_0.grad is not None and float(m.weights_0.grad.abs().max()) > 0
+
+
+def test_nlms_with_lr_one_reproduces_the_sample():
+    q, qd, qdd, tau = data(3)
+    m = DBM(2, dtype=torch.float64)
+    m.partial_fit(q[:1], qd[:1], qdd[:1], tau[:1], lr=1.0)
+    assert torch.allclose(m.predict(q[:1], qd[:1], qdd[:1]), tau[:1], atol=1e-12)
+
+
+def test_nlms_converges():
+    q, qd, qdd, tau = data(200)
+    m = DBM(2, dtype=torch.float64)
+    errors = []
+    for _ in range(6):
+        m.partial_fit(q, qd, qdd, tau, lr=0.5)
+        errors.append(float((m.predict(q, qd, qdd) - tau).abs().mean()))
+    assert errors[-1] < 0.2 * errors[0]
+    assert errors == sorted(errors, reverse=True)
+
+
+def test_nlms_depends_on_alpha():
+    q, qd, qdd, tau = data(20)
+    a = DBM(2, alpha=math.pi / 4, dtype=torch.float64).partial_fit(q, qd, qdd, tau, lr=0.5)
+    b = DBM(2, alpha=1.2, dtype=torch.float64).partial_fit(q, qd, qdd, tau, lr=0.5)
+    assert not torch.allclose(a.weights_0, b.weights_0)
+
+
+def test_pls_with_zero_threshold_equals_lstsq_and_stops_early_otherwise():
+    q, qd, qdd, tau = data(300)
+    lstsq = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="lstsq")
+    pls = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="pls", e_max=0.0)
+    qt, qdt, qddt, _ = data(50, seed=4)
+    assert torch.allclose(pls.predict(qt, qdt, qddt), lstsq.predict(qt, qdt, qddt), atol=1e-6)
+    early = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="pls", e_max=0.5)
+    assert max(early.fit_info_[0].n_components) < 34
+
+
+def test_ridge_shrinks_the_weights():
+    q, qd, qdd, tau = data(300)
+    plain = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau)
+    ridged = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, ridge=1.0)
+    assert float(ridged.weights_0.norm()) < float(plain.weights_0.norm())
+
+
+def test_underdetermined_fit_warns():
+    q, qd, qdd, tau = data(20)
+    with pytest.warns(UnderdeterminedWarning):
+        DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="lstsq")
+    with pytest.warns(UnderdeterminedWarning):
+        DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel")
+
+
+def test_auto_picks_the_smaller_matrix():
+    q, qd, qdd, tau = data(20)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau)
+    assert m.fit_info_[0].method != "qr"  # 20 samples < 34 parameters: the kernel route
+    m = DBM(2, dtype=torch.float64).fit(*data(300))
+    assert m.fit_info_[0].method == "qr"
+
+
+def test_memory_limit_is_explained():
+    q, qd, qdd, tau = data(300)
+    with pytest.raises(MemoryError, match="method='kernel'"):
+        DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="lstsq", max_memory=1000)
+    with pytest.raises(MemoryError, match="fewer samples"):
+        DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", max_memory=1000)
+
+
+def test_state_dict_round_trip(model):
+    clone = DBM(2, dtype=torch.float64)
+    clone.load_state_dict(model.state_dict())
+    q, qd, qdd, _ = data(10, seed=5)
+    assert torch.equal(clone.predict(q, qd, qdd), model.predict(q, qd, qdd))
+
+
+def test_bad_input_is_refused(model):
+    q = torch.zeros(4, 2, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
+        model.predict(torch.zeros(4, 3, dtype=torch.float64), q, q)
+    with pytest.raises(ValueError, match="same shape"):
+        model.predict(q, torch.zeros(5, 2, dtype=torch.float64), q)
+    bad = q.clone()
+    bad[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        model.predict(bad, q, q)
+    with pytest.raises(TypeError, match="dtype"):
+        model.predict(q.float(), q, q)
+    with pytest.raises(NotFittedError):
+        DBM(2).predict(q.float(), q.float(), q.float())
+    with pytest.raises(ValueError, match="method"):
+        DBM(2, dtype=torch.float64).fit(q, q, q, q, method="svd")
+    with pytest.raises(ValueError, match="ridge"):
+        DBM(2, dtype=torch.float64).fit(q, q, q, q, ridge=-1.0)
+    with pytest.raises(ValueError, match="e_max"):
+        DBM(2, dtype=torch.float64).fit(q, q, q, q, e_max=0.1)
+    with pytest.raises(ValueError, match="lr"):
+        DBM(2, dtype=torch.float64).partial_fit(q, q, q, q, lr=1.5)
+    with pytest.raises(ValueError, match="dof"):
+        DBM(0)
+    with pytest.raises(ValueError, match="structure"):
+        DBM(2, structure="tiny")
+    with pytest.raises(ValueError, match="pi/2"):
+        DBM(2, alpha=math.pi / 2)
