@@ -40,7 +40,7 @@ from .dbm_structure import STRUCTURES, Block, layout
 from .kbm import NotFittedError
 
 FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
-KINDS = ("gravity", "inertia", "coriolis")
+KINDS = ("gravity", "inertia", "coriolis", "viscous", "coulomb")
 # Bound on the elements of one materialised chunk of regressor rows or kernel rows.
 CHUNK_ELEMENTS = 2**23
 # Default bound on the bytes of the one big float64 matrix of a fit (Gram or kernel).
@@ -75,7 +75,11 @@ class DBM(nn.Module):
         alpha: opening angle of the Bézier functions (scalar or per joint, radians, in (0, pi) and
             away from pi/2); it sets the NLMS metric only (least-squares predictions do not depend on it).
         structure: ``"full"`` (the thesis's Table 3.1 basis) or ``"serial"`` (a smaller basis that is
-            still exact for serial revolute chains, :mod:`~kbm_torch.models.dbm_structure`).
+            still exact for serial revolute chains, :mod:`~kbm_torch.models.dbm_structure`). For
+            one parameter set shared by all torques see :class:`~kbm_torch.LagrangianDBM`.
+        friction: add viscous ``qd_j`` and Coulomb ``tanh(qd_j / coulomb_width)`` columns of every
+            joint to every torque (beyond the thesis; real robots need them).
+        coulomb_width: rad/s; the smooth sign of the Coulomb columns.
         dtype, device: of the weights (default ``torch.get_default_dtype()``, CPU).
 
     Attributes:
@@ -95,7 +99,8 @@ class DBM(nn.Module):
         True
     """
 
-    def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", dtype=None, device=None):
+    def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", friction: bool = False,
+                 coulomb_width: float = 1e-2, dtype=None, device=None):
         super().__init__()
         if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
             raise ValueError(f"dof must be a positive int, got {dof!r}")
@@ -110,9 +115,13 @@ class DBM(nn.Module):
         if a.shape != (dof,):
             raise ValueError(f"alpha must be a scalar or have shape ({dof},), got {tuple(a.shape)}")
         check_alpha(a)
+        if not coulomb_width > 0:
+            raise ValueError(f"coulomb_width must be > 0, got {coulomb_width!r}")
         self.dof = dof
         self.structure = structure
-        per_torque = layout(dof, structure)
+        self.friction = bool(friction)
+        self.coulomb_width = float(coulomb_width)
+        per_torque = layout(dof, structure, friction=self.friction)
         groups: dict[tuple[Block, ...], list[int]] = {}
         for i, blocks in enumerate(per_torque):
             groups.setdefault(blocks, []).append(i)
@@ -128,7 +137,8 @@ class DBM(nn.Module):
         self.fit_info_ = None
 
     def extra_repr(self) -> str:
-        return f"dof={self.dof}, structure={self.structure!r}, n_parameters={self.n_parameters}"
+        return (f"dof={self.dof}, structure={self.structure!r}, friction={self.friction}, "
+                f"n_parameters={self.n_parameters}")
 
     # ------------------------------------------------------------------ state
     def _weights(self, g: int) -> torch.Tensor:
@@ -182,12 +192,15 @@ class DBM(nn.Module):
         back = [torch.einsum("jlk,njl->njk", m, b) for m, b in zip(mats, bez)]
         return list(zip(bez, back))
 
-    @staticmethod
-    def _scalars(block: Block, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+    def _scalars(self, block: Block, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
         if block.kind == "gravity":
             return torch.ones_like(qd[:, 0])
         if block.kind == "inertia":
             return qdd[:, block.joints[0]]
+        if block.kind == "viscous":
+            return qd[:, block.joints[0]]
+        if block.kind == "coulomb":
+            return torch.tanh(qd[:, block.joints[0]] / self.coulomb_width)
         j, k = block.joints
         return qd[:, j] * qd[:, k]
 
@@ -262,6 +275,15 @@ class DBM(nn.Module):
         return self._evaluate(("coriolis",), flat_q, flat_qd, torch.zeros_like(flat_q)).reshape(q.shape)
 
     @torch.no_grad()
+    def friction_torque(self, qd) -> torch.Tensor:
+        """The learned friction torques (zero without ``friction=True``): ``(..., dof)``."""
+        self._require_fitted()
+        (qd,) = self._inputs(qd, names=("qd",))
+        flat = qd.reshape(-1, self.dof)
+        zero = torch.zeros_like(flat)
+        return self._evaluate(("viscous", "coulomb"), zero, flat, zero).reshape(qd.shape)
+
+    @torch.no_grad()
     def inertia(self, q) -> torch.Tensor:
         """The learned joint-space inertia matrix: ``(..., dof) -> (..., dof, dof)``.
 
@@ -310,8 +332,8 @@ class DBM(nn.Module):
 
         Args:
             static: ``(q, tau)`` at rest (``qd = qdd = 0``): fits the gravity terms.
-            no_acceleration: ``(q, qd, tau)`` with ``qdd = 0``: fits the Coriolis terms to
-                ``tau - g(q)``.
+            no_acceleration: ``(q, qd, tau)`` with ``qdd = 0``: fits the Coriolis (and friction)
+                terms to ``tau - g(q)``.
             dynamic: ``(q, qd, qdd, tau)``: fits the inertia terms to ``tau - g - C qd``.
             Each stage is optional and uses the terms learned before it.
 
@@ -325,7 +347,7 @@ class DBM(nn.Module):
             self._fit_kinds(("gravity",), q, zero, zero, tau, **kw)
         if no_acceleration is not None:
             q, qd, tau = no_acceleration
-            self._fit_kinds(("coriolis",), q, qd, torch.zeros_like(torch.as_tensor(q)), tau, **kw)
+            self._fit_kinds(("coriolis", "viscous", "coulomb"), q, qd, torch.zeros_like(torch.as_tensor(q)), tau, **kw)
         if dynamic is not None:
             self._fit_kinds(("inertia",), *dynamic, **kw)
         return self

@@ -37,9 +37,9 @@ class Block:
     """One regressor block: a scalar factor times a per-joint tensor product of trig features.
 
     Attributes:
-        kind: ``"gravity"``, ``"inertia"`` or ``"coriolis"``.
-        joints: ``()`` (gravity), ``(j,)`` (factor ``qdd_j``) or ``(j, k)`` with ``j <= k``
-            (factor ``qd_j qd_k``), 0-based.
+        kind: ``"gravity"``, ``"inertia"``, ``"coriolis"``, or (optional) ``"viscous"`` / ``"coulomb"``.
+        joints: ``()`` (gravity), ``(j,)`` (factor ``qdd_j``; ``qd_j`` or ``sign(qd_j)`` for friction)
+            or ``(j, k)`` with ``j <= k`` (factor ``qd_j qd_k``), 0-based.
         orders: per-joint trigonometric order (0, 1 or 2), length ``dof``.
     """
 
@@ -73,34 +73,45 @@ def christoffel_orders(dof: int, i: int, j: int, k: int) -> tuple[int, ...] | No
     return tuple(max(o[l] for o in used) for l in range(dof))
 
 
-def blocks_for_torque(dof: int, i: int, structure: str = "full") -> tuple[Block, ...]:
-    """The regressor blocks of torque ``i`` (gravity first, then inertia, then Coriolis)."""
+def friction_blocks(dof: int) -> tuple[Block, ...]:
+    """Viscous ``qd_j`` and Coulomb ``sign(qd_j)`` columns for every joint (constant coefficients).
+
+    Every torque gets all ``2 dof`` of them, so torques keep sharing one layout; the coefficients
+    of other joints' friction come out near zero.
+    """
+    zero = (0,) * dof
+    return tuple(Block(kind, (j,), zero) for kind in ("viscous", "coulomb") for j in range(dof))
+
+
+def blocks_for_torque(dof: int, i: int, structure: str = "full", *, friction: bool = False) -> tuple[Block, ...]:
+    """The regressor blocks of torque ``i`` (gravity, inertia, Coriolis, then friction if asked)."""
     if structure not in STRUCTURES:
         raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+    extra = friction_blocks(dof) if friction else ()
     gravity = Block("gravity", (), (1,) * dof)
     if structure == "full":
         orders = (0,) + (2,) * (dof - 1)
         inertia = [Block("inertia", (j,), orders) for j in range(dof)]
         coriolis = [Block("coriolis", pair, orders) for pair in velocity_pairs(dof)]
-        return (gravity, *inertia, *coriolis)
+        return (gravity, *inertia, *coriolis, *extra)
     inertia = [Block("inertia", (j,), mass_matrix_orders(dof, i, j)) for j in range(dof)]
     coriolis = []
     for j, k in velocity_pairs(dof):
         orders = christoffel_orders(dof, i, j, k)
         if orders is not None:
             coriolis.append(Block("coriolis", (j, k), orders))
-    return (gravity, *inertia, *coriolis)
+    return (gravity, *inertia, *coriolis, *extra)
 
 
-def layout(dof: int, structure: str = "full") -> tuple[tuple[Block, ...], ...]:
+def layout(dof: int, structure: str = "full", *, friction: bool = False) -> tuple[tuple[Block, ...], ...]:
     """Blocks of every torque, ``dof`` tuples."""
-    return tuple(blocks_for_torque(dof, i, structure) for i in range(dof))
+    return tuple(blocks_for_torque(dof, i, structure, friction=friction) for i in range(dof))
 
 
-def n_parameters(dof: int, structure: str = "full") -> list[int]:
+def n_parameters(dof: int, structure: str = "full", *, friction: bool = False) -> list[int]:
     """Basis functions (parameters) per torque output.
 
     >>> [n_parameters(d)[0] for d in range(1, 8)]
     [5, 34, 252, 1831, 12743, 85104, 549062]
     """
-    return [sum(b.size for b in blocks) for blocks in layout(dof, structure)]
+    return [sum(b.size for b in blocks) for blocks in layout(dof, structure, friction=friction)]

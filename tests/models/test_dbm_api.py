@@ -182,3 +182,16 @@ def test_bad_input_is_refused(model):
         DBM(2, structure="tiny")
     with pytest.raises(ValueError, match="pi/2"):
         DBM(2, alpha=math.pi / 2)
+
+
+@pytest.mark.parametrize("structure", ["full", "serial"])
+def test_friction_columns(structure):
+    q, qd, qdd, tau = data(400)
+    fv, fc = torch.tensor([0.5, 0.2], dtype=torch.float64), torch.tensor([0.3, 0.1], dtype=torch.float64)
+    friction = fv * qd + fc * torch.tanh(qd / 1e-2)
+    m = DBM(2, structure=structure, friction=True, dtype=torch.float64).fit(q, qd, qdd, tau + friction)
+    assert m.n_parameters == DBM(2, structure=structure).n_parameters + 4
+    assert torch.allclose(m.friction_torque(qd), friction, atol=1e-9)
+    assert torch.allclose(m.gravity(q), DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau).gravity(q), atol=1e-8)
+    plain = DBM(2, structure=structure, dtype=torch.float64).fit(q, qd, qdd, tau + friction)
+    assert float((plain.predict(q, qd, qdd) - tau - friction).abs().max()) > 1e-2  # negative control
