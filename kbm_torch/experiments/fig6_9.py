@@ -319,11 +319,14 @@ def plot(record: dict, path: str) -> bool:
     if record["name"] == "fig6_9a":
         _plot_a(axes, res)
         title = f"Fig. 6.9a (ours): DBM(4) LLMS on the PUMA-560, {100 * res['noise_levels'][0]:g} % torque noise"
+        rect = (0, 0, 1, 1)
     else:
+        fig.set_size_inches(12, 5.8)
         _plot_b(axes, res)
         title = "Fig. 6.9b (ours): DBM(4) LLMS on the PUMA-560 against the torque noise"
+        rect = (0, 0.05 + 0.022 * math.ceil(len(res["ms"]) * len(TEST_SETS) / 5), 1, 1)
     fig.suptitle(title, fontsize=11)
-    save_figure(fig, path)
+    save_figure(fig, path, rect=rect)
     return True
 
 
@@ -364,7 +367,8 @@ def _plot_b(axes, res: dict) -> None:
         finish_axes(ax, xlabel="torque noise [% of each joint's torque range]",
                     ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
                     title=f"{'RMSE' if stat == 'rmse' else 'nMSE'} on noise-free test sets", legend=False)
-    axes[1].legend(fontsize=6, ncol=2, loc="lower right")
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[0].figure.legend(handles, labels, loc="lower center", ncol=5, fontsize=7)
 
 
 # ---------------------------------------------------------------- comparison with the thesis
@@ -385,18 +389,20 @@ def _compare_a(record: dict) -> list[dict]:
     rmse = {t: [res["curves"][str(m)][0][t]["rmse"]["mean"] for m in ms] for t in TEST_SETS}
     first = _first_m_below(ms, rmse["interpolation"], noise["rms"])
     peak = ms[max(range(len(ms)), key=lambda i: rmse["interpolation"][i])]
-    big = [m for m in ms if m >= 4 * p]
+    big = [m for m in ms if m > 4 * p]  # "more redundant" than the 3-4 P of the sentence before
     rows = [
         row("noise absorbed (interp. RMSE below the torque noise) once m exceeds 3-4 x 1,831", "from m = 5,493-7,324",
             f"below from m = {first} ({first / p:.2f} x {p})" if first else f"not below up to m = {ms[-1]}",
             first is not None and first <= 4 * p,
-            f"torque noise RMS {noise['rms']:.3f} N m (5 % of the ranges, pooled over joints); interp. RMSE "
-            + ", ".join(f"{rmse['interpolation'][ms.index(k * p)]:.3f} at {k} x P" for k in (2, 3, 4) if k * p in ms)
-            + " N m"),
+            f"decided as: below the noise from m <= 4 x P on; torque noise RMS {noise['rms']:.3f} N m (5 % of the ranges, "
+            "pooled over joints); interp. RMSE / noise "
+            + ", ".join(f"{rmse['interpolation'][ms.index(k * p)] / noise['rms']:.2f} at {k} x P" for k in (2, 3, 4)
+                        if k * p in ms)),
         row("for more redundant data the error falls below the sensor error", "below the noise",
-            ", ".join(f"m = {m}: {rmse['interpolation'][ms.index(m)] / noise['rms']:.2f} x noise" for m in big),
-            bool(big) and all(rmse["interpolation"][ms.index(m)] < noise["rms"] for m in big),
-            "ratio of the interp. RMSE to the noise RMS for m >= 4 x P"),
+            ", ".join(f"m = {m}: {rmse['interpolation'][ms.index(m)] / noise['rms']:.2f} x noise" for m in big)
+            or f"no m > 4 x P in this run (largest {ms[-1]})",
+            all(rmse["interpolation"][ms.index(m)] < noise["rms"] for m in big) if big else None,
+            "ratio of the interp. RMSE to the noise RMS for every m > 4 x P"),
         row("LLMS error peaks at m = P (minimum-norm fit below)", "(not stated; as Fig. 6.3a)",
             f"argmax m = {peak} ({max(rmse['interpolation']):.3g} N m)", peak == p if p in ms else None,
             "the double-descent peak of the kinematics experiments, checked here for the DBM"),
