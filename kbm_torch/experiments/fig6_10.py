@@ -1,5 +1,5 @@
 """Thesis Fig. 6.10: incremental learning (NLMS, delta rule) of the inverse dynamics while the 4-dof
-PUMA-560 holds a heavy tool and moves its tool tip along the "figure eight" (ch. 6.2.3).
+PUMA-560 holds a heavy tool and moves its end effector along the "figure eight" (ch. 6.2.3).
 
 Setup:
 
@@ -7,20 +7,23 @@ Setup:
   ``puma560(dof=4, tool_mass=2.5, tool_offset=(0, 0, 0.2))``, a 2.5 kg point mass 0.2 m from the
   flange along its z axis (the thesis: "a heavy object with a length of 20 centimeters and a weight of
   25 kilograms ... The center of mass is located in the tip"; we read 25 kg as a typo for 2.5 kg,
-  KBM_NOTES §6). No noise.
-- trajectory: the tool tip follows ``g(a) = (0.4 sin a, -0.5, 0.4 cos(a / 2) + 0.2)`` (thesis, metres),
-  ``a`` from -2 pi to 2 pi in ten seconds (one period), three periods, in a frame at the shoulder
-  (see ``SHOULDER``). The joint path is the damped-least-squares IK solution (``robot.jacobian``) with a
-  null-space pull to a rest posture, which makes it a smooth function of the target and hence
-  periodic; ``qd`` and ``qdd`` are exact spectral derivatives of the periodic path (FFT over a fine
-  grid of ``42 * FINE`` points per period). 42 samples per period are recorded; even samples train,
-  odd samples test (21 + 21 per period, the same phases every period).
+  KBM_NOTES §6). With joints 5 and 6 fixed at 0 the flange z axis is the forearm axis, so the tool
+  extends the forearm by 0.2 m, lies on joint 4's axis and loads joints 1-3 only. No noise.
+- trajectory: the end effector of the 4-dof arm (the flange, i.e. the wrist centre) follows
+  ``g(a) = (0.4 sin a, -0.5, 0.4 cos(a / 2) + 0.2)`` (thesis, metres), ``a`` from -2 pi to 2 pi in ten
+  seconds (one period), three periods, in a frame at the shoulder (see ``SHOULDER``). The joint path
+  is, on each target, the posture nearest to a rest posture (:func:`ik_path`: damped least squares
+  with ``robot.jacobian`` for the first target, then Newton on the KKT system), a smooth function of
+  the target and hence periodic. Joint 4 does not move the flange, so it stays at its rest value.
+  ``qd`` and ``qdd`` are spectral derivatives of the periodic path (FFT over a fine grid of
+  ``42 * FINE`` points per period). 42 samples per period are recorded; even samples train, odd
+  samples test (21 + 21 per period, the same phases every period).
 - model: ``DBM(4)`` fitted by LLMS to noise-free samples of the tool-less arm (the thesis's "perfect
   model of the dynamics prior to holding the tool"), then ``partial_fit(lr=nu)`` once per training
   sample in the order of the motion, for several learning rates ``nu``.
 - errors: after every training sample, the RMS torque error (N m, pooled over the joints) over the 21
   distinct test states of a period, and the nMSE (``MSE_j / Var(tau_j)`` over those states, averaged
-  over joints); and online, the error on each test sample when it is recorded.
+  over the joints whose torque varies); and online, the error on each test sample when it is recorded.
 
 Everything is float64 on the CPU.
 """
@@ -325,7 +328,8 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     test = ~motion["train"][:SAMPLES_PER_PERIOD]
     setup = {
         "robots": "puma560(dof=4) and puma560(dof=4, tool_mass=2.5, tool_offset=(0, 0, 0.2)): a 2.5 kg point mass 0.2 m "
-        "along the flange z axis (the thesis prints 25 kg, read as 2.5 kg: KBM_NOTES §6); rigid-body dynamics only",
+        "along the flange z axis (the thesis prints 25 kg, read as 2.5 kg: KBM_NOTES §6); with q5 = q6 = 0 that axis is the "
+        "forearm axis, so the tool loads joints 1-3 only; rigid-body dynamics only",
         "trajectory": "the flange (end effector of the 4-dof arm, the wrist centre) follows g(a) = (0.4 sin a, -0.5, "
         f"0.4 cos(a/2) + 0.2) m + {SHOULDER} (the thesis's frame at the shoulder: rtb-python's PUMA has its base "
         f"d_1 = 0.6718 m below the shoulder, MATLAB RTB 9's had none), a from -2 pi to 2 pi in {PERIOD_S:g} s",

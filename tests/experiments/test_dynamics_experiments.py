@@ -188,6 +188,7 @@ def test_fig6_10_nlms_absorbs_the_tool(quick):
     assert res["tool_effect_rms"] > 1.0  # a 2.5 kg tool: N m, mostly on joints 2 and 3
     per_joint = res["tool_effect_per_joint_rms"]
     assert per_joint[1] > per_joint[2] > per_joint[0] > per_joint[3]
+    assert per_joint[3] < 1e-4  # the tool lies on joint 4's axis (the forearm axis with q5 = q6 = 0)
     for lr in res["learn_rates"]:
         c = res["curves"][str(lr)]
         assert len(c["rmse"]) == 1 + 42  # before and after each of the 2 x 21 training samples
