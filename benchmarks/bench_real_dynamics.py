@@ -1,0 +1,342 @@
+"""Real robot inverse dynamics: per-joint nMSE of DBM, MLP, GP and rigid-body models on held-out blocks.
+
+For each set of :mod:`kbm_torch.datasets` (SARCOS test file, UR10 pick-and-place, KUKA LWR and
+Baxter trajectories) the rows are split by :func:`kbm_torch.datasets.contiguous_split`: 5 contiguous
+test blocks holding 20 % of the rows (with a gap of ``--gap`` rows dropped from training on each side)
+for the single recordings SARCOS and UR10, 2 of the 10 whole trajectories for KUKA and Baxter. A
+validation part is carved out of the training rows the same way (1 block or 2 trajectories); it
+picks the DBM's ridge, and nothing is chosen on the test rows. SARCOS is split inside its 4,449-row
+test file, because the training file is not available here.
+
+Learners (inputs ``x = [q, qd, qdd]``, outputs ``tau``; torques per joint scaled by the training
+std and mean, put back before scoring):
+
+- ``DBM``: ``kbm_torch.DBM(dof, structure="serial")`` fitted with ``method="kernel"`` on a random
+  subset of the training rows (``--dbm-n``); ``qd``, ``qdd`` divided per joint by their training RMS
+  (the model is linear in them, so this only rescales weights and the ridge's effect); ridge from
+  ``--ridges`` by validation nMSE, on a subset of ``--dbm-val-n`` rows.
+- ``MLP``: :class:`kbm_torch.baselines.MLPRegressor` (two hidden layers of 128, Adam, early stopping
+  on a random 10 % of its training rows, ``--mlp-seconds`` at most) on all training rows.
+- ``GP``: :class:`kbm_torch.baselines.gp_torch.TorchGPRegressor`, exact, independent ARD-RBF GP per
+  joint, on a random subset of ``--gp-n`` training rows (hyperparameters on ``--gp-hyper`` of them).
+- ``URDF nominal``: the URDF's rigid-body dynamics (Pinocchio RNEA) as they are; and
+  ``URDF nominal, affine``: per joint ``a_j tau_urdf + b_j`` fitted on the training rows (detects a
+  unit / sign / offset convention; the ``a_j`` are reported).
+- ``rigid-body ID``: :class:`kbm_torch.baselines.dynamics_id.RigidBodyIdentification`, 10 inertial
+  parameters per body + viscous, Coulomb and offset per joint, least squares on all training rows.
+  Only for UR10 (example-robot-data ``ur_description/urdf/ur10_robot.urdf``) and Baxter
+  (``baxter_description``, both arms compared); there is no URDF for SARCOS or the KUKA LWR here.
+
+Output: ``<out>.json`` (every number) and ``<out>.md`` (the table). Wall times are for this machine
+and run only.
+
+    python benchmarks/bench_real_dynamics.py [--quick] [--sets sarcos ur10 kuka baxter] [--out PREFIX]
+    python benchmarks/bench_real_dynamics.py --merge A.json B.json --out PREFIX   # one table from runs of some sets each
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+import warnings
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _machine import cpu_name  # noqa: E402
+
+from kbm_torch import DBM  # noqa: E402
+from kbm_torch.baselines import MLPRegressor  # noqa: E402
+from kbm_torch.datasets import LOADERS, contiguous_split, nmse  # noqa: E402
+
+F64 = torch.float64
+REPO = pathlib.Path(__file__).resolve().parents[1]
+DEFAULT_ROOT = REPO.parent / "shared" / "data" / "external"
+URDFS = {  # set -> list of (label, urdf path in example-robot-data, end link, root link)
+    "ur10": [("UR10", "ur_description/urdf/ur10_robot.urdf", "wrist_3_link", "base_link")],
+    "baxter": [("Baxter left arm", "baxter_description/urdf/baxter.urdf", "left_gripper", "base"),
+               ("Baxter right arm", "baxter_description/urdf/baxter.urdf", "right_gripper", "base")],
+}
+NO_URDF = {"sarcos": "no URDF of the SARCOS arm is available here",
+           "kuka": "no URDF of the KUKA LWR (the data's robot) is available here"}
+
+
+def settings(quick: bool) -> dict:
+    if quick:
+        return dict(dbm_n=200, dbm_val_n=200, ridges=[1e-2, 1.0], mlp_seconds=2.0, mlp_epochs=20, gp_n=150, gp_hyper=100,
+                    gp_iter=10, id_n=1000, test_max=200, val_max=100, gap=20)
+    return dict(dbm_n=3000, dbm_val_n=1500, ridges=[1e-3, 1e-2, 1e-1, 1.0], mlp_seconds=150.0, mlp_epochs=2000,
+                gp_n=2000, gp_hyper=500, gp_iter=60, id_n=None, test_max=None, val_max=800, gap=50)
+
+
+def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
+    """At most ``m`` of the indices, an evenly spaced selection (keeps blocks contiguous-ish)."""
+    if m is None or idx.numel() <= m:
+        return idx
+    return idx[torch.linspace(0, idx.numel() - 1, m).round().long()]
+
+
+def _subset(idx: torch.Tensor, m, gen) -> torch.Tensor:
+    if m is None or idx.numel() <= m:
+        return idx
+    return idx[torch.randperm(idx.numel(), generator=gen)[:m]].sort().values
+
+
+class Scaler:
+    """Per-joint scales from the training rows: tau -> (tau - mean) / std, qd, qdd -> / RMS."""
+
+    def __init__(self, d, rows):
+        self.t_mean, self.t_std = d.tau[rows].mean(0), d.tau[rows].std(0)
+        self.v = d.qd[rows].pow(2).mean(0).sqrt().clamp_min(1e-12)
+        self.a = d.qdd[rows].pow(2).mean(0).sqrt().clamp_min(1e-12)
+
+    def inputs(self, d, rows):
+        return d.q[rows], d.qd[rows] / self.v, d.qdd[rows] / self.a
+
+    def target(self, d, rows):
+        return (d.tau[rows] - self.t_mean) / self.t_std
+
+    def back(self, y):
+        return y * self.t_std + self.t_mean
+
+
+def _row(model, d, test, pred, seconds_fit, seconds_pred, n_train, **extra):
+    e = nmse(pred.to(F64), d.tau[test])
+    return dict(model=model, n_train=int(n_train), n_test=int(test.numel()), nmse=e.tolist(), mean_nmse=float(e.mean()),
+                fit_seconds=seconds_fit, predict_seconds=seconds_pred, **extra)
+
+
+def run_dbm(d, train, val, test, cfg, gen, log):
+    sc = Scaler(d, train)
+    fit_rows = _subset(train, cfg["dbm_val_n"], gen)
+    val_rows = _cap(val, cfg["val_max"], gen)
+    t0 = time.perf_counter()
+    scores = {}
+    for ridge in cfg["ridges"]:
+        m = DBM(d.dof, structure="serial", dtype=F64).fit(*sc.inputs(d, fit_rows), sc.target(d, fit_rows), method="kernel", ridge=ridge)
+        scores[ridge] = float(nmse(sc.back(m.predict(*sc.inputs(d, val_rows))), d.tau[val_rows]).mean())
+        log(f"    DBM ridge {ridge:g}: validation mean nMSE {scores[ridge]:.4f}")
+        if ridge == min(scores, key=scores.get):
+            best_model = m
+    best = min(scores, key=scores.get)
+    select_seconds = time.perf_counter() - t0
+    if cfg["dbm_n"] == cfg["dbm_val_n"]:  # quick runs: the selection fit is the final fit
+        m, rows, fit_s = best_model, fit_rows, select_seconds / len(scores)
+    else:
+        rows = _subset(train, cfg["dbm_n"], gen)
+        t0 = time.perf_counter()
+        m = DBM(d.dof, structure="serial", dtype=F64).fit(*sc.inputs(d, rows), sc.target(d, rows), method="kernel", ridge=best)
+        fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pred = sc.back(m.predict(*sc.inputs(d, test)))
+    pred_s = time.perf_counter() - t0
+    return _row("DBM (serial, kernel ridge)", d, test, pred, fit_s, pred_s, rows.numel(), ridge=best,
+                validation_mean_nmse=scores, ridge_selection_seconds=select_seconds, n_parameters=m.n_parameters)
+
+
+def run_mlp(d, train, val, test, cfg, gen, log):
+    x = lambda r: torch.cat([d.q[r], d.qd[r], d.qdd[r]], 1)
+    mlp = MLPRegressor(hidden=128, max_epochs=cfg["mlp_epochs"], patience=30, time_limit=cfg["mlp_seconds"], seed=0)
+    mlp.fit(x(train), d.tau[train])
+    t0 = time.perf_counter()
+    pred = mlp.predict(x(test))
+    return _row("MLP (2x128, early stopping)", d, test, pred, mlp.fit_seconds_, time.perf_counter() - t0, train.numel(),
+                epochs=mlp.epochs_run)
+
+
+def run_gp(d, train, val, test, cfg, gen, log):
+    from kbm_torch.baselines.gp_torch import TorchGPRegressor
+
+    x = lambda r: torch.cat([d.q[r], d.qd[r], d.qdd[r]], 1)
+    gp = TorchGPRegressor(max_train=cfg["gp_n"], n_hyper=cfg["gp_hyper"], n_iter=cfg["gp_iter"], seed=0)
+    gp.fit(x(train), d.tau[train])
+    t0 = time.perf_counter()
+    pred = gp.predict(x(test))
+    return _row("GP (GPyTorch exact, ARD RBF)", d, test, pred, gp.fit_seconds_, time.perf_counter() - t0, gp.n_train_,
+                n_hyper=gp.params_["n_hyper"])
+
+
+def run_rigid_body(d, train, val, test, cfg, gen, log):
+    from kbm_torch.baselines.dynamics_id import RigidBodyIdentification
+    from kbm_torch.robots import example_robot_data_path, from_urdf
+
+    rows_out, chosen, nominal_train = [], None, {}
+    robots = {}
+    fit_rows = _subset(train, cfg["id_n"], gen)
+    for label, rel, end, root in URDFS[d.name]:
+        robot = from_urdf(example_robot_data_path(rel), end, root, dtype=F64)
+        if d.joint_names is not None and list(robot.joint_names) != list(d.joint_names):
+            raise ValueError(f"{label}: URDF joints {robot.joint_names} differ from the data's {d.joint_names}")
+        robots[label] = robot
+        t0 = time.perf_counter()
+        pred = robot.inverse_dynamics(d.q[test], d.qd[test], d.qdd[test])
+        pred_s = time.perf_counter() - t0
+        rows_out.append(_row(f"URDF nominal ({label})", d, test, pred, 0.0, pred_s, 0, joint_names=robot.joint_names))
+        # per-joint affine map of the nominal torques, fitted on the training rows
+        t0 = time.perf_counter()
+        nom_tr = robot.inverse_dynamics(d.q[fit_rows], d.qd[fit_rows], d.qdd[fit_rows])
+        nominal_train[label] = float(nmse(nom_tr, d.tau[fit_rows]).mean())
+        coef = []
+        for j in range(d.dof):
+            a = torch.stack([nom_tr[:, j], torch.ones_like(nom_tr[:, j])], 1)
+            coef.append(torch.linalg.lstsq(a, d.tau[fit_rows, j:j + 1]).solution[:, 0])
+        coef = torch.stack(coef)  # (dof, 2)
+        fit_s = time.perf_counter() - t0
+        rows_out.append(_row(f"URDF nominal, per-joint affine ({label})", d, test, pred * coef[:, 0] + coef[:, 1], fit_s, pred_s,
+                             fit_rows.numel(), scale=coef[:, 0].tolist(), offset=coef[:, 1].tolist()))
+    # identification with the URDF that fits the training rows better (Baxter: the arms are mirror images)
+    chosen = min(nominal_train, key=nominal_train.get)
+    labels = list(robots)
+    if len(labels) == 2:
+        a, b = (robots[k].inverse_dynamics(d.q[test[:500]], d.qd[test[:500]], d.qdd[test[:500]]) for k in labels)
+        arms_max_abs_difference = float((a - b).abs().max())
+    else:
+        arms_max_abs_difference = None
+    ident = RigidBodyIdentification(robots[chosen], friction=("viscous", "coulomb", "offset"))
+    ident.fit(d.q[fit_rows], d.qd[fit_rows], d.qdd[fit_rows], d.tau[fit_rows])
+    t0 = time.perf_counter()
+    pred = ident.predict(d.q[test], d.qd[test], d.qdd[test])
+    rows_out.append(_row(f"rigid-body ID + friction ({chosen})", d, test, pred, ident.fit_seconds_, time.perf_counter() - t0,
+                         fit_rows.numel(), rank=ident.rank_, n_parameters=ident.n_parameters))
+    return rows_out, dict(urdf_choice=chosen, nominal_train_mean_nmse=nominal_train,
+                          arms_max_abs_torque_difference_on_500_test_rows=arms_max_abs_difference)
+
+
+def run_set(name, root, cfg, seed, log):
+    d = LOADERS[name](root)
+    gen = torch.Generator().manual_seed(seed)
+    n_blocks = 5
+    train, test = contiguous_split(d, test_fraction=0.2, n_blocks=n_blocks, gap=cfg["gap"], seed=seed)
+    train, val = contiguous_split(d, test_fraction=0.2, n_blocks=1, gap=cfg["gap"], seed=seed + 1, rows=train)
+    test_all = test
+    test = _cap(test, cfg["test_max"], gen)
+    log(f"{name}: {d.n} rows, dof {d.dof}, train {train.numel()}, validation {val.numel()}, test {test.numel()}")
+    rec = dict(set=name, source=d.source, n_rows=d.n, dof=d.dof, dt=d.dt, loader_info=d.info, n_train=int(train.numel()),
+               n_validation=int(val.numel()), n_test=int(test.numel()), n_test_blocks_rows=int(test_all.numel()),
+               test_trajectories=sorted(set(d.trajectory[test].tolist())) if d.n_trajectories > 1 else None,
+               test_variance=d.tau[test].var(0, unbiased=False).tolist(), results=[])
+    # every learner trains on the training rows only; the validation rows pick the DBM ridge
+    for fn in (run_dbm, run_mlp, run_gp):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = fn(d, train, val, test, cfg, gen, log)
+        log(f"  {r['model']}: mean nMSE {r['mean_nmse']:.4f} (fit {r['fit_seconds']:.1f} s on {r['n_train']})")
+        rec["results"].append(r)
+    if name in URDFS:
+        rows, extra = run_rigid_body(d, train, val, test, cfg, gen, log)
+        for r in rows:
+            log(f"  {r['model']}: mean nMSE {r['mean_nmse']:.4f}")
+        rec["results"] += rows
+        rec["rigid_body"] = extra
+    else:
+        rec["rigid_body"] = {"skipped": NO_URDF[name]}
+    return rec
+
+
+def _git():
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+        return sha
+    except OSError:
+        return None
+
+
+def markdown(record) -> str:
+    cfg = record["settings"]
+    lines = [
+        "# Real robot inverse dynamics: nMSE per joint on held-out contiguous blocks",
+        "",
+        f"Generated by `python benchmarks/bench_real_dynamics.py{' --quick' if record['quick'] else ''}` "
+        f"(commit {record['git_commit']}, {record['cpu']}, {record['threads']} threads, total {record['total_seconds']:.0f} s).",
+        "nMSE = MSE / variance of the test torques (1.0 = predicting the test mean). Split: SARCOS and UR10 5 contiguous "
+        f"test blocks (20 % of rows, {cfg['gap']} rows dropped on each side), KUKA and Baxter 2 whole held-out trajectories; "
+        "validation (for the DBM ridge only) carved out of the training part the same way. SARCOS: only the 4,449-row test "
+        "file is available, so all of its numbers come from splitting that file.",
+        "",
+    ]
+    for s in record["sets"]:
+        lines += [f"## {s['set']} ({s['dof']} dof, {s['n_rows']} rows; train {s['n_train']}, validation {s['n_validation']}, "
+                  f"test {s['n_test']})", ""]
+        if s["set"] in ("kuka", "baxter"):
+            lines += [f"dt estimated {s['dt']:.6f} s; qdd by central differences of qd; test trajectories {s['test_trajectories']}.", ""]
+        head = "| model | train rows | mean nMSE | " + " | ".join(f"j{j + 1}" for j in range(s["dof"])) + " | fit [s] | predict [s] |"
+        lines += [head, "|" + "---|" * (s["dof"] + 5)]
+        for r in s["results"]:
+            lines.append(f"| {r['model']} | {r['n_train']} | {r['mean_nmse']:.4f} | " + " | ".join(f"{v:.4f}" for v in r["nmse"])
+                         + f" | {r['fit_seconds']:.1f} | {r['predict_seconds']:.1f} |")
+        rb = s["rigid_body"]
+        lines.append("")
+        if "skipped" in rb:
+            lines.append(f"Rigid-body rows: {rb['skipped']}.")
+        else:
+            for r in s["results"]:
+                if "scale" in r:
+                    lines.append(f"{r['model']}: scale a_j = " + ", ".join(f"{v:.3f}" for v in r["scale"]) + "; offset b_j = "
+                                 + ", ".join(f"{v:.2f}" for v in r["offset"]) + ".")
+                if "rank" in r:
+                    lines.append(f"{r['model']}: {r['n_parameters']} parameters, rank {r['rank']} (identifiable combinations).")
+            if rb.get("arms_max_abs_torque_difference_on_500_test_rows") is not None:
+                lines.append(f"Left vs right arm URDF: largest torque difference {rb['arms_max_abs_torque_difference_on_500_test_rows']:.2e} N m "
+                             "on 500 test rows (mirror-image arms: the data cannot tell which arm it is).")
+        for r in s["results"]:
+            if "ridge" in r:
+                lines.append(f"DBM: {r['n_parameters']} parameters per torque, ridge {r['ridge']:g} chosen on validation "
+                             f"({', '.join(f'{k:g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def merge(paths, out) -> dict:
+    """Combine the ``sets`` of several runs (same ``quick`` flag and settings) into one record."""
+    records = [json.load(open(p)) for p in paths]
+    first = records[0]
+    for r in records[1:]:
+        if r["settings"] != first["settings"] or r["quick"] != first["quick"] or r["seed"] != first["seed"]:
+            raise ValueError(f"cannot merge runs with different settings, quick flags or seeds: {paths}")
+    record = dict(first, sets=[s for r in records for s in r["sets"]], total_seconds=sum(r["total_seconds"] for r in records),
+                  git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})), merged_from=[str(p) for p in paths])
+    out = out or str(REPO / "benchmarks" / "results" / "real_dynamics")
+    with open(out + ".json", "w") as f:
+        json.dump(record, f, indent=1)
+    with open(out + ".md", "w") as f:
+        f.write(markdown(record))
+    print(f"wrote {out}.json and {out}.md from {len(paths)} runs")
+    return record
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="CI-sized run (< 60 s): small subsets, few test rows")
+    p.add_argument("--sets", nargs="+", default=list(LOADERS), choices=list(LOADERS))
+    p.add_argument("--root", default=str(DEFAULT_ROOT), help="directory holding the data sets' folders")
+    p.add_argument("--out", default=None, help="output prefix (default benchmarks/results/real_dynamics[_quick])")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                   help="do not run: combine the sets of earlier runs' JSON files (same settings) into --out")
+    args = p.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.out)
+    cfg = settings(args.quick)
+    out = args.out or str(REPO / "benchmarks" / "results" / ("real_dynamics_quick" if args.quick else "real_dynamics"))
+    pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    start = time.perf_counter()
+    log = lambda s: print(s, flush=True)
+    sets = [run_set(name, args.root, cfg, args.seed, log) for name in args.sets]
+    record = dict(quick=args.quick, settings=cfg, seed=args.seed, git_commit=_git(), cpu=cpu_name(), threads=torch.get_num_threads(),
+                  python=platform.python_version(), torch=torch.__version__, total_seconds=time.perf_counter() - start, sets=sets)
+    with open(out + ".json", "w") as f:
+        json.dump(record, f, indent=1)
+    with open(out + ".md", "w") as f:
+        f.write(markdown(record))
+    log(f"wrote {out}.json and {out}.md ({record['total_seconds']:.0f} s)")
+    return record
+
+
+if __name__ == "__main__":
+    main()
