@@ -70,12 +70,13 @@ def settings(quick: bool) -> dict:
     if quick:
         return dict(dbm_n=200, dbm_val_n=200, ridges=[1e-2, 1.0], mlp_seconds=2.0, mlp_epochs=20, gp_n=150, gp_hyper=100,
                     gp_iter=10, id_n=1000, test_max=200, val_max=100, gap=20)
-    return dict(dbm_n=3000, dbm_val_n=1500, ridges=[1e-3, 1e-2, 1e-1, 1.0], mlp_seconds=150.0, mlp_epochs=2000,
-                gp_n=2000, gp_hyper=500, gp_iter=60, id_n=None, test_max=None, val_max=800, gap=50)
+    # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
+    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0], mlp_seconds=90.0, mlp_epochs=2000,
+                gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500, val_max=300, gap=50)
 
 
 def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
-    """At most ``m`` of the indices, an evenly spaced selection (keeps blocks contiguous-ish)."""
+    """At most ``m`` of the indices, evenly spaced over them (every learner is scored on the same rows)."""
     if m is None or idx.numel() <= m:
         return idx
     return idx[torch.linspace(0, idx.numel() - 1, m).round().long()]
@@ -257,6 +258,9 @@ def markdown(record) -> str:
         f"test blocks (20 % of rows, {cfg['gap']} rows dropped on each side), KUKA and Baxter 2 whole held-out trajectories; "
         "validation (for the DBM ridge only) carved out of the training part the same way. SARCOS: only the 4,449-row test "
         "file is available, so all of its numbers come from splitting that file.",
+        f"Every learner is scored on the same rows: {'all' if cfg['test_max'] is None else 'at most ' + str(cfg['test_max']) + ' evenly spaced'} "
+        "rows of the test blocks / trajectories. Train rows: what the learner was fitted on (DBM and GP: random subsets "
+        f"of the training part, {cfg['dbm_n']} and {cfg['gp_n']} rows). Wall times are for this run on this (shared) machine.",
         "",
     ]
     for s in record["sets"]:
