@@ -111,3 +111,12 @@ def test_torch_gp_learns_a_smooth_map_and_subsets():
     assert gp.predict(x[400:].float()).dtype == torch.float32
     with pytest.raises(ValueError, match="max_train"):
         TorchGPRegressor(max_train=1)
+
+
+def test_float32_inputs(ur10):
+    q, qd, qdd = _samples(200, 6, 7)
+    tau = ur10.inverse_dynamics(q, qd, qdd)
+    m = RigidBodyIdentification(ur10, friction=("viscous",)).fit(q.float(), qd.float(), qdd.float(), tau.float())
+    pred = m.predict(q.float(), qd.float(), qdd.float())
+    assert pred.dtype == torch.float32 and m.theta_.dtype == torch.float64
+    assert float((pred.double() - tau).abs().max()) < 1e-3 * float(tau.abs().max())
