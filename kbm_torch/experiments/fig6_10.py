@@ -436,7 +436,8 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
         row("... this advantage decreases in the long term (higher rates: mild overfitting)", "advantage shrinks",
             f"error(nu = {lo:g}) / error(nu = {hi:g}): {early[lo] / early[hi]:.2f} in period 1, {end[lo] / end[hi]:.2f} "
             f"at the end; final: " + ", ".join(f"{end[lr]:.3g}" for lr in lrs) + " N m",
-            end[lo] / end[hi] > early[lo] / early[hi], "decided as: the ratio of the lowest to the highest rate's error "
-            "grows from period 1 to the end"),
+            end[lo] / end[hi] > early[lo] / early[hi] if early[lo] < early[hi] else None,
+            "decided as: the ratio of the lowest to the highest rate's error is below 1 in period 1 and grows towards the "
+            "end; n/a when the lowest rate has no advantage in period 1"),
     ]
     return rows
