@@ -12,7 +12,8 @@ Fits stream: ``"lstsq"`` accumulates a ``P x P`` QR factor (``P`` = parameters p
 normal equations would square design condition numbers of ~1e7, :mod:`kbm_torch.solvers.streaming_qr`),
 ``"kernel"`` solves the same ridge problem through the ``n x n`` Gram matrix of the samples, whose
 entries are products of ``1 + cos(q_l - q'_l) [+ cos 2(q_l - q'_l)]`` (no features materialised),
-and recovers the weights in chunks. Which is feasible (float64; the model itself may be float32):
+and keeps the samples and their coefficients (predictions cost ``n`` kernel entries, not ``P``
+features; :meth:`DBM.materialize` turns them into weights). Which is feasible (float64; the model itself may be float32):
 
 ======  ==========================  =======================================================
 dof     parameters per torque       feasible on a 24 GiB machine
@@ -134,6 +135,10 @@ class DBM(nn.Module):
             w = torch.zeros(group.size, len(group.outputs), dtype=dtype, device=device)
             self.register_parameter(f"weights_{g}", nn.Parameter(w, requires_grad=False))
         self.register_buffer("fitted", torch.tensor(False, device=device))
+        # Which blocks the weights hold (primal), and the kernel fits holding the others (dual):
+        # per group, dicts with "blocks", the fit's samples "q", "qd", "qdd" and "alpha" (float64).
+        self._primal = [set(range(len(g.blocks))) for g in self._groups]
+        self._dual = [[] for _ in self._groups]
         self.fit_info_ = None
 
     def extra_repr(self) -> str:
@@ -222,20 +227,78 @@ class DBM(nn.Module):
         return max(1, CHUNK_ELEMENTS // max(width, 1))
 
     def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
-        """Sum of the selected kinds of terms, ``(n, dof)``, in the inputs' dtype."""
+        """Sum of the selected kinds of terms, ``(n, dof)``, in the inputs' dtype.
+
+        Blocks held as weights (primal) go through their regressor rows; blocks held by a kernel
+        fit (dual) through the kernel against that fit's samples.
+        """
         n = q.shape[0]
         out = q.new_zeros(n, self.dof)
         for g, group in enumerate(self._groups):
-            blocks = group.select(kinds)
-            if not blocks:
-                continue
-            cols = group.columns(blocks, q.device)
-            w = self._weights(g)[cols]
-            step = self._chunk(len(cols))
-            parts = [self._rows(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step]) @ w
-                     for s in range(0, n, step)]
-            out[:, group.outputs] = torch.cat(parts, dim=0)
+            selected = set(group.select(kinds))
+            blocks = sorted(selected & self._primal[g])
+            part = q.new_zeros(n, len(group.outputs))
+            if blocks:
+                cols = group.columns(blocks, q.device)
+                w = self._weights(g)[cols]
+                step = self._chunk(len(cols))
+                part += torch.cat([self._rows(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step]) @ w
+                                   for s in range(0, n, step)], dim=0)
+            for term in self._dual[g]:
+                used = sorted(selected & set(term["blocks"]))
+                if used:
+                    part += self._dual_apply(g, used, term, (q, qd, qdd)).to(part)
+            out[:, group.outputs] = part
         return out
+
+    def _dual_apply(self, g, blocks, term, x) -> torch.Tensor:
+        """``K(x, X_term) alpha_term`` over ``blocks``, in row chunks, float64."""
+        x = tuple(t.double() for t in x)
+        train = (term["q"], term["qd"], term["qdd"])
+        n_train = train[0].shape[0]
+        step = self._chunk(n_train * (self.dof + 2))
+        return torch.cat([self._kernel(g, blocks, tuple(t[s:s + step] for t in x), train) @ term["alpha"]
+                          for s in range(0, x[0].shape[0], step)], dim=0)
+
+    @torch.no_grad()
+    def materialize(self) -> "DBM":
+        """Turn the terms held by kernel fits into explicit weights (``w = Phi^T alpha``); returns self.
+
+        :meth:`partial_fit` does this first. Costly at large dof (``P`` x samples work), which is
+        why kernel fits keep their samples and coefficients instead.
+        """
+        for g in range(len(self._groups)):
+            weights = self._weights(g)
+            for term in self._dual[g]:
+                blocks = list(term["blocks"])
+                cols = self._groups[g].columns(blocks, weights.device)
+                x = (term["q"], term["qd"], term["qdd"])
+                step = self._chunk(len(cols))
+                w = torch.zeros(len(cols), weights.shape[1], dtype=torch.float64, device=weights.device)
+                for s in range(0, x[0].shape[0], step):
+                    w += self._rows(g, blocks, *(t[s:s + step] for t in x)).T @ term["alpha"][s:s + step]
+                weights[cols] = w.to(weights)
+                self._primal[g] |= set(blocks)
+            self._dual[g] = []
+        return self
+
+    # ------------------------------------------------------ kernel-fit state
+    def get_extra_state(self):
+        return {"primal": [sorted(p) for p in self._primal],
+                "dual": [[dict(t, blocks=list(t["blocks"])) for t in d] for d in self._dual]}
+
+    def set_extra_state(self, state) -> None:
+        device = self.alpha.device
+        self._primal = [set(p) for p in state["primal"]]
+        self._dual = [[{k: (v.to(device=device, dtype=torch.float64) if isinstance(v, torch.Tensor) else tuple(v))
+                        for k, v in t.items()} for t in d] for d in state["dual"]]
+
+    def _apply(self, fn, recurse=True):
+        super()._apply(fn, recurse)
+        device = self.alpha.device
+        self._dual = [[{k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in d]
+                      for d in self._dual]
+        return self
 
     # ------------------------------------------------------------- prediction
     def forward(self, q, qd, qdd) -> torch.Tensor:
@@ -378,14 +441,23 @@ class DBM(nn.Module):
             p = len(cols)
             chosen = self._choose(method, n, p, max_memory)
             y = target[:, group.outputs].double()
-            if chosen == "kernel":
-                w, info = self._solve_kernel(g, blocks, q, qd, qdd, y, ridge)
-            else:
-                w, info = self._solve_dense(g, blocks, q, qd, qdd, y, ridge, chosen, e_max)
             weights = self._weights(g)
             if not bool(self.fitted):
                 weights.zero_()
-            weights[cols] = w.to(weights)
+                self._primal[g], self._dual[g] = set(range(len(group.blocks))), []
+            for term in self._dual[g]:  # the new fit replaces these blocks wherever they were held
+                term["blocks"] = tuple(b for b in term["blocks"] if b not in blocks)
+            self._dual[g] = [t for t in self._dual[g] if t["blocks"]]
+            if chosen == "kernel":
+                alpha, info = self._solve_kernel(g, blocks, q, qd, qdd, y, ridge)
+                weights[cols] = 0
+                self._primal[g] -= set(blocks)
+                x = [t.detach().double().clone() for t in (q, qd, qdd)]
+                self._dual[g].append({"blocks": tuple(blocks), "q": x[0], "qd": x[1], "qdd": x[2], "alpha": alpha})
+            else:
+                w, info = self._solve_dense(g, blocks, q, qd, qdd, y, ridge, chosen, e_max)
+                weights[cols] = w.to(weights)
+                self._primal[g] |= set(blocks)
             infos.append(info)
         self.fitted.fill_(True)
         self.fit_info_ = infos
@@ -446,8 +518,8 @@ class DBM(nn.Module):
         by_orders: dict[tuple[int, ...], list[Block]] = {}
         for b in blocks:
             by_orders.setdefault(group.blocks[b].orders, []).append(group.blocks[b])
-        c1 = torch.cos(qa[:, None, :] - qb[None, :, :])  # (na, nb, dof)
-        per_order = (torch.ones_like(c1), 1 + c1, 1 + c1 + (2 * c1 * c1 - 1))
+        c1 = torch.cos(qa.T[:, :, None] - qb.T[:, None, :])  # (dof, na, nb), contiguous per joint
+        per_order = (None, 1 + c1, 1 + c1 + (2 * c1 * c1 - 1))
         k = qa.new_zeros(qa.shape[0], qb.shape[0])
         for orders, members in by_orders.items():
             sa = torch.stack([self._scalars(b, qda, qdda) for b in members], dim=1)
@@ -455,7 +527,7 @@ class DBM(nn.Module):
             part = sa @ sb.T
             for l, o in enumerate(orders):
                 if o > 0:
-                    part = part * per_order[o][..., l]
+                    part.mul_(per_order[o][l])
             k += part
         return k
 
@@ -478,15 +550,9 @@ class DBM(nn.Module):
             if n < p and not ridge:
                 warn_underdetermined(n, p, stacklevel=4)
             solved, _ = pinv_eigh_apply(gram, y, default_rtol(n, torch.float64))
-        # weights w = Phi^T alpha, accumulated over chunks of samples
-        w = y.new_zeros(p, y.shape[1])
-        step = self._chunk(p)
-        for s in range(0, n, step):
-            rows = self._rows(g, blocks, *(t[s:s + step] for t in x))
-            w += rows.T @ solved[s:s + step]
-        resid = y - torch.cat([self._rows(g, blocks, *(t[s:s + step] for t in x)) @ w for s in range(0, n, step)])
-        rank = min(n, p)
-        return w, SolveInfo("kernel", rank, n, p, (resid.pow(2).mean(0)).sqrt())
+        fitted = gram @ solved - (ridge * n) * solved  # K alpha, with the ridge taken back out
+        rms = (y - fitted).pow(2).mean(0).sqrt()
+        return solved, SolveInfo("kernel", min(n, p), n, p, rms)
 
     # ----------------------------------------------------------- incremental
     @torch.no_grad()
@@ -508,7 +574,9 @@ class DBM(nn.Module):
             raise ValueError(f"lr must be in (0, 1], got {lr!r}")
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
         q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
+        self.materialize()
         for g, group in enumerate(self._groups):
+            self._primal[g] = set(range(len(group.blocks)))
             weights = self._weights(g)
             w = weights.detach().clone()
             step = self._chunk(3 * group.size)

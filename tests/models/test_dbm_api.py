@@ -195,3 +195,43 @@ def test_friction_columns(structure):
     assert torch.allclose(m.gravity(q), DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau).gravity(q), atol=1e-8)
     plain = DBM(2, structure=structure, dtype=torch.float64).fit(q, qd, qdd, tau + friction)
     assert float((plain.predict(q, qd, qdd) - tau - friction).abs().max()) > 1e-2  # negative control
+
+
+def test_kernel_fit_keeps_samples_and_materializes_to_the_same_model():
+    q, qd, qdd, tau = data(300)
+    m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", ridge=1e-8)
+    assert m.fit_info_[0].method == "kernel"
+    assert float(m.weights_0.abs().max()) == 0  # held by the kernel fit, not as weights
+    qt, qdt, qddt, taut = data(50, seed=6)
+    dual = m.predict(qt, qdt, qddt)
+    assert float((dual - taut).abs().max()) < 1e-4
+    grav, inertia = m.gravity(qt), m.inertia(qt)
+    m.materialize()
+    assert float(m.weights_0.abs().max()) > 0
+    assert torch.allclose(m.predict(qt, qdt, qddt), dual, atol=1e-9)
+    assert torch.allclose(m.gravity(qt), grav, atol=1e-9) and torch.allclose(m.inertia(qt), inertia, atol=1e-9)
+
+
+def test_kernel_fit_survives_state_dict_and_dtype_moves():
+    q, qd, qdd, tau = data(200)
+    m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", ridge=1e-6)
+    clone = DBM(2, dtype=torch.float64)
+    clone.load_state_dict(m.state_dict())
+    qt, qdt, qddt, _ = data(20, seed=7)
+    assert torch.equal(clone.predict(qt, qdt, qddt), m.predict(qt, qdt, qddt))
+    low = clone.to(torch.float32)
+    assert torch.allclose(low.predict(qt.float(), qdt.float(), qddt.float()).double(), m.predict(qt, qdt, qddt),
+                          atol=1e-3)
+
+
+def test_staged_fit_mixes_kernel_and_lstsq_and_refits_replace_terms():
+    q, qd, qdd, tau = data(300)
+    zero = torch.zeros_like(q)
+    m = DBM(2, dtype=torch.float64)
+    m.fit_staged(static=(q, toy_dynamics(q, zero, zero)), method="kernel", ridge=1e-9)
+    m.fit_staged(no_acceleration=(q, qd, toy_dynamics(q, qd, zero)), dynamic=(q, qd, qdd, tau), method="lstsq")
+    qt, qdt, qddt, taut = data(50, seed=8)
+    assert float((m.predict(qt, qdt, qddt) - taut).abs().max()) < 1e-3
+    m.fit(q, qd, qdd, tau, method="lstsq")  # a full refit drops the kernel term
+    assert m.get_extra_state()["dual"] == [[]]
+    assert float((m.predict(qt, qdt, qddt) - taut).abs().max()) < 1e-9
