@@ -1,4 +1,4 @@
-"""Reproductions of the thesis's kinematics experiments (ch. 6.1, Fig. 6.3-6.8, and ch. 6.3, the decomposition: Table 6.1, Fig. 6.11-6.17) and the decomposition on the iCub.
+"""Reproductions of the thesis's experiments: kinematics (ch. 6.1, Fig. 6.3-6.8), dynamics (ch. 6.2, Fig. 6.9a/b, 6.10), the decomposition (ch. 6.3: Table 6.1, Fig. 6.11-6.17) and the decomposition on the iCub.
 
 Each experiment writes ``<out>/<name>.json`` (setup, seeds, every plotted number, wall time and the
 thesis's own statements about the figure) and ``<out>/<name>.png``::
