@@ -72,10 +72,78 @@ def check_kbm_vs_mlp(scope, out):
     assert "notebook ran in" in out
 
 
+def check_dynamics(scope, out):
+    text = " ".join(_markdown("03_dynamics.ipynb").split())
+    bezier = ("thesis DBM", "serial DBM", "Lagrangian DBM")
+    # 1. parameter and sample counts
+    n_params, n_samples = scope["n_params"], scope["n_samples"]
+    assert "1,831 parameters per torque, 7,324 in all" in text and scope["thesis"].n_parameters == 1831
+    assert n_params["thesis DBM"] == 7324 and n_samples["thesis DBM"] == 5493 == n_samples["MLP 2x128"]
+    assert "the serial DBM 2,666 in all (1,070 for joint 0 down to 450 for joint 3)" in text
+    assert n_params["serial DBM"] == 2666 and scope["serial"].n_parameters_per_torque == [1070, 644, 502, 450]
+    assert n_samples["serial DBM"] == 3210 and "(3,210)" in text
+    assert "154 for its 410 parameters (616 equations)" in text
+    assert n_params["Lagrangian DBM"] == 410 and n_samples["Lagrangian DBM"] == 154
+    assert "fewer than a quarter of one torque's thesis basis" in text and 4 * 410 < 1831
+    assert "The MLP has 18,692 weights" in text and n_params["MLP 2x128"] == 18692
+    assert "a short budget of 60 epochs" in text and scope["mlp"].epochs_run == 60
+    # 2. error against the extrapolation factor s
+    factors, err, tau_max = scope["factors"], scope["max_err"], scope["tau_max"]
+    assert factors[0] == 0.5 and factors[-1] == 4.0
+    inside = [i for i, s in enumerate(factors) if s <= 1]
+    outside = [i for i, s in enumerate(factors) if s >= 1]
+    assert "Inside the training ranges (s ≤ 1) the three Bézier models' worst error is below 1e-10 N m" in text
+    assert all(err[m][i] < 1e-10 for m in bezier for i in inside)
+    assert "the MLP's is above 0.05 N m" in text and all(err["MLP 2x128"][i] > 0.05 for i in inside)
+    assert "the Bézier models' error grows with s, but stays below 1e-4 N m at s = 4" in text
+    for m in bezier:
+        e = [err[m][i] for i in outside]
+        assert all(b > a for a, b in zip(e, e[1:])), (m, e)
+        assert e[-1] < 1e-4
+    assert "against torques of about 50 N m" in text and 40 < tau_max[-1] < 65
+    assert "From s = 1.5 on, the serial DBM" in text and "has the smallest error of the three" in text
+    assert all(err["serial DBM"][i] < min(err["thesis DBM"][i], err["Lagrangian DBM"][i])
+               for i, s in enumerate(factors) if s >= 1.5)
+    assert "from s = 2.5 on its worst error is more than 40 % of the largest torque" in text
+    assert all(err["MLP 2x128"][i] > 0.4 * tau_max[i] for i, s in enumerate(factors) if s >= 2.5)
+    assert scope["ax_s"].get_yscale() == "log" and len(scope["ax_s"].lines) == 5
+    # 3. the learned components
+    ierr, asym, gerr = scope["inertia_err"], scope["asymmetry"], scope["gravity_err"]
+    assert "exactly symmetric" in text and asym["Lagrangian DBM", "training box"] == 0
+    assert asym["Lagrangian DBM", "full circle"] == 0
+    assert "equals `robot.mass_matrix` to < 1e-10 in the training box and to < 1e-4 kg m² over the full circle" in text
+    assert ierr["Lagrangian DBM", "training box"] < 1e-10 and ierr["Lagrangian DBM", "full circle"] < 1e-4
+    assert "to < 1e-11 in the training box, to < 1e-4 over the full circle" in text
+    assert asym["thesis DBM", "training box"] < 1e-11 and asym["thesis DBM", "full circle"] < 1e-4
+    assert "all three learned gravity torques match `robot.gravity` to < 1e-11 N m" in text
+    assert set(gerr) == set(bezier) and all(e < 1e-11 for e in gerr.values())
+    assert "joint 0's and joint 3's gravity torques are zero" in text
+    g_true = scope["g_true"]
+    assert float(g_true[:, [0, 3]].abs().max()) < 1e-12 < float(g_true[:, [1, 2]].abs().max())
+    # 4. 5 % torque noise, ridge fits against the MLP
+    nf, nerr, noise = scope["noisy_factors"], scope["noisy_err"], scope["noise_nmse"]
+    assert nf == [1.0, 1.5, 2.0] and scope["NOISE"] == 0.05 and scope["RIDGE"] == 1e-6
+    assert "ridge, 1e-6" in text and "5 % of each joint's torque std" in text
+    assert "below that of the noise itself (2.5e-3)" in text and noise == pytest.approx(0.0025, rel=0.1)
+    assert all(e[0] < noise for e in nerr.values())
+    assert "the three Bézier models are more accurate than the MLP" in text
+    assert all(nerr[m][0] < nerr["MLP 2x128"][0] for m in bezier)
+    assert "the Lagrangian DBM" in text and "is the most accurate" in text
+    assert nerr["Lagrangian DBM"][0] == min(e[0] for e in nerr.values())
+    assert "at s = 1.5 and s = 2 only the serial DBM is more accurate than the MLP" in text
+    assert "the thesis DBM and the Lagrangian DBM are less accurate than the MLP there" in text
+    for i in (1, 2):
+        assert nerr["serial DBM"][i] < nerr["MLP 2x128"][i]
+        assert nerr["thesis DBM"][i] > nerr["MLP 2x128"][i] and nerr["Lagrangian DBM"][i] > nerr["MLP 2x128"][i]
+    assert "at s = 2 no learner's nMSE is below 0.05" in text and all(e[2] > 0.05 for e in nerr.values())
+    assert "notebook ran in" in out
+
+
 CHECKS = {
     "tour.ipynb": (check_tour, ()),
     "01_kbm_vs_mlp.ipynb": (check_kbm_vs_mlp, ("matplotlib",)),
     "02_lightning_training.ipynb": (check_lightning_training, ("lightning",)),
+    "03_dynamics.ipynb": (check_dynamics, ("matplotlib",)),
 }
 
 
