@@ -33,11 +33,11 @@ import math
 import torch
 from torch import nn
 
-from .._validation import as_tensor, check_finite, check_last_dim
 from ..basis import check_alpha
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
 from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pinv_eigh_apply, pls1, warn_underdetermined
 from .dbm_structure import STRUCTURES, Block, layout
+from ._dynamics_checks import check_coulomb_width, check_dof, check_dtype, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
 
 FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
@@ -103,21 +103,17 @@ class DBM(nn.Module):
     def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", friction: bool = False,
                  coulomb_width: float = 1e-2, dtype=None, device=None):
         super().__init__()
-        if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
-            raise ValueError(f"dof must be a positive int, got {dof!r}")
+        check_dof(dof)
         if structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
-        dtype = dtype or torch.get_default_dtype()
-        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise TypeError(f"expected a floating torch dtype such as torch.float64, got {dtype!r}")
+        dtype = check_dtype(dtype)
         a = torch.as_tensor(alpha, dtype=torch.float64)
         if a.ndim == 0:
             a = a.expand(dof).clone()
         if a.shape != (dof,):
             raise ValueError(f"alpha must be a scalar or have shape ({dof},), got {tuple(a.shape)}")
         check_alpha(a)
-        if not coulomb_width > 0:
-            raise ValueError(f"coulomb_width must be > 0, got {coulomb_width!r}")
+        coulomb_width = check_coulomb_width(coulomb_width)
         self.dof = dof
         self.structure = structure
         self.friction = bool(friction)
@@ -162,20 +158,7 @@ class DBM(nn.Module):
 
     # ------------------------------------------------------------- validation
     def _inputs(self, *arrays, names) -> list[torch.Tensor]:
-        like = self.alpha
-        out = []
-        for x, name in zip(arrays, names):
-            x = as_tensor(x, name=name, like=like)
-            check_last_dim(x, self.dof, name, "one value per joint")
-            check_finite(x, name)
-            out.append(x)
-        for x, name in zip(out[1:], names[1:]):
-            if x.shape != out[0].shape:
-                raise ValueError(
-                    f"{names[0]} and {name} must have the same shape (..., {self.dof}), "
-                    f"got {tuple(out[0].shape)} and {tuple(x.shape)}"
-                )
-        return out
+        return joint_states(arrays, names, like=self.alpha, dof=self.dof)
 
     def _require_fitted(self) -> None:
         if not bool(self.fitted):
@@ -418,8 +401,7 @@ class DBM(nn.Module):
     def _fit_kinds(self, kinds, q, qd, qdd, tau, *, method, ridge, e_max, max_memory) -> "DBM":
         if method not in FIT_METHODS:
             raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
-        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
-            raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
+        check_ridge(ridge)
         if method == "pls":
             e_max = 0.0 if e_max is None else float(e_max)
         elif e_max is not None:
@@ -570,8 +552,7 @@ class DBM(nn.Module):
         Returns:
             ``self``.
         """
-        if not (isinstance(lr, (int, float)) and 0 < lr <= 1):
-            raise ValueError(f"lr must be in (0, 1], got {lr!r}")
+        check_lr(lr)
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
         q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
         self.materialize()

@@ -33,11 +33,11 @@ import math
 import torch
 from torch import nn
 
-from .._validation import as_tensor, check_finite, check_last_dim
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, harmonic_features_derivative, kron_rows
 from ..solvers import StreamingQR
 from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET
 from .dbm_structure import mass_matrix_orders
+from ._dynamics_checks import check_coulomb_width, check_dof, check_dtype, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
 
 
@@ -77,13 +77,9 @@ class LagrangianDBM(nn.Module):
 
     def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype=None, device=None):
         super().__init__()
-        if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
-            raise ValueError(f"dof must be a positive int, got {dof!r}")
-        if not coulomb_width > 0:
-            raise ValueError(f"coulomb_width must be > 0, got {coulomb_width!r}")
-        dtype = dtype or torch.get_default_dtype()
-        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise TypeError(f"expected a floating torch dtype such as torch.float64, got {dtype!r}")
+        check_dof(dof)
+        coulomb_width = check_coulomb_width(coulomb_width)
+        dtype = check_dtype(dtype)
         self.dof = dof
         self.friction = bool(friction)
         self.coulomb_width = float(coulomb_width)
@@ -111,19 +107,7 @@ class LagrangianDBM(nn.Module):
 
     # ------------------------------------------------------------- validation
     def _inputs(self, *arrays, names) -> list[torch.Tensor]:
-        out = []
-        for x, name in zip(arrays, names):
-            x = as_tensor(x, name=name, like=self.weights)
-            check_last_dim(x, self.dof, name, "one value per joint")
-            check_finite(x, name)
-            out.append(x)
-        for x, name in zip(out[1:], names[1:]):
-            if x.shape != out[0].shape:
-                raise ValueError(
-                    f"{names[0]} and {name} must have the same shape (..., {self.dof}), "
-                    f"got {tuple(out[0].shape)} and {tuple(x.shape)}"
-                )
-        return out
+        return joint_states(arrays, names, like=self.weights, dof=self.dof)
 
     def _require_fitted(self) -> None:
         if not bool(self.fitted):
@@ -245,8 +229,7 @@ class LagrangianDBM(nn.Module):
         Returns:
             ``self``; ``fit_info_`` holds the solve's details.
         """
-        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
-            raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
+        check_ridge(ridge)
         p = self.n_parameters
         if 8 * p * p > max_memory:
             raise MemoryError(
@@ -286,8 +269,7 @@ class LagrangianDBM(nn.Module):
         ``lr = 1`` the sample is reproduced exactly (affine projection, the NLMS of ``dof``
         equations at once). Memory: the parameters only, so it works at every dof.
         """
-        if not (isinstance(lr, (int, float)) and 0 < lr <= 1):
-            raise ValueError(f"lr must be in (0, 1], got {lr!r}")
+        check_lr(lr)
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
         q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
         w = self.weights.detach().clone()
