@@ -94,6 +94,7 @@ def check_dynamics(scope, out):
     outside = [i for i, s in enumerate(factors) if s >= 1]
     assert "Inside the training ranges (s ≤ 1) the three Bézier models' worst error is below 1e-10 N m" in text
     assert all(err[m][i] < 1e-10 for m in bezier for i in inside)
+    assert "the fits reproduce them to < 1e-10 N m on an open set of inputs" in text
     assert "the MLP's is above 0.05 N m" in text and all(err["MLP 2x128"][i] > 0.05 for i in inside)
     assert "the Bézier models' error grows with s, but stays below 1e-4 N m at s = 4" in text
     for m in bezier:
@@ -123,7 +124,9 @@ def check_dynamics(scope, out):
     # 4. 5 % torque noise, ridge fits against the MLP
     nf, nerr, noise = scope["noisy_factors"], scope["noisy_err"], scope["noise_nmse"]
     assert nf == [1.0, 1.5, 2.0] and scope["NOISE"] == 0.05 and scope["RIDGE"] == 1e-6
-    assert "ridge, 1e-6" in text and "5 % of each joint's torque std" in text
+    assert "ridge, 1e-6, for all three" in text and "5 % of each joint's torque std" in text
+    std = scope["tau_std"]
+    assert "the torque scales differ by a factor of 5,000" in text and 4000 < float(std.max() / std.min()) < 6000
     assert "below that of the noise itself (2.5e-3)" in text and noise == pytest.approx(0.0025, rel=0.1)
     assert all(e[0] < noise for e in nerr.values())
     assert "the three Bézier models are more accurate than the MLP" in text
