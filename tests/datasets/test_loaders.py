@@ -221,3 +221,14 @@ def test_nmse_dtypes_and_errors(dtype):
     bad = t.clone(); bad[0, 0] = math.inf
     with pytest.raises(ValueError, match="NaN or inf"):
         nmse(bad, t)
+
+
+@needs_data
+@pytest.mark.parametrize("name", sorted(SHAPES))
+def test_neighbouring_rows_are_near_duplicates(name):
+    """Why the protocol splits by blocks: consecutive rows are far closer in q than random pairs."""
+    d = LOADERS[name](EXTERNAL)
+    near = (d.q[1:] - d.q[:-1]).norm(dim=1).median()
+    perm = torch.randperm(d.n, generator=torch.Generator().manual_seed(0))
+    far = (d.q - d.q[perm]).norm(dim=1).median()
+    assert float(near) < float(far) / 3
