@@ -193,18 +193,43 @@ class DBM(nn.Module):
         return qd[:, j] * qd[:, k]
 
     @staticmethod
-    def _block_rows(block: Block, factors: list[torch.Tensor], scalar: torch.Tensor) -> torch.Tensor:
-        parts = [factors[o][:, l] for l, o in enumerate(block.orders) if o > 0]
-        if not parts:
-            return scalar[:, None]
-        return kron_rows(parts) * scalar[:, None]
+    def _tensor_basis(orders, factors, cache: dict) -> torch.Tensor | None:
+        """Per-joint tensor product of one order tuple, ``(n, size)`` (None: the constant), cached per call."""
+        if orders not in cache:
+            parts = [factors[o][:, l] for l, o in enumerate(orders) if o > 0]
+            cache[orders] = kron_rows(parts) if parts else None
+        return cache[orders]
 
     def _rows(self, g: int, blocks: list[int], q, qd, qdd) -> torch.Tensor:
         """Regressor rows of group ``g`` restricted to ``blocks``: ``(n, sum of block sizes)``."""
         group = self._groups[g]
-        factors = self._joint_factors(q)
-        return torch.cat([self._block_rows(group.blocks[b], factors, self._scalars(group.blocks[b], qd, qdd))
-                          for b in blocks], dim=1)
+        factors, cache = self._joint_factors(q), {}
+        rows = []
+        for b in blocks:
+            block = group.blocks[b]
+            basis = self._tensor_basis(block.orders, factors, cache)
+            s = self._scalars(block, qd, qdd)[:, None]
+            rows.append(s if basis is None else basis * s)
+        return torch.cat(rows, dim=1)
+
+    def _primal_apply(self, g: int, blocks: list[int], q, qd, qdd) -> torch.Tensor:
+        """``rows @ weights`` without materialising the rows: blocks that share a basis share one
+        product with their stacked weights, ``(n, outputs of g)``."""
+        group = self._groups[g]
+        weights = self._weights(g)
+        factors, cache = self._joint_factors(q), {}
+        by_orders: dict[tuple[int, ...], list[int]] = {}
+        for b in blocks:
+            by_orders.setdefault(group.blocks[b].orders, []).append(b)
+        out = q.new_zeros(q.shape[0], len(group.outputs))
+        for orders, members in by_orders.items():
+            basis = self._tensor_basis(orders, factors, cache)
+            w = torch.stack([weights[group.offsets[b]:group.offsets[b + 1]] for b in members], dim=1)  # (size, k, out)
+            values = w.sum(0, keepdim=True).expand(q.shape[0], -1, -1) if basis is None else \
+                (basis @ w.reshape(w.shape[0], -1)).reshape(q.shape[0], len(members), -1)
+            scalars = torch.stack([self._scalars(group.blocks[b], qd, qdd) for b in members], dim=1)
+            out = out + (values * scalars[..., None]).sum(1)
+        return out
 
     def _chunk(self, width: int) -> int:
         return max(1, CHUNK_ELEMENTS // max(width, 1))
@@ -222,15 +247,13 @@ class DBM(nn.Module):
             blocks = sorted(selected & self._primal[g])
             part = q.new_zeros(n, len(group.outputs))
             if blocks:
-                cols = group.columns(blocks, q.device)
-                w = self._weights(g)[cols]
-                step = self._chunk(len(cols))
-                part += torch.cat([self._rows(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step]) @ w
-                                   for s in range(0, n, step)], dim=0)
+                step = self._chunk(max(self._groups[g].blocks[b].size for b in blocks) * 4)
+                part = part + torch.cat([self._primal_apply(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step])
+                                         for s in range(0, n, step)], dim=0)
             for term in self._dual[g]:
                 used = sorted(selected & set(term["blocks"]))
                 if used:
-                    part += self._dual_apply(g, used, term, (q, qd, qdd)).to(part)
+                    part = part + self._dual_apply(g, used, term, (q, qd, qdd)).to(part)
             out[:, group.outputs] = part
         return out
 
@@ -578,13 +601,16 @@ class DBM(nn.Module):
         group = self._groups[g]
         trig = self._joint_factors(q)
         metric = self._joint_factors(q, metric=True)
+        back = [m[1] for m in metric]
+        caches = ({}, {})
         rows, dirs = [], []
         norm = q.new_zeros(q.shape[0])
         for block in group.blocks:
-            s = self._scalars(block, qd, qdd)
-            rows.append(self._block_rows(block, trig, s))
-            dirs.append(self._block_rows(block, [m[1] for m in metric], s))
-            sq = s * s
+            s = self._scalars(block, qd, qdd)[:, None]
+            for out, factors, cache in ((rows, trig, caches[0]), (dirs, back, caches[1])):
+                basis = self._tensor_basis(block.orders, factors, cache)
+                out.append(s if basis is None else basis * s)
+            sq = s[:, 0] * s[:, 0]
             for l, o in enumerate(block.orders):
                 if o > 0:
                     sq = sq * metric[o][0][:, l].pow(2).sum(-1)
