@@ -277,7 +277,7 @@ def plot(record: dict, path: str) -> bool:
             finish_axes(ax, xlabel="training samples m (dotted: samples that determine each structure)", logx=True,
                         ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
                         title=f"{100 * level:g} % noise: {'RMSE' if stat == 'rmse' else 'nMSE'} (band: min-max of reps)",
-                        legend=(i == 0 and stat == "rmse"))
+                        legend=(level == max(levels) and stat == "rmse"))
     ax = axes[0][2]
     top = str(max(levels))
     for s in STRUCTURES:
