@@ -12,13 +12,15 @@ Learners (inputs ``x = [q, qd, qdd]``, outputs ``tau``; torques per joint scaled
 std and mean, put back before scoring):
 
 - ``DBM``: ``kbm_torch.DBM(dof, structure="serial")`` fitted with ``method="kernel"`` on a random
-  subset of the training rows (``--dbm-n``); ``qd``, ``qdd`` divided per joint by their training RMS
+  subset of ``dbm_n`` training rows; ``qd``, ``qdd`` divided per joint by their training RMS
   (the model is linear in them, so this only rescales weights and the ridge's effect); ridge from
-  ``--ridges`` by validation nMSE, on a subset of ``--dbm-val-n`` rows.
-- ``MLP``: :class:`kbm_torch.baselines.MLPRegressor` (two hidden layers of 128, Adam, early stopping
-  on a random 10 % of its training rows, ``--mlp-seconds`` at most) on all training rows.
+  ``ridges`` by validation nMSE, fitted on a subset of ``dbm_val_n`` rows (the sizes are in :func:`settings`).
+- ``training mean``: the reference every nMSE is read against (the test mean would score 1.0).
+- ``MLP``: :class:`kbm_torch.baselines.MLPRegressor` (two hidden layers of 128, Adam, batches of 256,
+  early stopping on a random 10 % of its training rows, at most ``mlp_seconds`` of training) on all
+  training rows.
 - ``GP``: :class:`kbm_torch.baselines.gp_torch.TorchGPRegressor`, exact, independent ARD-RBF GP per
-  joint, on a random subset of ``--gp-n`` training rows (hyperparameters on ``--gp-hyper`` of them).
+  joint, on a random subset of ``gp_n`` training rows (hyperparameters on ``gp_hyper`` of them).
 - ``URDF nominal``: the URDF's rigid-body dynamics (Pinocchio RNEA) as they are; and
   ``URDF nominal, affine``: per joint ``a_j tau_urdf + b_j`` fitted on the training rows (detects a
   unit / sign / offset convention; the ``a_j`` are reported).
@@ -71,7 +73,7 @@ def settings(quick: bool) -> dict:
         return dict(dbm_n=200, dbm_val_n=200, ridges=[1e-2, 1.0], mlp_seconds=2.0, mlp_epochs=20, gp_n=150, gp_hyper=100,
                     gp_iter=10, id_n=1000, test_max=200, val_max=100, gap=20)
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
-    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0], mlp_seconds=90.0, mlp_epochs=2000,
+    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], mlp_seconds=120.0, mlp_epochs=2000,
                 gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500, val_max=300, gap=50)
 
 
@@ -142,12 +144,18 @@ def run_dbm(d, train, val, test, cfg, gen, log):
 
 def run_mlp(d, train, val, test, cfg, gen, log):
     x = lambda r: torch.cat([d.q[r], d.qd[r], d.qdd[r]], 1)
-    mlp = MLPRegressor(hidden=128, max_epochs=cfg["mlp_epochs"], patience=30, time_limit=cfg["mlp_seconds"], seed=0)
+    mlp = MLPRegressor(hidden=128, max_epochs=cfg["mlp_epochs"], patience=30, batch_size=256, time_limit=cfg["mlp_seconds"], seed=0)
     mlp.fit(x(train), d.tau[train])
     t0 = time.perf_counter()
     pred = mlp.predict(x(test))
     return _row("MLP (2x128, early stopping)", d, test, pred, mlp.fit_seconds_, time.perf_counter() - t0, train.numel(),
-                epochs=mlp.epochs_run)
+                epochs=mlp.epochs_run, time_limited=bool(mlp.epochs_run < cfg["mlp_epochs"] and mlp.fit_seconds_ >= cfg["mlp_seconds"]))
+
+
+def run_mean(d, train, val, test, cfg, gen, log):
+    """Reference: the training mean of each joint's torque (nMSE above 1 when train and test means differ)."""
+    pred = d.tau[train].mean(0).expand(test.numel(), d.dof)
+    return _row("training mean (reference)", d, test, pred, 0.0, 0.0, train.numel())
 
 
 def run_gp(d, train, val, test, cfg, gen, log):
@@ -222,7 +230,7 @@ def run_set(name, root, cfg, seed, log):
                test_trajectories=sorted(set(d.trajectory[test].tolist())) if d.n_trajectories > 1 else None,
                test_variance=d.tau[test].var(0, unbiased=False).tolist(), results=[])
     # every learner trains on the training rows only; the validation rows pick the DBM ridge
-    for fn in (run_dbm, run_mlp, run_gp):
+    for fn in (run_mean, run_dbm, run_mlp, run_gp):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             r = fn(d, train, val, test, cfg, gen, log)
@@ -288,6 +296,8 @@ def markdown(record) -> str:
                 lines.append(f"Left vs right arm URDF: largest torque difference {rb['arms_max_abs_torque_difference_on_500_test_rows']:.2e} N m "
                              "on 500 test rows (mirror-image arms: the data cannot tell which arm it is).")
         for r in s["results"]:
+            if "epochs" in r:
+                lines.append(f"MLP: {r['epochs']} epochs" + (" (stopped by the time limit)." if r.get("time_limited") else " (early stopping)."))
             if "ridge" in r:
                 lines.append(f"DBM: {r['n_parameters']} parameters per torque, ridge {r['ridge']:g} chosen on validation "
                              f"({', '.join(f'{k:g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
