@@ -44,6 +44,11 @@ def _setup_lines(setup: dict) -> list[str]:
     return lines
 
 
+def _beyond(record: dict) -> bool:
+    """Experiments beyond the thesis (e.g. dbm_structures): their rows are our own claims, checked."""
+    return record["thesis"]["figure"].startswith("beyond the thesis")
+
+
 def section(name: str, record: dict | None, records: dict, results_dir: str, out_dir: str) -> tuple[list[str], list[dict]]:
     """Markdown lines of one figure and its comparison rows."""
     title = f"## {name}: {EXPERIMENTS[name][1]}"
@@ -61,7 +66,7 @@ def section(name: str, record: dict | None, records: dict, results_dir: str, out
         f"Made by `{record['command']}` ({setting}, seed {record['seed']}, {record['wall_seconds']:.0f} s wall, "
         f"kbm_torch {env.get('kbm_torch')} at commit {env.get('git_commit')}, torch {env.get('torch')}).",
         "",
-        "| claim | thesis | ours | reproduces? | note |",
+        f"| claim | thesis | ours | {'holds?' if _beyond(record) else 'reproduces?'} | note |",
         "|---|---|---|---|---|",
     ]
     lines += [f"| {_cell(r['claim'])} | {_cell(r['thesis'])} | {_cell(r['ours'])} | **{r['reproduces']}** | {_cell(r['note'])} |"
@@ -93,7 +98,8 @@ def render(records: dict, results_dir: str, out_path: str) -> str:
         "error is ||f(theta + e) - f(theta)|| on the training data. The dynamics experiments (fig6_9a/b, fig6_10)",
         "report torque errors in N m (RMS over the joints) and nMSE instead. The verdicts are computed by",
         "`kbm_torch.experiments.compare` from the numbers in the JSON; where a thesis claim is vague, the",
-        "note says how it was decided.",
+        "note says how it was decided. dbm_structures goes beyond the thesis (issue 4.6: smaller exact DBM",
+        "structures); its rows are our own claims, and its verdict column says whether the JSON bears them out.",
         "",
         "| experiment | figure | reproduces: yes | no | n/a |",
         "|---|---|---|---|---|",

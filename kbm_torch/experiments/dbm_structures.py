@@ -371,14 +371,38 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
                 "; ".join(f"{s} " + " / ".join(f"{_rmse(res, s, noisy, m, t):.3g}" for t in TEST_SETS) for s in STRUCTURES),
                 None, f"full / Lagrangian interp. RMSE ratio {r['full'] / r['lagrangian']:.2f}, serial / Lagrangian "
                 f"{r['serial'] / r['lagrangian']:.2f}; noise RMS {ref:.3f} N m"))
-        gain = [_rmse(res, "full", noisy, m) / _rmse(res, "lagrangian", noisy, m) for m in ms
-                if m >= 2 * counts["full"]["samples_to_determine"]]
-        if gain:
+        big_ms = [m for m in ms if m >= 2 * counts["full"]["samples_to_determine"]]
+        if big_ms:
+            gain = [_rmse(res, "full", noisy, m) / _rmse(res, "lagrangian", noisy, m) for m in big_ms]
+            # least squares: prediction MSE ~ sigma^2 P / (equations per parameter set); the full DBM fits
+            # each torque from m equations with P_full parameters, the Lagrangian model all from dof * m
+            asymptote = math.sqrt(counts["full"]["samples_to_determine"] * dof / counts["lagrangian"]["total"])
             rows.append(row(
-                "where the smaller models do not help: with m >= 2 x 1,831 the full DBM is within 2x of the Lagrangian "
-                "error", "-", f"full / Lagrangian interp. RMSE at those m: {min(gain):.2f} .. {max(gain):.2f}",
-                max(gain) < 2, "noise-free all three are exact (row above), so any advantage is the noise's variance, "
-                "which shrinks like P / m for every structure"))
+                "the Lagrangian model's advantage over the full DBM shrinks as m grows (m >= 2 x 1,831)", "-",
+                "full / Lagrangian interp. RMSE: " + ", ".join(f"{g:.1f} at m = {m}" for g, m in zip(gain, big_ms)),
+                all(a > b for a, b in zip(gain, gain[1:])),
+                f"decided as: the ratio falls at every step; least-squares variance alone would give "
+                f"sqrt(1831 x {dof} / {counts['lagrangian']['total']}) = {asymptote:.1f} for large m"))
+        small = [m for m in ms if m < counts["full"]["samples_to_determine"]
+                 and _rmse(res, "lagrangian", noisy, m) > min(_rmse(res, s, noisy, m) for s in ("full", "serial"))]
+        rows.append(row(
+            "where the smaller models do not help (1): below its own threshold a structure's minimum-norm fit is worse",
+            "-", f"Lagrangian worse than a DBM at m = {small or 'none'}; serial worse than full at m = "
+            f"{worse[('serial', 'full')] or 'none'}; every structure's interp. RMSE peaks at its threshold: "
+            + ", ".join(f"{s} at m = {max(ms, key=lambda m: _rmse(res, s, noisy, m))}" for s in STRUCTURES),
+            None, "the double-descent peak sits at each structure's own parameter count (serial: a peak per torque, "
+            f"{'/'.join(map(str, counts['serial']['per_torque']))}); at those m "
+            + ("neither DBM is" if all(_rmse(res, s, noisy, m) > ref for m in set(small) | set(worse[("serial", "full")])
+                                       for s in ("full", "serial")) else "a DBM is sometimes") + " below the noise"))
+        far = {s: _rmse(res, s, noisy, ms[-1], "extrapolation_90") / ref for s in STRUCTURES}
+        near = {s: _rmse(res, s, noisy, ms[-1], "extrapolation") / ref for s in STRUCTURES}
+        rows.append(row(
+            f"where the smaller models do not help (2): extrapolation stays above the noise at m = {ms[-1]}", "-",
+            "extrap. / extrap. 90 deg RMSE in noise RMS: " + "; ".join(f"{s} {near[s]:.2g} / {far[s]:.2g}"
+                                                                      for s in STRUCTURES),
+            all(v > 1 for v in far.values()) and all(v > 1 for v in near.values()),
+            "decided as: every structure's extrapolation RMSE above the torque noise RMS; noise-free all three "
+            "extrapolate exactly (row above), so this is the noise amplified outside the training box"))
         last = res["curves"]
         joints = [[last[s][str(noisy)][str(ms[-1])]["interpolation"]["nmse_per_joint"][j] for j in range(dof)]
                   for s in ("lagrangian", "full")]
@@ -390,7 +414,10 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
         rows.append(row(
             f"fit time at m = {ms[-1]}: Lagrangian < serial < full", "(thesis: learning the dynamics is slow)",
             ", ".join(f"{s} {t_last[s]:.2f} s" for s in STRUCTURES),
-            t_last["lagrangian"] < t_last["serial"] < t_last["full"], "median of the repetitions, one thread, shared "
+            t_last["lagrangian"] < t_last["serial"] < t_last["full"],
+            f"full / Lagrangian time {t_last['full'] / t_last['lagrangian']:.1f}x for "
+            f"{counts['full']['total'] / counts['lagrangian']['total']:.1f}x the parameters (the Lagrangian rows carry "
+            "derivatives of the basis and dof equations per sample); median of the repetitions, one thread, shared "
             "machine: indicative"))
         ref_rec = (others or {}).get("fig6_9a")
         shared = [m for m in ms if ref_rec and str(m) in ref_rec["results"]["curves"]
