@@ -15,15 +15,17 @@ entries are products of ``1 + cos(q_l - q'_l) [+ cos 2(q_l - q'_l)]`` (no featur
 and keeps the samples and their coefficients (predictions cost ``n`` kernel entries, not ``P``
 features; :meth:`DBM.materialize` turns them into weights). Which is feasible (float64; the model itself may be float32):
 
-======  ==========================  =======================================================
-dof     parameters per torque       feasible on a 24 GiB machine
-======  ==========================  =======================================================
-4       1,831                       lstsq (27 MB Gram), kernel
-5       12,743                      lstsq (1.3 GB Gram), kernel
-6       85,104 (serial: <= 40,755)  kernel with n <= ~35,000 samples (lstsq needs 58 GB)
-7       549,062 (serial: <= 241,015) kernel with n <= ~35,000 samples (lstsq needs 2.4 TB)
-======  ==========================  =======================================================
+==== ============================ ==============================================================
+dof  parameters per torque        feasible on a 24 GiB machine (``max_memory``, default 8 GiB)
+==== ============================ ==============================================================
+4    1,831 (serial <= 1,070)      lstsq (~0.2 GB), kernel
+5    12,743 (serial <= 6,710)     lstsq (~7.8 GB with work space; serial ~2.2 GB), kernel
+6    85,104 (serial <= 40,755)    kernel, n <= ~25,000 samples (lstsq would need ~350 / 80 GB)
+7    549,062 (serial <= 241,015)  kernel, n <= ~25,000 samples (lstsq: terabytes)
+==== ============================ ==============================================================
 
+The kernel fit needs ~``4 * 8 n^2`` bytes; ``LagrangianDBM`` (all torques share ~2,000 parameters at dof 5,
+9,947 at dof 6) fits by QR to dof 6.
 ``partial_fit`` (NLMS) needs only the weights (``P x dof``) at any dof.
 """
 from __future__ import annotations
@@ -44,8 +46,12 @@ FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
 KINDS = ("gravity", "inertia", "coriolis", "viscous", "coulomb")
 # Bound on the elements of one materialised chunk of regressor rows or kernel rows.
 CHUNK_ELEMENTS = 2**23
-# Default bound on the bytes of the one big float64 matrix of a fit (Gram or kernel).
+# Default bound on the memory of a fit's big float64 matrices (QR factor and work space, or kernel).
 MEMORY_BUDGET = 8 * 2**30
+# Work space in units of one float64 P x P (or n x n) matrix: the QR update holds the old factor, the
+# stacked chunk (~P rows), Q and the new factor; PLS the Gram and two P x k bases; the kernel fit the
+# kernel, its symmetrised copy and the Cholesky factor.
+QR_WORK, PLS_WORK, KERNEL_WORK = 6, 3, 4
 
 
 class _Group:
@@ -470,27 +476,28 @@ class DBM(nn.Module):
 
     @staticmethod
     def _choose(method: str, n: int, p: int, max_memory: int) -> str:
-        dense_bytes, kernel_bytes = 8 * p * p, 8 * n * n
+        dense_bytes = (PLS_WORK if method == "pls" else QR_WORK) * 8 * p * p
+        kernel_bytes = KERNEL_WORK * 8 * n * n
         if method == "pls" or method == "lstsq":
             if dense_bytes > max_memory:
                 raise MemoryError(
-                    f"method={method!r} needs a {p} x {p} float64 Gram matrix ({dense_bytes / 2**30:.1f} GiB > "
-                    f"max_memory {max_memory / 2**30:.1f} GiB); use method='kernel' (n x n: "
-                    f"{kernel_bytes / 2**30:.1f} GiB), structure='serial', or partial_fit"
+                    f"method={method!r} with {p} parameters per torque needs ~{dense_bytes / 2**30:.1f} GiB "
+                    f"(> max_memory {max_memory / 2**30:.1f} GiB); use method='kernel' (~{kernel_bytes / 2**30:.1f} GiB "
+                    f"for {n} samples), structure='serial', LagrangianDBM, partial_fit, or raise max_memory"
                 )
             return method
         if method == "kernel":
             if kernel_bytes > max_memory:
                 raise MemoryError(
-                    f"method='kernel' needs a {n} x {n} float64 matrix ({kernel_bytes / 2**30:.1f} GiB > max_memory "
+                    f"method='kernel' with {n} samples needs ~{kernel_bytes / 2**30:.1f} GiB (> max_memory "
                     f"{max_memory / 2**30:.1f} GiB); fit on fewer samples or raise max_memory"
                 )
             return method
         if min(dense_bytes, kernel_bytes) > max_memory:
             raise MemoryError(
-                f"no fit fits into max_memory = {max_memory / 2**30:.1f} GiB: the Gram matrix of the {p} parameters "
-                f"needs {dense_bytes / 2**30:.1f} GiB and the kernel of the {n} samples {kernel_bytes / 2**30:.1f} GiB; "
-                "subsample, use structure='serial', partial_fit, or raise max_memory"
+                f"no fit fits into max_memory = {max_memory / 2**30:.1f} GiB: lstsq with {p} parameters per torque "
+                f"needs ~{dense_bytes / 2**30:.1f} GiB and the kernel of {n} samples ~{kernel_bytes / 2**30:.1f} GiB; "
+                "subsample, use structure='serial', LagrangianDBM or partial_fit, or raise max_memory"
             )
         if dense_bytes <= max_memory and (dense_bytes <= kernel_bytes or kernel_bytes > max_memory):
             return "lstsq"

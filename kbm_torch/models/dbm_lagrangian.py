@@ -21,9 +21,9 @@ dof     parameters, all torques          thesis DBM (Table 3.1 x dof)
 7       49,374                           3,843,434
 ======  ==============================  ===========================================
 
-(``n_parameters`` computes them.) The streamed QR factor is ``P x P`` float64: 0.8 GB at dof 6,
-19.5 GB at dof 7, which does not fit a 24 GiB machine together with its work space; dof 7 needs
-:meth:`LagrangianDBM.partial_fit` there. Optional friction columns (viscous ``qd_i`` and Coulomb
+(``n_parameters`` computes them.) The streamed QR factor is ``P x P`` float64, ~6 such matrices
+with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7, which needs :meth:`LagrangianDBM.partial_fit`
+(or the kernel fit of :class:`~kbm_torch.DBM`) on a 24 GiB machine. Optional friction columns (viscous ``qd_i`` and Coulomb
 ``sign(qd_i)`` per joint) are for real robots; rigid-body data do not need them.
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ from torch import nn
 
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, harmonic_features_derivative, kron_rows
 from ..solvers import StreamingQR
-from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET
+from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET, QR_WORK
 from .dbm_structure import mass_matrix_orders
 from ._dynamics_checks import check_coulomb_width, check_dof, check_dtype, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
@@ -224,16 +224,16 @@ class LagrangianDBM(nn.Module):
             ridge: adds ``ridge * ||w||^2`` to the mean squared (scaled) torque error.
             torque_scale: ``(dof,)`` divides each joint's equations (e.g. the torques' standard
                 deviations, so that small joints count); default 1.
-            max_memory: bound on the bytes of the ``P x P`` factor.
+            max_memory: bound on the bytes of the QR factor and its work space.
 
         Returns:
             ``self``; ``fit_info_`` holds the solve's details.
         """
         check_ridge(ridge)
         p = self.n_parameters
-        if 8 * p * p > max_memory:
+        if QR_WORK * 8 * p * p > max_memory:
             raise MemoryError(
-                f"the {p} x {p} float64 factor needs {8 * p * p / 2**30:.1f} GiB > max_memory "
+                f"the QR fit of {p} parameters needs ~{QR_WORK * 8 * p * p / 2**30:.1f} GiB > max_memory "
                 f"{max_memory / 2**30:.1f} GiB; use partial_fit, or DBM(structure='serial', ...).fit(method='kernel')"
             )
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
