@@ -43,6 +43,18 @@ def test_readme_usage_block_runs():
     assert tuple(scope["x"].shape) == (3,)
 
 
+def test_readme_dynamics_block_runs():
+    pytest.importorskip("pinocchio")
+    pytest.importorskip("roboticstoolbox")
+    text = open(os.path.join(ROOT, "README.md")).read()
+    section = text.split("## Learning inverse dynamics", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert len(blocks) == 1
+    scope: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), scope)  # its asserts check the exactness claims
+    assert tuple(scope["M"].shape) == (500, 4, 4) and bool((scope["M"] == scope["M"].transpose(-1, -2)).all())
+
+
 def test_readme_quickstart_has_two_single_line_bash_commands():
     text = open(os.path.join(ROOT, "README.md")).read()
     assert text.split("\n## ")[1].startswith("Quickstart")
