@@ -300,7 +300,7 @@ def markdown(record) -> str:
                 lines.append(f"MLP: {r['epochs']} epochs" + (" (stopped by the time limit)." if r.get("time_limited") else " (early stopping)."))
             if "ridge" in r:
                 lines.append(f"DBM: {r['n_parameters']} parameters per torque, ridge {r['ridge']:g} chosen on validation "
-                             f"({', '.join(f'{k:g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
+                             f"({', '.join(f'{float(k):g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
         lines.append("")
     return "\n".join(lines)
 
