@@ -70,8 +70,8 @@ NO_URDF = {"sarcos": "no URDF of the SARCOS arm is available here",
 
 def settings(quick: bool) -> dict:
     if quick:
-        return dict(dbm_n=200, dbm_val_n=200, ridges=[1e-2, 1.0], mlp_seconds=2.0, mlp_epochs=20, gp_n=150, gp_hyper=100,
-                    gp_iter=10, id_n=1000, test_max=200, val_max=100, gap=20)
+        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], mlp_seconds=1.0, mlp_epochs=10, gp_n=150, gp_hyper=100,
+                    gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20)
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
     return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], mlp_seconds=120.0, mlp_epochs=2000,
                 gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500, val_max=300, gap=50)
