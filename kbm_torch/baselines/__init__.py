@@ -5,11 +5,17 @@ All share :class:`~kbm_torch.baselines.base.Regressor` and are made by name with
 Gaussian mixture regression), ``"psom+"`` (curvature-penalised Lagrange lattice, torch) and
 ``"dh_calibration"`` (DH parameter identification, scipy). scikit-learn, gmr and scipy are imported
 only when such a model is fitted (``pip install "kbm_torch[baselines]"``).
+
+For inverse dynamics: :class:`RigidBodyIdentification` (inertial parameters and friction from joint
+torques through Pinocchio's regressor, ``[dynamics]``) and :class:`TorchGPRegressor` (exact GPyTorch
+GP, ``[gp]``); ``MLPRegressor`` takes any ``(n, in) -> (n, out)`` data.
 """
 from .base import BaselineRegressor, Regressor, require
 from .calibration import DHCalibration, perturbed
+from .dynamics_id import RigidBodyIdentification, friction_columns
 from .dh_kinematics import PANDA_MODIFIED_DH, dh_link_transforms, dh_positions
 from .gp import GPRegressor
+from .gp_torch import TorchGPRegressor
 from .mixture import GMRRegressor
 from .mlp import MLPRegressor
 from .psom import PSOMPlusRegressor, curvature_penalty, lagrange_basis, lagrange_second_derivatives
@@ -23,6 +29,9 @@ __all__ = [
     "BASELINES",
     "MLPRegressor",
     "GPRegressor",
+    "TorchGPRegressor",
+    "RigidBodyIdentification",
+    "friction_columns",
     "GMRRegressor",
     "PSOMPlusRegressor",
     "DHCalibration",

@@ -555,9 +555,16 @@ class DBM(nn.Module):
         solved = None
         if ridge:
             gram.diagonal().add_(ridge * n)
-            chol, info = torch.linalg.cholesky_ex(gram)
-            if int(info) == 0:
-                solved = torch.cholesky_solve(y, chol)
+            # Round-off can leave a tiny ridge short of positive definiteness (e.g. repeated rows): retry
+            # with a jitter of up to 1e-10 of the mean diagonal before the (much slower) eigh fallback.
+            scale = float(gram.diagonal().mean())
+            for jitter in (0.0, 1e-14, 1e-12, 1e-10):
+                if jitter:
+                    gram.diagonal().add_(jitter * scale)
+                chol, info = torch.linalg.cholesky_ex(gram)
+                if int(info) == 0:
+                    solved = torch.cholesky_solve(y, chol)
+                    break
         if solved is None:
             if n < p and not ridge:
                 warn_underdetermined(n, p, stacklevel=4)
