@@ -294,6 +294,35 @@ class DBM(nn.Module):
             self._dual[g] = []
         return self
 
+    @torch.no_grad()
+    def control_points(self) -> list[torch.Tensor]:
+        """The weights in the Bézier coordinates of the thesis: one ``(P_group, torques of the group)``
+        tensor per group of torques sharing a basis (one group for ``"full"``), rows in block order.
+
+        For each block, ``c = kron_l A_l^{-T} w`` with ``A_l`` the per-joint map from the trigonometric
+        functions to the normalised Bézier functions of its order (degree 2 or 4), so that the Bézier
+        regressor times ``c`` equals the prediction. Kernel-fitted terms are materialised first.
+        """
+        self.materialize()
+        mats = [m.to(torch.float64) for m in order_matrices(self.alpha.to(torch.float64))]
+        out = []
+        for g, group in enumerate(self._groups):
+            w = self._weights(g).detach().to(torch.float64)
+            parts = []
+            for b, block in enumerate(group.blocks):
+                c = w[group.offsets[b]:group.offsets[b + 1]]
+                active = [l for l, o in enumerate(block.orders) if o > 0]
+                if active:
+                    widths = [ORDER_WIDTH[block.orders[l]] for l in active]
+                    t = c.reshape(*reversed(widths), -1)  # most significant joint first
+                    for axis, l in enumerate(reversed(active)):
+                        inv_t = torch.linalg.inv(mats[block.orders[l]][l]).T
+                        t = torch.movedim(torch.tensordot(inv_t, t, dims=([1], [axis])), 0, axis)
+                    c = t.reshape(block.size, -1)
+                parts.append(c)
+            out.append(torch.cat(parts).to(self.alpha.dtype))
+        return out
+
     # ------------------------------------------------------ kernel-fit state
     def get_extra_state(self):
         return {"primal": [sorted(p) for p in self._primal],

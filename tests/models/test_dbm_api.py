@@ -235,3 +235,25 @@ def test_staged_fit_mixes_kernel_and_lstsq_and_refits_replace_terms():
     m.fit(q, qd, qdd, tau, method="lstsq")  # a full refit drops the kernel term
     assert m.get_extra_state()["dual"] == [[]]
     assert float((m.predict(qt, qdt, qddt) - taut).abs().max()) < 1e-9
+
+
+@pytest.mark.parametrize("structure", ["full", "serial"])
+def test_control_points_reproduce_the_model_in_the_bezier_basis(structure):
+    from kbm_torch.basis.harmonic import kron_rows
+
+    q, qd, qdd, tau = data(300)
+    m = DBM(2, structure=structure, alpha=1.1, dtype=torch.float64).fit(q, qd, qdd, tau)
+    cps = m.control_points()
+    qt, qdt, qddt, _ = data(40, seed=9)
+    metric = m._joint_factors(qt, metric=True)  # per order: (Bézier values, A^T b)
+    for g, group in enumerate(m._groups):
+        cols = []
+        for block in group.blocks:
+            parts = [metric[o][0][:, l] for l, o in enumerate(block.orders) if o > 0]
+            basis = kron_rows(parts) if parts else torch.ones(qt.shape[0], 1, dtype=qt.dtype)
+            cols.append(basis * m._scalars(block, qdt, qddt)[:, None])
+        pred = torch.cat(cols, 1) @ cps[g]
+        assert torch.allclose(pred, m.predict(qt, qdt, qddt)[:, group.outputs], atol=1e-9)
+    # the Bézier basis is a partition of unity: a constant gravity torque has constant control points
+    const = DBM(1, dtype=torch.float64).fit(q[:, :1], qd[:, :1], qdd[:, :1], torch.full((300, 1), 2.0, dtype=torch.float64))
+    assert torch.allclose(const.control_points()[0][:3], torch.full((3, 1), 2.0, dtype=torch.float64), atol=1e-9)
