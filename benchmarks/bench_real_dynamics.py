@@ -15,6 +15,15 @@ std and mean, put back before scoring):
   subset of ``dbm_n`` training rows; ``qd``, ``qdd`` divided per joint by their training RMS
   (the model is linear in them, so this only rescales weights and the ridge's effect); ridge from
   ``ridges`` by validation nMSE, fitted on a subset of ``dbm_val_n`` rows (the sizes are in :func:`settings`).
+- ``DBM serial + friction``: the same with ``friction=True`` (viscous ``qd_j`` and Coulomb
+  ``tanh(qd_j / 0.01)`` columns, ``qd_j`` in units of its training RMS), ridges ``friction_ridges``.
+- ``DBM full + friction``: ``DBM(dof, structure="full", friction=True)``, kernel fit; its kernel has
+  only 2 distinct factors, so it takes ``full_n`` rows; every ridge of ``ridges`` is fitted on those
+  same rows and the one with the best validation nMSE is kept.
+- ``LagrangianDBM + friction`` (UR10 only; the dof-7 QR does not fit in memory):
+  ``LagrangianDBM(dof, friction=True).fit(ridge=, torque_scale=training std)`` on ``lagrangian_n``
+  rows, each ridge of ``lagrangian_ridges`` fitted on those rows, the best on validation kept (each
+  fit is a QR of ~10,000 columns: minutes on 2 cores, hence few rows and ridges; skipped in ``--quick``).
 - ``training mean``: the reference every nMSE is read against (the test mean would score 1.0).
 - ``MLP``: :class:`kbm_torch.baselines.MLPRegressor` (two hidden layers of 128, Adam, batches of 256,
   early stopping on a random 10 % of its training rows, at most ``mlp_seconds`` of training) on all
@@ -52,7 +61,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _machine import cpu_name  # noqa: E402
 
-from kbm_torch import DBM  # noqa: E402
+from kbm_torch import DBM, LagrangianDBM  # noqa: E402
 from kbm_torch.baselines import MLPRegressor  # noqa: E402
 from kbm_torch.datasets import LOADERS, contiguous_split, nmse  # noqa: E402
 
@@ -70,11 +79,15 @@ NO_URDF = {"sarcos": "no URDF of the SARCOS arm is available here",
 
 def settings(quick: bool) -> dict:
     if quick:
-        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], mlp_seconds=1.0, mlp_epochs=10, gp_n=150, gp_hyper=100,
-                    gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20)
+        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], friction_ridges=[1e-1, 1.0], full_n=200, mlp_seconds=1.0,
+                    mlp_epochs=10, gp_n=150, gp_hyper=100, gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20,
+                    lagrangian_sets=[], lagrangian_n=0, lagrangian_ridges=[])
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
-    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], mlp_seconds=120.0, mlp_epochs=2000,
-                gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500, val_max=300, gap=50)
+    # the friction rows are extra: the serial one on 4 ridges (its validation predictions dominate), the full one
+    # (cheap kernel: 5,000 rows ~10 s a fit) on all 6, the Lagrangian (a QR of 9,959 columns, ~2-3 min a fit) on 2
+    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], friction_ridges=[1e-1, 1.0, 10.0, 100.0],
+                full_n=5000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
+                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-3, 1e-1])
 
 
 def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
@@ -114,32 +127,84 @@ def _row(model, d, test, pred, seconds_fit, seconds_pred, n_train, **extra):
                 fit_seconds=seconds_fit, predict_seconds=seconds_pred, **extra)
 
 
-def run_dbm(d, train, val, test, cfg, gen, log):
-    sc = Scaler(d, train)
-    fit_rows = _subset(train, cfg["dbm_val_n"], gen)
+class ShiftScaler(Scaler):
+    """Like :class:`Scaler` but the torques only centred (for fits that take a ``torque_scale``)."""
+
+    def target(self, d, rows):
+        return d.tau[rows] - self.t_mean
+
+    def back(self, y):
+        return y + self.t_mean
+
+
+def _dbm_variant(d, train, val, test, cfg, gen, log, *, label, make, ridges, n_select, n_fit, scaler=Scaler):
+    """Ridge from ``ridges`` by validation mean nMSE, then the final fit; one benchmark row.
+
+    ``make(ridge, rows, sc)`` returns a fitted model. The selection fits use ``n_select`` random
+    training rows; with ``n_fit == n_select`` they are the final rows too and the best one is kept,
+    otherwise the chosen ridge is refitted on ``n_fit`` rows.
+    """
+    sc = scaler(d, train)
+    fit_rows = _subset(train, n_select, gen)
     val_rows = _cap(val, cfg["val_max"], gen)
     t0 = time.perf_counter()
-    scores = {}
-    for ridge in cfg["ridges"]:
-        m = DBM(d.dof, structure="serial", dtype=F64).fit(*sc.inputs(d, fit_rows), sc.target(d, fit_rows), method="kernel", ridge=ridge)
+    scores, best_model = {}, None
+    for ridge in ridges:
+        m = make(ridge, fit_rows, sc)
         scores[ridge] = float(nmse(sc.back(m.predict(*sc.inputs(d, val_rows))), d.tau[val_rows]).mean())
-        log(f"    DBM ridge {ridge:g}: validation mean nMSE {scores[ridge]:.4f}")
+        log(f"    {label} ridge {ridge:g}: validation mean nMSE {scores[ridge]:.4f}")
         if ridge == min(scores, key=scores.get):
             best_model = m
     best = min(scores, key=scores.get)
     select_seconds = time.perf_counter() - t0
-    if cfg["dbm_n"] == cfg["dbm_val_n"]:  # quick runs: the selection fit is the final fit
+    if n_fit == n_select:
         m, rows, fit_s = best_model, fit_rows, select_seconds / len(scores)
     else:
-        rows = _subset(train, cfg["dbm_n"], gen)
+        rows = _subset(train, n_fit, gen)
         t0 = time.perf_counter()
-        m = DBM(d.dof, structure="serial", dtype=F64).fit(*sc.inputs(d, rows), sc.target(d, rows), method="kernel", ridge=best)
+        m = make(best, rows, sc)
         fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     pred = sc.back(m.predict(*sc.inputs(d, test)))
     pred_s = time.perf_counter() - t0
-    return _row("DBM (serial, kernel ridge)", d, test, pred, fit_s, pred_s, rows.numel(), ridge=best,
-                validation_mean_nmse=scores, ridge_selection_seconds=select_seconds, n_parameters=m.n_parameters)
+    return _row(label, d, test, pred, fit_s, pred_s, rows.numel(), ridge=best, validation_mean_nmse=scores,
+                ridge_selection_seconds=select_seconds, n_select=int(fit_rows.numel()), n_parameters=m.n_parameters)
+
+
+MEMORY = 6 * 2**30  # the 5,000-row full kernel needs ~0.8 GB; the bound only guards against oversized settings
+
+
+def _kernel_dbm(d, structure, friction):
+    def make(ridge, rows, sc):
+        return DBM(d.dof, structure=structure, friction=friction, dtype=F64).fit(
+            *sc.inputs(d, rows), sc.target(d, rows), method="kernel", ridge=ridge, max_memory=MEMORY)
+    return make
+
+
+def run_dbm(d, train, val, test, cfg, gen, log):
+    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM (serial, kernel ridge)", make=_kernel_dbm(d, "serial", False),
+                        ridges=cfg["ridges"], n_select=cfg["dbm_val_n"], n_fit=cfg["dbm_n"])
+
+
+def run_dbm_serial_friction(d, train, val, test, cfg, gen, log):
+    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM serial + friction (kernel)",
+                        make=_kernel_dbm(d, "serial", True), ridges=cfg["friction_ridges"], n_select=cfg["dbm_val_n"],
+                        n_fit=cfg["dbm_n"])
+
+
+def run_dbm_full_friction(d, train, val, test, cfg, gen, log):
+    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM full + friction (kernel)", make=_kernel_dbm(d, "full", True),
+                        ridges=cfg["ridges"], n_select=cfg["full_n"], n_fit=cfg["full_n"])
+
+
+def run_lagrangian(d, train, val, test, cfg, gen, log):
+    """``LagrangianDBM(dof, friction=True)`` on centred torques with ``torque_scale`` = their training std per joint."""
+    def make(ridge, rows, sc):
+        return LagrangianDBM(d.dof, friction=True, dtype=F64).fit(*sc.inputs(d, rows), sc.target(d, rows), ridge=ridge,
+                                                                  torque_scale=sc.t_std)
+    return _dbm_variant(d, train, val, test, cfg, gen, log, label="LagrangianDBM + friction", make=make,
+                        ridges=cfg["lagrangian_ridges"], n_select=cfg["lagrangian_n"], n_fit=cfg["lagrangian_n"],
+                        scaler=ShiftScaler)
 
 
 def run_mlp(d, train, val, test, cfg, gen, log):
@@ -230,7 +295,9 @@ def run_set(name, root, cfg, seed, log):
                test_trajectories=sorted(set(d.trajectory[test].tolist())) if d.n_trajectories > 1 else None,
                test_variance=d.tau[test].var(0, unbiased=False).tolist(), results=[])
     # every learner trains on the training rows only; the validation rows pick the DBM ridge
-    for fn in (run_mean, run_dbm, run_mlp, run_gp):
+    learners = [run_mean, run_dbm, run_dbm_serial_friction, run_dbm_full_friction]
+    learners += [run_lagrangian] if name in cfg["lagrangian_sets"] else []
+    for fn in learners + [run_mlp, run_gp]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             r = fn(d, train, val, test, cfg, gen, log)
@@ -268,7 +335,11 @@ def markdown(record) -> str:
         "file is available, so all of its numbers come from splitting that file.",
         f"Every learner is scored on the same rows: {'all' if cfg['test_max'] is None else 'at most ' + str(cfg['test_max']) + ' evenly spaced'} "
         "rows of the test blocks / trajectories. Train rows: what the learner was fitted on (DBM and GP: random subsets "
-        f"of the training part, {cfg['dbm_n']} and {cfg['gp_n']} rows). Wall times are for this run on this (shared) machine.",
+        f"of the training part: DBM serial {cfg['dbm_n']} (ridge chosen with fits on {cfg['dbm_val_n']}), DBM full + friction "
+        f"{cfg['full_n']}, LagrangianDBM {cfg['lagrangian_n']} (UR10 only), GP {cfg['gp_n']} rows). Every DBM ridge is chosen "
+        f"on the validation part ({'all' if cfg['val_max'] is None else 'at most ' + str(cfg['val_max'])} of its rows), never on the test rows; "
+        "the chosen ridge and every candidate's validation nMSE are under each table. Wall times are for this run on this (shared) machine; "
+        "a DBM's fit [s] is its final fit (or, when the selection fits are the final rows, their mean).",
         "",
     ]
     for s in record["sets"]:
@@ -299,7 +370,10 @@ def markdown(record) -> str:
             if "epochs" in r:
                 lines.append(f"MLP: {r['epochs']} epochs" + (" (stopped by the time limit)." if r.get("time_limited") else " (early stopping)."))
             if "ridge" in r:
-                lines.append(f"DBM: {r['n_parameters']} parameters per torque, ridge {r['ridge']:g} chosen on validation "
+                per = "in all (shared by the torques)" if r["model"].startswith("Lagrangian") else "per torque"
+                sel = r.get("n_select", record["settings"]["dbm_val_n"])
+                lines.append(f"{r['model']}: {r['n_train']} train rows, {r['n_parameters']} parameters {per}, ridge {r['ridge']:g} "
+                             f"chosen on validation with fits on {sel} rows "
                              f"({', '.join(f'{float(k):g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
         lines.append("")
     return "\n".join(lines)
