@@ -87,7 +87,7 @@ def settings(quick: bool) -> dict:
     # (cheap kernel: 5,000 rows ~10 s a fit) on all 6, the Lagrangian (a QR of 9,959 columns, ~2-3 min a fit) on 2
     return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], friction_ridges=[1e-1, 1.0, 10.0, 100.0],
                 full_n=5000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
-                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-3, 1e-1])
+                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-4, 1e-1])
 
 
 def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
@@ -127,14 +127,22 @@ def _row(model, d, test, pred, seconds_fit, seconds_pred, n_train, **extra):
                 fit_seconds=seconds_fit, predict_seconds=seconds_pred, **extra)
 
 
-class ShiftScaler(Scaler):
-    """Like :class:`Scaler` but the torques only centred (for fits that take a ``torque_scale``)."""
+class RawScaler(Scaler):
+    """Raw ``q, qd, qdd`` and torques (for fits that take a ``torque_scale``); the training std is kept.
+
+    The Lagrangian model ties the ``qd_j qd_k`` terms to the derivatives of the ``qdd_k`` terms'
+    ``M(q)``, and has no constant torque: rescaling ``qd``, ``qdd`` per joint or centring the
+    torques would take the data out of its space.
+    """
+
+    def inputs(self, d, rows):
+        return d.q[rows], d.qd[rows], d.qdd[rows]
 
     def target(self, d, rows):
-        return d.tau[rows] - self.t_mean
+        return d.tau[rows]
 
     def back(self, y):
-        return y + self.t_mean
+        return y
 
 
 def _dbm_variant(d, train, val, test, cfg, gen, log, *, label, make, ridges, n_select, n_fit, scaler=Scaler):
@@ -198,13 +206,13 @@ def run_dbm_full_friction(d, train, val, test, cfg, gen, log):
 
 
 def run_lagrangian(d, train, val, test, cfg, gen, log):
-    """``LagrangianDBM(dof, friction=True)`` on centred torques with ``torque_scale`` = their training std per joint."""
+    """``LagrangianDBM(dof, friction=True)`` on raw samples with ``torque_scale`` = the torques' training std per joint."""
     def make(ridge, rows, sc):
         return LagrangianDBM(d.dof, friction=True, dtype=F64).fit(*sc.inputs(d, rows), sc.target(d, rows), ridge=ridge,
                                                                   torque_scale=sc.t_std)
     return _dbm_variant(d, train, val, test, cfg, gen, log, label="LagrangianDBM + friction", make=make,
                         ridges=cfg["lagrangian_ridges"], n_select=cfg["lagrangian_n"], n_fit=cfg["lagrangian_n"],
-                        scaler=ShiftScaler)
+                        scaler=RawScaler)
 
 
 def run_mlp(d, train, val, test, cfg, gen, log):
