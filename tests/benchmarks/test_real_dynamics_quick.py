@@ -3,8 +3,10 @@ import importlib.util
 import json
 import math
 import pathlib
+from types import SimpleNamespace
 
 import pytest
+import torch
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
@@ -13,13 +15,18 @@ EXTERNAL = SHARED / "data" / "external"
 pytestmark = pytest.mark.skipif(not EXTERNAL.is_dir(), reason=f"real data not present at {EXTERNAL}")
 
 
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_real_dynamics", REPO / "benchmarks" / "bench_real_dynamics.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
 @pytest.fixture(scope="module")
 def record(tmp_path_factory):
     pytest.importorskip("pinocchio")
     pytest.importorskip("gpytorch")
-    spec = importlib.util.spec_from_file_location("bench_real_dynamics", REPO / "benchmarks" / "bench_real_dynamics.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _bench()
     out = tmp_path_factory.mktemp("real_dynamics") / "quick"
     bench.main(["--quick", "--root", str(EXTERNAL), "--out", str(out)])
     on_disk = json.loads(pathlib.Path(str(out) + ".json").read_text())
@@ -66,3 +73,56 @@ def test_held_out_trajectories_and_table(record):
     for name in by:
         assert f"## {name} (" in md
     assert "| model | train rows | mean nMSE |" in md
+
+
+def test_dbm_rows_with_friction_in_every_set(record):
+    rec, md = record
+    cfg = rec["settings"]
+    for s in rec["sets"]:
+        res = {r["model"]: r for r in s["results"]}
+        for label, n, ridges in (("DBM serial + friction (kernel)", cfg["dbm_n"], cfg["friction_ridges"]),
+                                 ("DBM full + friction (kernel)", cfg["full_n"], cfg["ridges"]),
+                                 ("DBM (serial, kernel ridge)", cfg["dbm_n"], cfg["ridges"])):
+            r = res[label]
+            assert r["n_train"] == min(n, s["n_train"])
+            # every candidate ridge scored on validation, the best one kept
+            scores = {float(k): v for k, v in r["validation_mean_nmse"].items()}
+            assert sorted(scores) == sorted(ridges) and r["ridge"] == min(scores, key=scores.get)
+            assert f"{label}: {r['n_train']} train rows" in md
+        # friction adds 2 columns per joint to every torque's model
+        assert res["DBM serial + friction (kernel)"]["n_parameters"] > res["DBM (serial, kernel ridge)"]["n_parameters"]
+        # the Lagrangian fit costs minutes: not in --quick
+        assert ("LagrangianDBM + friction" in res) == (s["set"] in cfg["lagrangian_sets"])
+
+
+def _two_link(n, seed):
+    """A planar two-link arm (unit masses and lengths, rods) with viscous and Coulomb friction: exact rigid-body torques."""
+    g = torch.Generator().manual_seed(seed)
+    q = (torch.rand(n, 2, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    qd, qdd = (torch.randn(n, 2, generator=g, dtype=torch.float64) for _ in range(2))
+    inertia, lc, grav = 1 / 12, 0.5, 9.81
+    c2, s2 = torch.cos(q[:, 1]), torch.sin(q[:, 1])
+    m11 = 2 * inertia + lc ** 2 + 1 + lc ** 2 + 2 * lc * c2
+    m12 = inertia + lc ** 2 + lc * c2
+    m22 = torch.full_like(c2, inertia + lc ** 2)
+    h = -lc * s2
+    g1 = (lc + 1) * grav * torch.cos(q[:, 0]) + lc * grav * torch.cos(q[:, 0] + q[:, 1])
+    g2 = lc * grav * torch.cos(q[:, 0] + q[:, 1])
+    tau = torch.stack([m11 * qdd[:, 0] + m12 * qdd[:, 1] + h * qd[:, 1] ** 2 + 2 * h * qd[:, 0] * qd[:, 1] + g1,
+                       m12 * qdd[:, 0] + m22 * qdd[:, 1] - h * qd[:, 0] ** 2 + g2], 1)
+    tau = tau + 0.3 * qd + 0.2 * torch.sign(qd)
+    return SimpleNamespace(q=q, qd=qd, qdd=qdd, tau=tau, dof=2)
+
+
+@pytest.mark.parametrize("learner", ["run_lagrangian", "run_dbm_full_friction", "run_dbm_serial_friction"])
+def test_friction_learners_recover_an_exact_rigid_body_arm(learner):
+    """On torques the models can represent (up to tanh vs sign), every variant is nearly exact on held-out rows."""
+    bench = _bench()
+    d = _two_link(900, seed=3)
+    train, val, test = torch.arange(0, 600), torch.arange(600, 700), torch.arange(700, 900)
+    cfg = dict(val_max=100, ridges=[1e-8, 1.0], friction_ridges=[1e-8, 1.0], full_n=600, dbm_n=600, dbm_val_n=300,
+               lagrangian_n=600, lagrangian_ridges=[1e-8, 1.0])
+    r = getattr(bench, learner)(d, train, val, test, cfg, torch.Generator().manual_seed(0), lambda s: None)
+    assert r["ridge"] == 1e-8  # the heavy ridge visibly hurts on validation
+    assert r["validation_mean_nmse"][1.0] > 10 * r["validation_mean_nmse"][1e-8]
+    assert r["mean_nmse"] < 1e-4 and r["n_test"] == 200
