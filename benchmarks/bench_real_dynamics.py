@@ -18,7 +18,7 @@ std and mean, put back before scoring):
 - ``DBM serial + friction``: the same with ``friction=True`` (viscous ``qd_j`` and Coulomb
   ``tanh(qd_j / 0.01)`` columns, ``qd_j`` in units of its training RMS), ridges ``friction_ridges``.
 - ``DBM full + friction``: ``DBM(dof, structure="full", friction=True)``, kernel fit; its kernel has
-  only 2 distinct factors, so it takes ``full_n`` rows; every ridge of ``ridges`` is fitted on those
+  only 2 distinct factors, so it takes ``full_n`` rows; every ridge of ``full_ridges`` is fitted on those
   same rows and the one with the best validation nMSE is kept.
 - ``LagrangianDBM + friction`` (UR10 only; the dof-7 QR does not fit in memory):
   ``LagrangianDBM(dof, friction=True).fit(ridge=, torque_scale=training std)`` on ``lagrangian_n``
@@ -79,15 +79,16 @@ NO_URDF = {"sarcos": "no URDF of the SARCOS arm is available here",
 
 def settings(quick: bool) -> dict:
     if quick:
-        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], friction_ridges=[1e-1, 1.0], full_n=200, mlp_seconds=1.0,
+        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], friction_ridges=[1e-1, 1.0], full_ridges=[1e-1, 1.0], full_n=200, mlp_seconds=1.0,
                     mlp_epochs=10, gp_n=150, gp_hyper=100, gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20,
                     lagrangian_sets=[], lagrangian_n=0, lagrangian_ridges=[])
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
-    # the friction rows are extra: the serial one on 4 ridges (its validation predictions dominate), the full one
-    # (cheap kernel: 5,000 rows ~10 s a fit) on all 6, the Lagrangian (a QR of 9,959 columns, ~2-3 min a fit) on 2
-    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], friction_ridges=[1e-1, 1.0, 10.0, 100.0],
-                full_n=5000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
-                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-4, 1e-1])
+    # the friction rows' grids reach 1e4 (a first run picked 100, the old grid's edge, on UR10 and KUKA); the full kernel
+    # is cheap (6,000 rows: ~20 s a fit, 1.2 GB), the Lagrangian is a QR of 9,959 columns (minutes a fit): 1,000 rows, 3 ridges
+    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0],
+                friction_ridges=[1e-1, 1.0, 10.0, 100.0, 1e3, 1e4], full_ridges=[1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4],
+                full_n=6000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
+                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-4, 1e-2, 1.0])
 
 
 def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
@@ -179,7 +180,7 @@ def _dbm_variant(d, train, val, test, cfg, gen, log, *, label, make, ridges, n_s
                 ridge_selection_seconds=select_seconds, n_select=int(fit_rows.numel()), n_parameters=m.n_parameters)
 
 
-MEMORY = 6 * 2**30  # the 5,000-row full kernel needs ~0.8 GB; the bound only guards against oversized settings
+MEMORY = 6 * 2**30  # the 6,000-row full kernel needs ~1.2 GB; the bound only guards against oversized settings
 
 
 def _kernel_dbm(d, structure, friction):
@@ -202,7 +203,7 @@ def run_dbm_serial_friction(d, train, val, test, cfg, gen, log):
 
 def run_dbm_full_friction(d, train, val, test, cfg, gen, log):
     return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM full + friction (kernel)", make=_kernel_dbm(d, "full", True),
-                        ridges=cfg["ridges"], n_select=cfg["full_n"], n_fit=cfg["full_n"])
+                        ridges=cfg["full_ridges"], n_select=cfg["full_n"], n_fit=cfg["full_n"])
 
 
 def run_lagrangian(d, train, val, test, cfg, gen, log):

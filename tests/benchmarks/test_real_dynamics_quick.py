@@ -81,7 +81,7 @@ def test_dbm_rows_with_friction_in_every_set(record):
     for s in rec["sets"]:
         res = {r["model"]: r for r in s["results"]}
         for label, n, ridges in (("DBM serial + friction (kernel)", cfg["dbm_n"], cfg["friction_ridges"]),
-                                 ("DBM full + friction (kernel)", cfg["full_n"], cfg["ridges"]),
+                                 ("DBM full + friction (kernel)", cfg["full_n"], cfg["full_ridges"]),
                                  ("DBM (serial, kernel ridge)", cfg["dbm_n"], cfg["ridges"])):
             r = res[label]
             assert r["n_train"] == min(n, s["n_train"])
@@ -120,7 +120,7 @@ def test_friction_learners_recover_an_exact_rigid_body_arm(learner):
     bench = _bench()
     d = _two_link(900, seed=3)
     train, val, test = torch.arange(0, 600), torch.arange(600, 700), torch.arange(700, 900)
-    cfg = dict(val_max=100, ridges=[1e-8, 1.0], friction_ridges=[1e-8, 1.0], full_n=600, dbm_n=600, dbm_val_n=300,
+    cfg = dict(val_max=100, ridges=[1e-8, 1.0], friction_ridges=[1e-8, 1.0], full_ridges=[1e-8, 1.0], full_n=600, dbm_n=600, dbm_val_n=300,
                lagrangian_n=600, lagrangian_ridges=[1e-8, 1.0])
     r = getattr(bench, learner)(d, train, val, test, cfg, torch.Generator().manual_seed(0), lambda s: None)
     assert r["ridge"] == 1e-8  # the heavy ridge visibly hurts on validation
