@@ -345,12 +345,16 @@ def markdown(record) -> str:
         f"Every learner is scored on the same rows: {'all' if cfg['test_max'] is None else 'at most ' + str(cfg['test_max']) + ' evenly spaced'} "
         "rows of the test blocks / trajectories. Train rows: what the learner was fitted on (DBM and GP: random subsets "
         f"of the training part: DBM serial {cfg['dbm_n']} (ridge chosen with fits on {cfg['dbm_val_n']}), DBM full + friction "
-        f"{cfg['full_n']}, LagrangianDBM {cfg['lagrangian_n']} (UR10 only), GP {cfg['gp_n']} rows). Every DBM ridge is chosen "
+        f"up to {cfg['full_n']} (all of a smaller training part), LagrangianDBM {cfg['lagrangian_n']} (UR10 only), GP {cfg['gp_n']} rows). Every DBM ridge is chosen "
         f"on the validation part ({'all' if cfg['val_max'] is None else 'at most ' + str(cfg['val_max'])} of its rows), never on the test rows; "
         "the chosen ridge and every candidate's validation nMSE are under each table. Wall times are for this run on this (shared) machine; "
         "a DBM's fit [s] is its final fit (or, when the selection fits are the final rows, their mean).",
-        "",
     ]
+    if record.get("merged_from"):
+        lines.append(f"Merged with `--merge` from {len(record['merged_from'])} runs (sets "
+                     + "; ".join(record.get("merged_sets", [])) + f"), the first with {record['threads']} torch thread(s) "
+                     "(`OMP_NUM_THREADS`; see the JSON for each run).")
+    lines.append("")
     for s in record["sets"]:
         lines += [f"## {s['set']} ({s['dof']} dof, {s['n_rows']} rows; train {s['n_train']}, validation {s['n_validation']}, "
                   f"test {s['n_test']})", ""]
@@ -396,7 +400,9 @@ def merge(paths, out) -> dict:
         if r["settings"] != first["settings"] or r["quick"] != first["quick"] or r["seed"] != first["seed"]:
             raise ValueError(f"cannot merge runs with different settings, quick flags or seeds: {paths}")
     record = dict(first, sets=[s for r in records for s in r["sets"]], total_seconds=sum(r["total_seconds"] for r in records),
-                  git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})), merged_from=[str(p) for p in paths])
+                  git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})), merged_from=[str(p) for p in paths],
+                  merged_sets=[", ".join(s["set"] for s in r["sets"]) for r in records],
+                  merged_threads=[r["threads"] for r in records])
     out = out or str(REPO / "benchmarks" / "results" / "real_dynamics")
     with open(out + ".json", "w") as f:
         json.dump(record, f, indent=1)
