@@ -83,10 +83,11 @@ def settings(quick: bool) -> dict:
                     mlp_epochs=10, gp_n=150, gp_hyper=100, gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20,
                     lagrangian_sets=[], lagrangian_n=0, lagrangian_ridges=[])
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
-    # the friction rows' grids reach 1e4 (a first run picked 100, the old grid's edge, on UR10 and KUKA); the full kernel
-    # is cheap (6,000 rows: ~20 s a fit, 1.2 GB), the Lagrangian is a QR of 9,959 columns (minutes a fit): 1,000 rows, 3 ridges
-    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0],
-                friction_ridges=[1e-1, 1.0, 10.0, 100.0, 1e3, 1e4], full_ridges=[1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4],
+    # the friction rows' grids span 1e-3 to 1e4 (first runs picked both ends of narrower grids: 0.1 on SARCOS, 100 on UR10 and
+    # KUKA); the full kernel is cheap (6,000 rows: ~15 s a fit, 1.2 GB), the Lagrangian is a QR of 9,959 columns (minutes a
+    # fit): 1,000 rows, 3 ridges
+    wide = [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4]
+    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], friction_ridges=wide, full_ridges=wide,
                 full_n=6000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
                 val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-4, 1e-2, 1.0])
 
