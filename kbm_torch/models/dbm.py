@@ -621,9 +621,8 @@ class DBM(nn.Module):
         check_lr(lr)
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
         q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
-        self.materialize()
+        self.materialize()  # afterwards the weights hold every block
         for g, group in enumerate(self._groups):
-            self._primal[g] = set(range(len(group.blocks)))
             weights = self._weights(g)
             w = weights.detach().clone()
             step = self._chunk(3 * group.size)
