@@ -12,7 +12,6 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
 EXTERNAL = SHARED / "data" / "external"
 
-pytestmark = pytest.mark.skipif(not EXTERNAL.is_dir(), reason=f"real data not present at {EXTERNAL}")
 
 
 def _bench():
@@ -24,6 +23,8 @@ def _bench():
 
 @pytest.fixture(scope="module")
 def record(tmp_path_factory):
+    if not EXTERNAL.is_dir():
+        pytest.skip(f"real data not present at {EXTERNAL}")
     pytest.importorskip("pinocchio")
     pytest.importorskip("gpytorch")
     bench = _bench()
