@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import hashlib
 import pathlib
+
+import torch
 import warnings
 
 
@@ -60,3 +62,14 @@ def load_mat(path: pathlib.Path) -> dict:
     except ImportError as err:  # pragma: no cover - scipy is a dependency of pytorch-kinematics
         raise ImportError("reading .mat data files needs scipy: pip install scipy") from err
     return {k: v for k, v in scipy.io.loadmat(str(path)).items() if not k.startswith("__")}
+
+
+def mat_table(path: pathlib.Path, mats: dict, name: str, columns: int, layout: str = "") -> torch.Tensor:
+    """Variable ``name`` of a loaded .mat file as a float64 ``(rows, columns)`` tensor, or a clear error."""
+    if name not in mats:
+        raise ValueError(f"{str(path)!r} has no variable {name!r}; found {sorted(mats)}")
+    a = torch.as_tensor(mats[name], dtype=torch.float64)
+    if a.ndim != 2 or a.shape[1] != columns:
+        what = f" ({layout})" if layout else ""
+        raise ValueError(f"expected {name} of shape (rows, {columns}){what}, got {tuple(a.shape)}")
+    return a

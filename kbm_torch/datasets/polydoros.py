@@ -5,7 +5,7 @@ import re
 
 import torch
 
-from ._files import load_mat, locate, verify
+from ._files import load_mat, locate, mat_table, verify
 from ._types import DynamicsData
 from .differencing import central_difference, estimate_dt
 
@@ -29,10 +29,7 @@ def _load(name: str, root, ends: str, check: bool) -> DynamicsData:
     keys = sorted((k for k in mats if re.fullmatch(spec["prefix"] + r"\d+", k)), key=lambda k: int(k[len(spec["prefix"]):]))
     if not keys:
         raise ValueError(f"{str(path)!r} holds no variables named {spec['prefix']}<k>; found {sorted(mats)}")
-    blocks = [torch.as_tensor(mats[k], dtype=torch.float64) for k in keys]
-    for k, b in zip(keys, blocks):
-        if b.ndim != 2 or b.shape[1] != 35:
-            raise ValueError(f"expected {k} of shape (rows, 35) (q, qd, tau, q(t+1), qd(t+1)), got {tuple(b.shape)}")
+    blocks = [mat_table(path, mats, k, 35, "q, qd, tau, q(t+1), qd(t+1)") for k in keys]
     a = torch.cat(blocks)  # (n, 35)
     traj = torch.cat([torch.full((b.shape[0],), int(k[len(spec["prefix"]):]), dtype=torch.int64) for k, b in zip(keys, blocks)])
     q, qd, tau, q_next, qd_next = a[:, 0:7], a[:, 7:14], a[:, 14:21], a[:, 21:28], a[:, 28:35]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ._files import load_mat, locate, verify
+from ._files import load_mat, locate, mat_table, verify
 from ._types import DynamicsData
 
 _WHERE = (
@@ -28,12 +28,7 @@ def load_sarcos(root, *, verify_checksum: bool = True) -> DynamicsData:
     """
     path = locate(root, "sarcos", "sarcos_inv_test.mat", _WHERE)
     verified = verify(path, 996776, "161a59b5c3b4f4b404584323f181607b2acbe620eb134dc720760dc3f38f5cec") if verify_checksum else None
-    mats = load_mat(path)
-    if "sarcos_inv_test" not in mats:
-        raise ValueError(f"{str(path)!r} has no variable 'sarcos_inv_test'; found {sorted(mats)}")
-    a = torch.as_tensor(mats["sarcos_inv_test"], dtype=torch.float64)
-    if a.ndim != 2 or a.shape[1] != 28:
-        raise ValueError(f"expected sarcos_inv_test of shape (rows, 28), got {tuple(a.shape)}")
+    a = mat_table(path, load_mat(path), "sarcos_inv_test", 28)
     return DynamicsData(
         q=a[:, 0:7], qd=a[:, 7:14], qdd=a[:, 14:21], tau=a[:, 21:28],
         trajectory=torch.zeros(a.shape[0], dtype=torch.int64), dt=None, name="sarcos", joint_names=None,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ._files import load_mat, locate, verify
+from ._files import load_mat, locate, mat_table, verify
 from ._types import DynamicsData
 from .differencing import estimate_dt
 
@@ -32,12 +32,7 @@ def load_ur10(root, *, verify_checksum: bool = True) -> DynamicsData:
     """
     path = locate(root, "ur10_pickplace_polydoros", "URpickNplace.mat", _WHERE)
     verified = verify(path, 2755288, "47aa0fab415c8a7d835901efd3caeb8554e7a80e53a1609bf99fbacc52863c7a") if verify_checksum else None
-    mats = load_mat(path)
-    if "urPicknPlace" not in mats:
-        raise ValueError(f"{str(path)!r} has no variable 'urPicknPlace'; found {sorted(mats)}")
-    a = torch.as_tensor(mats["urPicknPlace"], dtype=torch.float64)
-    if a.ndim != 2 or a.shape[1] != 24:
-        raise ValueError(f"expected urPicknPlace of shape (rows, 24), got {tuple(a.shape)}")
+    a = mat_table(path, load_mat(path), "urPicknPlace", 24)
     traj = torch.zeros(a.shape[0], dtype=torch.int64)
     dt, res, pairs = estimate_dt(a[:, 0:6], a[:, 6:12], traj)
     return DynamicsData(
