@@ -263,14 +263,17 @@ class DBM(nn.Module):
             out[:, group.outputs] = part
         return out
 
+    def _kernel_chunks(self, g, blocks, xa, xb):
+        """:meth:`_kernel` of ``xa`` against ``xb`` in bounded row chunks: yields ``(start, (rows, nb))``."""
+        step = self._chunk(xb[0].shape[0] * (self.dof + 2))
+        for s in range(0, xa[0].shape[0], step):
+            yield s, self._kernel(g, blocks, tuple(t[s:s + step] for t in xa), xb)
+
     def _dual_apply(self, g, blocks, term, x) -> torch.Tensor:
-        """``K(x, X_term) alpha_term`` over ``blocks``, in row chunks, float64."""
-        x = tuple(t.double() for t in x)
+        """``K(x, X_term) alpha_term`` over ``blocks``, float64."""
         train = (term["q"], term["qd"], term["qdd"])
-        n_train = train[0].shape[0]
-        step = self._chunk(n_train * (self.dof + 2))
-        return torch.cat([self._kernel(g, blocks, tuple(t[s:s + step] for t in x), train) @ term["alpha"]
-                          for s in range(0, x[0].shape[0], step)], dim=0)
+        chunks = self._kernel_chunks(g, blocks, tuple(t.double() for t in x), train)
+        return torch.cat([k @ term["alpha"] for _, k in chunks], dim=0)
 
     @torch.no_grad()
     def materialize(self) -> "DBM":
@@ -489,13 +492,13 @@ class DBM(nn.Module):
                 term["blocks"] = tuple(b for b in term["blocks"] if b not in blocks)
             self._dual[g] = [t for t in self._dual[g] if t["blocks"]]
             if chosen == "kernel":
-                alpha, info = self._solve_kernel(g, blocks, q, qd, qdd, y, ridge)
+                alpha, info = self._solve_kernel(g, blocks, p, q, qd, qdd, y, ridge)
                 weights[cols] = 0
                 self._primal[g] -= set(blocks)
                 x = [t.detach().double().clone() for t in (q, qd, qdd)]
                 self._dual[g].append({"blocks": tuple(blocks), "q": x[0], "qd": x[1], "qdd": x[2], "alpha": alpha})
             else:
-                w, info = self._solve_dense(g, blocks, q, qd, qdd, y, ridge, chosen, e_max)
+                w, info = self._solve_dense(g, blocks, p, q, qd, qdd, y, ridge, chosen, e_max)
                 weights[cols] = w.to(weights)
                 self._primal[g] |= set(blocks)
             infos.append(info)
@@ -532,8 +535,7 @@ class DBM(nn.Module):
             return "lstsq"
         return "kernel"
 
-    def _solve_dense(self, g, blocks, q, qd, qdd, y, ridge, method, e_max):
-        p = int(sum(self._groups[g].blocks[b].size for b in blocks))
+    def _solve_dense(self, g, blocks, p, q, qd, qdd, y, ridge, method, e_max):
         n = q.shape[0]
         if method == "pls" and ridge:
             raise ValueError("method='pls' regularises by stopping early (e_max); it takes no ridge")
@@ -572,14 +574,12 @@ class DBM(nn.Module):
             k += part
         return k
 
-    def _solve_kernel(self, g, blocks, q, qd, qdd, y, ridge):
+    def _solve_kernel(self, g, blocks, p, q, qd, qdd, y, ridge):
         n = q.shape[0]
-        p = int(sum(self._groups[g].blocks[b].size for b in blocks))
         x = tuple(t.double() for t in (q, qd, qdd))
         gram = q.new_zeros(n, n, dtype=torch.float64)
-        step = self._chunk(n * (self.dof + 2))
-        for s in range(0, n, step):
-            gram[s:s + step] = self._kernel(g, blocks, tuple(t[s:s + step] for t in x), x)
+        for s, k in self._kernel_chunks(g, blocks, x, x):
+            gram[s:s + k.shape[0]] = k
         gram = (gram + gram.T) / 2
         solved = None
         if ridge:
