@@ -405,12 +405,17 @@ def merge(paths, out) -> dict:
                   merged_sets=[", ".join(s["set"] for s in r["sets"]) for r in records],
                   merged_threads=[r["threads"] for r in records])
     out = out or str(REPO / "benchmarks" / "results" / "real_dynamics")
+    write(record, out)
+    print(f"wrote {out}.json and {out}.md from {len(paths)} runs")
+    return record
+
+
+def write(record, out: str) -> None:
+    """``<out>.json`` and the table ``<out>.md`` of a record."""
     with open(out + ".json", "w") as f:
         json.dump(record, f, indent=1)
     with open(out + ".md", "w") as f:
         f.write(markdown(record))
-    print(f"wrote {out}.json and {out}.md from {len(paths)} runs")
-    return record
 
 
 def main(argv=None):
@@ -434,10 +439,7 @@ def main(argv=None):
     sets = [run_set(name, args.root, cfg, args.seed, log) for name in args.sets]
     record = dict(quick=args.quick, settings=cfg, seed=args.seed, git_commit=_git(), cpu=cpu_name(), threads=torch.get_num_threads(),
                   python=platform.python_version(), torch=torch.__version__, total_seconds=time.perf_counter() - start, sets=sets)
-    with open(out + ".json", "w") as f:
-        json.dump(record, f, indent=1)
-    with open(out + ".md", "w") as f:
-        f.write(markdown(record))
+    write(record, out)
     log(f"wrote {out}.json and {out}.md ({record['total_seconds']:.0f} s)")
     return record
 
