@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from ..models import KBM
-from ._se3 import FEATURES
+from ..transforms import FEATURES
 
 GRID_NODES = (-2 * math.pi / 3, 0.0, 2 * math.pi / 3)  # the tensor grid of KBM.init_from
 

@@ -18,15 +18,23 @@ import torch
 from torch import nn
 
 from .._validation import as_tensor, check_finite, check_last_dim
+from ..kinematics import PoseKinematics, check_joint_limits
 from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
-from ._se3 import check_poses, features_to_se3, identity_features, inverse_se3, project_to_so3_jvp
+from ..transforms import (
+    check_poses,
+    features_to_se3,
+    features_to_se3_derivatives,
+    identity_features,
+    inverse_se3,
+    twist_jacobian,
+)
 from .concurrent import _prefix_suffix, concurrent_fit, resolve_parts, resolve_shares
 from .exploration import ExplorationSets, exploration_sets
 from .independent import fit_parts
 from .info import ConcurrentFitInfo, IndependentFitInfo
 
 
-class ComposedKBM(nn.Module):
+class ComposedKBM(PoseKinematics, nn.Module):
     """A kinematics decomposition ``(..., dof) -> (..., 3)`` positions (and poses, Jacobians).
 
     Args:
@@ -37,6 +45,8 @@ class ComposedKBM(nn.Module):
             ``KBM(d, 12, alpha=alpha)``. A learner needs ``fit(theta, x)`` and ``predict(theta)``,
             ``partial_fit(theta, x, lr=)`` for :meth:`partial_fit`; see :mod:`._parts`.
         alpha: opening angle of the default KBM parts.
+        joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the robot (IK and subdivision respect
+            them); default ``[-pi, pi]`` per joint.
         dtype, device: of the buffers and the default parts.
 
     Attributes:
@@ -44,6 +54,7 @@ class ComposedKBM(nn.Module):
         parts: the learners, an ``nn.ModuleList`` when all are modules (else a tuple: such learners
             are not moved by ``.to()`` nor saved in the ``state_dict``).
         reference: buffer ``(dof,)``, the reference configuration theta~ (zeros until a fit).
+        joint_limits: buffer ``(dof, 2)``.
         gauge_left, gauge_right: buffers ``(m, 4, 4)``.
         fit_info_: :class:`IndependentFitInfo` or :class:`ConcurrentFitInfo` of the last fit.
         trained: per part, whether this composite has fitted it (for learners without a fitted flag).
@@ -68,6 +79,7 @@ class ComposedKBM(nn.Module):
         *,
         submodel: Callable | None = None,
         alpha: float = math.pi / 4,
+        joint_limits=None,
         dtype: torch.dtype | None = None,
         device=None,
     ):
@@ -84,6 +96,7 @@ class ComposedKBM(nn.Module):
         m = len(self.splits)
         eye = torch.eye(4, dtype=dtype, device=device).expand(m, 4, 4).clone()
         self.register_buffer("reference", torch.zeros(dof, dtype=dtype, device=device))
+        self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
         self.register_buffer("gauge_left", eye.clone())
         self.register_buffer("gauge_right", eye)
         self.fit_info_: IndependentFitInfo | ConcurrentFitInfo | None = None
@@ -129,6 +142,11 @@ class ComposedKBM(nn.Module):
         theta = self._theta(theta)
         return self._effective([evaluate(p, theta[..., sl]) for p, sl in zip(self.parts, self.slices)])
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before joint_limits was a buffer: keep this model's limits
+        state_dict.setdefault(prefix + "joint_limits", self.joint_limits.clone())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def pose(self, theta) -> torch.Tensor:
         """End-effector pose ``n_1 n_2 ... n_m``, ``(..., dof) -> (..., 4, 4)`` (proper SE(3))."""
         poses = self.part_poses(theta)
@@ -158,14 +176,7 @@ class ComposedKBM(nn.Module):
         flat = theta.reshape(-1, self.dof)
         eff, deff = [], []
         for i, (part, sl) in enumerate(zip(self.parts, self.slices)):
-            f, jac = jacobian(part, flat[:, sl])  # (B, 12), (B, 12, d)
-            m = f.reshape(-1, 3, 4)
-            dm = jac.reshape(-1, 3, 4, jac.shape[-1]).permute(0, 3, 1, 2)  # (B, d, 3, 4)
-            rot, drot = project_to_so3_jvp(m[..., :3], dm[..., :3])  # (B, 3, 3), (B, d, 3, 3)
-            pose = torch.zeros(flat.shape[0], 4, 4, dtype=flat.dtype, device=flat.device)
-            pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = rot, m[..., 3], 1
-            dpose = torch.zeros(*dm.shape[:2], 4, 4, dtype=flat.dtype, device=flat.device)
-            dpose[..., :3, :3], dpose[..., :3, 3] = drot, dm[..., 3]
+            pose, dpose = features_to_se3_derivatives(*jacobian(part, flat[:, sl]))  # (B, 4, 4), (B, d, 4, 4)
             left, right = self.gauge_left[i], self.gauge_right[i]
             eff.append(left @ pose @ right)
             deff.append(left @ dpose @ right)  # (B, d, 4, 4)
@@ -173,28 +184,25 @@ class ComposedKBM(nn.Module):
         dT = [prefix[i][:, None] @ deff[i] @ suffix[i][:, None] for i in range(self.n_parts)]
         return prefix[-1] @ eff[-1], torch.cat(dT, dim=1)
 
-    def jacobian(self, theta) -> torch.Tensor:
-        """Position Jacobian ``d position / d theta``, ``(..., dof) -> (..., 3, dof)``.
+    def pose_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`pose` ``(..., 4, 4)`` and the geometric Jacobian ``(..., 6, dof)`` (rows ``(v; w)``,
+        :mod:`kbm_torch.kinematics`), from one pass.
 
         By the product rule (eq. 5.10) from the parts' Jacobians (analytic for KBM parts, central
         differences otherwise), differentiating through the projection of each part onto SO(3):
-        it is the derivative of :meth:`position`, also for parts that are not exact rotations.
+        it is the derivative of :meth:`pose`, also for parts that are not exact rotations.
+        ``pose_jacobian``, ``position_jacobian`` and ``position_and_jacobian`` come from
+        :class:`~kbm_torch.kinematics.PoseKinematics`.
         """
         theta = self._theta(theta)
-        _, dT = self._pose_derivatives(theta)
-        return dT[..., :3, 3].transpose(-1, -2).reshape(*theta.shape[:-1], 3, self.dof)
-
-    def pose_jacobian(self, theta) -> torch.Tensor:
-        """Geometric Jacobian ``(v; w)`` of the end effector, ``(..., dof) -> (..., 6, dof)``, in the
-        convention of :meth:`Robot.jacobian <kbm_torch.robots.Robot.jacobian>`: ``v`` the position
-        derivative, ``w`` the angular velocity ``vee(dR R^T)`` per unit joint velocity."""
-        theta = self._theta(theta)
+        batch = theta.shape[:-1]
         pose, dT = self._pose_derivatives(theta)
-        omega = dT[..., :3, :3] @ pose[:, None, :3, :3].transpose(-1, -2)  # (B, dof, 3, 3), skew
-        omega = (omega - omega.transpose(-1, -2)) / 2
-        w = torch.stack((omega[..., 2, 1], omega[..., 0, 2], omega[..., 1, 0]), dim=-1)  # (B, dof, 3)
-        jac = torch.cat((dT[..., :3, 3], w), dim=-1).transpose(-1, -2)  # (B, 6, dof)
-        return jac.reshape(*theta.shape[:-1], 6, self.dof)
+        return pose.reshape(*batch, 4, 4), twist_jacobian(pose, dT).reshape(*batch, 6, self.dof)
+
+    def jacobian(self, theta) -> torch.Tensor:
+        """Raw output Jacobian ``d forward / d theta`` (``forward`` is the position), ``(..., 3, dof)``:
+        :meth:`position_jacobian`."""
+        return self.position_jacobian(theta)
 
     # ----------------------------------------------------------------- gauge (eq. 5.15)
     @torch.no_grad()
@@ -265,7 +273,7 @@ class ComposedKBM(nn.Module):
         ``fit_independent(sets, poses)``: ``sets`` an :class:`ExplorationSets` and ``poses``
         ``(sets.n_samples, 4, 4)`` measured at ``sets.theta`` (a real robot: visit, record, fit);
         ``fit_independent(fk, n_per_part=... | grid=..., delta= | low=, high=, reference=, generator=)``:
-        ``fk`` a :class:`~kbm_torch.robots.Robot` (its ``fk``; joint limits as the default box) or
+        ``fk`` a :class:`~kbm_torch.robots.Robot` (its ``pose``; joint limits as the default box) or
         a callable ``(n, dof) -> (n, 4, 4)``; the exploration is drawn by :func:`exploration_sets`
         and measured with ``fk``. The second positional argument may be ``n_per_part``.
 
@@ -287,7 +295,7 @@ class ComposedKBM(nn.Module):
                 raise ValueError("fit_independent(sets, poses) needs the poses measured at sets.theta")
             sets = source
         else:
-            fk = getattr(source, "fk", source)
+            fk = getattr(source, "pose", source)
             if not callable(fk):
                 raise TypeError(
                     f"expected ExplorationSets (with poses) or a forward kinematics (a Robot or a callable "

@@ -18,7 +18,7 @@ from typing import Sequence
 import torch
 
 from ._parts import evaluate, fit_constant, is_fitted
-from ._se3 import identity_features, inverse_se3, pose_error, se3_to_features
+from ..transforms import identity_features, inverse_se3, pose_error, se3_to_features
 from .info import ConcurrentFitInfo
 
 

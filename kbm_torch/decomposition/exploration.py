@@ -18,7 +18,7 @@ from .._validation import as_tensor, check_finite
 from ..data import sample_uniform
 from ..data._checks import check_count
 from ._parts import part_slices, resolve_splits
-from ._se3 import check_poses
+from ..transforms import check_poses
 
 
 @dataclass

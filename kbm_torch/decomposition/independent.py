@@ -10,7 +10,7 @@ import torch
 
 from .._validation import as_tensor
 from ._parts import evaluate
-from ._se3 import features_to_se3, inverse_se3, pose_error, se3_to_features
+from ..transforms import features_to_se3, inverse_se3, pose_error, se3_to_features
 from .exploration import ExplorationSets
 from .info import IndependentFitInfo
 

@@ -117,7 +117,7 @@ def ik_path(position, jacobian, targets: torch.Tensor, q0: torch.Tensor, *, stri
 
     Args:
         position: ``(B, dof) -> (B, 3)`` forward kinematics of the point that follows the targets.
-        jacobian: ``(B, dof) -> (B, 3, dof)`` its translational Jacobian (e.g. ``robot.jacobian(q)[..., :3, :]``).
+        jacobian: ``(B, dof) -> (B, 3, dof)`` its translational Jacobian (e.g. ``robot.position_jacobian(q)``).
         targets: ``(n, 3)`` positions in metres, ordered along the path.
         q0: ``(dof,)`` the start guess (picks the branch: elbow up or down, ...).
         stride: solve every ``stride``-th target sequentially, the rest batched.
@@ -238,7 +238,7 @@ def recorded_motion(periods: int) -> dict:
     n_fine = SAMPLES_PER_PERIOD * FINE
     t_fine = torch.arange(n_fine + 1, dtype=DTYPE) * (PERIOD_S / n_fine)  # one period, both ends
     targets = figure_eight(-2 * math.pi + 4 * math.pi * t_fine / PERIOD_S, SHOULDER)  # (n_fine + 1, 3)
-    q_fine = ik_path(robot.position, lambda q: robot.jacobian(q)[..., :3, :], targets,
+    q_fine = ik_path(robot.position, lambda q: robot.position_jacobian(q), targets,
                      torch.tensor(Q_START, dtype=DTYPE), stride=FINE)
     gap = float((q_fine[-1] - q_fine[0]).abs().max())
     q_fine = q_fine[:-1]

@@ -59,7 +59,7 @@ def _deformed(scenario: str, num: dict):
     if scenario == "tool":
         return thesis_arm(8, tool=num["tool_m"], dtype=DTYPE).fk
     nominal, shift = thesis_arm(8, dtype=DTYPE), math.radians(num["shift_deg"])
-    return lambda theta: nominal.fk(theta + shift)
+    return lambda theta: nominal.pose(theta + shift)
 
 
 def _curve(model, update, theta, target, tests, checkpoints) -> list[dict]:

@@ -101,8 +101,8 @@ def pose_errors(pred: torch.Tensor, truth: torch.Tensor) -> dict:
 def _noisy(robot, theta: torch.Tensor, sigma_deg: float, gen: torch.Generator) -> torch.Tensor:
     """Poses measured at the actual angles ``theta + N(0, sigma)`` (the model sees ``theta``)."""
     if sigma_deg == 0:
-        return robot.fk(theta)
-    return robot.fk(theta + math.radians(sigma_deg) * torch.randn(theta.shape, generator=gen, dtype=DTYPE))
+        return robot.pose(theta)
+    return robot.pose(theta + math.radians(sigma_deg) * torch.randn(theta.shape, generator=gen, dtype=DTYPE))
 
 
 def fit_decomposition(robot, splits, margin: float, sigma_deg: float, gen: torch.Generator) -> tuple[ComposedKBM, int]:
@@ -147,13 +147,13 @@ def _noise_effect(robot, sigma_deg: float, n: int, gen: torch.Generator) -> dict
     poses can approach only by averaging)."""
     tests = evaluation_configurations(robot, n, gen)
     return {"chain": "10dof", "splits": None, "poses": 0, "control_points_per_output": 0,
-            **{t: {k: mean_and_spread([v]) for k, v in pose_errors(_noisy(robot, th, sigma_deg, gen), robot.fk(th)).items()}
+            **{t: {k: mean_and_spread([v]) for k, v in pose_errors(_noisy(robot, th, sigma_deg, gen), robot.pose(th)).items()}
                for t, th in tests.items()}}
 
 
 def _evaluate(pose_fn, robot, tests: dict) -> dict:
     with torch.no_grad():
-        return {t: pose_errors(pose_fn(th), robot.fk(th)) for t, th in tests.items()}
+        return {t: pose_errors(pose_fn(th), robot.pose(th)) for t, th in tests.items()}
 
 
 def gram_bytes(dof: int) -> int:

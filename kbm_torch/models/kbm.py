@@ -14,7 +14,8 @@ from torch import nn
 
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
-from ..poses import features_to_pose
+from ..kinematics import check_joint_limits
+from ..transforms import features_to_se3, features_to_se3_derivatives, twist_jacobian
 from ..solvers import (
     BayesHyper,
     NormalEquations,
@@ -63,10 +64,17 @@ class KBM(BayesMixin, nn.Module):
             not pi/2. Least-squares predictions do not depend on it; NLMS, PLS-1 and the
             geometry of the control net do.
         variant: ``"bezier"`` (thesis eq. 3.16) or ``"spline"`` (hyperparameter-free, eq. 3.25 ff.).
+        joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the robot it models (IK and subdivision
+            respect them); default ``[-pi, pi]`` per joint.
         dtype, device: of the buffers.
 
     Buffers: ``control_points (3**dof, out_features)``, ``matrices (dof, 3, 3)`` (per-joint map from
-    ``(1, cos, sin)`` to the normalised basis), ``alpha (dof,)``, ``fitted ()``.
+    ``(1, cos, sin)`` to the normalised basis), ``alpha (dof,)``, ``fitted ()``, ``joint_limits (dof, 2)``.
+
+    Kinematics (:class:`kbm_torch.kinematics.KinematicsModel`): a 12-output model (rows of
+    ``[R | p]``) has ``pose``, ``position``, ``pose_jacobian`` (geometric, through the projection
+    onto SO(3)) and ``position_jacobian``; a 3-output model the position methods only.
+    ``jacobian`` is the raw output Jacobian ``d forward / d theta``.
 
     Example:
         >>> import torch
@@ -86,6 +94,7 @@ class KBM(BayesMixin, nn.Module):
         *,
         alpha: float | torch.Tensor = math.pi / 4,
         variant: str = "bezier",
+        joint_limits=None,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
     ):
@@ -121,6 +130,7 @@ class KBM(BayesMixin, nn.Module):
         uniform = torch.diag(torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64))
         self.register_buffer("feature_map", uniform.expand(dof, 3, 3).to(dtype=torch.float64, device=device).clone())
         self.register_buffer("fitted", torch.tensor(False, device=device))
+        self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
         self._init_posterior()  # posterior_mean, posterior_cov, noise_std: set by Bayesian fits
         self.fit_info_ = None
 
@@ -175,6 +185,8 @@ class KBM(BayesMixin, nn.Module):
             if not bool(torch.isfinite(cp).all()):
                 raise ValueError("corrupt checkpoint: control_points contain NaN or inf")
         self._prepare_posterior_load(state_dict, prefix)
+        # checkpoints from before joint_limits was a buffer: keep this model's limits
+        state_dict.setdefault(prefix + "joint_limits", self.joint_limits.clone())
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ----------------------------------------------------------------- validation
@@ -231,28 +243,85 @@ class KBM(BayesMixin, nn.Module):
             return mean, self.predict_std(theta, include_noise=include_noise)
         return mean
 
-    def jacobian(self, theta: torch.Tensor) -> torch.Tensor:
-        """Analytic Jacobian ``d b / d theta``, ``(..., dof) -> (..., out_features, dof)``."""
-        theta = self._theta(theta)
+    def _value_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validated ``(..., dof)`` -> outputs ``(B, out)`` and raw Jacobian ``(B, out, dof)`` (flat batch)."""
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
         step = self._chunk_rows(self._contraction_width() * (self.dof + 1))
-        parts = []
+        values, jacs = [flat.new_zeros(0, self.out_features)], [flat.new_zeros(0, self.out_features, self.dof)]
         for i in range(0, flat.shape[0], step):
             t = flat[i : i + step]
             phi = basis.joint_basis(t, self.matrices)
             dphi = basis.joint_basis_derivative(t, self.matrices)
-            parts.append(basis.contract_with_jacobian(self.control_points, phi, dphi)[1])
-        jac = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features, self.dof)
-        return jac.reshape(*theta.shape[:-1], self.out_features, self.dof)
+            value, jac = basis.contract_with_jacobian(self.control_points, phi, dphi)
+            values.append(value)
+            jacs.append(jac)
+        return torch.cat(values), torch.cat(jacs)
 
-    def pose(self, theta: torch.Tensor) -> torch.Tensor:
-        """Proper SE(3) poses ``(..., 4, 4)`` from a 12-output model (rotation projected by SVD)."""
+    def jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+        """Analytic raw output Jacobian ``d b / d theta``, ``(..., dof) -> (..., out_features, dof)``."""
+        theta = self._theta(theta)
+        return self._value_and_jacobian(theta)[1].reshape(*theta.shape[:-1], self.out_features, self.dof)
+
+    # ----------------------------------------------------------------- kinematics contract
+    @property
+    def has_orientation(self) -> bool:
+        """Whether this model predicts poses (12 outputs, rows of ``[R | p]``)."""
+        return self.out_features == 12
+
+    def _position_columns(self, what: str) -> list[int]:
+        if self.out_features == 3:
+            return [0, 1, 2]
+        if self.out_features == 12:
+            return [3, 7, 11]
+        raise ValueError(
+            f"{what} needs a model with out_features=3 (positions) or 12 (rows of [R | p]), this one has "
+            f"{self.out_features}; use forward() / jacobian() for other outputs"
+        )
+
+    def _require_pose(self, what: str) -> None:
         if self.out_features != 12:
             raise ValueError(
-                f"pose() needs a model with out_features=12 (rows of [R | p]), this one has {self.out_features}"
+                f"{what} needs a model with out_features=12 (rows of [R | p]), this one has {self.out_features}"
+                + (": it predicts positions only; use position() / position_jacobian()" if self.out_features == 3 else "")
             )
-        return features_to_pose(self.predict(theta))
+
+    def pose(self, theta: torch.Tensor) -> torch.Tensor:
+        """Proper SE(3) poses ``(..., 4, 4)`` from a 12-output model (rotation projected onto SO(3)
+        by the polar factor; differentiable, also at exact rotations)."""
+        self._require_pose("pose()")
+        return features_to_se3(self.forward(theta))
+
+    def position(self, theta: torch.Tensor) -> torch.Tensor:
+        """End-effector position ``(..., dof) -> (..., 3)`` of a 3- or 12-output model (differentiable)."""
+        cols = self._position_columns("position()")
+        out = self.forward(theta)
+        return out if self.out_features == 3 else out[..., cols]
+
+    def position_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`position` ``(..., 3)`` and :meth:`position_jacobian` ``(..., 3, dof)`` from one pass."""
+        cols = self._position_columns("position_and_jacobian()")
+        theta = self._theta(theta)
+        value, jac = self._value_and_jacobian(theta)
+        batch = theta.shape[:-1]
+        return value[:, cols].reshape(*batch, 3), jac[:, cols].reshape(*batch, 3, self.dof)
+
+    def position_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+        """``d position / d theta``, ``(..., dof) -> (..., 3, dof)`` (analytic)."""
+        return self.position_and_jacobian(theta)[1]
+
+    def pose_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`pose` ``(..., 4, 4)`` and :meth:`pose_jacobian` ``(..., 6, dof)`` from one pass."""
+        self._require_pose("pose_and_jacobian()")
+        theta = self._theta(theta)
+        pose, dpose = features_to_se3_derivatives(*self._value_and_jacobian(theta))
+        batch = theta.shape[:-1]
+        return pose.reshape(*batch, 4, 4), twist_jacobian(pose, dpose).reshape(*batch, 6, self.dof)
+
+    def pose_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+        """Geometric Jacobian ``(v; w)`` (:mod:`kbm_torch.kinematics`) of :meth:`pose`,
+        ``(..., dof) -> (..., 6, dof)``, through the exact derivative of the projection onto SO(3)."""
+        return self.pose_and_jacobian(theta)[1]
 
     # ----------------------------------------------------------------- basis rows
     def basis_rows(self, theta: torch.Tensor) -> torch.Tensor:

@@ -135,7 +135,7 @@ def puma560(dof: int = 4, *, tool_mass: float = 0.0, tool_offset=(0.0, 0.0, 0.0)
     Standard DH parameters, masses, centres of mass and link inertias are rtb's; friction, motor
     inertia ``Jm`` and gear ratios ``G`` are left out (rigid body only). Joints ``dof+1 .. 6`` are fixed
     at 0 with their links' inertia still attached. The end link is the flange (DH frame 6), so
-    ``robot.fk(q)`` equals rtb's ``fkine`` at ``(q, 0, ..., 0)``. Gravity is rtb's ``(0, 0, -9.81)``
+    ``robot.pose(q)`` equals rtb's ``fkine`` at ``(q, 0, ..., 0)``. Gravity is rtb's ``(0, 0, -9.81)``
     m/s^2 in the base frame (``robot.gravity_vector``). Dynamics via :mod:`kbm_torch.robots.dynamics`
     (Pinocchio).
 

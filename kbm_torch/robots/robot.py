@@ -1,17 +1,20 @@
-"""A serial robot arm from a URDF: float64-exact forward kinematics and geometric Jacobian."""
+"""A serial robot arm from a URDF: float64-exact forward kinematics and geometric Jacobian
+(implements :class:`kbm_torch.kinematics.KinematicsModel`)."""
 from __future__ import annotations
 
 import contextlib
 import io
+import warnings
 
 import torch
 
 from .._validation import as_tensor, check_finite, check_last_dim
+from ..kinematics import PoseKinematics
 from ._geometry import rodrigues, skew
 from ._urdf_parse import parse_urdf, read_urdf_source, serial_path
 
 
-class Robot:
+class Robot(PoseKinematics):
     """Serial chain of revolute/prismatic joints between two links of a URDF.
 
     The kinematics are computed here, not by pytorch-kinematics, because pytorch-kinematics 0.10
@@ -144,7 +147,7 @@ class Robot:
         batch = theta.shape[:-1]
         return theta.reshape(-1, self.dof), batch
 
-    def fk(self, theta) -> torch.Tensor:
+    def pose(self, theta) -> torch.Tensor:
         """End-effector pose in the root frame.
 
         Args:
@@ -156,38 +159,45 @@ class Robot:
         q, batch = self._flat(theta)
         return self._frames(q)[1].reshape(*batch, 4, 4)
 
-    def position(self, theta) -> torch.Tensor:
-        """End-effector position in the root frame.
+    def fk(self, theta) -> torch.Tensor:
+        """Alias of :meth:`pose` (pytorch-kinematics' name), ``(..., dof) -> (..., 4, 4)``."""
+        return self.pose(theta)
 
-        Args:
-            theta: ``(..., dof)`` joint values.
-
-        Returns:
-            ``(..., 3)`` positions in metres.
-        """
-        return self.fk(theta)[..., :3, 3]
-
-    def jacobian(self, theta) -> torch.Tensor:
-        """Geometric Jacobian of the end effector in the root frame (pytorch-kinematics convention).
-
-        Rows are ``(v; w)``: revolute joint j with world axis ``z_j`` at ``p_j`` gives
-        ``v = z_j x (p_ee - p_j), w = z_j``; prismatic gives ``v = z_j, w = 0``.
-
-        Args:
-            theta: ``(..., dof)`` joint values.
-
-        Returns:
-            ``(..., 6, dof)``.
-        """
-        q, batch = self._flat(theta)
+    def _geometric(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, dof)`` -> pose ``(B, 4, 4)`` and geometric Jacobian ``(B, 6, dof)``."""
         frames, pose = self._frames(q)  # (B, dof, 4, 4), (B, 4, 4)
         z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, dof, 3)
         dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, dof, 3)
         rev = self._rev[:, None]
         v = torch.where(rev, torch.linalg.cross(z, dp), z)
         w = torch.where(rev, z, torch.zeros_like(z))
-        jac = torch.cat([v, w], dim=-1).transpose(-1, -2)  # (B, 6, dof)
-        return jac.reshape(*batch, 6, self.dof)
+        return pose, torch.cat([v, w], dim=-1).transpose(-1, -2)
+
+    def pose_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose ``(..., 4, 4)`` and geometric Jacobian ``(..., 6, dof)`` in the root frame, from one pass.
+
+        Jacobian rows are ``(v; w)`` (pytorch-kinematics' convention): revolute joint j with world
+        axis ``z_j`` at ``p_j`` gives ``v = z_j x (p_ee - p_j), w = z_j``; prismatic ``v = z_j, w = 0``.
+        ``pose_jacobian``, ``position``, ``position_jacobian`` and ``position_and_jacobian`` come from
+        :class:`~kbm_torch.kinematics.PoseKinematics`.
+
+        Args:
+            theta: ``(..., dof)`` joint values.
+        """
+        q, batch = self._flat(theta)
+        pose, jac = self._geometric(q)
+        return pose.reshape(*batch, 4, 4), jac.reshape(*batch, 6, self.dof)
+
+    def jacobian(self, theta) -> torch.Tensor:
+        """Deprecated: the geometric Jacobian, now :meth:`pose_jacobian` (``jacobian`` means the raw
+        output Jacobian on learned models)."""
+        warnings.warn(
+            "Robot.jacobian is deprecated: use Robot.pose_jacobian (geometric, (..., 6, dof)) or "
+            "Robot.position_jacobian ((..., 3, dof))",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.pose_jacobian(theta)
 
     # --------------------------------------------------------------- dynamics
     # Thin wrappers over kbm_torch.robots.dynamics (Pinocchio, imported only when called).

@@ -39,7 +39,7 @@ def test_base_and_tool():
     base[:3, :3] = rotvec_to_rotmat(torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64))
     base[:3, 3] = torch.tensor([0.1, 0.2, -0.3], dtype=torch.float64)
     tool = torch.tensor([0.01, -0.02, 0.05], dtype=torch.float64)
-    ref = (base @ robot.fk(theta) @ torch.cat((tool, torch.ones(1, dtype=torch.float64))))[:, :3]
+    ref = (base @ robot.pose(theta) @ torch.cat((tool, torch.ones(1, dtype=torch.float64))))[:, :3]
     got = dh_positions(theta, *(p[k] for k in KEYS), base=base, tool=tool)
     torch.testing.assert_close(got, ref, rtol=0, atol=1e-13)
 

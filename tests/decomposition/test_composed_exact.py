@@ -46,7 +46,7 @@ def test_two_part_decomposition_is_exact_from_2x3p4_samples(arm8, composed8):
     assert info.n_samples == 1 + 2 * (3**4 + MARGIN) == 181
     assert float(info.position_error.max()) < 1e-12  # each part reproduces its targets
     for name, theta in regions(8).items():
-        err = (composed8.pose(theta) - arm8.fk(theta)).abs().max()
+        err = (composed8.pose(theta) - arm8.pose(theta)).abs().max()
         assert err < TOL[name], name
 
 
@@ -85,13 +85,13 @@ def test_triple_decomposition_of_a_12_dof_arm():
     model.fit_independent(arm, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(4))
     assert model.fit_info_.n_samples == 1 + 3 * (3**4 + MARGIN) == 271  # vs 3^12 = 531441 for one KBM
     for name, theta in regions(12, n=1000).items():
-        assert (model.pose(theta) - arm.fk(theta)).abs().max() < TOL[name], name
+        assert (model.pose(theta) - arm.pose(theta)).abs().max() < TOL[name], name
 
 
 def test_measured_sets_and_fk_forms_agree(arm8, composed8):
     # a real robot: draw the sets, visit them, record poses, fit
     sets = exploration_sets(arm8, (4, 4), 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(0))
-    model = ComposedKBM(8, (4, 4), dtype=F64).fit_independent(sets, arm8.fk(sets.theta))
+    model = ComposedKBM(8, (4, 4), dtype=F64).fit_independent(sets, arm8.pose(sets.theta))
     theta = regions(8, n=200)["outside"]
     assert torch.allclose(model.pose(theta), composed8.pose(theta), atol=1e-12)
     # a plain callable fk works too
@@ -106,9 +106,9 @@ def test_independent_parts_are_the_thesis_k1_k2(arm8, composed8):
     theta = regions(8, n=100)["outside"]
     zeros = torch.zeros_like(theta[:, :4])
     n1, n2 = composed8.part_poses(theta)
-    k_ref = arm8.fk(torch.zeros(8, dtype=F64))
-    assert (n1 - arm8.fk(torch.cat((theta[:, :4], zeros), 1))).abs().max() < 1e-9
-    assert (n2 - torch.linalg.inv(k_ref) @ arm8.fk(torch.cat((zeros, theta[:, 4:]), 1))).abs().max() < 1e-9
+    k_ref = arm8.pose(torch.zeros(8, dtype=F64))
+    assert (n1 - arm8.pose(torch.cat((theta[:, :4], zeros), 1))).abs().max() < 1e-9
+    assert (n2 - torch.linalg.inv(k_ref) @ arm8.pose(torch.cat((zeros, theta[:, 4:]), 1))).abs().max() < 1e-9
 
 
 def test_reference_off_centre_and_uneven_splits():
@@ -118,7 +118,7 @@ def test_reference_off_centre_and_uneven_splits():
     model.fit_independent(arm, (3**3 + 5, 3**4 + 5), reference=ref, delta=DELTA, generator=torch.Generator().manual_seed(5))
     assert torch.equal(model.reference, ref)
     theta = regions(7, n=500)["outside"]
-    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
+    assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8
 
 
 @pytest.mark.parametrize("shape", [(), (10,), (4, 5)])
@@ -142,7 +142,7 @@ def test_float32(arm8):
     theta = regions(8, n=500)["inside"].float()
     assert model.pose(theta).dtype == torch.float32
     assert (model.position(theta) - arm.position(theta)).abs().max() < 2e-3  # float32 normal equations
-    assert (model.jacobian(theta) - arm.jacobian(theta)[:, :3]).abs().max() < 2e-2
+    assert (model.jacobian(theta) - arm.position_jacobian(theta)).abs().max() < 2e-2
 
 
 def test_fit_kwargs_reach_the_parts(arm8):
@@ -151,7 +151,7 @@ def test_fit_kwargs_reach_the_parts(arm8):
     model.fit_independent(arm8, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(0), method="pls", e_max=0.0)
     assert all(type(p.fit_info_).__name__ == "PLSInfo" for p in model.parts)
     theta = regions(8, n=200)["inside"]
-    assert (model.pose(theta) - arm8.fk(theta)).abs().max() < 1e-6
+    assert (model.pose(theta) - arm8.pose(theta)).abs().max() < 1e-6
 
 
 def test_state_dict_round_trip_and_to(composed8):
@@ -179,8 +179,8 @@ def test_cuda():
     model.fit_independent(arm, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator(device="cuda").manual_seed(0))
     theta = regions(8, n=200)["outside"].cuda()
     assert model.pose(theta).device.type == "cuda"
-    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
+    assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8
     assert (model.jacobian(theta) - arm.jacobian(theta)[:, :3]).abs().max() < 1e-8
     th = sample_intra(100, 8, math.radians(45), dtype=F64).cuda()
-    model.partial_fit(th, arm.fk(th), parts=[-1])
+    model.partial_fit(th, arm.pose(th), parts=[-1])
     assert model.fit_info_.position_error.device.type == "cuda"

@@ -43,8 +43,8 @@ def angles(n, seed=2):
 
 def test_matches_the_robot_jacobian(arm, exact):
     theta = angles(200)
-    assert (exact.jacobian(theta) - arm.jacobian(theta)[:, :3]).abs().max() < 1e-9
-    assert (exact.pose_jacobian(theta) - arm.jacobian(theta)).abs().max() < 1e-9
+    assert (exact.jacobian(theta) - arm.position_jacobian(theta)).abs().max() < 1e-9
+    assert (exact.pose_jacobian(theta) - arm.pose_jacobian(theta)).abs().max() < 1e-9
 
 
 @pytest.mark.parametrize("which", ["exact", "perturbed"])

@@ -26,7 +26,7 @@ def independent4(arm4):
 
 def samples(arm, n, seed, delta=WIDE):
     theta = sample_intra(n, arm.dof, delta, generator=torch.Generator().manual_seed(seed), dtype=F64)
-    return theta, arm.fk(theta)
+    return theta, arm.pose(theta)
 
 
 def max_error(model, arm, seed=99):
@@ -132,7 +132,7 @@ def test_float32(arm4):
     arm = thesis_arm(4, dtype=torch.float32)
     model = ComposedKBM(4, (2, 2), dtype=torch.float32)
     theta = sample_intra(600, 4, WIDE, generator=torch.Generator().manual_seed(2))
-    model.partial_fit(theta, arm.fk(theta))
+    model.partial_fit(theta, arm.pose(theta))
     test = sample_intra(300, 4, WIDE, generator=torch.Generator().manual_seed(3))
     assert model.fit_info_.position_error.dtype == torch.float32
     assert float((model.position(test) - arm.position(test)).norm(dim=-1).max()) < 1e-2

@@ -61,7 +61,7 @@ def test_unfitted_model_says_so():
 
 def test_bad_poses_for_partial_fit(fitted, arm):
     theta = sample_intra(5, 4, 0.5, generator=torch.Generator().manual_seed(1), dtype=F64)
-    poses = arm.fk(theta)
+    poses = arm.pose(theta)
     with pytest.raises(ValueError, match="same leading"):
         fitted.partial_fit(theta, poses[:4])
     with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
@@ -98,7 +98,7 @@ def test_bad_poses_for_partial_fit(fitted, arm):
 def test_bad_learning_options(fitted, arm, kwargs, error, match):
     theta = sample_intra(3, 4, 0.5, generator=torch.Generator().manual_seed(2), dtype=F64)
     with pytest.raises(error, match=match):
-        fitted.partial_fit(theta, arm.fk(theta), **kwargs)
+        fitted.partial_fit(theta, arm.pose(theta), **kwargs)
 
 
 def test_a_scalar_ratio_needs_two_learning_parts():
@@ -106,15 +106,15 @@ def test_a_scalar_ratio_needs_two_learning_parts():
     model = ComposedKBM(6, 3, dtype=F64).init_identity()
     theta = sample_intra(3, 6, 0.5, dtype=F64)
     with pytest.raises(ValueError, match="between two parts"):
-        model.partial_fit(theta, arm.fk(theta), ratio=0.5)
-    model.partial_fit(theta, arm.fk(theta), ratio=0.5, parts=[0, 2])  # two of three learn: fine
+        model.partial_fit(theta, arm.pose(theta), ratio=0.5)
+    model.partial_fit(theta, arm.pose(theta), ratio=0.5, parts=[0, 2])  # two of three learn: fine
     assert model.fit_info_.shares == (0.5, 0.5)
 
 
 def test_an_unfitted_part_that_does_not_learn(arm):
     theta = sample_intra(3, 4, 0.5, dtype=F64)
     with pytest.raises(RuntimeError, match="part 0 is not fitted"):
-        ComposedKBM(4, (2, 2), dtype=F64).partial_fit(theta, arm.fk(theta), parts=[1])
+        ComposedKBM(4, (2, 2), dtype=F64).partial_fit(theta, arm.pose(theta), parts=[1])
 
 
 def test_bad_fit_independent_calls(arm, fitted):
@@ -123,18 +123,18 @@ def test_bad_fit_independent_calls(arm, fitted):
     with pytest.raises(ValueError, match="needs the poses"):
         model.fit_independent(sets)
     with pytest.raises(ValueError, match="pass them with an fk"):
-        model.fit_independent(sets, arm.fk(sets.theta), delta=0.5)
+        model.fit_independent(sets, arm.pose(sets.theta), delta=0.5)
     with pytest.raises(ValueError, match="needs n_per_part"):
         model.fit_independent(arm, delta=0.5)
     with pytest.raises(TypeError, match="ExplorationSets"):
         model.fit_independent(42, 10, delta=0.5)
     with pytest.raises(ValueError, match="splits"):
-        ComposedKBM(4, (1, 3), dtype=F64).fit_independent(sets, arm.fk(sets.theta))
+        ComposedKBM(4, (1, 3), dtype=F64).fit_independent(sets, arm.pose(sets.theta))
     with pytest.raises(TypeError, match="fk must return a tensor"):
         model.fit_independent(lambda t: t.tolist(), 12, delta=0.5)
     with pytest.raises(ValueError, match="give delta or low/high"):
         model.fit_independent(arm.fk, 12)  # a bare callable has no joint limits
-    noisy = arm.fk(sets.theta)
+    noisy = arm.pose(sets.theta)
     noisy[:, :3, :3] += 1e-3
     with pytest.raises(ValueError, match="project noisy measurements"):
         model.fit_independent(sets, noisy)

@@ -48,17 +48,17 @@ def test_targets_compose_to_the_kinematics(gen):
     arm = thesis_arm(6, dtype=F64)
     ref = torch.linspace(-0.4, 0.5, 6, dtype=F64)
     sets = exploration_sets(arm, (2, 2, 2), 4, reference=ref, delta=1.0, generator=gen)
-    ref_pose, targets = part_targets(sets, arm.fk(sets.theta))
-    assert torch.allclose(ref_pose, arm.fk(ref))
+    ref_pose, targets = part_targets(sets, arm.pose(sets.theta))
+    assert torch.allclose(ref_pose, arm.pose(ref))
     theta = torch.cat([sets.part_angles(i) for i in range(3)], dim=1)  # (4, 6) mixes the three parts
     composed = targets[0] @ targets[1] @ targets[2]
-    assert (composed - arm.fk(theta)).abs().max() < 1e-13
+    assert (composed - arm.pose(theta)).abs().max() < 1e-13
 
 
 def test_split_checks_the_poses(gen):
     arm = thesis_arm(4, dtype=F64)
     sets = exploration_sets(arm, (2, 2), 3, delta=0.5, generator=gen)
-    poses = arm.fk(sets.theta)
+    poses = arm.pose(sets.theta)
     with pytest.raises(ValueError, match=r"one pose per configuration.*\(7, 4, 4\)"):
         sets.split(poses[:-1])
     bad = poses.clone()
@@ -119,4 +119,4 @@ def test_a_3_node_lattice_per_part_determines_the_decomposition():
     model = ComposedKBM(8, dtype=F64).fit_independent(arm, grid=3, delta=math.radians(45))
     assert model.fit_info_.n_samples == 163
     theta = sample_extra(500, 8, math.radians(45), generator=torch.Generator().manual_seed(0), dtype=F64)
-    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
+    assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8

@@ -54,15 +54,15 @@ def test_a_plain_learner_decomposes_exactly(arm):
     assert isinstance(model.parts, tuple) and all(isinstance(p, TrigRegressor) for p in model.parts)
     model.fit_independent(arm, 40, delta=DELTA, generator=torch.Generator().manual_seed(0))
     theta = sample_extra(300, 6, DELTA, generator=torch.Generator().manual_seed(1), dtype=F64)
-    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
+    assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8
     # no analytic Jacobian: central differences of predict, then the product rule
-    assert (model.jacobian(theta) - arm.jacobian(theta)[:, :3]).abs().max() < 1e-7
+    assert (model.jacobian(theta) - arm.position_jacobian(theta)).abs().max() < 1e-7
 
 
 def test_a_plain_learner_learns_concurrently_and_from_scratch(arm):
     model = ComposedKBM(6, (3, 3), submodel=TrigRegressor, dtype=F64)
     theta = sample_intra(1500, 6, math.radians(90), generator=torch.Generator().manual_seed(2), dtype=F64)
-    model.partial_fit(theta, arm.fk(theta))  # identity start by fit() on a grid; "auto" = equal shares here
+    model.partial_fit(theta, arm.pose(theta))  # identity start by fit() on a grid; "auto" = equal shares here
     info = model.fit_info_
     assert float(info.position_error[:10].mean()) > 0.3
     assert float(info.position_error[-100:].mean()) < 0.1 * float(info.position_error[:10].mean())  # measured 0.04
@@ -72,7 +72,7 @@ def test_kbm_variants_as_parts(arm):
     model = ComposedKBM(6, (3, 3), submodel=lambda d: KBM(d, 12, variant="spline", dtype=F64), dtype=F64)
     model.fit_independent(arm, 40, delta=DELTA, generator=torch.Generator().manual_seed(0))
     theta = sample_extra(200, 6, DELTA, generator=torch.Generator().manual_seed(1), dtype=F64)
-    assert (model.pose(theta) - arm.fk(theta)).abs().max() < 1e-8
+    assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8
     assert all(p.variant == "spline" for p in model.parts)
 
 
@@ -85,7 +85,7 @@ def test_a_baseline_learner_without_partial_fit(arm):
     pose = model.pose(theta)
     assert pose.shape == (20, 4, 4) and pose.dtype == F64 and bool(torch.isfinite(pose).all())
     with pytest.raises(TypeError, match="no partial_fit"):
-        model.partial_fit(theta, arm.fk(theta))
+        model.partial_fit(theta, arm.pose(theta))
 
 
 def test_bad_factories(arm):

@@ -28,7 +28,7 @@ def learned(arms):
 
 def stream(arm, n, seed):
     theta = sample_intra(n, 8, DELTA, generator=torch.Generator().manual_seed(seed), dtype=F64)
-    return theta, arm.fk(theta)
+    return theta, arm.pose(theta)
 
 
 def mean_error(model, arm):
@@ -40,7 +40,7 @@ def test_the_tool_is_a_constant_right_factor(arms):
     theta, poses = stream(arms[0], 20, 1)
     tool = torch.eye(4, dtype=F64)
     tool[0, 3] = TOOL  # along x of the last DH frame
-    assert (poses @ tool - arms[1].fk(theta)).abs().max() < 1e-14
+    assert (poses @ tool - arms[1].pose(theta)).abs().max() < 1e-14
 
 
 def test_refining_n2_alone_absorbs_the_tool(arms, learned):

@@ -88,12 +88,12 @@ def test_ik_path_reaches_targets_and_closes_on_a_closed_curve():
     n = 84
     a = -2 * math.pi + 4 * math.pi * torch.arange(n + 1, dtype=torch.float64) / n
     targets = fig6_10.figure_eight(a)
-    q = fig6_10.ik_path(arm.position, lambda x: arm.jacobian(x)[..., :3, :], targets,
+    q = fig6_10.ik_path(arm.position, lambda x: arm.position_jacobian(x), targets,
                         torch.tensor([-1.5, 0.3, 0.3, 0.3], dtype=torch.float64), stride=4)
     assert (arm.position(q) - targets).abs().max() < 1e-10
     assert (q[-1] - q[0]).abs().max() < 1e-9  # periodic: the nearest-to-rest posture is a function of the target
     # a redundant arm: the path is the constrained minimum, (q - rest) is orthogonal to the self-motion
-    jac = arm.jacobian(q)[..., :3, :]
+    jac = arm.position_jacobian(q)
     null = torch.eye(4, dtype=torch.float64) - torch.linalg.pinv(jac) @ jac
     rest = q[0]
     assert (null @ (q - rest)[..., None]).abs().max() < 1e-8
@@ -101,7 +101,7 @@ def test_ik_path_reaches_targets_and_closes_on_a_closed_curve():
 
 def test_ik_path_errors():
     arm = _stand_in_arm()
-    jac = lambda x: arm.jacobian(x)[..., :3, :]  # noqa: E731
+    jac = lambda x: arm.position_jacobian(x)  # noqa: E731
     q0 = torch.zeros(4, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
         fig6_10.ik_path(arm.position, jac, torch.zeros(5, 2, dtype=torch.float64), q0)
@@ -122,12 +122,12 @@ def test_recorded_motion_follows_the_figure_eight():
     a = -2 * math.pi + 4 * math.pi * motion["t"] / fig6_10.PERIOD_S
     da = 4 * math.pi / fig6_10.PERIOD_S
     xd = torch.stack([0.4 * torch.cos(a) * da, 0 * a, -0.2 * torch.sin(a / 2) * da], dim=-1)
-    jac = robot.jacobian(motion["q"])[..., :3, :]
+    jac = robot.position_jacobian(motion["q"])
     assert (jac @ motion["qd"][..., None])[..., 0].sub(xd).abs().max() < 1e-9
     # accelerations: J qdd + (dJ/dt) qd equals the second derivative (dJ/dt by a central difference along qd)
     xdd = torch.stack([-0.4 * torch.sin(a) * da**2, 0 * a, -0.1 * torch.cos(a / 2) * da**2], dim=-1)
     h = 1e-5
-    djac = (robot.jacobian(motion["q"] + h * motion["qd"]) - robot.jacobian(motion["q"] - h * motion["qd"]))[..., :3, :] / (2 * h)
+    djac = (robot.position_jacobian(motion["q"] + h * motion["qd"]) - robot.position_jacobian(motion["q"] - h * motion["qd"])) / (2 * h)
     acc = (jac @ motion["qdd"][..., None] + djac @ motion["qd"][..., None])[..., 0]
     assert (acc - xdd).abs().max() < 1e-7
 

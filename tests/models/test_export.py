@@ -21,7 +21,7 @@ def atol(dtype):
 
 def fitted(dof, out, variant, dtype):
     arm = thesis_arm(dof, dtype=dtype)
-    target = arm.position if out == 3 else (lambda t: pose_to_features(arm.fk(t)))
+    target = arm.position if out == 3 else (lambda t: pose_to_features(arm.pose(t)))
     return KBM(dof, out, variant=variant, dtype=dtype).init_from(target), target
 
 

@@ -13,7 +13,7 @@ def fitted(dtype, dof=3, out=3, variant="bezier", n=None, seed=0):
     g = torch.Generator().manual_seed(seed)
     arm = thesis_arm(dof, dtype=dtype)
     theta = sample_intra(n or 4 * 3**dof, dof, math.radians(60), generator=g, dtype=dtype)
-    x = arm.position(theta) if out == 3 else arm.fk(theta)[..., :3, :].reshape(-1, 12)
+    x = arm.position(theta) if out == 3 else arm.pose(theta)[..., :3, :].reshape(-1, 12)
     return KBM(dof, out, variant=variant, dtype=dtype).fit(theta, x), arm
 
 

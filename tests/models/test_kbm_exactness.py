@@ -20,7 +20,7 @@ def arm():
 def train(arm):
     g = torch.Generator().manual_seed(0)
     theta = sample_intra(3 * 3**6, 6, math.radians(45), generator=g, dtype=F64)
-    return theta, arm.fk(theta)
+    return theta, arm.pose(theta)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def test_positions_exact_far_outside_training_box(arm, train, far):
 def test_rotation_entries_exact(arm, train, far):
     theta, pose = train
     model = KBM(6, 9, dtype=F64).fit(theta, pose[..., :3, :3].reshape(-1, 9))
-    err = (model.predict(far) - arm.fk(far)[..., :3, :3].reshape(-1, 9)).abs().max()
+    err = (model.predict(far) - arm.pose(far)[..., :3, :3].reshape(-1, 9)).abs().max()
     assert err < 1e-6
 
 
@@ -48,7 +48,7 @@ def test_pose_model_gives_proper_se3(arm, train, far):
     theta, pose = train
     model = KBM(6, 12, dtype=F64).fit(theta, pose[..., :3, :].reshape(-1, 12))
     pred = model.pose(far)
-    torch.testing.assert_close(pred, arm.fk(far), atol=1e-6, rtol=0)
+    torch.testing.assert_close(pred, arm.pose(far), atol=1e-6, rtol=0)
     r = pred[..., :3, :3]
     torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(3, dtype=F64).expand_as(r), atol=1e-12, rtol=0)
     assert torch.allclose(torch.linalg.det(r), torch.ones(r.shape[0], dtype=F64))
@@ -79,7 +79,7 @@ def test_jacobian_of_exact_model_is_robot_linear_jacobian(arm, train, far):
     theta, pose = train
     model = KBM(6, 3, dtype=F64).fit(theta, pose[..., :3, 3])
     pts = far[:50]
-    torch.testing.assert_close(model.jacobian(pts), arm.jacobian(pts)[..., :3, :], atol=1e-6, rtol=0)
+    torch.testing.assert_close(model.jacobian(pts), arm.position_jacobian(pts), atol=1e-6, rtol=0)
 
 
 def test_panda_pose_exact_from_samples_within_joint_limits():
@@ -96,10 +96,10 @@ def test_panda_pose_exact_from_samples_within_joint_limits():
     g = torch.Generator().manual_seed(3)
     lim = robot.joint_limits
     theta = sample_uniform(2 * 3**7, lim[:, 0], lim[:, 1], generator=g, dtype=F64)
-    model = KBM(7, 12, dtype=F64).fit(theta, pose_to_features(robot.fk(theta)))
+    model = KBM(7, 12, dtype=F64).fit(theta, pose_to_features(robot.pose(theta)))
     test = sample_intra(500, 7, math.pi, generator=g, dtype=F64)
-    assert (model.predict(test) - pose_to_features(robot.fk(test))).abs().max() < 1e-8
-    torch.testing.assert_close(model.jacobian(test[:20])[:, [3, 7, 11]], robot.jacobian(test[:20])[:, :3], atol=1e-8, rtol=0)
+    assert (model.predict(test) - pose_to_features(robot.pose(test))).abs().max() < 1e-8
+    torch.testing.assert_close(model.jacobian(test[:20])[:, [3, 7, 11]], robot.position_jacobian(test[:20]), atol=1e-8, rtol=0)
 
 
 @pytest.mark.parametrize("variant", ["bezier", "spline"])

@@ -46,7 +46,7 @@ def test_from_dh_fk_matches_dh_product_float64(batch, n):
     g = torch.Generator().manual_seed(1)
     theta = (2 * torch.rand(*batch, n, generator=g, dtype=torch.float64) - 1) * math.pi
     expected = dh_product(a, alpha, d, offset, theta)
-    got = robot.fk(theta)
+    got = robot.pose(theta)
     assert got.shape == (*batch, 4, 4)
     torch.testing.assert_close(got, expected, atol=1e-12, rtol=0)
     torch.testing.assert_close(robot.position(theta), expected[..., :3, 3], atol=1e-12, rtol=0)
@@ -56,7 +56,7 @@ def test_from_dh_float32_close_to_float64_product():
     a, alpha, d, offset = random_dh(6, seed=3)
     robot = from_dh(a, alpha, d, offset, dtype=torch.float32)
     theta = (2 * torch.rand(50, 6, generator=torch.Generator().manual_seed(2), dtype=torch.float64) - 1) * math.pi
-    got = robot.fk(theta.float())
+    got = robot.pose(theta.float())
     assert got.dtype == torch.float32
     torch.testing.assert_close(got.double(), dh_product(a, alpha, d, offset, theta), atol=1e-5, rtol=0)
 
@@ -64,7 +64,7 @@ def test_from_dh_float32_close_to_float64_product():
 def test_from_dh_offset_defaults_to_zero():
     a, alpha, d, _ = random_dh(4, seed=5)
     theta = torch.rand(8, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    got = from_dh(a, alpha, d, dtype=torch.float64).fk(theta)
+    got = from_dh(a, alpha, d, dtype=torch.float64).pose(theta)
     torch.testing.assert_close(got, dh_product(a, alpha, d, [0.0] * 4, theta), atol=1e-12, rtol=0)
 
 
@@ -88,7 +88,7 @@ def test_thesis_arm_rest_pose_is_1_2_m_along_x():
     expected = dh_product([0.2] * 6, [math.pi / 2] * 6, [0.0] * 6, [0.0] * 6, zero)
     torch.testing.assert_close(expected[:3, 3], torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64), atol=1e-15, rtol=0)
     torch.testing.assert_close(robot.position(zero), expected[:3, 3], atol=1e-12, rtol=0)
-    torch.testing.assert_close(robot.fk(zero), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(robot.pose(zero), expected, atol=1e-12, rtol=0)
     assert robot.dh["alpha"].tolist() == [math.pi / 2] * 6
 
 
@@ -99,7 +99,7 @@ def test_thesis_arm_tool_lengthens_last_link_by_0_2_m():
     zero = torch.zeros(6, dtype=torch.float64)
     torch.testing.assert_close(tool.position(zero), torch.tensor([1.4, 0.0, 0.0], dtype=torch.float64), atol=1e-12, rtol=0)
     theta = (2 * torch.rand(20, 6, generator=torch.Generator().manual_seed(4), dtype=torch.float64) - 1) * math.pi
-    pose = plain.fk(theta)
+    pose = plain.pose(theta)
     shift = tool.position(theta) - pose[..., :3, 3]
     # a_6 is along the last frame's x axis, so the tip moves 0.2 m along it.
     torch.testing.assert_close(shift, 0.2 * pose[..., :3, 0], atol=1e-12, rtol=0)
@@ -147,7 +147,7 @@ def test_dh_urdf_loads_like_from_dh():
     a, alpha, d, offset = random_dh(4, seed=13)
     theta = torch.rand(5, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     via_urdf = Robot(dh_to_urdf(a, alpha, d, offset), "ee_link", dtype=torch.float64)
-    torch.testing.assert_close(via_urdf.fk(theta), from_dh(a, alpha, d, offset, dtype=torch.float64).fk(theta), atol=0, rtol=0)
+    torch.testing.assert_close(via_urdf.pose(theta), from_dh(a, alpha, d, offset, dtype=torch.float64).pose(theta), atol=0, rtol=0)
 
 
 def test_from_dh_rejects_bad_parameters():

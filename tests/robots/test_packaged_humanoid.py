@@ -51,7 +51,7 @@ def test_fk_matches_pytorch_kinematics(side, dtype):
     lim = robot.joint_limits
     gen = torch.Generator().manual_seed(5)
     theta = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * torch.rand(64, 10, generator=gen, dtype=dtype)
-    ours = robot.fk(theta)  # (64, 4, 4)
+    ours = robot.pose(theta)  # (64, 4, 4)
     ref = robot.chain.forward_kinematics(theta).get_matrix()
     assert ours.dtype == dtype and ours.shape == (64, 4, 4)
     # pytorch-kinematics rounds the URDF origins to float32 (~1e-7 m), so float32 tolerance
@@ -64,7 +64,7 @@ def test_fk_matches_pytorch_kinematics(side, dtype):
 def test_without_pinocchio(monkeypatch):
     monkeypatch.setitem(sys.modules, "pinocchio", None)  # import pinocchio now fails
     robot = icub_arm(dtype=torch.float64)
-    pose = robot.fk(torch.zeros(10, dtype=torch.float64))
+    pose = robot.pose(torch.zeros(10, dtype=torch.float64))
     assert pose.shape == (4, 4) and math.isclose(float(torch.linalg.det(pose[:3, :3])), 1.0, rel_tol=1e-9)
 
 

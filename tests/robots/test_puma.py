@@ -59,7 +59,7 @@ def test_fk_equals_rtb_fkine(ref, dof):
     q, _, _ = states(20, dof, seed=dof)
     assert robot.dof == dof and robot.joint_names == [f"joint_{i}" for i in range(1, dof + 1)]
     expected = np.stack([ref.fkine(qi).A for qi in q])
-    np.testing.assert_allclose(robot.fk(t64(q, dof)).numpy(), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(robot.pose(t64(q, dof)).numpy(), expected, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("dof", DOFS)
@@ -140,7 +140,7 @@ def test_tool_mass_equals_rtb_payload(offset):
     # the tool matters and FK is still the flange's
     plain = puma560(6, dtype=torch.float64)
     assert rel_err(tau, plain.inverse_dynamics(t64(q, 6), t64(qd, 6), t64(qdd, 6)).numpy()) > 1e-2
-    torch.testing.assert_close(robot.fk(t64(q, 6)), plain.fk(t64(q, 6)))
+    torch.testing.assert_close(robot.pose(t64(q, 6)), plain.pose(t64(q, 6)))
 
 
 def test_tool_on_a_4_dof_arm_stays_attached():

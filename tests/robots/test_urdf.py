@@ -117,7 +117,7 @@ def test_structure(robot64):
 @pytest.mark.parametrize("batch", BATCHES)
 def test_fk_float64_exact_against_reference(robot64, batch):
     theta = random_theta(batch, torch.float64)
-    got = robot64.fk(theta)
+    got = robot64.pose(theta)
     assert got.shape == (*batch, 4, 4)
     flat = theta.reshape(-1, DOF)
     ref = torch.stack([reference_fk(TEST_URDF, "tool", "base", q) for q in flat]).reshape(*batch, 4, 4)
@@ -126,7 +126,7 @@ def test_fk_float64_exact_against_reference(robot64, batch):
 
 def test_root_defaults_to_urdf_root(robot64):
     theta = random_theta((6,), torch.float64)
-    torch.testing.assert_close(from_urdf(TEST_URDF, "tool", dtype=torch.float64).fk(theta), robot64.fk(theta), atol=0, rtol=0)
+    torch.testing.assert_close(from_urdf(TEST_URDF, "tool", dtype=torch.float64).pose(theta), robot64.pose(theta), atol=0, rtol=0)
 
 
 def test_sub_chain_between_inner_links():
@@ -134,7 +134,7 @@ def test_sub_chain_between_inner_links():
     assert robot.joint_names == ["j3", "j4"]
     theta = random_theta((3,), torch.float64, dof=2)
     ref = torch.stack([reference_fk(TEST_URDF, "l4", "l2", q) for q in theta])
-    torch.testing.assert_close(robot.fk(theta), ref, atol=1e-12, rtol=0)
+    torch.testing.assert_close(robot.pose(theta), ref, atol=1e-12, rtol=0)
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -145,7 +145,7 @@ def test_fk_and_jacobian_match_pytorch_kinematics(dtype, batch):
     flat = theta.reshape(-1, DOF)
     pk_pose = robot.chain.forward_kinematics(flat).get_matrix().reshape(*batch, 4, 4)
     pk_jac = robot.chain.jacobian(flat).reshape(*batch, 6, DOF)
-    pose, jac = robot.fk(theta), robot.jacobian(theta)
+    pose, jac = robot.pose(theta), robot.pose_jacobian(theta)
     assert pose.dtype == dtype and jac.shape == (*batch, 6, DOF)
     # pytorch-kinematics rounds URDF origins to float32, so even in float64 it agrees only to ~1e-7.
     tol = 1e-5 if dtype == torch.float32 else 1e-6
@@ -156,19 +156,19 @@ def test_fk_and_jacobian_match_pytorch_kinematics(dtype, batch):
 def test_jacobian_linear_rows_match_jacrev(robot64):
     for q in random_theta((8,), torch.float64, seed=5):
         auto = torch.func.jacrev(robot64.position)(q)  # (3, dof)
-        torch.testing.assert_close(robot64.jacobian(q)[:3], auto, atol=1e-10, rtol=0)
+        torch.testing.assert_close(robot64.pose_jacobian(q)[:3], auto, atol=1e-10, rtol=0)
 
 
 def test_jacobian_matches_finite_differences(robot64):
     h = 1e-6
     for q in random_theta((4,), torch.float64, seed=6):
-        jac = robot64.jacobian(q)
+        jac = robot64.pose_jacobian(q)
         for j in range(DOF):
             e = torch.zeros(DOF, dtype=torch.float64)
             e[j] = h
-            tp, tm = robot64.fk(q + e), robot64.fk(q - e)
+            tp, tm = robot64.pose(q + e), robot64.pose(q - e)
             dp = (tp[:3, 3] - tm[:3, 3]) / (2 * h)
-            w_hat = (tp[:3, :3] - tm[:3, :3]) / (2 * h) @ robot64.fk(q)[:3, :3].T  # skew(w)
+            w_hat = (tp[:3, :3] - tm[:3, :3]) / (2 * h) @ robot64.pose(q)[:3, :3].T  # skew(w)
             w = torch.stack([w_hat[2, 1], w_hat[0, 2], w_hat[1, 0]])
             torch.testing.assert_close(jac[:3, j], dp, atol=1e-8, rtol=0)
             torch.testing.assert_close(jac[3:, j], w, atol=1e-8, rtol=0)
@@ -176,10 +176,10 @@ def test_jacobian_matches_finite_differences(robot64):
 
 def test_batched_equals_per_sample_loop(robot64):
     theta = random_theta((4, 5), torch.float64, seed=7)
-    pose, jac = robot64.fk(theta), robot64.jacobian(theta)
+    pose, jac = robot64.pose(theta), robot64.pose_jacobian(theta)
     for idx in np.ndindex(4, 5):
-        torch.testing.assert_close(pose[idx], robot64.fk(theta[idx]), atol=1e-15, rtol=0)
-        torch.testing.assert_close(jac[idx], robot64.jacobian(theta[idx]), atol=1e-15, rtol=0)
+        torch.testing.assert_close(pose[idx], robot64.pose(theta[idx]), atol=1e-15, rtol=0)
+        torch.testing.assert_close(jac[idx], robot64.pose_jacobian(theta[idx]), atol=1e-15, rtol=0)
 
 
 def test_gradcheck_position(robot64):
@@ -189,9 +189,9 @@ def test_gradcheck_position(robot64):
 
 def test_non_tensor_inputs(robot64):
     theta = random_theta((3,), torch.float64, seed=9)
-    expected = robot64.fk(theta)
-    torch.testing.assert_close(robot64.fk(theta.tolist()), expected, atol=0, rtol=0)
-    torch.testing.assert_close(robot64.fk(theta.numpy()), expected, atol=0, rtol=0)
+    expected = robot64.pose(theta)
+    torch.testing.assert_close(robot64.pose(theta.tolist()), expected, atol=0, rtol=0)
+    torch.testing.assert_close(robot64.pose(theta.numpy()), expected, atol=0, rtol=0)
     assert robot64.position(torch.zeros(DOF, dtype=torch.long)).dtype == torch.float64
 
 
@@ -202,7 +202,7 @@ def test_to_float64_is_exact_and_moves_chain():
     assert robot.dtype == torch.float64 and robot.joint_limits.dtype == torch.float64
     assert robot.chain.dtype == torch.float64
     theta = random_theta((), torch.float64, seed=10)
-    torch.testing.assert_close(robot.fk(theta), reference_fk(TEST_URDF, "tool", "base", theta), atol=1e-12, rtol=0)
+    torch.testing.assert_close(robot.pose(theta), reference_fk(TEST_URDF, "tool", "base", theta), atol=1e-12, rtol=0)
     robot.chain.forward_kinematics(theta[None])  # the moved chain runs in float64
 
 
@@ -210,11 +210,11 @@ def test_path_bytes_and_str_give_the_same_robot(tmp_path, robot64):
     file = tmp_path / "arm.urdf"
     file.write_text(TEST_URDF)
     theta = random_theta((7,), torch.float64, seed=11)
-    expected = robot64.fk(theta)
+    expected = robot64.pose(theta)
     for source in (file, str(file), TEST_URDF.encode(), TEST_URDF):
         robot = from_urdf(source, "tool", "base", dtype=torch.float64)
         assert robot.urdf == TEST_URDF and robot.joint_names == robot64.joint_names
-        torch.testing.assert_close(robot.fk(theta), expected, atol=0, rtol=0)
+        torch.testing.assert_close(robot.pose(theta), expected, atol=0, rtol=0)
 
 
 def test_parsing_is_silent(capfd):
@@ -232,7 +232,7 @@ def test_missing_axis_defaults_to_x_as_in_the_urdf_spec():
     text = """<robot name="r"><link name="a"/><link name="b"/>
       <joint name="j" type="continuous"><parent link="a"/><child link="b"/></joint></robot>"""
     robot = from_urdf(text, "b", dtype=torch.float64)
-    torch.testing.assert_close(robot.jacobian(torch.zeros(1, dtype=torch.float64))[3:, 0],
+    torch.testing.assert_close(robot.pose_jacobian(torch.zeros(1, dtype=torch.float64))[3:, 0],
                                torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
     torch.testing.assert_close(robot.joint_limits, torch.tensor([[-math.pi, math.pi]], dtype=torch.float64))
 
@@ -240,9 +240,9 @@ def test_missing_axis_defaults_to_x_as_in_the_urdf_spec():
 # ----------------------------------------------------------------------------- bad inputs
 def test_wrong_dof_message(robot64):
     with pytest.raises(ValueError, match=r"^expected theta of shape \(\.\.\., 5\) \(joint angles in radians\), got \(128, 7\)$"):
-        robot64.fk(torch.zeros(128, 7, dtype=torch.float64))
+        robot64.pose(torch.zeros(128, 7, dtype=torch.float64))
     with pytest.raises(ValueError, match=r"expected theta of shape \(\.\.\., 5\).*got \(\)"):
-        robot64.jacobian(torch.tensor(0.0, dtype=torch.float64))
+        robot64.pose_jacobian(torch.tensor(0.0, dtype=torch.float64))
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
@@ -255,7 +255,7 @@ def test_non_finite_theta(robot64, bad):
 
 def test_dtype_mix(robot64):
     with pytest.raises(TypeError, match=r"theta has dtype torch.float32 but the robot has dtype torch.float64"):
-        robot64.fk(torch.zeros(DOF, dtype=torch.float32))
+        robot64.pose(torch.zeros(DOF, dtype=torch.float32))
 
 
 @pytest.mark.parametrize("text, message", [
@@ -319,8 +319,8 @@ def test_panda_against_pytorch_kinematics(dtype, end):
     low, high = robot.joint_limits.unbind(-1)
     theta = low + (high - low) * torch.rand(64, 7, generator=torch.Generator().manual_seed(0), dtype=dtype)
     tol = 1e-5 if dtype == torch.float32 else 1e-6
-    torch.testing.assert_close(robot.fk(theta), robot.chain.forward_kinematics(theta).get_matrix(), atol=tol, rtol=0)
-    torch.testing.assert_close(robot.jacobian(theta), robot.chain.jacobian(theta), atol=tol, rtol=0)
+    torch.testing.assert_close(robot.pose(theta), robot.chain.forward_kinematics(theta).get_matrix(), atol=tol, rtol=0)
+    torch.testing.assert_close(robot.pose_jacobian(theta), robot.chain.jacobian(theta), atol=tol, rtol=0)
 
 
 def test_panda_float64_reference_and_rest_pose():
@@ -330,7 +330,7 @@ def test_panda_float64_reference_and_rest_pose():
     text = path.read_text()
     theta = random_theta((3,), torch.float64, seed=12, dof=7)
     for q in theta:
-        torch.testing.assert_close(robot.fk(q), reference_fk(text, "panda_link8", "panda_link0", q), atol=1e-12, rtol=0)
+        torch.testing.assert_close(robot.pose(q), reference_fk(text, "panda_link8", "panda_link0", q), atol=1e-12, rtol=0)
     # Rest pose from the file: z = 0.333 + 0.316 + 0.384 - 0.107, x = 0.088.
     torch.testing.assert_close(robot.position(torch.zeros(7, dtype=torch.float64)),
                                torch.tensor([0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], dtype=torch.float64),
@@ -343,7 +343,7 @@ def test_panda_helper_matches_from_urdf():
     b = from_urdf(path, "panda_link8", "panda_link0", dtype=torch.float64)
     q = torch.linspace(-1, 1, 7, dtype=torch.float64)
     assert a.dof == 7
-    torch.testing.assert_close(a.fk(q), b.fk(q), rtol=0, atol=0)
+    torch.testing.assert_close(a.pose(q), b.pose(q), rtol=0, atol=0)
 
 
 def test_example_robot_data_missing_file_message():

@@ -70,3 +70,13 @@ def test_train_wrapper_runs_the_packaged_main_job(tmp_path):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "quickstart.py"), "--help"], cwd=tmp_path,
                          capture_output=True, text=True, check=True, timeout=120)
     assert res.stdout.startswith("usage: kbm quickstart") and "--mlp-seconds" in res.stdout
+
+
+def test_readme_ik_block_runs():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    section = text.split("## Acting with a learned model", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert len(blocks) >= 1
+    scope: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), scope)  # its asserts check the claims
+    assert int(scope["follow"].iterations.max()) == 0

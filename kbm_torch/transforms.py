@@ -1,5 +1,5 @@
-"""Rigid transforms for the decomposition: a projection onto SO(3) with a stable derivative,
-inverses, products, checks of measured poses and pose errors.
+"""Rigid transforms: a projection onto SO(3) with a stable derivative, the SO(3) log / exp maps,
+inverses, checks of measured poses, pose errors and the geometric Jacobian of a pose derivative.
 
 The projection is the polar factor ``R = U D V^T`` of ``M = U S V^T`` (``D = diag(1, 1, det(U V^T))``),
 the nearest rotation in the Frobenius norm (the same map as :func:`kbm_torch.poses.project_to_so3`).
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from .._validation import check_finite
+from ._validation import check_finite
 
 FEATURES = 12  # rows of [R | p], row-major (kbm_torch.poses)
 
@@ -109,6 +109,28 @@ def features_to_se3(features: torch.Tensor) -> torch.Tensor:
     return torch.cat((top, bottom), dim=-2)
 
 
+def features_to_se3_derivatives(features: torch.Tensor, jac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Poses of ``[R | p]`` features and their derivatives through the projection onto SO(3).
+
+    Args:
+        features: ``(B, 12)`` rows of ``[R | p]``.
+        jac: ``(B, 12, d)`` their derivatives with respect to d variables.
+
+    Returns:
+        ``pose (B, 4, 4)`` (:func:`features_to_se3`) and ``dpose (B, d, 4, 4)``, its derivative
+        (the exact derivative of the projection, :func:`project_to_so3_jvp`).
+    """
+    b, d = jac.shape[0], jac.shape[-1]
+    m = features.reshape(b, 3, 4)
+    dm = jac.reshape(b, 3, 4, d).permute(0, 3, 1, 2)  # (B, d, 3, 4)
+    rot, drot = project_to_so3_jvp(m[..., :3], dm[..., :3])  # (B, 3, 3), (B, d, 3, 3)
+    pose = torch.zeros(b, 4, 4, dtype=features.dtype, device=features.device)
+    pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = rot, m[..., 3], 1
+    dpose = torch.zeros(b, d, 4, 4, dtype=features.dtype, device=features.device)
+    dpose[..., :3, :3], dpose[..., :3, 3] = drot, dm[..., 3]
+    return pose, dpose
+
+
 def se3_to_features(pose: torch.Tensor) -> torch.Tensor:
     """``(..., 4, 4)`` -> ``(..., 12)`` (rows of ``[R | p]``)."""
     return pose[..., :3, :].reshape(*pose.shape[:-2], FEATURES)
@@ -188,3 +210,84 @@ def pose_error(pose: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, 
     skew = rel - rel.transpose(-1, -2)
     sin = torch.stack((skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]), -1).norm(dim=-1) / 2
     return dp, torch.atan2(sin, cos)
+
+
+# ---------------------------------------------------------------------------- SO(3) log / exp
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """``(..., 3) -> (..., 3, 3)`` cross-product matrices ``[v]_x`` (``[v]_x w = v x w``)."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack((o, -z, y, z, o, -x, -y, x, o), dim=-1).reshape(*v.shape, 3)
+
+
+def vee(m: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3) -> (..., 3)``: the vector of the skew part of ``m`` (inverse of :func:`skew`)."""
+    return torch.stack((m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1) / 2
+
+
+def so3_exp(rotvec: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``(..., 3)`` (axis times angle, radians) -> rotations ``(..., 3, 3)`` (Rodrigues)."""
+    angle = rotvec.norm(dim=-1)[..., None, None]
+    small = angle < 1e-4
+    a2 = angle * angle
+    safe = torch.where(small, torch.ones_like(angle), angle)
+    s = torch.where(small, 1 - a2 / 6, torch.sin(safe) / safe)  # sin(t)/t
+    c = torch.where(small, 0.5 - a2 / 24, (1 - torch.cos(safe)) / (safe * safe))  # (1 - cos t)/t^2
+    k = skew(rotvec)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    return eye + s * k + c * (k @ k)
+
+
+def so3_log(rot: torch.Tensor) -> torch.Tensor:
+    """Rotations ``(..., 3, 3)`` -> rotation vectors ``(..., 3)`` with angle in ``[0, pi]``.
+
+    Accurate over the whole range: ``atan2`` of the skew and trace parts for the angle, and the
+    symmetric part for the axis near ``pi`` (where the skew part vanishes). At exactly ``pi`` the
+    sign of the axis is arbitrary (both are logs).
+    """
+    s = vee(rot)  # sin(t) * axis
+    sin = s.norm(dim=-1)
+    cos = ((rot.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    angle = torch.atan2(sin, cos)
+    # regular and small angles: axis * angle = s * t / sin(t)
+    safe_sin = torch.where(sin > 1e-12, sin, torch.ones_like(sin))
+    factor = torch.where(angle < 1e-4, 1 + angle * angle / 6, angle / safe_sin)
+    regular = s * factor[..., None]
+    # near pi: (R + R^T)/2 - cos I = (1 - cos) a a^T; take the column of the largest diagonal
+    sym = (rot + rot.transpose(-1, -2)) / 2 - cos[..., None, None] * torch.eye(3, dtype=rot.dtype, device=rot.device)
+    outer = sym / (1 - cos).clamp_min(1e-12)[..., None, None]
+    col = outer.diagonal(dim1=-2, dim2=-1).argmax(-1)  # (...)
+    axis = torch.take_along_dim(outer, col[..., None, None].expand(*col.shape, 3, 1), dim=-1)[..., 0]
+    axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    sign = torch.where((axis * s).sum(-1) < 0, -torch.ones_like(sin), torch.ones_like(sin))
+    near_pi = (axis * sign[..., None]) * angle[..., None]
+    return torch.where((cos < -0.99)[..., None], near_pi, regular)
+
+
+def so3_right_jacobian_inverse(rotvec: torch.Tensor) -> torch.Tensor:
+    """``J_r^{-1}(phi)``, ``(..., 3) -> (..., 3, 3)``: ``log(exp(phi) exp(d)) = phi + J_r^{-1}(phi) d + O(d^2)``."""
+    angle = rotvec.norm(dim=-1)[..., None, None]
+    small = angle < 1e-4
+    safe = torch.where(small, torch.ones_like(angle), angle)
+    half = safe / 2
+    # 1/t^2 - (1 + cos t) / (2 t sin t) = (1 - (t/2) cot(t/2)) / t^2; series 1/12 + t^2/720
+    coef = torch.where(small, 1 / 12 + angle * angle / 720, (1 - half / torch.tan(half)) / (safe * safe))
+    k = skew(rotvec)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    return eye + k / 2 + coef * (k @ k)
+
+
+def twist_jacobian(pose: torch.Tensor, dpose: torch.Tensor) -> torch.Tensor:
+    """Geometric Jacobian from a pose and its partial derivatives.
+
+    Args:
+        pose: ``(..., 4, 4)`` end-effector pose ``T = [R | p]`` in the base frame.
+        dpose: ``(..., dof, 4, 4)`` partial derivatives ``dT / dtheta_j``.
+
+    Returns:
+        ``(..., 6, dof)``, rows ``(v; w)``: ``v_j = dp / dtheta_j`` (linear velocity of the end point)
+        and ``w_j = vee(dR/dtheta_j R^T)`` (angular velocity), both in the base frame.
+    """
+    rot = pose[..., None, :3, :3]
+    omega = dpose[..., :3, :3] @ rot.transpose(-1, -2)  # (..., dof, 3, 3), skew for a proper dR
+    return torch.cat((dpose[..., :3, 3], vee(omega)), dim=-1).transpose(-1, -2)
