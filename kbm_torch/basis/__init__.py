@@ -1,4 +1,5 @@
-"""Pure tensor maths of the KBM basis: per-joint functions, tensor products, derivatives."""
+"""Pure tensor maths of the KBM basis: per-joint functions, tensor products, derivatives, subdivision
+of the control net onto joint boxes."""
 from .joint import (
     SPLINE_CENTRES,
     bezier_matrix,
@@ -9,6 +10,13 @@ from .joint import (
     spline_matrix,
     trig_features,
     trig_features_derivative,
+)
+from .subdivision import (
+    bisect_control_points,
+    bisection_matrices,
+    interval_matrices,
+    subdivide_control_points,
+    subdivide_control_points_naive,
 )
 from .tensor import (
     contract,
@@ -35,4 +43,9 @@ __all__ = [
     "tensor_product_rows",
     "tensor_product_row_derivatives",
     "split_point",
+    "interval_matrices",
+    "subdivide_control_points",
+    "subdivide_control_points_naive",
+    "bisection_matrices",
+    "bisect_control_points",
 ]

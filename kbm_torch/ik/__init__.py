@@ -1,7 +1,19 @@
 """Inverse kinematics on any :class:`~kbm_torch.kinematics.KinematicsModel`: batched
-Levenberg-Marquardt (:func:`solve_ik`) and, on a KBM, subdivision IK that returns every solution in
-a joint box."""
+Levenberg-Marquardt (:func:`solve_ik`) and, on a KBM (or one part of a ``ComposedKBM``), subdivision IK
+that returns every solution of a position target in a joint box (:func:`subdivision_ik`)."""
 from .lm import solve_ik
+from .nets import net_excludes_ball, part_position_net, position_net
 from .solution import IKSolution
+from .subdivision import IncompleteSubdivisionWarning, SubdivisionResult, subdivision_ik, subdivision_ik_part
 
-__all__ = ["solve_ik", "IKSolution"]
+__all__ = [
+    "solve_ik",
+    "IKSolution",
+    "subdivision_ik",
+    "subdivision_ik_part",
+    "SubdivisionResult",
+    "IncompleteSubdivisionWarning",
+    "net_excludes_ball",
+    "position_net",
+    "part_position_net",
+]
