@@ -41,6 +41,7 @@ EXPERIMENTS = {
     "fig6_15": ("fig6_15", "NLMS adaptation of a (4, 4) decomposition vs a single KBM to a 400 mm last link and a +10 deg joint shift; only n1 / only n2"),
     "dbm_structures": ("dbm_structures", "Beyond the thesis: full (Table 3.1), serial and Lagrangian DBM structures on the Fig. 6.9a setup, error vs samples at 0 and 5 % noise, parameter counts dof 1-7"),
     "icub_decomposition": ("icub_decomposition", "iCub torso + arm (10 dof, URDF) learned from end-effector poses by a (3, 3, 4) decomposition"),
+    "reaching": ("reaching", "Beyond the thesis: Panda reaching targets by IK on its learned model, updated after every reach, with an unknown 150 mm tool (+3 deg joint offsets)"),
 }
 DEFAULT_OUT = os.path.join("train", "results")
 

@@ -6,6 +6,7 @@ import json
 import os
 
 import pytest
+import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 NOTEBOOKS = sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb")))
@@ -142,11 +143,39 @@ def check_dynamics(scope, out):
     assert "notebook ran in" in out
 
 
+def check_reaching(scope, out):
+    text = " ".join(_markdown("04_reaching.ipynb").split())
+    errors, stays, last10 = scope["errors"], scope["stays"], scope["last10"]
+    n = scope["N_REACHES"]
+    assert n == 35 and all(len(e) == n for e in errors.values())
+    assert "+3° offsets on joints 2 and 6" in text and "150 mm along the flange's z axis" in text
+    # 1. the tool alone
+    assert "misses the targets by about the tool's length (median 150 mm)" in text
+    assert 140 < scope["R"]._median(errors["no learning"]) < 160
+    assert "after 35 reaches it is still more than 50 mm off" in text and last10["KBM, NLMS"] > 50
+    assert stays["KBM, NLMS"] is None
+    assert "needs at least 27 reaches" in text and "within the first 32 reaches and stays there" in text
+    assert stays["(4, 3), RLS n2"] is not None and 27 <= stays["(4, 3), RLS n2"] <= 32
+    assert "IK on the true robot is exact to < 0.01 mm" in text and max(errors["exact model"]) < 0.01
+    assert scope["ax_err"].get_yscale() == "log" and len(scope["ax_err"].lines) == 5
+    # 2. tool and offsets: n2 alone cannot absorb joint 2's offset
+    assert "is still more than 10 mm off after 35 reaches" in text and scope["both_last10"] > 10
+    # 3. the arm: a tool's length beyond the target at the first reach, on it at the last
+    run = scope["run"]
+    assert "(about 150 mm) beyond it" in text and 140 < run["position_mm"][0] < 160
+    assert "to < 0.1 mm" in text and run["position_mm"][-1] < 0.1
+    pts = scope["arm_points"](run["truth"], torch.tensor(run["theta"][-1], dtype=torch.float64))
+    assert pts.shape == (10, 3) and float((pts[-1] - pts[-2]).norm()) == pytest.approx(0.15, abs=1e-12)
+    assert float((pts[-1] - run["targets"][-1][:3, 3]).norm()) * 1000 == pytest.approx(run["position_mm"][-1], rel=1e-6)
+    assert "notebook ran in" in out
+
+
 CHECKS = {
     "tour.ipynb": (check_tour, ()),
     "01_kbm_vs_mlp.ipynb": (check_kbm_vs_mlp, ("matplotlib",)),
     "02_lightning_training.ipynb": (check_lightning_training, ("lightning",)),
     "03_dynamics.ipynb": (check_dynamics, ("matplotlib",)),
+    "04_reaching.ipynb": (check_reaching, ("matplotlib",)),
 }
 
 
