@@ -17,6 +17,7 @@ import torch
 from ._validation import check_finite
 
 FEATURES = 12  # rows of [R | p], row-major (kbm_torch.poses)
+POSITION_FEATURES = (3, 7, 11)  # the translation's entries among those 12 features
 
 
 def _polar(m: torch.Tensor):

@@ -1,4 +1,6 @@
+import importlib.util
 import math
+import pathlib
 
 import pytest
 import torch
@@ -22,6 +24,15 @@ def uniform(shape, low, high, gen, dtype=torch.float64):
 
 def deg(x):
     return math.radians(x)
+
+
+def load_benchmark(name: str):
+    """The script ``benchmarks/<name>.py`` imported as a module (the benchmarks are no package)."""
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 # ---- quick runs of the experiments (tests/experiments): one module named conftest for the whole

@@ -34,6 +34,7 @@ import torch
 
 from ..decomposition import ComposedKBM
 from ..ik import solve_ik
+from ..kinematics import PoseKinematics
 from ..models import KBM
 from ..poses import pose_to_features
 from ..robots import panda
@@ -152,8 +153,9 @@ WINDOW = 5  # plotted: median over the repetitions and a centred window of WINDO
 
 
 # ---------------------------------------------------------------- robots
-class DeformedRobot:
-    """The true robot ``nominal.pose(theta + offset) @ tool`` (implements the kinematics contract).
+class DeformedRobot(PoseKinematics):
+    """The true robot ``nominal.pose(theta + offset) @ tool`` (implements the kinematics contract;
+    ``position`` and the Jacobians' other forms come from :class:`~kbm_torch.kinematics.PoseKinematics`).
 
     Args:
         nominal: a :class:`~kbm_torch.robots.Robot`.
@@ -161,8 +163,6 @@ class DeformedRobot:
             ``theta + offset``).
         tool: ``(4, 4)`` rigid transform after the end link.
     """
-
-    has_orientation = True
 
     def __init__(self, nominal, offset: torch.Tensor, tool: torch.Tensor):
         self.nominal, self.dof = nominal, nominal.dof
@@ -174,9 +174,6 @@ class DeformedRobot:
         """``(..., dof) -> (..., 4, 4)``."""
         return self.nominal.pose(theta + self.offset) @ self.tool
 
-    def position(self, theta: torch.Tensor) -> torch.Tensor:
-        return self.pose(theta)[..., :3, 3]
-
     def pose_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pose ``(..., 4, 4)`` and geometric Jacobian ``(..., 6, dof)`` of the tool point: ``v + w x (R t)``."""
         pose, jac = self.nominal.pose_and_jacobian(theta + self.offset)
@@ -184,16 +181,6 @@ class DeformedRobot:
         w = jac[..., 3:, :]  # (..., 3, dof)
         v = jac[..., :3, :] + torch.linalg.cross(w, lever[..., :, None].expand_as(w), dim=-2)
         return pose @ self.tool, torch.cat((v, w), dim=-2)
-
-    def pose_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
-        return self.pose_and_jacobian(theta)[1]
-
-    def position_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        pose, jac = self.pose_and_jacobian(theta)
-        return pose[..., :3, 3], jac[..., :3, :]
-
-    def position_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
-        return self.pose_and_jacobian(theta)[1][..., :3, :]
 
 
 def nominal_robot():

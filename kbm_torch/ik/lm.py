@@ -122,22 +122,20 @@ def lm_step(model, state: IKState, problem: IKProblem) -> IKState:
     null_motion = state.null_motion
     if use_rest:
         null_motion = torch.where(better, _null_motion(a2, candidate, problem).norm(dim=-1), null_motion)
-    pe = torch.where(better, pe2, state.position_error)
-    re = torch.where(better, re2, state.rotation_error)
-    done = (pe < problem.position_tolerance) & (re < problem.rotation_tolerance) & (null_motion < problem.rest_tolerance)
-    stalled = damping >= _LAMBDA_MAX
-    return IKState(
+    new = IKState(
         theta=torch.where(b1, candidate, state.theta),
         residual=torch.where(b1, e2, e),
         jacobian=torch.where(b2, a2, a),
-        position_error=pe,
-        rotation_error=re,
+        position_error=torch.where(better, pe2, state.position_error),
+        rotation_error=torch.where(better, re2, state.rotation_error),
         damping=damping,
         null_scale=null_scale,
         null_motion=null_motion,
-        active=state.active & ~done & ~stalled,
+        active=state.active,
         iterations=state.iterations + state.active.long(),
     )
+    stalled = damping >= _LAMBDA_MAX
+    return new._replace(active=state.active & ~_converged(new, problem) & ~stalled)
 
 
 def _null_motion(a: torch.Tensor, theta: torch.Tensor, problem: IKProblem) -> torch.Tensor:
@@ -299,7 +297,7 @@ def solve_ik(
             solved = solved.reshape(n, r).any(dim=1).repeat_interleave(r)
             state = state._replace(active=state.active & ~solved)
         if callback is not None:
-            callback(it + 1, int(sub.active.sum()))
+            callback(it + 1, int(state.active.sum()))
     return _collect(state, problem, batch, n, r, target_rotation is None)
 
 
@@ -330,14 +328,15 @@ def _initial_state(model, theta: torch.Tensor, problem: IKProblem, damping: floa
     null_motion = torch.zeros_like(pe)
     if problem.rest is not None and problem.rest_gain > 0:
         null_motion = _null_motion(a, theta, problem).norm(dim=-1)
-    done = (pe < problem.position_tolerance) & (re < problem.rotation_tolerance) & (null_motion < problem.rest_tolerance)
-    return IKState(
+    state = IKState(
         theta=theta, residual=e, jacobian=a, position_error=pe, rotation_error=re,
         damping=torch.full((b,), float(damping), dtype=theta.dtype, device=theta.device),
         null_scale=torch.ones(b, dtype=theta.dtype, device=theta.device),
         null_motion=null_motion,
-        active=~done, iterations=torch.zeros(b, dtype=torch.long, device=theta.device),
+        active=torch.ones(b, dtype=torch.bool, device=theta.device),
+        iterations=torch.zeros(b, dtype=torch.long, device=theta.device),
     )
+    return state._replace(active=~_converged(state, problem))
 
 
 def _collect(state: IKState, problem: IKProblem, batch, n: int, r: int, position_only: bool) -> IKSolution:

@@ -26,10 +26,7 @@ from __future__ import annotations
 import torch
 
 from ..models.kbm import NotFittedError
-
-# Position columns of a 12-output model: row-major [R | p] (kbm_torch.transforms).
-POSE_POSITION_COLUMNS = (3, 7, 11)
-
+from ..transforms import POSITION_FEATURES
 
 def net_excludes_ball(
     nets: torch.Tensor, target: torch.Tensor, tolerance: float, *, margin=0.0, steps: int = 4
@@ -125,7 +122,7 @@ def position_columns(out: int, columns=None) -> list[int]:
         if out == 3:
             return [0, 1, 2]
         if out == 12:
-            return list(POSE_POSITION_COLUMNS)
+            return list(POSITION_FEATURES)
         raise ValueError(
             f"cannot tell the position outputs of a KBM with {out} outputs: expected 3 (positions) or 12 "
             "(rows of [R | p]); pass columns=(ix, iy, iz)"

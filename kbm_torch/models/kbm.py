@@ -15,7 +15,7 @@ from torch import nn
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
 from ..kinematics import check_joint_limits
-from ..transforms import features_to_se3, features_to_se3_derivatives, twist_jacobian
+from ..transforms import POSITION_FEATURES, features_to_se3, features_to_se3_derivatives, twist_jacobian
 from ..solvers import (
     BayesHyper,
     NormalEquations,
@@ -273,7 +273,7 @@ class KBM(BayesMixin, nn.Module):
         if self.out_features == 3:
             return [0, 1, 2]
         if self.out_features == 12:
-            return [3, 7, 11]
+            return list(POSITION_FEATURES)
         raise ValueError(
             f"{what} needs a model with out_features=3 (positions) or 12 (rows of [R | p]), this one has "
             f"{self.out_features}; use forward() / jacobian() for other outputs"

@@ -163,16 +163,6 @@ class Robot(PoseKinematics):
         """Alias of :meth:`pose` (pytorch-kinematics' name), ``(..., dof) -> (..., 4, 4)``."""
         return self.pose(theta)
 
-    def _geometric(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, dof)`` -> pose ``(B, 4, 4)`` and geometric Jacobian ``(B, 6, dof)``."""
-        frames, pose = self._frames(q)  # (B, dof, 4, 4), (B, 4, 4)
-        z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, dof, 3)
-        dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, dof, 3)
-        rev = self._rev[:, None]
-        v = torch.where(rev, torch.linalg.cross(z, dp), z)
-        w = torch.where(rev, z, torch.zeros_like(z))
-        return pose, torch.cat([v, w], dim=-1).transpose(-1, -2)
-
     def pose_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
         """Pose ``(..., 4, 4)`` and geometric Jacobian ``(..., 6, dof)`` in the root frame, from one pass.
 
@@ -185,7 +175,13 @@ class Robot(PoseKinematics):
             theta: ``(..., dof)`` joint values.
         """
         q, batch = self._flat(theta)
-        pose, jac = self._geometric(q)
+        frames, pose = self._frames(q)  # (B, dof, 4, 4), (B, 4, 4)
+        z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, dof, 3)
+        dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, dof, 3)
+        rev = self._rev[:, None]
+        v = torch.where(rev, torch.linalg.cross(z, dp), z)
+        w = torch.where(rev, z, torch.zeros_like(z))
+        jac = torch.cat([v, w], dim=-1).transpose(-1, -2)  # (B, 6, dof)
         return pose.reshape(*batch, 4, 4), jac.reshape(*batch, 6, self.dof)
 
     def jacobian(self, theta) -> torch.Tensor:

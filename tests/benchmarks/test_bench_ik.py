@@ -1,21 +1,14 @@
 """The IK benchmark (benchmarks/bench_ik.py) runs end to end in its --quick setting."""
-import importlib.util
 import json
 import math
 import pathlib
 
 import pytest
+from conftest import load_benchmark
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 pytest.importorskip("pytorch_kinematics")
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_ik", REPO / "benchmarks" / "bench_ik.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +19,7 @@ def record(tmp_path_factory):
         panda()
     except FileNotFoundError:
         pytest.skip("example-robot-data (the Panda URDF) is not installed")
-    bench = _bench()
+    bench = load_benchmark("bench_ik")
     out = tmp_path_factory.mktemp("bench_ik") / "ik"
     # one thread: on a shared CI machine the batched small solves otherwise wait on OpenMP (README)
     bench.main(["--quick", "--threads", "1", "--out", str(out)])

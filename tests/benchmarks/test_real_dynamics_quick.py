@@ -1,5 +1,4 @@
 """The real-data inverse-dynamics benchmark runs end to end in its --quick setting."""
-import importlib.util
 import json
 import math
 import pathlib
@@ -7,18 +6,11 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from conftest import load_benchmark
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
 EXTERNAL = SHARED / "data" / "external"
-
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_real_dynamics", REPO / "benchmarks" / "bench_real_dynamics.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +19,7 @@ def record(tmp_path_factory):
         pytest.skip(f"real data not present at {EXTERNAL}")
     pytest.importorskip("pinocchio")
     pytest.importorskip("gpytorch")
-    bench = _bench()
+    bench = load_benchmark("bench_real_dynamics")
     out = tmp_path_factory.mktemp("real_dynamics") / "quick"
     bench.main(["--quick", "--root", str(EXTERNAL), "--out", str(out)])
     on_disk = json.loads(pathlib.Path(str(out) + ".json").read_text())
@@ -118,7 +110,7 @@ def _two_link(n, seed):
 @pytest.mark.parametrize("learner", ["run_lagrangian", "run_dbm_full_friction", "run_dbm_serial_friction"])
 def test_friction_learners_recover_an_exact_rigid_body_arm(learner):
     """On torques the models can represent (up to tanh vs sign), every variant is nearly exact on held-out rows."""
-    bench = _bench()
+    bench = load_benchmark("bench_real_dynamics")
     d = _two_link(900, seed=3)
     train, val, test = torch.arange(0, 600), torch.arange(600, 700), torch.arange(700, 900)
     cfg = dict(val_max=100, ridges=[1e-8, 1.0], friction_ridges=[1e-8, 1.0], full_ridges=[1e-8, 1.0], full_n=600, dbm_n=600, dbm_val_n=300,
