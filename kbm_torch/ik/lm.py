@@ -12,8 +12,7 @@ all targets x starts at once as one tensor program (no Python loop over targets)
   shrinks) and rejected otherwise (lambda grows);
 - joint limits through the parametrisation ``theta = mid + half sin(phi)`` of each limited joint, in
   which the step is taken (joints with a range of 2 pi or more step in theta and wrap instead);
-  clamping a plain step leaves starts stuck on a limit: 98.1 % against 99.6 % success on the
-  benchmark's Panda targets with 8 starts;
+  clamping a plain step instead left many starts stuck on a limit;
 - optional null-space motion towards a rest posture, ``(I - A^+ A) k (rest - theta)``, which does
   not change the residual to first order (redundant arms).
 
@@ -344,7 +343,8 @@ def _collect(state: IKState, problem: IKProblem, batch, n: int, r: int, position
     pe, re = state.position_error.reshape(n, r), state.rotation_error.reshape(n, r)
     conv = (pe < problem.position_tolerance) & (re < problem.rotation_tolerance)
     cost = state.residual.pow(2).sum(-1).reshape(n, r)
-    score = torch.where(conv, cost, cost + cost.max().clamp_min(1.0) + 1.0)  # converged first
+    worst = cost.amax() if cost.numel() else cost.new_zeros(())
+    score = torch.where(conv, cost, cost + worst.clamp_min(1.0) + 1.0)  # converged first
     best = score.argmin(dim=1)  # (n,)
     rows = torch.arange(n, device=best.device)
     thetas = state.theta.reshape(n, r, dof)

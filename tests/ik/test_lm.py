@@ -148,6 +148,11 @@ def test_position_only_kbm():
         solve_ik(kbm, arm.pose(torch.zeros(3, dtype=F64)))
 
 
+def test_no_targets_give_an_empty_solution(arm6):
+    sol = solve_ik(arm6, torch.zeros(0, 3, dtype=F64), restarts=2, generator=torch.Generator().manual_seed(0))
+    assert sol.theta.shape == (0, 6) and sol.converged.shape == (0,) and sol.all_theta.shape == (0, 2, 6)
+
+
 def test_float32():
     arm = thesis_arm(4, dtype=torch.float32)
     target = arm.pose(torch.tensor([0.3, 0.2, -0.4, 0.5]))
