@@ -2,7 +2,8 @@
 
 ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (thesis ch. 3.2.2, friction neglected). The Pinocchio model is
 built once per Robot from ``robot.urdf`` (bodies from the URDF's ``<inertial>`` tags), every joint off
-the Robot's path is locked at 0 (``pin.buildReducedModel``), and the model is cached on the Robot.
+the Robot's path is locked at 0 (``pin.buildReducedModel``), and the model is cached on the Robot. A Robot
+with mimic joints on its path (``robot.is_coupled``) raises NotImplementedError.
 Everything is computed in float64 on the CPU with a Python loop over the samples (Pinocchio has no
 batched API); results come back in the input's dtype and device, without gradients.
 
@@ -119,6 +120,12 @@ def _check_robot(robot) -> None:
 
 def _cached(robot: Robot) -> _PinModel:
     _check_robot(robot)
+    if robot.is_coupled:
+        raise NotImplementedError(
+            f"dynamics of a Robot with mimic joints on its path are not implemented: the path joints "
+            f"{robot.path_joint_names} are coupled to the independent joints {robot.joint_names}; "
+            "pick an end link whose path has no mimic joints"
+        )
     cache = getattr(robot, "_pin_model", None)
     if cache is None:
         cache = _PinModel(robot)

@@ -48,19 +48,21 @@ _ICUB_SIDES = ("left", "right")
 
 
 def icub_urdf_bytes() -> bytes:
-    """The iCub URDF of example-robot-data (``icub_description/robots/icub.urdf``), made parseable.
+    """The iCub URDF of example-robot-data (``icub_description/robots/icub.urdf``) without its textures.
 
     The file has 28 ``<texture />`` elements without the ``filename`` attribute, which
-    ``urdf_parser_py`` (the parser of :mod:`kbm_torch.robots._urdf_parse` and of pytorch-kinematics)
-    requires, so it refuses the whole file. Textures only colour the meshes: they are removed and the
+    ``urdf_parser_py`` requires. :class:`~kbm_torch.robots.Robot` reads the raw file fine (its own
+    parser ignores textures), so this is only for other tools built on ``urdf_parser_py``; the
     kinematics are untouched.
 
     Returns:
         the cleaned URDF as XML bytes.
     """
-    from lxml import etree  # a dependency of pytorch-kinematics, like the URDF parser
+    from lxml import etree
 
-    root = etree.parse(str(example_robot_data_path("icub_description/robots/icub.urdf"))).getroot()
+    from ._urdf_xml import xml_parser
+
+    root = etree.parse(str(example_robot_data_path("icub_description/robots/icub.urdf")), xml_parser()).getroot()
     for texture in list(root.iter("texture")):
         if texture.get("filename") is None:
             texture.getparent().remove(texture)
@@ -102,4 +104,5 @@ def icub_arm(side: str = "left", *, torso: bool = True, end_link: str | None = N
     if not isinstance(torso, bool):
         raise TypeError(f"expected torso as a bool, got {type(torso).__name__}")
     end = f"{side[0]}_hand" if end_link is None else end_link
-    return from_urdf(icub_urdf_bytes(), end, "base_link" if torso else "chest", dtype=dtype, device=device)
+    path = example_robot_data_path("icub_description/robots/icub.urdf")
+    return from_urdf(path, end, "base_link" if torso else "chest", dtype=dtype, device=device)

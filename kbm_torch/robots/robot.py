@@ -11,11 +11,19 @@ import torch
 from .._validation import as_tensor, check_finite, check_last_dim
 from ..kinematics import PoseKinematics
 from ._geometry import rodrigues, skew
-from ._urdf_parse import parse_urdf, read_urdf_source, serial_path
+from ._urdf_parse import _parse_xml, parse_urdf, read_urdf_source, serial_path
+from ._urdf_xml import stripped_document
+from .coupling import trig_orders
 
 
 class Robot(PoseKinematics):
     """Serial chain of revolute/prismatic joints between two links of a URDF.
+
+    Mimic joints on the path (``<mimic joint=J multiplier=m offset=o>``) are coupled to their source:
+    the ``n_path`` path joints move as ``p = coupling @ q + coupling_offset`` from the ``dof``
+    independent joints ``q`` (a mimic of a mimic resolves to the root source, which may lie off the
+    path, e.g. the other finger of a gripper). ``theta`` everywhere means ``q``; Jacobians are
+    ``(6, n_path) @ coupling``. Without mimic joints ``coupling`` is the identity.
 
     The kinematics are computed here, not by pytorch-kinematics, because pytorch-kinematics 0.10
     rounds URDF origins to float32 while parsing (~2e-8 m off in float64). The float64 transforms
@@ -29,14 +37,25 @@ class Robot(PoseKinematics):
         device: device of the kinematics; default CPU.
 
     Attributes:
-        dof: number of movable joints on the path.
-        joint_names: their names, root to tip.
-        joint_types: ``"revolute"`` or ``"prismatic"`` per joint.
-        joint_limits: ``(dof, 2)`` ``[lower, upper]`` (continuous joints, missing limits: ``[-pi, pi]``).
+        dof: number of independent joints (movable path joints, mimic joints replaced by their sources).
+        joint_names: their names, in order of first use on the path, root to tip.
+        joint_types: ``"revolute"`` or ``"prismatic"`` per independent joint.
+        joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the independent joints, each its own URDF
+            limit (continuous joints, missing limits: ``[-pi, pi]``).
+        path_joint_names: the ``n_path`` movable joints on the path, root to tip (mimic joints included).
+        path_joint_types: ``"revolute"`` or ``"prismatic"`` per path joint.
+        coupling: ``(n_path, dof)`` float64 CPU tensor, ``coupling[i, k]`` = multiplier of independent
+            joint k in path joint i.
+        coupling_offset: ``(n_path,)`` float64 CPU tensor of offsets.
+        is_coupled: True when the path holds a mimic joint.
+        trig_orders: per independent joint, the trigonometric order of the pose in it (1 for an
+            ordinary revolute joint, None for a non-integer multiplier, 0 for prismatic only; see
+            :func:`kbm_torch.robots.coupling.trig_orders` and ``check_kbm_representable``).
         urdf: the URDF document as text (for Pinocchio).
         root_link, end_link: link names.
         dtype, device: where the kinematics live.
-        chain: the pytorch-kinematics ``SerialChain`` of the same path (built on first use).
+        chain: the pytorch-kinematics ``SerialChain`` of the same path (built on first use, from the
+            URDF's links and joints only; it takes the ``n_path`` path joint values).
 
     Example:
         >>> robot = from_urdf("panda.urdf", "panda_link8")  # doctest: +SKIP
@@ -51,11 +70,18 @@ class Robot(PoseKinematics):
         self.joint_names = list(path.joint_names)
         self.joint_types = list(path.joint_types)
         self.dof = len(self.joint_names)
+        self.path_joint_names = list(path.path_joint_names)
+        self.path_joint_types = list(path.path_joint_types)
+        self.n_path = len(self.path_joint_names)
         # float64 CPU masters; working copies follow dtype/device.
-        self._fixed64 = path.fixed  # (dof + 1, 4, 4)
-        self._axes64 = path.axes  # (dof, 3)
+        self.coupling = path.coupling  # (n_path, dof)
+        self.coupling_offset = path.coupling_offset  # (n_path,)
+        self.is_coupled = self.path_joint_names != self.joint_names or bool(path.coupling_offset.any())
+        self.trig_orders = trig_orders(self.path_joint_types, self.coupling)
+        self._fixed64 = path.fixed  # (n_path + 1, 4, 4)
+        self._axes64 = path.axes  # (n_path, 3)
         self._limits64 = path.limits  # (dof, 2)
-        self._is_revolute = torch.tensor([t == "revolute" for t in self.joint_types])
+        self._is_revolute = torch.tensor([t == "revolute" for t in self.path_joint_types])
         self._chain = None
         self.dh: dict[str, torch.Tensor] | None = None
         self._dh64: dict[str, torch.Tensor] | None = None
@@ -73,9 +99,11 @@ class Robot(PoseKinematics):
         if device is not None:
             self.device = torch.device(device)
         kw = dict(dtype=self.dtype, device=self.device)
-        self._fixed = self._fixed64.to(**kw)  # (dof + 1, 4, 4)
-        self._axes = self._axes64.to(**kw)  # (dof, 3)
-        self._k = skew(self._axes64).to(**kw)  # (dof, 3, 3)
+        self._fixed = self._fixed64.to(**kw)  # (n_path + 1, 4, 4)
+        self._axes = self._axes64.to(**kw)  # (n_path, 3)
+        self._k = skew(self._axes64).to(**kw)  # (n_path, 3, 3)
+        self._coupling_t = self.coupling.T.to(**kw)  # (dof, n_path)
+        self._offset = self.coupling_offset.to(**kw)
         self._k2 = (skew(self._axes64) @ skew(self._axes64)).to(**kw)
         self._rev = self._is_revolute.to(self.device)
         self.joint_limits = self._limits64.to(**kw)
@@ -97,13 +125,15 @@ class Robot(PoseKinematics):
 
             sink = io.StringIO()
             with contextlib.redirect_stderr(sink), contextlib.redirect_stdout(sink):
-                chain = pk.build_serial_chain_from_urdf(self._xml_bytes, self.end_link, self.root_link)
+                doc = stripped_document(_parse_xml(self._xml_bytes))
+                chain = pk.build_serial_chain_from_urdf(doc, self.end_link, self.root_link)
             self._chain = chain.to(dtype=self.dtype, device=self.device)
         return self._chain
 
     def __repr__(self) -> str:
+        coupled = f", n_path={self.n_path}" if self.is_coupled else ""
         return (
-            f"Robot(dof={self.dof}, {self.root_link!r} -> {self.end_link!r}, "
+            f"Robot(dof={self.dof}{coupled}, {self.root_link!r} -> {self.end_link!r}, "
             f"dtype={self.dtype}, device={self.device})"
         )
 
@@ -120,24 +150,26 @@ class Robot(PoseKinematics):
         """World transforms of each joint frame and of the end effector.
 
         Args:
-            q: ``(B, dof)`` validated joint values.
+            q: ``(B, dof)`` validated independent joint values.
 
         Returns:
-            ``(B, dof, 4, 4)`` joint frames (where each axis is expressed) and ``(B, 4, 4)`` pose.
+            ``(B, n_path, 4, 4)`` path joint frames (where each axis is expressed) and ``(B, 4, 4)`` pose.
         """
+        if self.is_coupled:
+            q = q @ self._coupling_t + self._offset  # (B, n_path) path joint values
         b = q.shape[0]
-        rot = rodrigues(self._k, self._k2, q)  # (B, dof, 3, 3)
+        rot = rodrigues(self._k, self._k2, q)  # (B, n_path, 3, 3)
         eye = torch.eye(3, dtype=q.dtype, device=q.device).expand_as(rot)
         rev = self._rev[:, None, None]
         rot = torch.where(rev, rot, eye)
-        trans = torch.where(self._rev[:, None], torch.zeros_like(self._axes), self._axes) * q[..., None]  # (B, dof, 3)
-        top = torch.cat([rot, trans[..., None]], dim=-1)  # (B, dof, 3, 4)
-        bottom = self._fixed[0, 3:].expand(b, self.dof, 1, 4)
-        motion = torch.cat([top, bottom], dim=-2)  # (B, dof, 4, 4)
+        trans = torch.where(self._rev[:, None], torch.zeros_like(self._axes), self._axes) * q[..., None]  # (B, n_path, 3)
+        top = torch.cat([rot, trans[..., None]], dim=-1)  # (B, n_path, 3, 4)
+        bottom = self._fixed[0, 3:].expand(b, self.n_path, 1, 4)
+        motion = torch.cat([top, bottom], dim=-2)  # (B, n_path, 4, 4)
 
         t = self._fixed[0].expand(b, 4, 4)
         frames = []
-        for j in range(self.dof):
+        for j in range(self.n_path):
             frames.append(t)
             t = t @ motion[:, j] @ self._fixed[j + 1]
         return torch.stack(frames, dim=1), t
@@ -167,7 +199,8 @@ class Robot(PoseKinematics):
         """Pose ``(..., 4, 4)`` and geometric Jacobian ``(..., 6, dof)`` in the root frame, from one pass.
 
         Jacobian rows are ``(v; w)`` (pytorch-kinematics' convention): revolute joint j with world
-        axis ``z_j`` at ``p_j`` gives ``v = z_j x (p_ee - p_j), w = z_j``; prismatic ``v = z_j, w = 0``.
+        axis ``z_j`` at ``p_j`` gives ``v = z_j x (p_ee - p_j), w = z_j``; prismatic ``v = z_j, w = 0``;
+        with mimic joints the path Jacobian is multiplied by ``coupling``.
         ``pose_jacobian``, ``position``, ``position_jacobian`` and ``position_and_jacobian`` come from
         :class:`~kbm_torch.kinematics.PoseKinematics`.
 
@@ -175,13 +208,15 @@ class Robot(PoseKinematics):
             theta: ``(..., dof)`` joint values.
         """
         q, batch = self._flat(theta)
-        frames, pose = self._frames(q)  # (B, dof, 4, 4), (B, 4, 4)
-        z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, dof, 3)
-        dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, dof, 3)
+        frames, pose = self._frames(q)  # (B, n_path, 4, 4), (B, 4, 4)
+        z = (frames[..., :3, :3] @ self._axes[:, :, None])[..., 0]  # (B, n_path, 3)
+        dp = pose[:, None, :3, 3] - frames[..., :3, 3]  # (B, n_path, 3)
         rev = self._rev[:, None]
         v = torch.where(rev, torch.linalg.cross(z, dp), z)
         w = torch.where(rev, z, torch.zeros_like(z))
-        jac = torch.cat([v, w], dim=-1).transpose(-1, -2)  # (B, 6, dof)
+        jac = torch.cat([v, w], dim=-1).transpose(-1, -2)  # (B, 6, n_path)
+        if self.is_coupled:
+            jac = jac @ self._coupling_t.T  # (B, 6, dof): chain rule through p = C q + c
         return pose.reshape(*batch, 4, 4), jac.reshape(*batch, 6, self.dof)
 
     def jacobian(self, theta) -> torch.Tensor:

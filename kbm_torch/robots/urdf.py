@@ -5,7 +5,8 @@ from .robot import Robot
 
 
 def from_urdf(urdf, end_link: str, root_link: str | None = None, *, dtype=None, device=None) -> Robot:
-    """Load the serial chain ``root_link -> end_link`` of a URDF.
+    """Load the serial chain ``root_link -> end_link`` of a URDF (mimic joints become coupled joints,
+    see :class:`Robot`).
 
     Args:
         urdf: path (str or pathlib.Path) to an existing file, the file's bytes, or the XML as a str.
@@ -18,8 +19,10 @@ def from_urdf(urdf, end_link: str, root_link: str | None = None, *, dtype=None, 
         A :class:`Robot`.
 
     Raises:
-        ValueError: malformed XML, a document that is not a URDF, unknown links (the message lists
-            the available ones), or unsupported joint types on the path.
+        ValueError: malformed XML, a document that is not a URDF, a structural error of the URDF
+            (duplicate names, two parents, a cycle, non-finite numbers, ``lower > upper``, ...), unknown
+            links (the message lists the available ones), unsupported joint types on the path
+            (floating, planar), or a mimic joint on the path whose source does not exist.
         FileNotFoundError: a pathlib.Path that does not exist.
 
     Example:

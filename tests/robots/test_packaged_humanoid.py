@@ -23,12 +23,11 @@ LIMITS_DEG = [[-22, 84], [-39, 39], [-59, 59], [-95, 5], [0, 160.8], [-37, 100],
               [-65, 10], [-25, 25]]
 
 
-def test_raw_urdf_needs_the_texture_fix():
+def test_raw_urdf_parses_without_the_texture_fix():
     raw = example_robot_data_path("icub_description/robots/icub.urdf").read_bytes()
-    with pytest.raises(ValueError, match="texture"):
-        parse_urdf(raw)
-    model = parse_urdf(icub_urdf_bytes())
-    assert len(model.joints) == raw.count(b"<joint ")  # nothing but textures removed
+    model = parse_urdf(raw)  # the <texture/> elements without filename are ignored
+    cleaned = parse_urdf(icub_urdf_bytes())
+    assert len(model.joints) == raw.count(b"<joint ") and model.joints == cleaned.joints  # nothing but textures removed
 
 
 @pytest.mark.parametrize("side", ["left", "right"])
