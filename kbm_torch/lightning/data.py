@@ -11,7 +11,8 @@ import torch
 from torch.utils.data import DataLoader, IterableDataset, TensorDataset
 
 from ..data import joint_noise, sample_extra, sample_intra
-from ..robots import Robot, from_urdf, thesis_arm
+from ..robots import Robot, check_kbm_representable, from_urdf, thesis_arm
+from ._sampling import training_loader
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -88,6 +89,7 @@ class SimulatedRobotDataModule(L.LightningDataModule):
             raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
         self.save_hyperparameters()
         self.robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype], tool)
+        check_kbm_representable(self.robot)  # the tasks learn it with order-1 KBMs: refuse chains they cannot
         self.delta = math.radians(delta_deg)
         self.noise = math.radians(noise_deg)
 
@@ -133,8 +135,8 @@ class SimulatedRobotDataModule(L.LightningDataModule):
             world = self.trainer.world_size if self.trainer else 1
             ds = StreamingRobotDataset(self.robot, h.train_size, h.batch_size, self.delta, self.noise, h.seed, rank, world)
             return DataLoader(ds, batch_size=None)
-        return DataLoader(TensorDataset(*self._sets["train"]), batch_size=h.batch_size, shuffle=h.shuffle,
-                          generator=torch.Generator().manual_seed(h.seed))
+        return training_loader(TensorDataset(*self._sets["train"]), h.batch_size, self.trainer, shuffle=h.shuffle,
+                               seed=h.seed)
 
     def _eval_loaders(self, name):
         return [DataLoader(TensorDataset(*s), batch_size=4096) for s in self._sets[name]]
@@ -208,7 +210,7 @@ class FileDataModule(L.LightningDataModule):
         self.val_set = TensorDataset(theta[perm[:n_val]], x[perm[:n_val]])
 
     def train_dataloader(self):
-        return DataLoader(self.train_set, batch_size=self.hparams.batch_size)
+        return training_loader(self.train_set, self.hparams.batch_size, self.trainer)
 
     def val_dataloader(self):
         return [DataLoader(self.val_set, batch_size=4096)]

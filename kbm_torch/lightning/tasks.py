@@ -217,10 +217,16 @@ class KBMResidualNet(_KBMTask):
 
     def training_step(self, batch, batch_idx):
         theta, x = batch
-        if self.hparams.init_fit and self.global_step == 0 and batch_idx == 0:
+        n = theta.shape[0]
+        if self.hparams.init_fit and self.global_step == 0 and batch_idx == 0 and n > 0:
             self.model.fit(theta, x)
-        loss = ((self(theta) - x) ** 2).mean()
-        self.log("train/mse", loss, batch_size=theta.shape[0], on_step=True, on_epoch=True)
+        sq = (self(theta) - x) ** 2
+        if n == 0:
+            # A process's padding under DDP (lightning/_sampling.py): a zero loss tied to every parameter (the
+            # KBM short-cuts an empty batch), so the gradient all-reduce still happens on every process.
+            return sq.sum() + sum(p.sum() for p in self.parameters() if p.requires_grad) * 0.0
+        loss = sq.mean()
+        self.log("train/mse", loss, batch_size=n, on_step=True, on_epoch=True)
         return loss
 
     def predict_step(self, batch, batch_idx, dataloader_idx=0):

@@ -1,6 +1,6 @@
 """Run a KBMBatchFit on 1 or 2 CPU processes (gloo) and save the control points (used by the tests).
 
-    python tests/lightning/ddp_fit_script.py --devices 2 --out cp.pt [--streaming]
+    python tests/lightning/ddp_fit_script.py --devices 2 --out cp.pt [--streaming] [--train-size 601]
 """
 import argparse
 import warnings
@@ -16,9 +16,10 @@ def main():
     p.add_argument("--devices", type=int, default=1)
     p.add_argument("--out", required=True)
     p.add_argument("--streaming", action="store_true")
+    p.add_argument("--train-size", type=int, default=600)
     args = p.parse_args()
     warnings.filterwarnings("ignore")
-    dm = SimulatedRobotDataModule(dof=4, train_size=600, val_size=200, test_size=200, noise_deg=2.0, batch_size=50,
+    dm = SimulatedRobotDataModule(dof=4, train_size=args.train_size, val_size=200, test_size=200, noise_deg=2.0, batch_size=50,
                                   seed=3, streaming=args.streaming)
     model = KBMBatchFit(4, ridge=1e-5)
     trainer = L.Trainer(max_epochs=1, accelerator="cpu", devices=args.devices,

@@ -19,19 +19,27 @@ def trainer(**kw):
     return L.Trainer(**opts)
 
 
-@pytest.mark.parametrize("streaming", [False, True])
-def test_ddp_two_processes_equal_one(tmp_path, streaming):
-    """Statistics summed by all_reduce over 2 gloo processes give the one-process control points."""
-    outs = []
-    for devices in (1, 2):
-        out = tmp_path / f"cp{devices}.pt"
-        cmd = [sys.executable, os.path.join(HERE, "ddp_fit_script.py"), "--devices", str(devices), "--out", str(out)]
-        if streaming:
-            cmd.append("--streaming")
-        subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, timeout=300)
-        outs.append(torch.load(out))
+def _ddp_fit(tmp_path, devices, *extra):
+    out = tmp_path / f"cp{devices}{''.join(extra)}.pt"
+    cmd = [sys.executable, os.path.join(HERE, "ddp_fit_script.py"), "--devices", str(devices), "--out", str(out), *extra]
+    subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, timeout=300)
+    return torch.load(out)
+
+
+def test_ddp_two_processes_equal_one_streaming(tmp_path):
+    """Statistics of streamed batches merged over 2 gloo processes give the one-process control points."""
+    outs = [_ddp_fit(tmp_path, devices, "--streaming") for devices in (1, 2)]
     assert outs[0]["count"] == outs[1]["count"] == 600
     torch.testing.assert_close(outs[1]["control_points"], outs[0]["control_points"], atol=1e-10, rtol=0)
+
+
+def test_ddp_prime_sized_map_data_equals_one_process(tmp_path):
+    """A map-style training set of prime size (601) on 2 and 3 processes: no sample is repeated to pad
+    the split (torch's DistributedSampler would), so the fit equals one process's to 1e-10."""
+    outs = {devices: _ddp_fit(tmp_path, devices, "--train-size", "601") for devices in (1, 2, 3)}
+    for devices in (2, 3):
+        assert outs[devices]["count"] == 601
+        torch.testing.assert_close(outs[devices]["control_points"], outs[1]["control_points"], atol=1e-10, rtol=0)
 
 
 def test_batch_fit_exact_logs_errors_and_checkpoint_restores(tmp_path):
