@@ -292,3 +292,93 @@ def twist_jacobian(pose: torch.Tensor, dpose: torch.Tensor) -> torch.Tensor:
     rot = pose[..., None, :3, :3]
     omega = dpose[..., :3, :3] @ rot.transpose(-1, -2)  # (..., dof, 3, 3), skew for a proper dR
     return torch.cat((dpose[..., :3, 3], vee(omega)), dim=-1).transpose(-1, -2)
+
+
+# ---------------------------------------------------------------------------- quaternions
+# Convention: Hamilton quaternions stored (w, x, y, z), scalar first, as pytorch-kinematics (and
+# pytorch3d) store them; roma stores (x, y, z, w): ``q_roma = q[..., [1, 2, 3, 0]]``. A unit q
+# rotates v as q (0, v) q*; ``q`` and ``-q`` give the same rotation.
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Quaternions ``(..., 4)`` (w, x, y, z) -> rotation matrices ``(..., 3, 3)``.
+
+    Non-unit quaternions are normalised implicitly (the formula divides by ``|q|^2``), so the
+    result is a rotation for any nonzero ``q``; ``q`` and ``-q`` give the same matrix.
+
+    Args:
+        q: ``(..., 4)`` quaternions, scalar first.
+
+    Returns:
+        ``(..., 3, 3)`` rotations (pytorch-kinematics' ``quaternion_to_matrix``).
+    """
+    w, x, y, z = q.unbind(-1)
+    two_s = 2.0 / (q * q).sum(-1)
+    m = torch.stack(
+        (
+            1 - two_s * (y * y + z * z), two_s * (x * y - z * w), two_s * (x * z + y * w),
+            two_s * (x * y + z * w), 1 - two_s * (x * x + z * z), two_s * (y * z - x * w),
+            two_s * (x * z - y * w), two_s * (y * z + x * w), 1 - two_s * (x * x + y * y),
+        ),
+        dim=-1,
+    )
+    return m.reshape(*q.shape[:-1], 3, 3)
+
+
+def matrix_to_quaternion(rot: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(..., 3, 3)`` -> unit quaternions ``(..., 4)`` (w, x, y, z) with ``w >= 0``.
+
+    Shepperd's method: of the four equivalent formulas, each solving for one component from the
+    largest of ``1 + tr R``, ``1 + R_00 - R_11 - R_22``, ... , the one with the largest pivot is
+    used, so the result is accurate over the whole of SO(3) (no cancellation near 180 degrees).
+    At exactly ``w = 0`` (half-turns) both signs are valid; the one with the pivot component
+    positive is returned.
+
+    Args:
+        rot: ``(..., 3, 3)`` rotations (proper, orthonormal).
+
+    Returns:
+        ``(..., 4)`` unit quaternions.
+    """
+    r = rot
+    r00, r11, r22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    pivots = torch.stack((1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), -1)
+    # candidate k: 4 q_k * q = row k below (each row is q scaled by 4 q_k)
+    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    s01, s02, s12 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    rows = torch.stack(
+        (
+            torch.stack((pivots[..., 0], d21, d02, d10), -1),
+            torch.stack((d21, pivots[..., 1], s01, s02), -1),
+            torch.stack((d02, s01, pivots[..., 2], s12), -1),
+            torch.stack((d10, s02, s12, pivots[..., 3]), -1),
+        ),
+        dim=-2,
+    )  # (..., 4, 4)
+    k = pivots.argmax(-1)
+    row = torch.take_along_dim(rows, k[..., None, None].expand(*k.shape, 1, 4), dim=-2)[..., 0, :]
+    q = row / row.norm(dim=-1, keepdim=True)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product ``a b`` of ``(..., 4)`` quaternions (w, x, y, z), broadcast."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        dim=-1,
+    )
+
+
+def quaternion_conjugate(q: torch.Tensor) -> torch.Tensor:
+    """``(w, x, y, z) -> (w, -x, -y, -z)``; the inverse of a unit quaternion."""
+    return q * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=q.dtype, device=q.device)
+
+
+def quaternion_distance(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``min(|q - t|, |q + t|)``, ``(..., 4) x2 -> (...)``: the Euclidean error up to the sign ``q ~ -q``."""
+    return torch.minimum((q - target).norm(dim=-1), (q + target).norm(dim=-1))

@@ -78,6 +78,50 @@ def section(name: str, record: dict | None, records: dict, results_dir: str, out
     return lines, rows
 
 
+QUATERNION_BENCH = os.path.join(os.path.dirname(HERE), "benchmarks", "results", "quaternion.json")
+
+
+def quaternion_section(path: str = QUATERNION_BENCH) -> list[str]:
+    """The section on the thesis's quaternion claim, from ``benchmarks/bench_quaternion.py``'s JSON (none if absent)."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        rec = json.load(f)
+    cfg, env = rec["settings"], rec["environment"]
+    cmd = "python benchmarks/bench_quaternion.py" + (" --quick" if rec["quick"] else "")
+    lines = [
+        "## Exact quaternions: the thesis's claim fails for its own basis",
+        "",
+        "The thesis says a KBM represents the end-effector quaternion exactly. Its basis spans "
+        "{1, cos theta_j, sin theta_j} per joint (2 pi periodic), but a revolute chain's quaternion is multilinear in "
+        "(cos(theta_j/2), sin(theta_j/2)) and flips sign when a joint turns once: rotation-matrix entries are exact in a "
+        "KBM, quaternions are not. `kbm_torch.HalfAngleKBM` uses the half-angle basis (2^dof functions for the quaternion, "
+        "3^dof for the position) and fits consistently signed quaternions exactly "
+        "(signs by `kbm_torch.models.consistent_quaternion_signs`).",
+        "",
+        f"Made by `{cmd}` (seed {rec['seed']}, {rec['total_s']:.0f} s, kbm_torch {env['kbm_torch']} at commit "
+        f"{env['git_commit']}, torch {env['torch']}); numbers from `benchmarks/results/quaternion.json`. Training: "
+        f"{cfg['factor']:g} x 3^dof configurations uniform in +-{cfg['train_deg']:g} deg, float64; test: {cfg['n_test']} "
+        "configurations per range. Quaternion error min(|q - q_true|, |q + q_true|) (KBM output normalised); rotation "
+        "error in deg.",
+        "",
+        "| robot | test range | KBM(dof, 4) quaternion err max / mean | KBM(dof, 4) rot err deg max | KBM(dof, 9) R entries rot err deg max "
+        "| HalfAngleKBM quaternion err max | HalfAngleKBM rot err deg max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rec["robots"]:
+        for t in r["tests"].values():
+            k, k9, h = t["kbm_quaternion"], t["kbm_rotation_entries"], t["half_angle"]
+            lines.append(f"| {r['robot']} | +-{t['range_deg']:g} deg | {k['quaternion_max']:.3g} / {k['quaternion_mean']:.3g} | "
+                         f"{k['rotation_deg_max']:.3g} | {k9['rotation_deg_max']:.3g} | {h['quaternion_max']:.3g} | "
+                         f"{h['rotation_deg_max']:.3g} |")
+    fits = "; ".join(f"{r['robot']}: KBM(dof, 4) {r['fit_s']['kbm_quaternion']:.2g} s, HalfAngleKBM "
+                     f"{r['fit_s']['half_angle']:.2g} s" for r in rec["robots"])
+    lines += ["", f"Fit times (HalfAngleKBM: QR of both parts, sign step included): {fits}. Verdict: the thesis's claim **does not hold** for the KBM basis; it holds for the "
+              "half-angle basis.", ""]
+    return lines
+
+
 def render(records: dict, results_dir: str, out_path: str) -> str:
     """The whole RESULTS.md text."""
     out_dir = os.path.dirname(os.path.abspath(out_path))
@@ -106,7 +150,7 @@ def render(records: dict, results_dir: str, out_path: str) -> str:
         *summary,
         "",
     ]
-    return "\n".join(head + body)
+    return "\n".join(head + body + quaternion_section())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,6 +11,13 @@ from .joint import (
     trig_features,
     trig_features_derivative,
 )
+from .half_angle import (
+    half_angle_features,
+    half_angle_features_derivative,
+    half_angle_grid,
+    half_angle_square_features,
+    half_angle_square_features_derivative,
+)
 from .subdivision import (
     bisect_control_points,
     bisection_matrices,
@@ -37,6 +44,11 @@ __all__ = [
     "spline_matrix",
     "trig_features",
     "trig_features_derivative",
+    "half_angle_features",
+    "half_angle_features_derivative",
+    "half_angle_square_features",
+    "half_angle_square_features_derivative",
+    "half_angle_grid",
     "contract",
     "contract_with_jacobian",
     "kron_apply",

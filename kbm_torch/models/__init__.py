@@ -1,6 +1,8 @@
 """nn.Modules holding control points as buffers; they call the solvers."""
 from .dbm import DBM
 from .dbm_lagrangian import LagrangianDBM
+from .half_angle import HalfAngleKBM
 from .kbm import KBM, NotFittedError
+from .quaternion_signs import consistent_quaternion_signs
 
-__all__ = ["DBM", "LagrangianDBM", "KBM", "NotFittedError"]
+__all__ = ["DBM", "LagrangianDBM", "KBM", "NotFittedError", "HalfAngleKBM", "consistent_quaternion_signs"]
