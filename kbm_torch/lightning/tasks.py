@@ -13,7 +13,8 @@ import torch
 from torch import nn
 
 from ..models import KBM
-from ..solvers import NormalEquations
+from ..solvers import NormalEquations, StreamingQR
+from ..solvers.streaming_qr import merge_gathered
 from .data import DTYPES
 
 SPLITS = ("interp", "extrap")
@@ -75,9 +76,11 @@ class _UpdateCountingTask(_KBMTask):
 
 
 class KBMBatchFit(_UpdateCountingTask):
-    """Closed-form fit: no gradients (only the no-op update counter). Every training step adds its batch to the normal equations;
-    at the end of the epoch the statistics are summed over processes (``all_reduce`` through the
-    strategy) and solved once, so N DDP processes give the control points of one process.
+    """Closed-form fit: no gradients (only the no-op update counter). Every training step adds its batch
+    to the statistics; at the end of the epoch they are combined over processes and solved once, so N
+    DDP processes give the control points of one process. Plain LLMS (``method="lstsq"``, ``ridge=0``)
+    streams a QR factor (exact, ``KBM.fit_statistics(..., solver="qr")``), all-gathered and
+    refactorised; the other methods stream the normal equations, summed by ``all_reduce``.
 
     Args:
         dof, out_features, alpha, variant, dtype: of the :class:`~kbm_torch.KBM`.
@@ -92,7 +95,8 @@ class KBMBatchFit(_UpdateCountingTask):
                  e_max: float | None = None, feature_box: tuple[float, float] | None = None):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
-        self._stats: NormalEquations | None = None
+        self._stats: NormalEquations | StreamingQR | None = None
+        self._solver = "qr" if method == "lstsq" and ridge == 0 else "normal"
         self._pending = False  # statistics accumulated this epoch and not yet solved
         self._fitted_on = 0
 
@@ -107,7 +111,7 @@ class KBMBatchFit(_UpdateCountingTask):
 
     def training_step(self, batch, batch_idx):
         theta, x = batch
-        self._stats = self.model.fit_statistics(theta, x, self._stats)
+        self._stats = self.model.fit_statistics(theta, x, self._stats, solver=self._solver)
         self._count_update()
         self.log("train/samples", float(self._stats.count), reduce_fx="max", on_step=True, on_epoch=False)
 
@@ -123,9 +127,18 @@ class KBMBatchFit(_UpdateCountingTask):
         if not self._pending:
             return
         self._pending = False
-        stats = self._stats or NormalEquations(self.model.n_parameters, self.model.out_features, device=self.device)
-        reduced = [self.trainer.strategy.reduce(t.clone(), reduce_op="sum") for t in stats.tensors()]
-        total = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device).load_tensors(reduced)
+        shape = (self.model.n_parameters, self.model.out_features)
+        if self._solver == "qr":
+            stats = self._stats or StreamingQR(*shape, device=self.device)
+            if self.trainer.world_size > 1:  # factors do not sum: gather them all and refactorise
+                factors, counts = (self.trainer.strategy.all_gather(t) for t in stats.tensors())
+                total = merge_gathered(factors, counts, stats.n_features)
+            else:
+                total = stats
+        else:
+            stats = self._stats or NormalEquations(*shape, device=self.device)
+            reduced = [self.trainer.strategy.reduce(t.clone(), reduce_op="sum") for t in stats.tensors()]
+            total = NormalEquations(*shape, dtype=stats.gram.dtype, device=stats.gram.device).load_tensors(reduced)
         h = self.hparams
         self.model.fit_from_statistics(total, method=h.method, ridge=h.ridge, ridge_space=h.ridge_space, e_max=h.e_max)
         self._fitted_on = total.count

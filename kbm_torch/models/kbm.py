@@ -21,6 +21,7 @@ from ..solvers import (
     NormalEquations,
     RankDeficientWarning,
     SolveInfo,
+    StreamingQR,
     UnderdeterminedWarning,
     default_rtol,
     kron_transformed,
@@ -31,6 +32,7 @@ from ..solvers import (
     symmetry_fit,
     warn_underdetermined,
 )
+from ..solvers.streaming_qr import pinv_svd_apply
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
 from ._bayes import BayesMixin
@@ -44,6 +46,9 @@ SYMMETRY_INITS = ("lstsq", "linear", "current")
 _SYMMETRY_START_RIDGE = 1e-9
 INCREMENTAL_METHODS = ("nlms", "rls")
 RIDGE_SPACES = ("trig", "bezier")
+SOLVERS = ("normal", "qr")  # statistics of fit_statistics: normal equations or a streamed QR factor
+# Iterative refinement of the exact LLMS fit (fit()): at most this many passes over the samples.
+REFINE_PASSES = 2
 
 # Bound on the elements of one materialised chunk (basis rows in fits, partial contractions in
 # prediction): 2**23 float64 = 64 MiB.
@@ -379,21 +384,42 @@ class KBM(BayesMixin, nn.Module):
         self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False))
         return self
 
-    def fit_statistics(self, theta, x, stats: NormalEquations | None = None) -> NormalEquations:
-        """Accumulate the normal equations of ``(theta, x)`` (features preconditioned by ``feature_map``).
+    def fit_statistics(self, theta, x, stats=None, *, solver: str | None = None):
+        """Accumulate the sufficient statistics of ``(theta, x)`` for :meth:`fit_from_statistics`.
 
-        The statistics are in float64 on the model's device and mergeable
-        (:meth:`NormalEquations.merge`), e.g. across processes; finish with
-        :meth:`fit_from_statistics` under the same ``feature_map``.
+        Two kinds, both float64 on the model's device, streamed in bounded chunks and mergeable:
+
+        - ``solver="normal"`` (default): :class:`~kbm_torch.solvers.NormalEquations` of the features
+          preconditioned by ``feature_map`` (every process must use the same map). Needed by ridge,
+          PLS-1 and the Bayesian fit; a plain LLMS solve of them extrapolates to ~1e-7 only (see
+          :meth:`fit`). Merge with ``merge`` or by summing :meth:`~NormalEquations.tensors`.
+        - ``solver="qr"``: a :class:`~kbm_torch.solvers.StreamingQR` factor of the features in the
+          circle coordinates ``kron_j diag(1, sqrt2, sqrt2) (1, cos, sin)`` (independent of
+          ``feature_map``): exact LLMS (and ridge) to ~1e-9. Factors do not sum: merge with
+          ``merge`` or all-gather :meth:`~StreamingQR.tensors` and
+          :func:`~kbm_torch.solvers.streaming_qr.merge_gathered`.
 
         Args:
             theta: ``(..., dof)``; x: ``(..., out_features)``.
-            stats: accumulator to add to (a new one when None).
+            stats: accumulator to add to (a new one when None); its type decides the kind.
+            solver: ``"normal"`` or ``"qr"`` for a new accumulator (default ``"normal"``).
         """
+        if solver is not None and solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if stats is not None and solver is not None and solver != ("qr" if isinstance(stats, StreamingQR) else "normal"):
+            raise ValueError(f"solver={solver!r} does not match the given statistics ({type(stats).__name__})")
+        if stats is None and solver == "qr":
+            stats = StreamingQR(self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device)
         theta = self._theta(theta)
         return self._accumulate(theta, self._targets(theta, x), stats)
 
-    def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats: NormalEquations | None) -> NormalEquations:
+    def _circle_map(self) -> torch.Tensor:
+        """``(dof, 3, 3)`` maps ``diag(1, sqrt2, sqrt2)``: features orthonormal for angles uniform on the
+        circle and bounded by ``sqrt2`` per joint everywhere (the coordinates of exact LLMS)."""
+        d = torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64, device=self.feature_map.device)
+        return torch.diag(d).expand(self.dof, 3, 3)
+
+    def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats):
         if stats is None:
             stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
         elif (stats.n_features, stats.n_outputs) != (self.n_parameters, self.out_features):
@@ -401,9 +427,11 @@ class KBM(BayesMixin, nn.Module):
                 f"statistics of shape ({stats.n_features}, {stats.n_outputs}) do not fit this model "
                 f"({self.n_parameters}, {self.out_features})"
             )
-        flat_t = theta.reshape(-1, self.dof).to(stats.gram.dtype)
+        qr = isinstance(stats, StreamingQR)
+        dtype = stats.dtype if qr else stats.gram.dtype
+        flat_t = theta.reshape(-1, self.dof).to(dtype)
         flat_x = x.reshape(-1, self.out_features)
-        wmap = self.feature_map.to(stats.gram)
+        wmap = (self._circle_map() if qr else self.feature_map).to(device=flat_t.device, dtype=dtype)
         step = self._chunk_rows(self.n_parameters)
         for i in range(0, flat_t.shape[0], step):
             phi = basis.joint_basis(flat_t[i : i + step], wmap)  # (n, dof, 3)
@@ -412,7 +440,7 @@ class KBM(BayesMixin, nn.Module):
 
     def fit_from_statistics(
         self,
-        stats: NormalEquations,
+        stats,
         *,
         method: str = "lstsq",
         ridge: float = 0.0,
@@ -421,29 +449,29 @@ class KBM(BayesMixin, nn.Module):
         hyper: BayesHyper | None = None,
         prior_mean=None,
     ) -> "KBM":
-        """Set the control points from accumulated statistics (see :meth:`fit` for the options)."""
+        """Set the control points from accumulated statistics (see :meth:`fit` for the options).
+
+        Args:
+            stats: from :meth:`fit_statistics`: :class:`~kbm_torch.solvers.NormalEquations` (any
+                method; under the same ``feature_map``) or :class:`~kbm_torch.solvers.StreamingQR`
+                (``method="lstsq"`` with or without ridge).
+        """
         if method == "symmetry":
             raise ValueError(
                 "method='symmetry' normalises the raw samples (thesis eq. 4.20/4.21), which the statistics "
                 "do not allow: call fit(theta, x, method='symmetry')"
             )
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        if ridge_space not in RIDGE_SPACES:
-            raise ValueError(f"ridge_space must be one of {RIDGE_SPACES}, got {ridge_space!r}")
-        if not (ridge >= 0 and math.isfinite(ridge)):
-            raise ValueError(f"ridge must be a finite number >= 0, got {ridge}")
+        _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
         if stats.count == 0:
             raise ValueError("no samples: fit() needs at least one (theta, x) pair")
-        if method == "lstsq" and e_max is not None:
-            raise ValueError("e_max applies to method='pls' only")
-        if method == "pls" and ridge > 0:
-            raise ValueError("ridge applies to method='lstsq' only; PLS-1 regularises by stopping early (e_max)")
-        if method != "bayes" and (hyper is not None or prior_mean is not None):
-            raise ValueError("hyper and prior_mean apply to method='bayes' only")
+        if isinstance(stats, StreamingQR):
+            if method != "lstsq":
+                raise ValueError(
+                    f"method={method!r} needs the normal equations: accumulate them with fit_statistics(..., solver='normal')"
+                )
+            self._clear_posterior()
+            return self._fit_from_qr(stats, ridge=ridge, ridge_space=ridge_space)
         if method == "bayes":
-            if ridge > 0 or e_max is not None:
-                raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
             return self._fit_bayes(stats, hyper=hyper, prior_mean=prior_mean)
         self._clear_posterior()
         bez = self.matrices.to(stats.gram)  # A_j: Bézier basis = A_j (1, cos, sin)
@@ -466,13 +494,111 @@ class KBM(BayesMixin, nn.Module):
             v, info = pls1(stats, e_max=0.0 if e_max is None else float(e_max))
         return self._set_from_coordinates(v, coords, info)
 
+    def _fit_from_qr(self, stats: StreamingQR, *, ridge: float, ridge_space: str) -> "KBM":
+        """LLMS / ridge from a QR factor in the circle coordinates (see :meth:`fit_statistics`).
+
+        Ridge adds the rows ``sqrt(ridge n) L`` to the factor, with ``L v`` the trigonometric
+        coefficients (diagonal) or the control points. Without ridge, a factor that is singular in
+        the circle coordinates (e.g. a narrow training box) is judged as the normal equations judge
+        it, in the ``feature_map`` coordinates: full rank there gives the plain solution, otherwise
+        the minimum-norm solution in those coordinates, with the usual warning.
+        """
+        circle = self._circle_map().to(stats.dtype)
+        p = self.n_parameters
+        if ridge > 0:
+            if ridge_space == "trig":  # w_trig = kron(diag(1, sqrt2, sqrt2)) v: weights kron(1, 2, 2)
+                rows = ridge * stats.count * basis.tensor_product_rows(circle.diagonal(dim1=-2, dim2=-1)[None] ** 2)[0]
+            else:  # control points C = T v with T = kron(A_j^-T U_j^T)
+                rows = (ridge * stats.count) ** 0.5 * basis.kron_apply(self._to_control_points(circle), torch.eye(p, dtype=stats.dtype, device=stats.device))
+            v, info = stats.solve(rows)
+            return self._set_from_coordinates(v, circle, info)
+        r, qty = stats.r, stats.qty
+        rtol = default_rtol(p, stats.dtype)
+        if r.shape[0] == p:
+            diag = r.diagonal().abs()
+            if float(diag.min()) > rtol * float(diag.max()):
+                v = torch.linalg.solve_triangular(r, qty, upper=True)
+                return self._set_from_coordinates(v, circle, stats._info("qr", p, v))
+        # Singular in circle coordinates: decide and solve in the feature_map coordinates
+        # f_w = kron(M_j) f_u, M_j = W_j U_j^-1, whose R factor is R M^T; cut-off sqrt(rtol) on its
+        # singular values = rtol on the eigenvalues of the normal equations (NormalEquations.solve).
+        mk = self.feature_map.to(stats.dtype) @ torch.linalg.inv(circle)
+        r_w = basis.kron_apply(mk, r.T).T
+        v_w, rank = pinv_svd_apply(r_w, qty, rtol**0.5)
+        if rank < p:
+            if stats.count < p:
+                warn_underdetermined(stats.count, p, stacklevel=4)
+            else:
+                warnings.warn(
+                    f"rank-deficient fit: the {p}-column design is numerically singular ({stats.count} samples); "
+                    "returning the minimum-norm solution (spread the samples over more configurations or set ridge > 0)",
+                    RankDeficientWarning,
+                    stacklevel=4,
+                )
+        v = basis.kron_apply(mk.transpose(-1, -2), v_w)
+        return self._set_from_coordinates(v, circle, stats._info("svd", rank, v))
+
+    @torch.no_grad()
+    def _fit_refined(self, theta: torch.Tensor, x: torch.Tensor) -> "KBM":
+        """Exact LLMS for ``n >= 3**dof`` samples: the preconditioned normal equations, then iterative
+        refinement of the solution in the circle coordinates with residuals from the samples.
+
+        Where precision goes (6R thesis arm, 3 * 3**6 samples in +-45 deg, every joint at +-160 deg):
+        not in the Cholesky factor (it agrees with an SVD solve to 1e-14 in those coordinates), but
+        in the coordinates themselves. The whitened per-joint features that make the normal
+        equations well conditioned (condition ~50 for the design) grow ~20x per joint outside the
+        training box, so their rounding-level errors extrapolate to ~1e-7 whatever the solver. In the
+        circle coordinates ``kron_j diag(1, sqrt2, sqrt2) (1, cos, sin)`` (bounded everywhere, design
+        condition ~1e7) the same errors stay ~1e-9, but the normal equations there are singular in
+        float64. So the whitened Cholesky factor serves as the preconditioner of a refinement
+        ``v <- v + M^T G_w^-1 M F_u^T (x - F_u v)`` whose residuals are computed in circle
+        coordinates: each pass streams the samples in chunks again (memory O(P^2)), about 10 % of
+        the accumulation, and the passes stop when a correction no longer shrinks
+        (at most ``REFINE_PASSES``). Singular normal equations take the minimum-norm route of
+        :meth:`fit_from_statistics` unchanged.
+        """
+        stats = self._accumulate(theta, x, None)
+        gram = stats.gram
+        p = self.n_parameters
+        chol, bad = torch.linalg.cholesky_ex(gram)
+        if int(bad) != 0 or float((chol.diagonal() ** 2).min()) <= default_rtol(p, gram.dtype) * float(gram.diagonal().max()):
+            return self.fit_from_statistics(stats)  # singular: minimum norm + warning, as before
+        self._clear_posterior()
+        circle = self._circle_map().to(gram)
+        mk = self.feature_map.to(gram) @ torch.linalg.inv(circle)  # f_w = kron(M_j) f_u
+        v = basis.kron_apply(mk.transpose(-1, -2), torch.cholesky_solve(stats.moment, chol))  # circle coordinates
+        flat_t = theta.reshape(-1, self.dof).to(gram.dtype)
+        flat_x = x.reshape(-1, self.out_features).to(gram.dtype)
+        step = self._chunk_rows(self.n_parameters)
+        previous = math.inf
+        for _ in range(REFINE_PASSES):
+            g = torch.zeros_like(v)
+            sse = v.new_zeros(self.out_features)
+            for i in range(0, flat_t.shape[0], step):
+                rows = basis.tensor_product_rows(basis.joint_basis(flat_t[i : i + step], circle))
+                res = flat_x[i : i + step] - rows @ v
+                g.addmm_(rows.T, res)
+                sse += res.pow(2).sum(0)
+            delta = basis.kron_apply(mk.transpose(-1, -2), torch.cholesky_solve(basis.kron_apply(mk, g), chol))
+            size = float(delta.abs().max())
+            if size >= previous:  # stagnated at the rounding level
+                break
+            v += delta
+            previous = size / 2  # continue only while corrections at least halve
+        info = SolveInfo("cholesky", p, stats.count, p, (sse / stats.count).sqrt())
+        return self._set_from_coordinates(v, circle, info)
+
+    def _to_control_points(self, coords: torch.Tensor) -> torch.Tensor:
+        """Per-joint ``A_j^-T U_j^T`` mapping coefficients in ``coords`` (``U_j``) to control points."""
+        bez = self.matrices.to(coords)
+        return torch.linalg.solve(bez.transpose(-1, -2), coords.transpose(-1, -2))
+
     @torch.no_grad()  # also when the control points are a Parameter (gradient mode)
     def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info) -> "KBM":
         """Set the control points from coefficients ``v (P, out)`` of the features
         ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
         ``C = kron(A_j^-T U_j^T) v``."""
-        bez = self.matrices.to(v)
-        to_cp = torch.linalg.solve(bez.transpose(-1, -2), coords.to(v).transpose(-1, -2))
+        to_cp = self._to_control_points(coords.to(v))
         self.control_points.copy_(basis.kron_apply(to_cp, v).to(self.control_points))
         self.fitted.fill_(True)
         self.fit_info_ = info
@@ -496,9 +622,14 @@ class KBM(BayesMixin, nn.Module):
     ) -> "KBM":
         """Batch learning from samples (thesis ch. 4.1, 4.2, 4.4; Bayesian: beyond the thesis).
 
-        ``"lstsq"`` (LLMS) solves the normal equations, streamed in bounded chunks, by Cholesky;
-        with fewer samples than ``3**dof`` or a rank-deficient design it returns the minimum-norm
-        solution and warns. ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error, acting on
+        ``"lstsq"`` (LLMS) is exact to ~1e-9 also far outside the training box (:meth:`_fit_refined`):
+        the normal equations of the preconditioned features, streamed in bounded chunks and solved by
+        Cholesky, give the start, and refinement passes over the samples with residuals in the
+        bounded circle coordinates remove the ~1e-7 extrapolation error of that solve (memory
+        O(9**dof)). With fewer samples than ``3**dof`` or a rank-deficient design it returns the
+        minimum-norm solution and warns. Streamed or distributed, ``fit_statistics(...,
+        solver="qr")`` + :meth:`fit_from_statistics` reach the same accuracy in one pass with a
+        mergeable QR factor (slower: QR costs ~3x the normal equations). ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error, acting on
         the trigonometric coefficients ``w`` (``ridge_space="trig"``, the default and the better
         extrapolator, KBM_NOTES §2) or on the control points (``"bezier"``). ``"pls"`` is PLS-1 per
         output, stopping once the RMS training residual is <= ``e_max`` (0: all components = LLMS).
@@ -549,6 +680,9 @@ class KBM(BayesMixin, nn.Module):
         n = theta.reshape(-1, self.dof).shape[0]
         if method == "lstsq" and ridge == 0 and 0 < n < self.n_parameters:
             return self._fit_min_norm(theta, x)
+        if method == "lstsq" and ridge == 0 and n > 0:
+            _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
+            return self._fit_refined(theta, x)
         stats = self._accumulate(theta, x, None)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
@@ -744,6 +878,24 @@ class KBM(BayesMixin, nn.Module):
         if not isinstance(x, torch.Tensor):
             raise TypeError(f"fn must return a tensor, got {type(x).__name__}")
         return self.fit(theta, x.to(self.control_points))
+
+
+def _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean) -> None:
+    """Validate the solver options of :meth:`KBM.fit` / :meth:`KBM.fit_from_statistics`."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if ridge_space not in RIDGE_SPACES:
+        raise ValueError(f"ridge_space must be one of {RIDGE_SPACES}, got {ridge_space!r}")
+    if not (ridge >= 0 and math.isfinite(ridge)):
+        raise ValueError(f"ridge must be a finite number >= 0, got {ridge}")
+    if method == "lstsq" and e_max is not None:
+        raise ValueError("e_max applies to method='pls' only")
+    if method == "pls" and ridge > 0:
+        raise ValueError("ridge applies to method='lstsq' only; PLS-1 regularises by stopping early (e_max)")
+    if method != "bayes" and (hyper is not None or prior_mean is not None):
+        raise ValueError("hyper and prior_mean apply to method='bayes' only")
+    if method == "bayes" and (ridge > 0 or e_max is not None):
+        raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
 
 
 def _digits(dof: int, device) -> torch.Tensor:
