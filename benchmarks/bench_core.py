@@ -24,7 +24,10 @@ Sections (``P = 3**dof`` control points, robot ``kbm_torch.robots.thesis_arm(dof
    control points), against ONE product ``B.T @ B`` of a dense float64 (m, P) basis matrix built
    beforehand: the unavoidable cost of forming the Gram matrix. The fit accumulates in float64
    whatever the model's dtype, so the floor is float64 too. Target: ratio <= 2. A breakdown of the
-   fit (feature map / accumulation / solve) is printed for information.
+   fit (feature map / accumulation / solve) is printed for information. Since the exact fit (issue 18:
+   refinement passes with residuals in bounded coordinates, ``KBM._fit_refined``) the same loop also
+   times the plain normal-equation route it replaced (feature map, ``fit_statistics(solver="normal")``,
+   ``fit_from_statistics``). Target: fit / normal route <= 1.5.
 3. NLMS single-sample latency. ``model.partial_fit(theta_i, x_i, lr=0.5)`` with ``theta_i`` of shape
    ``(dof,)``, each call timed on its own: median and 99th percentile in microseconds. Target (for
    7 dof in the foundation issue; printed for every dof): median < 1 ms. Also the per-sample cost
@@ -75,6 +78,7 @@ MIB = 2**20
 # Targets (foundation issue).
 PREDICT_RATIO_TARGET = 1.0  # time(kbm) / time(pytorch-kinematics) < 1
 FIT_RATIO_TARGET = 2.0  # time(fit) / time(B^T B) <= 2
+EXACT_FIT_RATIO_TARGET = 1.5  # time(exact fit) / time(normal-equation route) <= 1.5 (issue 18)
 NLMS_TARGET_US = 1000.0  # single-sample update, median < 1 ms ("well under" for 7 dof)
 MEMORY_GROWTH_TARGET = 0.5  # d(peak) / d(full basis) between small and large m
 
@@ -209,7 +213,14 @@ def bench_fit(dofs, dtype, repeats_for):
         # earlier call, so one model is refitted; building a KBM is timed apart (information).
         model = KBM(dof, 3, dtype=dtype)
         spread = {}
-        t = time_interleaved({"fit": lambda: model.fit(theta, x), "floor": lambda: b.T @ b}, reps, spread=spread)
+        old = KBM(dof, 3, dtype=dtype)
+
+        def normal_route():  # the route before the exact fit: feature map, normal equations, Cholesky
+            old.set_feature_map(theta)
+            old.fit_from_statistics(old.fit_statistics(theta, x, solver="normal"))
+
+        t = time_interleaved({"fit": lambda: model.fit(theta, x), "floor": lambda: b.T @ b, "normal": normal_route},
+                             reps, spread=spread)
         t_new = median([time_call(lambda: KBM(dof, 3, dtype=dtype)) for _ in range(max(5, reps))])
         # Breakdown of the same fit, for information.
         parts = {"feature_map": [], "statistics": [], "solve": []}
@@ -223,22 +234,28 @@ def bench_fit(dofs, dtype, repeats_for):
         method = model.fit_info_.method
         ratio = t["fit"] / t["floor"]
         ok = ratio <= FIT_RATIO_TARGET
+        exact_ratio = t["fit"] / t["normal"]
+        exact_ok = exact_ratio <= EXACT_FIT_RATIO_TARGET
         gflops = 2 * m * p * p / t["floor"] / 1e9
         out.append(
             dict(dof=dof, m=m, n_parameters=p, repeats=reps, fit_s=t["fit"], floor_btb_s=t["floor"], ratio=ratio,
                  floor_gflops=gflops, breakdown_s=parts, construct_kbm_s=t_new, spread_s=spread, solve_method=method,
                  rms_residual_m=model.fit_info_.rms_residual.tolist(),
-                 target=f"ratio <= {FIT_RATIO_TARGET}", status=status(ok))
+                 target=f"ratio <= {FIT_RATIO_TARGET}", status=status(ok), normal_route_s=t["normal"],
+                 exact_over_normal=exact_ratio, exact_target=f"fit / normal route <= {EXACT_FIT_RATIO_TARGET}",
+                 exact_status=status(exact_ok))
         )
         rows.append([dof, m, p, f"{t['fit'] * 1e3:.2f}", f"{t['floor'] * 1e3:.2f}", f"{ratio:.2f}",
                      f"{parts['feature_map'] * 1e3:.2f}", f"{parts['statistics'] * 1e3:.2f}",
-                     f"{parts['solve'] * 1e3:.2f}", f"{t_new * 1e6:.0f}", f"{gflops:.0f}", method, status(ok)])
+                     f"{parts['solve'] * 1e3:.2f}", f"{t_new * 1e6:.0f}", f"{gflops:.0f}", method, status(ok),
+                     f"{t['normal'] * 1e3:.2f}", f"{exact_ratio:.2f}", status(exact_ok)])
     table(
         "2. fit time: KBM(dof, 3).fit(theta, x) on m = 3 * 3**dof samples vs ONE float64 B.T @ B (m, 3**dof)",
         f"fit / B^T B <= {FIT_RATIO_TARGET:g}   (information: breakdown of fit() into feature map / accumulation / "
-        "solve, time to build a KBM, GEMM rate of the floor)",
+        "solve, time to build a KBM, GEMM rate of the floor); exact fit (refinement) / the plain normal-equation "
+        f"route timed in the same loop <= {EXACT_FIT_RATIO_TARGET:g}",
         ["dof", "m", "P", "fit ms", "BtB ms", "ratio", "fmap ms", "accum ms", "solve ms", "KBM() us", "BtB GF/s",
-         "solver", "status"],
+         "solver", "status", "normal ms", "fit/normal", "status"],
         rows,
     )
     return out
@@ -453,7 +470,8 @@ def main(argv=None) -> int:
     total = time.perf_counter() - t_start
     results["total_s"] = total
 
-    flags = [r["status"] for sec in ("predict", "fit", "nlms", "memory") for r in results[sec] if "status" in r]
+    flags = [r[k] for sec in ("predict", "fit", "nlms", "memory") for r in results[sec] for k in ("status", "exact_status")
+             if k in r]
     print(f"\nsummary: {flags.count('PASS')} PASS, {flags.count('MISS')} MISS; total {total:.1f} s")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=2) + "\n")

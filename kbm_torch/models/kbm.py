@@ -571,11 +571,14 @@ class KBM(BayesMixin, nn.Module):
         flat_x = x.reshape(-1, self.out_features).to(gram.dtype)
         step = self._chunk_rows(self.n_parameters)
         previous = math.inf
+        # Samples that fit in one chunk: build their rows once for every pass (the rows dominate a pass).
+        one_chunk = basis.tensor_product_rows(basis.joint_basis(flat_t, circle)) if flat_t.shape[0] <= step else None
         for _ in range(REFINE_PASSES):
             g = torch.zeros_like(v)
             sse = v.new_zeros(self.out_features)
             for i in range(0, flat_t.shape[0], step):
-                rows = basis.tensor_product_rows(basis.joint_basis(flat_t[i : i + step], circle))
+                rows = one_chunk if one_chunk is not None else basis.tensor_product_rows(
+                    basis.joint_basis(flat_t[i : i + step], circle))
                 res = flat_x[i : i + step] - rows @ v
                 g.addmm_(rows.T, res)
                 sse += res.pow(2).sum(0)
