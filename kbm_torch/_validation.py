@@ -4,13 +4,49 @@ Validate once where the user hands data in, never in inner loops.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
+
+
+def _complex_error(name: str, dtype) -> TypeError:
+    return TypeError(
+        f"expected real joint angles / values for {name}, got {dtype}; "
+        f"pass the real part explicitly ({name}.real) if that is intended"
+    )
+
+
+def check_real(x, name: str) -> None:
+    """Refuse complex input: casting it to a floating dtype would silently drop the imaginary part.
+
+    Covers tensors, NumPy arrays and scalars, and Python ``complex``; other sequences are left to
+    :func:`as_tensor` (torch refuses complex entries of lists).
+    """
+    if isinstance(x, torch.Tensor):
+        if x.is_complex():
+            raise _complex_error(name, x.dtype)
+    elif isinstance(x, complex) or (isinstance(x, (np.ndarray, np.generic)) and np.iscomplexobj(x)):
+        raise _complex_error(name, getattr(x, "dtype", "complex"))
+
+
+def check_model_dtype(dtype) -> torch.dtype:
+    """A model's parameter dtype: ``None`` (``torch.get_default_dtype()``) or a real floating dtype.
+
+    Raises:
+        TypeError: for integer, bool or complex dtypes (and non-dtypes), which would truncate the
+            weights or drop imaginary parts of the inputs.
+    """
+    dtype = torch.get_default_dtype() if dtype is None else dtype
+    if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point and not dtype.is_complex):
+        raise TypeError(
+            f"expected a real floating model dtype such as torch.float32 or torch.float64, got {dtype!r}"
+        )
+    return dtype
 
 
 def as_tensor(
     x, *, name: str, like: torch.Tensor | None = None, dtype=None, device=None, owner: str = "the model"
 ) -> torch.Tensor:
-    """Turn ``x`` into a floating tensor; refuse a dtype/device that differs from ``like``.
+    """Turn ``x`` into a floating tensor; refuse complex input and a dtype/device that differs from ``like``.
 
     Args:
         x: array-like or tensor.
@@ -20,6 +56,7 @@ def as_tensor(
         dtype, device: used to build a tensor from non-tensor input when ``like`` is None.
         owner: what ``like`` belongs to, for messages ("the model", "the robot").
     """
+    check_real(x, name)
     if like is not None:
         dtype, device = like.dtype, like.device
     if isinstance(x, torch.Tensor):
@@ -37,7 +74,12 @@ def as_tensor(
                     f"cast with {name}.to({like.dtype}) or {owner} with .to({x.dtype})"
                 )
         return x
-    return torch.as_tensor(x, dtype=dtype or torch.get_default_dtype(), device=device)
+    try:
+        return torch.as_tensor(x, dtype=dtype or torch.get_default_dtype(), device=device)
+    except TypeError as err:
+        if "complex" in str(err):  # e.g. a list holding Python complex numbers
+            raise _complex_error(name, "complex") from None
+        raise
 
 
 def check_finite(x: torch.Tensor, name: str) -> None:
@@ -61,4 +103,52 @@ def check_same_batch(a: torch.Tensor, b: torch.Tensor, name_a: str, name_b: str)
         raise ValueError(
             f"{name_a} and {name_b} must have the same leading (sample) dimensions, "
             f"got {tuple(a.shape[:-1])} and {tuple(b.shape[:-1])}"
+        )
+
+
+def check_option(value, name: str, *, low: float | None = None, high: float | None = None,
+                 low_open: bool = False, high_open: bool = False, integer: bool = False, what: str = ""):
+    """A numeric option (``ridge``, ``e_max``, ``lr``, ``forgetting``, a tolerance, ...): a real number
+    (not bool, not str), finite, within ``[low, high]`` (``low_open`` / ``high_open`` make the ends
+    strict), an int when ``integer``. Returns it as ``float`` (``int`` when ``integer``).
+
+    Raises:
+        TypeError: not a real number (e.g. ``"0.1"`` or ``True``).
+        ValueError: NaN, inf, or out of range; the message gives the range.
+    """
+    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_complex():
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds):
+        kind = "an int" if integer else "a real number"
+        raise TypeError(f"{name} must be {kind}{' (' + what + ')' if what else ''}, got {value!r} ({type(value).__name__})")
+    v = int(value) if integer else float(value)
+    lo = "" if low is None else ("> " if low_open else ">= ") + f"{low:g}"
+    hi = "" if high is None else ("< " if high_open else "<= ") + f"{high:g}"
+    bounds = " and ".join(b for b in (lo, hi) if b)
+    ok = np.isfinite(v)
+    if ok and low is not None:
+        ok = v > low if low_open else v >= low
+    if ok and high is not None:
+        ok = v < high if high_open else v <= high
+    if not ok:
+        raise ValueError(f"{name} must be a finite number{' ' + bounds if bounds else ''}"
+                         f"{' (' + what + ')' if what else ''}, got {value!r}")
+    return v
+
+
+def check_target_scale(x: torch.Tensor, name: str = "x", *, limit: float = 1e100) -> None:
+    """Refuse targets whose squares overflow the float64 fit statistics (|x| > ``limit``).
+
+    The statistics hold sums of squared targets; past ~1e150 they overflow to inf and every fit
+    (least squares residuals, the Bayesian evidence, PLS-1) turns to garbage. Rescaling is the user's
+    choice of unit, so it is asked for, not done silently.
+    """
+    if x.numel() == 0:
+        return
+    big = float(x.detach().abs().amax())
+    if big > limit:
+        raise ValueError(
+            f"{name} has entries of magnitude {big:.3g}, beyond {limit:g}: the squared-error statistics of a "
+            f"fit would overflow float64; rescale the targets (e.g. x / {big:.0e}) and scale the predictions back"
         )

@@ -54,6 +54,16 @@ def one_joint_sweep(model, arm, gen, n=1500, angles_deg=range(0, 181, 5)):
     return list(angles_deg), out
 
 
+def _check_args(parser: argparse.ArgumentParser, args) -> None:
+    """Refuse bad options before any work (``parser.error``: usage line, message, exit status 2)."""
+    if args.samples < 1:
+        parser.error(f"--samples must be a positive number of training samples, got {args.samples}")
+    if not (math.isfinite(args.noise_deg) and args.noise_deg >= 0):
+        parser.error(f"--noise-deg must be a finite standard deviation >= 0 (degrees), got {args.noise_deg}")
+    if not (math.isfinite(args.mlp_seconds) and args.mlp_seconds > 0):
+        parser.error(f"--mlp-seconds must be a positive time budget in seconds for the MLP, got {args.mlp_seconds}")
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(prog="kbm quickstart", description=__doc__.split("\n")[0])
     p.add_argument("--out", default="out/quickstart", help="output prefix for .json and .png")
@@ -63,6 +73,7 @@ def main(argv=None) -> dict:
     p.add_argument("--mlp-seconds", type=float, default=30.0, help="time budget of the MLP")
     p.add_argument("--no-plot", action="store_true")
     args = p.parse_args(argv)
+    _check_args(p, args)
 
     t_start = time.perf_counter()
     gen = torch.Generator().manual_seed(args.seed)

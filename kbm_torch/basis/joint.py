@@ -21,31 +21,83 @@ All functions here are pure tensor maths: no state, no nn.Module.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
 
 SPLINE_CENTRES = (-2.0 * math.pi / 3.0, 0.0, 2.0 * math.pi / 3.0)
 
-# |cos(alpha)| below this makes the middle function vanish: the basis loses rank.
-_MIN_ABS_COS_ALPHA = 1e-3
+# Largest accepted condition number of the per-joint map ``bezier_matrix(alpha)``. It grows like
+# ~4.2 / alpha^2 at both ends (tan(alpha/2), 1/(1 - cos alpha)) and like ~0.7 / |alpha - pi/2| in the
+# middle (the middle function's weight cos(alpha) vanishes). The error of predictions made through the
+# control points grows with it (to the power dof), and so does the ill-conditioning of the NLMS metric:
+# alpha = 1e-4 (condition 4e8) fits a 3R arm to 7e5 m, and NLMS at alpha = 0.01 (4e4) does not converge.
+# 200 admits alpha in about [0.145, 2.996] less a band of +-0.0035 around pi/2 (condition 2.9 to 5.8
+# across the common range 0.7 .. 2.0; the property tests' extremes 0.15 and pi - 0.15 have 188); there a
+# 6R fit is exact to 1e-10 m and NLMS converges.
+MAX_ALPHA_CONDITION = 200.0
+
+
+def alpha_condition(alpha: torch.Tensor) -> torch.Tensor:
+    """2-norm condition number of the per-joint Bézier map :func:`bezier_matrix` (``inf`` where singular
+    or not finite, e.g. ``alpha = 1e-8``, where ``1 - cos(alpha)`` rounds to 0)."""
+    a = torch.as_tensor(alpha, dtype=torch.float64)
+    mats = bezier_matrix(a)
+    finite = torch.isfinite(mats).all(-1).all(-1)
+    s = torch.linalg.svdvals(torch.where(finite[..., None, None], mats, torch.eye(3, dtype=mats.dtype)))
+    ok = finite & (s[..., -1] > 0)
+    return torch.where(ok, s[..., 0] / torch.where(ok, s[..., -1], 1.0), torch.full_like(s[..., 0], math.inf))
+
+
+def _boundary(lo: float, hi: float) -> float:
+    """The alpha in ``[lo, hi]`` where the condition number crosses the bound (it is monotone there)."""
+    f = lambda a: float(alpha_condition(torch.tensor(a, dtype=torch.float64))) - MAX_ALPHA_CONDITION  # noqa: E731
+    below_at_lo = f(lo) < 0
+    for _ in range(80):
+        mid = (lo + hi) / 2
+        if (f(mid) < 0) == below_at_lo:
+            lo = mid
+        else:
+            hi = mid
+    return lo if below_at_lo else hi  # the accepted side
+
+
+@functools.lru_cache(maxsize=None)
+def accepted_alpha_range() -> tuple[tuple[float, float], tuple[float, float]]:
+    """The two intervals of opening angles (radians) that :func:`check_alpha` accepts, either side of pi/2."""
+    half = math.pi / 2
+    return (
+        (_boundary(1e-6, math.pi / 4), _boundary(1.2, half)),
+        (_boundary(half, 2.0), _boundary(2.0, math.pi - 1e-6)),
+    )
 
 
 def check_alpha(alpha: torch.Tensor) -> None:
-    """Raise ValueError unless every opening angle gives an invertible per-joint basis.
+    """Raise ValueError unless every opening angle gives a well-conditioned per-joint basis.
 
-    Valid: ``0 < alpha < pi`` and ``alpha`` away from ``pi/2`` (where the middle weight
-    ``cos(alpha)`` vanishes and the three functions span only ``{1, sin}``).
+    Valid: ``0 < alpha < pi`` with the condition number of :func:`bezier_matrix` at most
+    :data:`MAX_ALPHA_CONDITION`, i.e. inside :func:`accepted_alpha_range` (which excludes the ends,
+    where the basis functions become huge and cancel, and a band around ``pi/2``, where the middle
+    weight ``cos(alpha)`` vanishes and the three functions span only ``{1, sin}``).
     """
-    a = alpha.detach().double()
+    a = torch.as_tensor(alpha).detach().double().flatten()
     if not bool(torch.isfinite(a).all()):
-        raise ValueError(f"alpha must be finite, got {alpha.tolist()}")
+        raise ValueError(f"alpha must be finite, got {a.tolist()}")
     if bool(((a <= 0) | (a >= math.pi)).any()):
-        raise ValueError(f"alpha (opening angle, radians) must lie in (0, pi), got {alpha.tolist()}")
-    if bool((torch.cos(a).abs() < _MIN_ABS_COS_ALPHA).any()):
+        raise ValueError(f"alpha (opening angle, radians) must lie in (0, pi), got {a.tolist()}")
+    cond = alpha_condition(a)
+    bad = cond > MAX_ALPHA_CONDITION
+    if bool(bad.any()):
+        (a0, a1), (a2, a3) = accepted_alpha_range()
+        up, down = (lambda v: math.ceil(v * 1e4) / 1e4), (lambda v: math.floor(v * 1e4) / 1e4)  # round inwards
+        a0, a1, a2, a3 = up(a0), down(a1), up(a2), down(a3)
+        got = ", ".join(f"{float(x):.6g} (condition {float(c):.3g})" for x, c in zip(a[bad], cond[bad]))
         raise ValueError(
-            f"alpha = pi/2 makes the Bézier basis degenerate (cos(alpha) = 0), got {alpha.tolist()}; "
-            "use an opening angle such as pi/4 or the 'spline' variant"
+            f"alpha must give a per-joint Bézier basis map with condition number <= {MAX_ALPHA_CONDITION:g}, "
+            f"got alpha = {got}: accepted range [{a0:.4f}, {a1:.4f}] or [{a2:.4f}, {a3:.4f}] radians "
+            "(near 0 and pi the basis functions blow up and cancel; pi/2 is degenerate, cos(alpha) = 0). "
+            "Use e.g. the default pi/4, or the 'spline' variant"
         )
 
 

@@ -17,8 +17,10 @@ from typing import Callable
 import torch
 from torch import nn
 
-from .._validation import as_tensor, check_finite, check_last_dim
+from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
+from ..models import KBM
+from ..robots.coupling import check_kbm_representable
 from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
 from ..transforms import (
     check_poses,
@@ -87,7 +89,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.splits = resolve_splits(dof, splits)
         self.dof = dof
         self.slices = part_slices(self.splits)
-        dtype = dtype or torch.get_default_dtype()
+        dtype = check_model_dtype(dtype)
         learners = [build_part(submodel, d, alpha=alpha, dtype=dtype, device=device) for d in self.splits]
         if all(isinstance(p, nn.Module) for p in learners):
             self.parts = nn.ModuleList(learners)
@@ -301,6 +303,15 @@ class ComposedKBM(PoseKinematics, nn.Module):
                     f"expected ExplorationSets (with poses) or a forward kinematics (a Robot or a callable "
                     f"(n, dof) -> (n, 4, 4)), got {type(source).__name__}"
                 )
+            robot_dof = getattr(source, "dof", None)
+            if robot_dof is not None and robot_dof != self.dof:
+                raise ValueError(
+                    f"this ComposedKBM has {self.dof} joints (splits {self.splits}) but the robot has {robot_dof}; "
+                    f"build the model as ComposedKBM({robot_dof}, ...), or pick a chain of {self.dof} joints "
+                    "(from_urdf's end_link / root_link)"
+                )
+            if all(isinstance(p, KBM) for p in self.parts):
+                check_kbm_representable(source)  # revolute-only KBM parts: refuse prismatic / coupled chains
             if poses is not None and n_per_part is not None:
                 raise ValueError("with an fk give n_per_part (the poses are measured), not poses")
             n_per_part = poses if n_per_part is None else n_per_part

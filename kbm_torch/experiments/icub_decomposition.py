@@ -31,7 +31,7 @@ import torch
 from ..decomposition import ComposedKBM, exploration_sets, features_to_se3, pose_error, project_to_so3
 from ..models import KBM
 from ..poses import pose_to_features
-from ..robots import icub_arm
+from ..robots import check_kbm_representable, icub_arm
 from ._common import Progress, finish_axes, generator, mean_and_spread, pyplot, row, save_figure
 from ._plots import COLORS
 
@@ -111,6 +111,7 @@ def fit_decomposition(robot, splits, margin: float, sigma_deg: float, gen: torch
     Returns:
         the fitted model and the number of poses it used.
     """
+    check_kbm_representable(robot)  # KBM parts: revolute, uncoupled joints only
     ref, lo, hi = exploration_box(robot)
     counts = [max(int(math.ceil(margin * 3**d)), 3**d) for d in splits]
     sets = exploration_sets(robot, splits, counts, reference=ref, low=lo, high=hi, generator=gen, dtype=DTYPE)
@@ -133,6 +134,7 @@ def _ridge(sigma_deg: float) -> float:
 
 def fit_single(robot, n: int, sigma_deg: float, gen: torch.Generator) -> KBM:
     """One KBM of all joints of ``robot`` (12 pose features) from ``n`` poses uniform in the box."""
+    check_kbm_representable(robot)  # revolute, uncoupled joints only
     _, lo, hi = exploration_box(robot)
     theta = lo + (hi - lo) * torch.rand(n, robot.dof, generator=gen, dtype=DTYPE)
     poses = _noisy(robot, theta, sigma_deg, gen)

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
+import warnings
 
 import lightning as L
 import numpy as np
@@ -15,6 +17,10 @@ from ..robots import Robot, check_kbm_representable, from_urdf, thesis_arm
 from ._sampling import training_loader
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+# Bump when the generated data change for the same options (sampling, noise model, file layout).
+CACHE_VERSION = 2
+# Options that do not change the generated sets (the URDF path is replaced by the URDF's content).
+_NOT_IN_CACHE_KEY = ("cache_dir", "batch_size", "shuffle", "urdf")
 
 
 def make_robot(robot: str = "thesis_arm", dof: int = 6, urdf: str | None = None, end_link: str | None = None,
@@ -74,7 +80,9 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         batch_size: samples per batch.
         seed: everything is generated from it.
         dtype: ``"float64"`` or ``"float32"``.
-        cache_dir: if given, generated sets are saved there and loaded on the next run.
+        cache_dir: if given, generated sets are saved there and loaded on the next run; the file is
+            keyed by the robot's URDF content and every option that affects the data (see
+            :meth:`cache_key`), so an edited URDF regenerates.
         streaming: generate training batches on the fly (:class:`StreamingRobotDataset`).
         shuffle: shuffle training samples (keep False for the thesis's in-order NLMS).
     """
@@ -113,20 +121,51 @@ class SimulatedRobotDataModule(L.LightningDataModule):
             sets[name] = [(intra, self.robot.position(intra)), (extra, self.robot.position(extra))]
         return sets
 
+    def cache_key(self) -> str:
+        """Hex digest naming the cache file: the robot's URDF text and every data-shaping option.
+
+        The URDF *content* is hashed, not its path, so editing the file (or another file at the same
+        path) gives a new key; batch size and shuffling only change the loaders and are left out.
+        """
+        urdf = self.robot.urdf
+        urdf_bytes = urdf.encode("utf-8") if isinstance(urdf, str) else bytes(urdf)
+        options = {k: v for k, v in self.hparams.items() if k not in _NOT_IN_CACHE_KEY}
+        options["urdf_sha256"] = hashlib.sha256(urdf_bytes).hexdigest()
+        options["cache_version"] = CACHE_VERSION
+        return hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode()).hexdigest()
+
     def setup(self, stage: str | None = None) -> None:
         if getattr(self, "_sets", None) is not None:
             return
         path = None
         if self.hparams.cache_dir:
-            key = "_".join(f"{k}-{v}" for k, v in sorted(self.hparams.items()) if k not in ("cache_dir", "batch_size", "shuffle"))
-            path = os.path.join(self.hparams.cache_dir, f"sim_{hashlib.sha1(key.encode()).hexdigest()[:16]}.pt")
+            path = os.path.join(self.hparams.cache_dir, f"sim_{self.cache_key()[:16]}.pt")
             if os.path.exists(path):
-                self._sets = torch.load(path)
-                return
+                sets = self._load_cache(path)
+                if sets is not None:
+                    self._sets = sets
+                    return
         self._sets = self._generate()
         if path:
             os.makedirs(self.hparams.cache_dir, exist_ok=True)
-            torch.save(self._sets, path)
+            tmp = f"{path}.{os.getpid()}.tmp"  # write then rename: another process never reads half a file
+            torch.save(self._sets, tmp)
+            os.replace(tmp, path)
+
+    @staticmethod
+    def _load_cache(path: str):
+        """The cached sets (tensors only: ``weights_only=True``), or None after a warning if unreadable."""
+        try:
+            sets = torch.load(path, weights_only=True)
+        except Exception as err:  # truncated or foreign file: regenerate rather than fail or trust it
+            warnings.warn(f"ignoring the unreadable data cache {path!r} ({type(err).__name__}: {err}); regenerating",
+                          stacklevel=3)
+            return None
+        if not isinstance(sets, dict) or not {"val", "test"} <= set(sets):
+            warnings.warn(f"ignoring the data cache {path!r}: it does not hold the expected sets; regenerating",
+                          stacklevel=3)
+            return None
+        return sets
 
     def train_dataloader(self):
         h = self.hparams
@@ -152,32 +191,68 @@ class SimulatedRobotDataModule(L.LightningDataModule):
 
 
 def load_table(path: str, key: str | None = None) -> np.ndarray:
-    """A 2-D numeric table from ``.npz`` / ``.npy`` / ``.csv`` / ``.txt`` / ``.mat`` (``key``: the array name)."""
+    """A 2-D numeric table from ``.npz`` / ``.npy`` / ``.csv`` / ``.txt`` / ``.mat`` (``key``: the array name).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: an unsupported extension, a file that cannot be read (truncated, corrupt or of
+            another format: the message names the file), an ambiguous ``key``, or a table that is
+            not 2-D or has no rows.
+    """
     ext = os.path.splitext(path)[1].lower()
     if not os.path.exists(path):
         raise FileNotFoundError(f"data file {path!r} not found")
+    if ext not in (".npz", ".npy", ".csv", ".txt", ".mat"):
+        raise ValueError(f"unsupported data file type {ext!r}: use .npz, .npy, .csv, .txt or .mat")
+    try:
+        arr = np.asarray(_read_array(path, ext, key), dtype=np.float64)
+    except (_KeyChoiceError, ImportError):
+        raise
+    except Exception as err:  # the readers' messages (e.g. "could not read bytes") do not name the file
+        raise ValueError(
+            f"could not read the data file {path!r} as {ext} ({type(err).__name__}: {err}); it may be truncated, "
+            "corrupt or of another format: re-download or re-export it"
+        ) from err
+    if arr.ndim != 2:
+        raise ValueError(f"expected a 2-D table in {path}, got shape {arr.shape}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ValueError(
+            f"the data file {path!r} holds an empty table (shape {arr.shape}); expected one row per sample with "
+            "the input and target columns: check that the file was written completely"
+        )
+    return arr
+
+
+class _KeyChoiceError(ValueError):
+    """The file was read, but ``key`` is missing or needed."""
+
+
+def _pick(path: str, names, key: str | None) -> str:
+    names = sorted(names)
+    if key is None:
+        if len(names) != 1:
+            raise _KeyChoiceError(f"{path} holds arrays {names}: pass key=")
+        return names[0]
+    if key not in names:
+        raise _KeyChoiceError(f"{path} has no array {key!r}; it holds {names}")
+    return key
+
+
+def _read_array(path: str, ext: str, key: str | None):
+    """The file's array (``key`` picks one of a ``.npz`` / ``.mat``'s), before any shape checks."""
     if ext == ".npz":
         with np.load(path) as z:
-            if key is None and len(z.files) != 1:
-                raise ValueError(f"{path} holds arrays {z.files}: pass key=")
-            arr = z[key or z.files[0]]
-    elif ext == ".npy":
-        arr = np.load(path)
-    elif ext in (".csv", ".txt"):
-        arr = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
-    elif ext == ".mat":
+            return z[_pick(path, z.files, key)]
+    if ext == ".npy":
+        return np.load(path)
+    if ext == ".mat":
         from scipy.io import loadmat
 
         mat = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
-        if key is None and len(mat) != 1:
-            raise ValueError(f"{path} holds variables {sorted(mat)}: pass key=")
-        arr = mat[key or next(iter(mat))]
-    else:
-        raise ValueError(f"unsupported data file type {ext!r}: use .npz, .npy, .csv, .txt or .mat")
-    arr = np.asarray(arr, dtype=np.float64)
-    if arr.ndim != 2:
-        raise ValueError(f"expected a 2-D table in {path}, got shape {arr.shape}")
-    return arr
+        return mat[_pick(path, mat, key)]
+    with warnings.catch_warnings():  # an empty file: numpy warns, load_table raises a clear error
+        warnings.filterwarnings("ignore", message=".*input contained no data.*")
+        return np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
 
 
 class FileDataModule(L.LightningDataModule):

@@ -4,28 +4,36 @@ Mixed into :class:`~kbm_torch.models.KBM`. The coefficients ``w`` of ``t(theta) 
 (the KBM's control points are ``C = kron_j A_j^-T w``) get the prior ``N(w0, s_o S)``,
 ``S = kron_j diag(1, r_j, r_j)``: a GP with kernel ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``, computed
 in weight space from the streaming normal equations. See :mod:`kbm_torch.solvers.bayes`.
+
+Besides the posterior (``posterior_mean``, ``posterior_cov``, ``noise_std``) the model keeps the prior it
+came from (``prior_mean (P, out)``, ``prior_var (out, P)``, its diagonal covariance): RLS with forgetting
+< 1 forgets the data, not the prior, which bounds the covariance by it (:mod:`kbm_torch.solvers.rls`).
 """
 from __future__ import annotations
 
 import torch
 
+from .._locks import atomic
 from .. import basis
 from ..solvers import NormalEquations, kron_transformed
 from ..solvers.bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
 from ..solvers.rls import rls_sequence
 
 POSTERIOR_BUFFERS = ("posterior_mean", "posterior_cov", "noise_std")
+# The prior the posterior came from (trigonometric coordinates): RLS forgetting relaxes to it and is
+# bounded by it. Optional in checkpoints (those from before it was stored load without it).
+PRIOR_BUFFERS = ("prior_mean", "prior_var")
 
 
 class BayesMixin:
     """Bayesian fit, predictive standard deviation and recursive (Kalman) updates."""
 
     def _init_posterior(self) -> None:
-        for name in POSTERIOR_BUFFERS:
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
             self.register_buffer(name, None)
 
     def _clear_posterior(self) -> None:
-        for name in POSTERIOR_BUFFERS:
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
             setattr(self, name, None)
 
     @property
@@ -38,11 +46,16 @@ class BayesMixin:
             "posterior_mean": (self.n_parameters, self.out_features),
             "posterior_cov": (self.out_features, self.n_parameters, self.n_parameters),
             "noise_std": (self.out_features,),
+            "prior_mean": (self.n_parameters, self.out_features),
+            "prior_var": (self.out_features, self.n_parameters),
         }
         present = [prefix + n in state_dict for n in POSTERIOR_BUFFERS]
         if any(present) and not all(present):
             raise ValueError("corrupt checkpoint: it holds only part of a KBM posterior " + str(POSTERIOR_BUFFERS))
-        for name in POSTERIOR_BUFFERS:
+        with_prior = [prefix + n in state_dict for n in PRIOR_BUFFERS]
+        if any(with_prior) and not (all(with_prior) and all(present)):
+            raise ValueError("corrupt checkpoint: it holds only part of a KBM prior and posterior " + str(POSTERIOR_BUFFERS + PRIOR_BUFFERS))
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
             key = prefix + name
             if key in state_dict:
                 t = state_dict[key]
@@ -84,27 +97,43 @@ class BayesMixin:
                 )
             w0 = self._trig_coefficients(cp0.to(device=trig.gram.device))
             trig = residual_statistics(trig, w0)
+        # Work in units of each output's RMS: the evidence optimisation has absolute tolerances and a
+        # noise floor, so targets in nanometres or at 1e90 otherwise give garbage (issue 13 case 11).
+        unit = (trig.sq / trig.count).sqrt()
+        unit = torch.where((unit > 0) & torch.isfinite(unit), unit, torch.ones_like(unit))
+        trig = _scaled_statistics(trig, unit)
         if hyper is None:
-            hyper, info = optimise_evidence(trig, self.dof)
+            hyper_u, info = optimise_evidence(trig, self.dof)
         else:
             hyper = hyper.to(trig.gram)
+            hyper_u = BayesHyper(hyper.ratio, hyper.scale / unit**2, hyper.noise / unit)
             with torch.no_grad():
-                info = BayesInfo(hyper, log_evidence(trig, hyper), False)
+                info = BayesInfo(hyper_u, log_evidence(trig, hyper_u), False)
         with torch.no_grad():
-            mean, cov = posterior(trig, hyper)
+            mean, cov = posterior(trig, hyper_u)
+        hyper = BayesHyper(hyper_u.ratio, hyper_u.scale * unit**2, hyper_u.noise * unit)
+        # p(x) = p(x / u) / u^n per output
+        info = BayesInfo(hyper, info.log_evidence - trig.count * unit.log(), info.optimised, info.history)
+        mean, cov = mean * unit, cov * (unit**2)[:, None, None]
         if w0 is not None:
             mean = mean + w0
-        self._store_posterior(mean, cov, hyper.noise)
+        else:
+            w0 = torch.zeros_like(mean)
+        self._store_posterior(mean, cov, hyper.noise, prior=(w0, _prior_var(hyper, mean)))
         self.fit_info_ = info
         return self
 
-    def _store_posterior(self, mean, cov, noise) -> None:
+    def _store_posterior(self, mean, cov, noise, *, prior) -> None:
+        """``prior = (w0 (P, out), variances (out, P))``: the diagonal Gaussian prior of this posterior."""
         dt, dev = self.control_points.dtype, self.control_points.device
         self.posterior_mean = mean.to(dtype=dt, device=dev)
         self.posterior_cov = cov.to(dtype=dt, device=dev)
         self.noise_std = torch.as_tensor(noise).to(dtype=dt, device=dev)
+        self.prior_mean = prior[0].to(dtype=dt, device=dev)
+        self.prior_var = prior[1].to(dtype=dt, device=dev)
         self._set_from_trig(mean)
 
+    @atomic
     def set_prior(self, hyper: BayesHyper, *, prior_mean=None) -> "BayesMixin":
         """Start a posterior from the prior alone (no data), e.g. for :meth:`partial_fit` with
         ``method="rls"``. ``prior_mean``: a KBM of the same size (default: the current control points
@@ -118,9 +147,8 @@ class BayesMixin:
             w0 = self._trig_coefficients(self.control_points)
         else:
             w0 = torch.zeros(self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device)
-        shape = prior_shape(hyper.ratio.to(w0))
-        cov = hyper.scale.to(w0)[:, None, None] * torch.diag(shape)[None]
-        self._store_posterior(w0, cov, hyper.noise)
+        var = _prior_var(hyper, w0)
+        self._store_posterior(w0, torch.diag_embed(var), hyper.noise, prior=(w0, var))
         return self
 
     # ------------------------------------------------------------------ prediction
@@ -158,11 +186,34 @@ class BayesMixin:
             raise RuntimeError(
                 "partial_fit(method='rls') updates a posterior: fit(method='bayes') or set_prior(hyper) first"
             )
+        if not (0 < forgetting <= 1):
+            raise ValueError(f"forgetting factor must lie in (0, 1], got {forgetting}")
+        if forgetting < 1 and self.prior_var is None:
+            raise RuntimeError(
+                "partial_fit(method='rls', forgetting < 1) relaxes the posterior to its prior, but this "
+                "posterior has none stored (a checkpoint from before priors were saved): call "
+                "fit(method='bayes') or set_prior(hyper) again"
+            )
         flat_t = theta.reshape(-1, self.dof)
         flat_x = x.reshape(-1, self.out_features)
         noise_var = self.noise_std**2
         step = self._chunk_rows(self.n_parameters)
         for i in range(0, flat_t.shape[0], step):
             rows = self._trig_rows(flat_t[i : i + step])
-            rls_sequence(self.posterior_mean, self.posterior_cov, rows, flat_x[i : i + step], noise_var, forgetting)
+            rls_sequence(
+                self.posterior_mean, self.posterior_cov, rows, flat_x[i : i + step], noise_var, forgetting,
+                prior_mean=self.prior_mean, prior_var=self.prior_var,
+            )
         self._set_from_trig(self.posterior_mean)
+
+
+def _scaled_statistics(stats: NormalEquations, unit: torch.Tensor) -> NormalEquations:
+    """Statistics of the targets ``x / unit`` (per output) from those of ``x``."""
+    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
+    out.gram, out.moment, out.sq, out.count = stats.gram, stats.moment / unit, stats.sq / unit**2, stats.count
+    return out
+
+
+def _prior_var(hyper: BayesHyper, like: torch.Tensor) -> torch.Tensor:
+    """Diagonal of the prior covariance ``s_o S``, ``(out, P)``."""
+    return hyper.scale.to(like)[:, None] * prior_shape(hyper.ratio.to(like))[None]

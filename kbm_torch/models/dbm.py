@@ -35,11 +35,13 @@ import math
 import torch
 from torch import nn
 
+from .._locks import atomic
 from ..basis import check_alpha
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
 from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pinv_eigh_apply, pls1, warn_underdetermined
 from .dbm_structure import STRUCTURES, Block, layout
-from ._dynamics_checks import check_coulomb_width, check_dof, check_dtype, check_lr, check_ridge, joint_states
+from .._validation import check_model_dtype
+from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
 
 FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
@@ -52,6 +54,33 @@ MEMORY_BUDGET = 8 * 2**30
 # stacked chunk (~P rows), Q and the new factor; PLS the Gram and two P x k bases; the kernel fit the
 # kernel, its symmetrised copy and the Cholesky factor.
 QR_WORK, PLS_WORK, KERNEL_WORK = 6, 3, 4
+
+
+def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memory: int, alternatives: str,
+                        *, at_least: bool = False) -> None:
+    """Refuse a model whose weights alone exceed ``max_memory`` bytes, before allocating them.
+
+    Args:
+        model: how the model was asked for, e.g. ``"DBM(12, structure='full')"``.
+        n_weights: number of weight elements (a Python int: no overflow).
+        dtype: of the weights.
+        max_memory: bytes allowed (the fits' ``max_memory`` idea, default :data:`MEMORY_BUDGET`).
+        alternatives: what to use instead, for the message.
+        at_least: ``n_weights`` is a lower bound (the exact count was too costly to compute).
+
+    Raises:
+        MemoryError: with the size needed, the bound, and the alternatives.
+    """
+    if not (isinstance(max_memory, (int, float)) and not isinstance(max_memory, bool) and max_memory > 0):
+        raise ValueError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
+    needed = n_weights * dtype.itemsize
+    if needed > max_memory:
+        bound = "at least " if at_least else ""
+        raise MemoryError(
+            f"{model} needs {bound}~{needed / 2**30:.3g} GiB for its weights alone ({bound}{n_weights:.3g} parameters in "
+            f"{dtype}), before any fit: more than max_memory = {max_memory / 2**30:.3g} GiB; {alternatives}, "
+            "or pass a larger max_memory= if the machine has the memory"
+        )
 
 
 class _Group:
@@ -87,7 +116,9 @@ class DBM(nn.Module):
         friction: add viscous ``qd_j`` and Coulomb ``tanh(qd_j / coulomb_width)`` columns of every
             joint to every torque (beyond the thesis; real robots need them).
         coulomb_width: rad/s; the smooth sign of the Coulomb columns.
-        dtype, device: of the weights (default ``torch.get_default_dtype()``, CPU).
+        dtype, device: of the weights (default ``torch.get_default_dtype()``, CPU); a real floating dtype.
+        max_memory: bytes the weights may take (default 8 GiB, as the fits' ``max_memory``); a larger
+            model raises :class:`MemoryError` before allocating (the "full" basis grows as ``5**dof``).
 
     Attributes:
         n_parameters: parameters (basis functions) of the largest torque model; Table 3.1 for "full".
@@ -107,12 +138,19 @@ class DBM(nn.Module):
     """
 
     def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", friction: bool = False,
-                 coulomb_width: float = 1e-2, dtype=None, device=None):
+                 coulomb_width: float = 1e-2, dtype=None, device=None, max_memory: int = MEMORY_BUDGET):
         super().__init__()
         check_dof(dof)
         if structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
-        dtype = check_dtype(dtype)
+        dtype = check_model_dtype(dtype)
+        what = f"DBM({dof}, structure={structure!r})"
+        alternatives = ("use LagrangianDBM (one parameter set for all torques)"
+                        + (", structure='serial'" if structure == "full" else "")
+                        + " or fewer joints per model")
+        # Every torque has at least the gravity block, 3**dof functions: refuse hopeless sizes before
+        # building the layout (which itself grows as dof**3).
+        check_weight_memory(what, dof * 3**dof, dtype, max_memory, alternatives, at_least=True)
         a = torch.as_tensor(alpha, dtype=torch.float64)
         if a.ndim == 0:
             a = a.expand(dof).clone()
@@ -132,6 +170,7 @@ class DBM(nn.Module):
         self._group_of = {i: (g, g_.outputs.index(i)) for g, g_ in enumerate(self._groups) for i in g_.outputs}
         self.n_parameters_per_torque = [self._groups[self._group_of[i][0]].size for i in range(dof)]
         self.n_parameters = max(self.n_parameters_per_torque)
+        check_weight_memory(what, self.n_parameters_total, dtype, max_memory, alternatives)
         self.register_buffer("alpha", a.to(dtype=dtype, device=device))
         for g, group in enumerate(self._groups):
             w = torch.zeros(group.size, len(group.outputs), dtype=dtype, device=device)
@@ -156,6 +195,7 @@ class DBM(nn.Module):
         """All weights of the model (every torque)."""
         return sum(g.size * len(g.outputs) for g in self._groups)
 
+    @atomic
     def trainable(self, mode: bool = True) -> "DBM":
         """Let gradient-based optimisers update the weights (``mode=True``) or freeze them."""
         for g in range(len(self._groups)):
@@ -359,6 +399,7 @@ class DBM(nn.Module):
         flat = [x.reshape(-1, self.dof) for x in (q, qd, qdd)]
         return self._evaluate(KINDS, *flat).reshape(*batch, self.dof)
 
+    @atomic
     @torch.no_grad()
     def predict(self, q, qd, qdd) -> torch.Tensor:
         """:meth:`forward` without autograd, after a fit."""
@@ -409,6 +450,7 @@ class DBM(nn.Module):
         return torch.stack(cols, dim=-1).reshape(*q.shape, self.dof)
 
     # ------------------------------------------------------------------- fits
+    @atomic
     @torch.no_grad()
     def fit(self, q, qd, qdd, tau, *, method: str = "auto", ridge: float = 0.0, e_max: float | None = None,
             max_memory: int = MEMORY_BUDGET) -> "DBM":
@@ -603,6 +645,7 @@ class DBM(nn.Module):
         return solved, SolveInfo("kernel", min(n, p), n, p, rms)
 
     # ----------------------------------------------------------- incremental
+    @atomic
     @torch.no_grad()
     def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "DBM":
         """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.

@@ -33,11 +33,13 @@ import math
 import torch
 from torch import nn
 
+from .._locks import atomic
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, harmonic_features_derivative, kron_rows
 from ..solvers import StreamingQR
-from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET, QR_WORK
+from .._validation import check_model_dtype
+from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET, QR_WORK, check_weight_memory
 from .dbm_structure import mass_matrix_orders
-from ._dynamics_checks import check_coulomb_width, check_dof, check_dtype, check_lr, check_ridge, joint_states
+from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
 
 
@@ -63,7 +65,9 @@ class LagrangianDBM(nn.Module):
         dof: number of revolute joints.
         friction: add viscous and Coulomb friction per joint (``2 dof`` parameters).
         coulomb_width: the Coulomb term is ``tanh(qd / coulomb_width)`` (a smooth sign; rad/s).
-        dtype, device: of the parameters.
+        dtype, device: of the parameters (a real floating dtype).
+        max_memory: bytes the parameters may take (default 8 GiB, as :meth:`fit`'s); a larger model
+            raises :class:`MemoryError` before allocating (the potential alone has ``3**dof`` terms).
 
     Attributes:
         n_parameters: all parameters (shared by the torques).
@@ -75,11 +79,14 @@ class LagrangianDBM(nn.Module):
         410
     """
 
-    def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype=None, device=None):
+    def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype=None, device=None,
+                 max_memory: int = MEMORY_BUDGET):
         super().__init__()
         check_dof(dof)
         coulomb_width = check_coulomb_width(coulomb_width)
-        dtype = check_dtype(dtype)
+        dtype = check_model_dtype(dtype)
+        what, alternatives = f"LagrangianDBM({dof})", "split the arm into models of fewer joints"
+        check_weight_memory(what, 3**dof - 1, dtype, max_memory, alternatives, at_least=True)  # the potential alone
         self.dof = dof
         self.friction = bool(friction)
         self.coulomb_width = float(coulomb_width)
@@ -91,6 +98,7 @@ class LagrangianDBM(nn.Module):
         self._n_inertia = self._offsets[-1]
         self._n_potential = 3**dof - 1
         self.n_parameters = lagrangian_n_parameters(dof, friction=friction)
+        check_weight_memory(what, self.n_parameters, dtype, max_memory, alternatives)
         self.register_parameter(
             "weights", nn.Parameter(torch.zeros(self.n_parameters, dtype=dtype, device=device), requires_grad=False)
         )
@@ -100,6 +108,7 @@ class LagrangianDBM(nn.Module):
     def extra_repr(self) -> str:
         return f"dof={self.dof}, friction={self.friction}, n_parameters={self.n_parameters}"
 
+    @atomic
     def trainable(self, mode: bool = True) -> "LagrangianDBM":
         """Let gradient-based optimisers update the parameters (``mode=True``) or freeze them."""
         self.weights.requires_grad_(mode)
@@ -175,6 +184,7 @@ class LagrangianDBM(nn.Module):
         flat = [x.reshape(-1, self.dof) for x in (q, qd, qdd)]
         return self._evaluate(*flat).reshape(*batch, self.dof)
 
+    @atomic
     @torch.no_grad()
     def predict(self, q, qd, qdd) -> torch.Tensor:
         """:meth:`forward` without autograd, after a fit."""
@@ -214,6 +224,7 @@ class LagrangianDBM(nn.Module):
         return m.reshape(*q.shape, self.dof)
 
     # ------------------------------------------------------------------- fits
+    @atomic
     @torch.no_grad()
     def fit(self, q, qd, qdd, tau, *, ridge: float = 0.0, torque_scale=None,
             max_memory: int = MEMORY_BUDGET) -> "LagrangianDBM":
@@ -261,6 +272,7 @@ class LagrangianDBM(nn.Module):
             raise ValueError(f"torque_scale must be {self.dof} finite positive numbers, got {s.tolist()}")
         return s
 
+    @atomic
     @torch.no_grad()
     def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "LagrangianDBM":
         """Normalised block delta rule: per sample, ``w += lr * Phi^T (Phi Phi^T)^+ r``.

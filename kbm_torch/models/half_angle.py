@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from .. import basis
-from .._validation import as_tensor, check_finite, check_last_dim
+from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..solvers import RankDeficientWarning
 from ..transforms import check_poses, matrix_to_quaternion, orthonormality_tol, quaternion_conjugate
@@ -91,7 +91,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
             raise ValueError(f"dof must be an int in 1..{_MAX_DOF}, got {dof!r}")
         if not isinstance(position, bool):
             raise ValueError(f"position must be True or False, got {position!r}")
-        dtype = dtype or torch.get_default_dtype()
+        dtype = check_model_dtype(dtype)
         self.dof = dof
         self.learns_position = position
         self.register_buffer("quaternion_coefficients", torch.zeros(2**dof, 4, dtype=dtype, device=device))

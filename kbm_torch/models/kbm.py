@@ -12,8 +12,17 @@ from typing import Callable
 import torch
 from torch import nn
 
+from .._locks import atomic
 from .. import basis
-from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
+from .._validation import (
+    as_tensor,
+    check_finite,
+    check_last_dim,
+    check_model_dtype,
+    check_option,
+    check_same_batch,
+    check_target_scale,
+)
 from ..kinematics import check_joint_limits
 from ..transforms import POSITION_FEATURES, features_to_se3, features_to_se3_derivatives, twist_jacobian
 from ..solvers import (
@@ -35,6 +44,9 @@ from ..solvers import (
 from ..solvers.streaming_qr import pinv_svd_apply
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
+from ..solvers.robust import DEFAULT_MAX_ITER as ROBUST_MAX_ITER
+from ..solvers.robust import DEFAULT_TOL as ROBUST_TOL
+from ..solvers.robust import RunningScale, check_robust_options, irls, robust_nlms_sequence
 from ._bayes import BayesMixin
 
 VARIANTS = ("bezier", "spline")
@@ -104,15 +116,15 @@ class KBM(BayesMixin, nn.Module):
         device: torch.device | str | None = None,
     ):
         super().__init__()
-        if not isinstance(dof, int) or dof < 1:
-            raise ValueError(f"dof must be a positive int, got {dof!r}")
-        if not isinstance(out_features, int) or out_features < 1:
-            raise ValueError(f"out_features must be a positive int, got {out_features!r}")
+        if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
+            raise ValueError(f"dof must be a positive int (the number of joints), got {dof!r}")
+        if isinstance(out_features, bool) or not isinstance(out_features, int) or out_features < 1:
+            raise ValueError(f"out_features must be a positive int (e.g. 3 for positions), got {out_features!r}")
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         if dof > 12:
             raise ValueError(f"dof = {dof} means 3**{dof} = {3**dof} control points; use a decomposition")
-        dtype = dtype or torch.get_default_dtype()
+        dtype = check_model_dtype(dtype)
         self.dof = dof
         self.out_features = out_features
         self.variant = variant
@@ -140,6 +152,7 @@ class KBM(BayesMixin, nn.Module):
         self.fit_info_ = None
 
     # ----------------------------------------------------------------- gradient mode
+    @atomic
     def trainable(self, mode: bool = True) -> "KBM":
         """Make the control points an ``nn.Parameter`` (``mode=True``) or a buffer again.
 
@@ -177,7 +190,49 @@ class KBM(BayesMixin, nn.Module):
         if state != mine:
             raise ValueError(f"checkpoint is for a KBM with {state}, this model has {mine}; build a matching KBM")
 
+    def _check_checkpoint(self, state_dict, prefix) -> None:
+        """Refuse a state dict this model cannot take whole (checked before anything is copied, so a
+        refused load leaves the model as it was): no extra state (dof / outputs / variant), another
+        structure, non-finite tensors, or derived buffers (``matrices``) that do not follow from the
+        hyperparameters (``alpha``, ``variant``)."""
+        mine = {k: v for k, v in state_dict.items() if k.startswith(prefix) and "." not in k[len(prefix):]}
+        if not mine:
+            return
+        extra = state_dict.get(prefix + "_extra_state")
+        if extra is None:
+            raise ValueError(
+                "corrupt or foreign checkpoint: it has no '_extra_state' (dof, out_features, variant), so it "
+                "cannot be checked against this KBM; save it with KBM.state_dict() and load it whole"
+            )
+        self.set_extra_state(extra)  # raises on another structure, changes nothing
+        for key, value in mine.items():
+            if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise ValueError(f"corrupt checkpoint: {key[len(prefix):]} contains NaN or inf")
+        alpha, mats = state_dict.get(prefix + "alpha"), state_dict.get(prefix + "matrices")
+        if alpha is None or mats is None:
+            return  # strict loading reports the missing key
+        if alpha.shape != self.alpha.shape or mats.shape != self.matrices.shape:
+            raise ValueError(
+                f"corrupt checkpoint: alpha {tuple(alpha.shape)} / matrices {tuple(mats.shape)}, expected "
+                f"{tuple(self.alpha.shape)} / {tuple(self.matrices.shape)}"
+            )
+        a = alpha.detach().to("cpu", torch.float64)
+        if self.variant == "bezier":
+            basis.check_alpha(a)
+            expected = basis.bezier_matrix(a)
+        else:
+            expected = basis.spline_matrix(dtype=torch.float64).expand(self.dof, 3, 3)
+        tol = 1e-5 if mats.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-10
+        if self.variant == "spline" and not torch.allclose(a, self.alpha.detach().to("cpu", torch.float64), rtol=tol, atol=tol):
+            raise ValueError("corrupt checkpoint: a spline KBM's 'alpha' is fixed at pi/3, the file holds another value")
+        if not torch.allclose(mats.detach().to("cpu", torch.float64), expected, rtol=tol, atol=tol):
+            raise ValueError(
+                "corrupt checkpoint: 'matrices' do not follow from 'alpha' and the variant (they are derived "
+                "from them); the file was altered or damaged, refit or use an intact checkpoint"
+            )
+
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        self._check_checkpoint(state_dict, prefix)
         key = prefix + "control_points"
         if key in state_dict:
             cp = state_dict[key]
@@ -206,6 +261,7 @@ class KBM(BayesMixin, nn.Module):
         check_last_dim(x, self.out_features, "x", "targets, one column per output")
         check_same_batch(theta, x, "theta", "x")
         check_finite(x, "x")
+        check_target_scale(x, "x")
         return x
 
     def _require_fitted(self) -> None:
@@ -236,6 +292,7 @@ class KBM(BayesMixin, nn.Module):
         out = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features)
         return out.reshape(*theta.shape[:-1], self.out_features)
 
+    @atomic
     @torch.no_grad()
     def predict(self, theta: torch.Tensor, *, return_std: bool = False, include_noise: bool = True):
         """:meth:`forward` without autograd.
@@ -334,6 +391,7 @@ class KBM(BayesMixin, nn.Module):
         return basis.tensor_product_rows(basis.joint_basis(theta, self.matrices))
 
     # ----------------------------------------------------------------- batch learning
+    @atomic
     @torch.no_grad()
     def set_feature_map(self, theta) -> "KBM":
         """Precondition the fit statistics for the distribution of ``theta``.
@@ -351,6 +409,7 @@ class KBM(BayesMixin, nn.Module):
         """
         return self._set_feature_map(self._theta(theta))
 
+    @atomic
     @torch.no_grad()
     def set_feature_map_box(self, low, high, *, points: int = 1025) -> "KBM":
         """Precondition for joint angles uniform in the box ``[low, high]`` (deterministic: every
@@ -384,6 +443,7 @@ class KBM(BayesMixin, nn.Module):
         self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False))
         return self
 
+    @atomic
     def fit_statistics(self, theta, x, stats=None, *, solver: str | None = None):
         """Accumulate the sufficient statistics of ``(theta, x)`` for :meth:`fit_from_statistics`.
 
@@ -438,6 +498,7 @@ class KBM(BayesMixin, nn.Module):
             stats.update(basis.tensor_product_rows(phi), flat_x[i : i + step])
         return stats
 
+    @atomic
     def fit_from_statistics(
         self,
         stats,
@@ -602,11 +663,21 @@ class KBM(BayesMixin, nn.Module):
         ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
         ``C = kron(A_j^-T U_j^T) v``."""
         to_cp = self._to_control_points(coords.to(v))
-        self.control_points.copy_(basis.kron_apply(to_cp, v).to(self.control_points))
+        cp = basis.kron_apply(to_cp, v)
+        cast = cp.to(self.control_points)
+        if not bool(torch.isfinite(cast).all()):
+            where = "the solve" if not bool(torch.isfinite(cp).all()) else f"the cast to {self.control_points.dtype}"
+            raise ValueError(
+                f"the fit gave non-finite control points (in {where}; largest float64 magnitude "
+                f"{float(cp.abs().nan_to_num(posinf=math.inf).amax()):.3g}): for a low-precision model use float32 / "
+                "float64 or rescale the targets; the control points are unchanged"
+            )
+        self.control_points.copy_(cast)
         self.fitted.fill_(True)
         self.fit_info_ = info
         return self
 
+    @atomic
     def fit(
         self,
         theta,
@@ -622,6 +693,8 @@ class KBM(BayesMixin, nn.Module):
         init: str | None = None,
         max_iter: int | None = None,
         tol: float | None = None,
+        loss: str = "squared",
+        loss_scale: float | None = None,
     ) -> "KBM":
         """Batch learning from samples (thesis ch. 4.1, 4.2, 4.4; Bayesian: beyond the thesis).
 
@@ -651,9 +724,29 @@ class KBM(BayesMixin, nn.Module):
         control points). See :meth:`_fit_symmetry`; ``fit_info_`` is a
         :class:`~kbm_torch.solvers.SymmetryInfo`.
 
+        ``loss="huber"`` / ``"tukey"`` (``method="lstsq"`` without ridge) fits robustly against
+        mislabelled frames: IRLS from the LLMS fit, weights from the norm of each sample's residual
+        row, threshold ``1.345 s`` / ``4.685 s`` with ``s = loss_scale`` or, by default, the MAD
+        ``1.4826 median(|r|)`` re-estimated per iteration; weighted normal equations streamed in
+        chunks (memory O(9**dof)); at most ``max_iter`` iterations (default 50), converged when the
+        largest coefficient change is <= ``tol`` (default 1e-6) times the largest coefficient, else a
+        :class:`~kbm_torch.solvers.robust.ConvergenceWarning`. ``fit_info_`` is a
+        :class:`~kbm_torch.solvers.robust.RobustInfo` (``weights``: per-sample, small = suspect frame).
+        See :mod:`kbm_torch.solvers.robust`.
+
         Args:
             theta: ``(..., dof)`` joint angles (radians).
             x: ``(..., out_features)`` targets.
+            method: ``"lstsq"`` (default), ``"pls"``, ``"bayes"`` or ``"symmetry"``.
+            ridge: penalty per sample (``method="lstsq"``), >= 0.
+            ridge_space: ``"trig"`` (default) or ``"bezier"``: what the ridge penalises.
+            e_max: RMS residual at which PLS-1 stops (``method="pls"``).
+            hyper: prior hyperparameters (``method="bayes"``; None: maximise the evidence).
+            prior_mean: prior mean (``method="bayes"``).
+            symmetry_weight, init: of ``method="symmetry"``.
+            max_iter, tol: iteration limit and tolerance of ``method="symmetry"`` or of a robust loss.
+            loss: ``"squared"`` (default), ``"huber"`` or ``"tukey"``.
+            loss_scale: fixed positive scale ``s`` of the residual norms for a robust loss (None: MAD).
 
         Returns:
             ``self``; details of the solve in ``self.fit_info_``.
@@ -662,6 +755,10 @@ class KBM(BayesMixin, nn.Module):
         x = self._targets(theta, x)
         if method not in FIT_METHODS:
             raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
+        robust = loss != "squared"
+        check_robust_options(loss, loss_scale, max_iter if robust else None, tol if robust else None)
+        if robust and (method != "lstsq" or ridge != 0):
+            raise ValueError(f"loss={loss!r} applies to method='lstsq' without ridge, got method={method!r}, ridge={ridge}")
         if method == "symmetry":
             if ridge != 0 or e_max is not None or hyper is not None or prior_mean is not None:
                 raise ValueError(
@@ -676,20 +773,52 @@ class KBM(BayesMixin, nn.Module):
                 tol=1e-10 if tol is None else tol,
             )
         options = dict(symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol)
+        if robust:  # the robust loss takes max_iter / tol
+            options = dict(symmetry_weight=symmetry_weight, init=init)
         given = [k for k, v in options.items() if v is not None]
         if given:
             raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
-        self._set_feature_map(theta)
+        _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
         n = theta.reshape(-1, self.dof).shape[0]
+        if n == 0:
+            raise ValueError("no samples: fit() needs at least one (theta, x) pair, got theta of shape "
+                             f"{tuple(theta.shape)}")
+        self._set_feature_map(theta)
+        if robust:
+            return self._fit_robust(
+                theta, x, loss=loss, loss_scale=loss_scale,
+                max_iter=ROBUST_MAX_ITER if max_iter is None else max_iter, tol=ROBUST_TOL if tol is None else tol,
+            )
         if method == "lstsq" and ridge == 0 and 0 < n < self.n_parameters:
             return self._fit_min_norm(theta, x)
-        if method == "lstsq" and ridge == 0 and n > 0:
-            _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
+        if method == "lstsq" and ridge == 0:
             return self._fit_refined(theta, x)
         stats = self._accumulate(theta, x, None)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
         )
+
+    @torch.no_grad()
+    def _fit_robust(self, theta: torch.Tensor, x: torch.Tensor, *, loss: str, loss_scale, max_iter: int, tol: float) -> "KBM":
+        """Huber / Tukey IRLS (:func:`kbm_torch.solvers.robust.irls`) on the ``feature_map`` features,
+        their rows streamed in chunks every pass (built once when the samples fit in one chunk)."""
+        flat_t = theta.reshape(-1, self.dof).double()
+        flat_x = x.reshape(-1, self.out_features).double()
+        wmap = self.feature_map.to(device=flat_t.device, dtype=torch.float64)
+        step = self._chunk_rows(self.n_parameters)
+        one_chunk = basis.tensor_product_rows(basis.joint_basis(flat_t, wmap)) if flat_t.shape[0] <= step else None
+
+        def chunks():
+            if one_chunk is not None:
+                yield one_chunk, flat_x
+                return
+            for i in range(0, flat_t.shape[0], step):
+                yield basis.tensor_product_rows(basis.joint_basis(flat_t[i : i + step], wmap)), flat_x[i : i + step]
+
+        v, info = irls(chunks, n_features=self.n_parameters, n_outputs=self.out_features, loss=loss,
+                       loss_scale=loss_scale, max_iter=max_iter, tol=tol, device=flat_t.device)
+        self._clear_posterior()
+        return self._set_from_coordinates(v, wmap, info)
 
     @torch.no_grad()
     def _fit_min_norm(self, theta: torch.Tensor, x: torch.Tensor) -> "KBM":
@@ -789,9 +918,11 @@ class KBM(BayesMixin, nn.Module):
         return self
 
     # ----------------------------------------------------------------- incremental learning
+    @atomic
     @torch.no_grad()
     def partial_fit(
-        self, theta, x, *, lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0
+        self, theta, x, *, lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0,
+        loss: str = "squared", loss_scale: float | None = None,
     ) -> "KBM":
         """Delta rule / NLMS (thesis eq. 4.9), one update per sample, in the given order.
 
@@ -808,32 +939,50 @@ class KBM(BayesMixin, nn.Module):
             x: ``(..., out_features)``.
             lr: step size nu in (0, 2); (0, 1] does not overshoot.
             passes: sweeps over the batch.
+            method: ``"nlms"`` (default) or ``"rls"``.
+            forgetting: RLS forgetting factor in (0, 1].
+            loss: ``"squared"`` (default) or, for NLMS, ``"huber"`` / ``"tukey"``: the clipped step
+                :func:`~kbm_torch.solvers.robust.robust_nlms_sequence` (each sample's error scaled by
+                ``min(1, c / |e|)``, ``c = k * 1.4826 * m``, ``k`` = 1.345 / 4.685, ``m`` a running median
+                of the error norms, kept in ``robust_scale_`` across calls; not in checkpoints).
+            loss_scale: fixed positive scale instead of the running estimate (None: estimated).
         """
         if method not in INCREMENTAL_METHODS:
             raise ValueError(f"method must be one of {INCREMENTAL_METHODS}, got {method!r}")
+        check_robust_options(loss, loss_scale)
+        if loss != "squared" and method != "nlms":
+            raise ValueError(f"loss={loss!r} applies to method='nlms' only (RLS has no robust step yet)")
         if method == "rls":
             theta = self._theta(theta)
             self._partial_fit_rls(theta, self._targets(theta, x), forgetting)
             return self
-        if not (0 < lr < 2):
-            raise ValueError(f"lr (NLMS step size nu) must lie in (0, 2) for a stable update, got {lr}")
-        if not isinstance(passes, int) or passes < 1:
-            raise ValueError(f"passes must be a positive int, got {passes!r}")
+        lr = check_option(lr, "lr", low=0.0, high=2.0, low_open=True, high_open=True,
+                          what="NLMS step size nu; (0, 2) gives a stable update")
+        check_option(passes, "passes", low=1, integer=True, what="sweeps over the batch")
         theta = self._theta(theta)
         x = self._targets(theta, x)
         flat_t = theta.reshape(-1, self.dof)
         flat_x = x.reshape(-1, self.out_features)
         step = self._chunk_rows(self.n_parameters)
         cp = self.control_points
+        scale = None
+        if loss != "squared":
+            scale = getattr(self, "robust_scale_", None)
+            if scale is None or (scale.loss, scale.fixed) != (loss, None if loss_scale is None else float(loss_scale)):
+                scale = self.robust_scale_ = RunningScale(loss, loss_scale)
         self._clear_posterior()  # the control points leave the posterior behind
         for _ in range(passes):
             for i in range(0, flat_t.shape[0], step):
-                nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], lr)
+                if scale is None:
+                    nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], lr)
+                else:
+                    robust_nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], scale, lr)
         if flat_t.shape[0] > 0:
             self.fitted.fill_(True)
         return self
 
     # ----------------------------------------------------------------- initialisation
+    @atomic
     @torch.no_grad()
     def init_linear(self, theta, x) -> "KBM":
         """Linear initialisation (thesis Alg. 8, corrected): fit ``x ~ L (theta, 1)`` on small-angle
@@ -863,6 +1012,7 @@ class KBM(BayesMixin, nn.Module):
         self.fitted.fill_(True)
         return self
 
+    @atomic
     @torch.no_grad()
     def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta=None) -> "KBM":
         """Fit a prior model exactly, e.g. a robot's nominal forward kinematics.
@@ -873,6 +1023,11 @@ class KBM(BayesMixin, nn.Module):
                 (3**dof points, a perfectly conditioned interpolation: exact for any ``fn`` in the
                 KBM space, i.e. any revolute serial chain's position or rotation entries).
         """
+        owner = getattr(fn, "__self__", None)  # e.g. robot.position: refuse robots no KBM can represent
+        if owner is not None and hasattr(owner, "coupling"):
+            from ..robots.coupling import check_kbm_representable
+
+            check_kbm_representable(owner)
         if theta is None:
             nodes = torch.tensor(basis.SPLINE_CENTRES, dtype=self.control_points.dtype, device=self.control_points.device)
             theta = nodes[_digits(self.dof, nodes.device)]
@@ -889,8 +1044,9 @@ def _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean) -> None
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if ridge_space not in RIDGE_SPACES:
         raise ValueError(f"ridge_space must be one of {RIDGE_SPACES}, got {ridge_space!r}")
-    if not (ridge >= 0 and math.isfinite(ridge)):
-        raise ValueError(f"ridge must be a finite number >= 0, got {ridge}")
+    check_option(ridge, "ridge", low=0.0)
+    if e_max is not None:
+        check_option(e_max, "e_max", low=0.0, what="RMS training residual at which PLS-1 stops")
     if method == "lstsq" and e_max is not None:
         raise ValueError("e_max applies to method='pls' only")
     if method == "pls" and ridge > 0:

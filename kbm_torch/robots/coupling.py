@@ -46,17 +46,20 @@ def trig_orders(path_joint_types: Sequence[str], coupling: torch.Tensor) -> list
 def check_kbm_representable(robot) -> None:
     """Raise unless an order-1-per-joint KBM can represent ``robot``'s kinematics exactly.
 
-    Every independent joint must drive exactly one path joint, with multiplier +1 or -1 (any offset).
-    Robots without mimic joints always pass; objects without a ``coupling`` attribute (other
-    kinematics models) are not checked.
+    Every independent joint must drive exactly one path joint, a revolute one, with multiplier +1 or
+    -1 (any offset). The models are revolute-only: a prismatic joint enters the pose linearly in
+    metres, not through ``cos``/``sin``, so it is refused until prismatic support exists. Robots
+    with revolute joints and no mimic joints always pass; objects without a ``coupling`` attribute
+    (other kinematics models) are not checked.
 
     Args:
         robot: a :class:`~kbm_torch.robots.Robot` (anything with ``coupling``, ``joint_names``,
             ``path_joint_names``, ``path_joint_types``).
 
     Raises:
-        ValueError: names the first independent joint that breaks the rule, the path joints it drives
-            with their multipliers, its trigonometric order, and what to do.
+        ValueError: names the first independent joint that breaks the rule (a prismatic path joint,
+            or the path joints it drives with their multipliers and its trigonometric order), and
+            what to do.
     """
     coupling = getattr(robot, "coupling", None)
     if coupling is None:
@@ -65,6 +68,17 @@ def check_kbm_representable(robot) -> None:
     for k, name in enumerate(robot.joint_names):
         driven = [(robot.path_joint_names[i], float(coupling[i, k]))
                   for i in range(coupling.shape[0]) if float(coupling[i, k]) != 0.0]
+        prismatic = [robot.path_joint_names[i] for i in range(coupling.shape[0])
+                     if float(coupling[i, k]) != 0.0 and robot.path_joint_types[i] == "prismatic"]
+        if prismatic:
+            what = "is prismatic" if prismatic == [name] else \
+                f"drives the prismatic path joint(s) {', '.join(map(repr, prismatic))}"
+            raise ValueError(
+                f"joint {name!r} {what}: the KBM / DBM models are revolute-only (a joint enters "
+                "through cos/sin of an angle, a prismatic joint moves linearly in metres), so a fit would "
+                "extrapolate wrongly; choose an end link / root link whose path has only revolute joints, "
+                "or fix the prismatic joint (make it 'fixed' in the URDF)"
+            )
         if len(driven) == 1 and abs(driven[0][1]) == 1.0:
             continue
         how = ", ".join(f"{p!r} x {m:g}" for p, m in driven)

@@ -20,7 +20,7 @@ import math
 import numpy as np
 import torch
 
-from .._validation import as_tensor, check_finite, check_last_dim, check_same_batch
+from .._validation import as_tensor, check_finite, check_last_dim, check_real, check_same_batch
 from .robot import Robot
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
@@ -148,6 +148,7 @@ def _inputs(robot: Robot, **arrays) -> tuple[list[np.ndarray], torch.Size, torch
     _check_robot(robot)
     out, first, first_name = [], None, None
     for name, x in arrays.items():
+        check_real(x, name)  # before the cast below, which would drop an imaginary part
         if isinstance(x, torch.Tensor) and not x.is_floating_point():
             x = x.to(robot.dtype if first is None else first.dtype)
         if first is None:

@@ -8,7 +8,7 @@ import warnings
 
 import torch
 
-from .._validation import as_tensor, check_finite, check_last_dim
+from .._validation import as_tensor, check_finite, check_last_dim, check_real
 from ..kinematics import PoseKinematics
 from ._geometry import rodrigues, skew
 from ._urdf_parse import _parse_xml, parse_urdf, read_urdf_source, serial_path
@@ -139,6 +139,7 @@ class Robot(PoseKinematics):
 
     # ------------------------------------------------------------- kinematics
     def _check_theta(self, theta) -> torch.Tensor:
+        check_real(theta, "theta")  # before the cast below, which would drop an imaginary part
         if isinstance(theta, torch.Tensor) and not theta.is_floating_point():
             theta = theta.to(self.dtype)
         theta = as_tensor(theta, name="theta", like=self._axes, owner="the robot")

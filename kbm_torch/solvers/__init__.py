@@ -13,6 +13,7 @@ from .normal_equations import (
 )
 from .pls import PLSInfo, pls1
 from .rls import rls_sequence
+from .robust import ConvergenceWarning, RobustInfo, RunningScale, irls, robust_nlms_sequence
 from .streaming_qr import StreamingQR
 from .symmetry import (
     SymmetryInfo,
@@ -47,6 +48,11 @@ __all__ = [
     "prior_shape",
     "residual_statistics",
     "rls_sequence",
+    "ConvergenceWarning",
+    "RobustInfo",
+    "RunningScale",
+    "irls",
+    "robust_nlms_sequence",
     "SymmetryInfo",
     "symmetry_fit",
     "symmetry_objective",

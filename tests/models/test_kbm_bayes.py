@@ -107,7 +107,8 @@ def test_rls_forgetting_equals_weighted_batch(small):
     arm, theta, x, hyper = small
     lam = 0.9
     rls = KBM(2, 3, dtype=F64).set_prior(hyper).partial_fit(theta, x, method="rls", forgetting=lam)
-    # minimiser of sum_i lam^(n-1-i) (x_i - t_i w)^2 / noise^2 + lam^n w^T (s S)^-1 w
+    # minimiser of sum_i lam^(n-1-i) (x_i - t_i w)^2 / noise^2 + w^T (s S)^-1 w: the data are
+    # forgotten, the prior is not (stabilised forgetting, the anti-windup of solvers/rls.py)
     from kbm_torch import basis
     from kbm_torch.solvers import prior_shape
 
@@ -116,7 +117,7 @@ def test_rls_forgetting_equals_weighted_batch(small):
     weights = lam ** torch.arange(n - 1, -1, -1, dtype=F64)
     shape = prior_shape(hyper.ratio)
     for o in range(3):
-        prec = (rows.T * weights) @ rows / hyper.noise[o] ** 2 + lam**n * torch.diag(1 / (hyper.scale[o] * shape))
+        prec = (rows.T * weights) @ rows / hyper.noise[o] ** 2 + torch.diag(1 / (hyper.scale[o] * shape))
         mean = torch.linalg.solve(prec, (rows.T * weights) @ x[:, o] / hyper.noise[o] ** 2)
         torch.testing.assert_close(rls.posterior_mean[:, o], mean, atol=1e-9, rtol=0)
         torch.testing.assert_close(rls.posterior_cov[o], torch.linalg.inv(prec), atol=1e-9, rtol=1e-7)
