@@ -40,7 +40,7 @@ from ..basis import check_alpha
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
 from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pinv_eigh_apply, pls1, warn_underdetermined
 from .dbm_structure import STRUCTURES, Block, layout
-from .._validation import check_model_dtype
+from .._validation import check_model_dtype, check_option, check_target_scale
 from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
 from .kbm import NotFittedError
 
@@ -506,10 +506,11 @@ class DBM(nn.Module):
             raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
         check_ridge(ridge)
         if method == "pls":
-            e_max = 0.0 if e_max is None else float(e_max)
+            e_max = 0.0 if e_max is None else check_option(e_max, "e_max", low=0.0, what="RMS residual at which PLS-1 stops")
         elif e_max is not None:
             raise ValueError("e_max applies to method='pls' only")
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        check_target_scale(tau, "tau")
         q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
         n = q.shape[0]
         if n == 0:

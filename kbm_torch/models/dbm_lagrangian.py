@@ -36,7 +36,7 @@ from torch import nn
 from .._locks import atomic
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, harmonic_features_derivative, kron_rows
 from ..solvers import StreamingQR
-from .._validation import check_model_dtype
+from .._validation import check_model_dtype, check_target_scale
 from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET, QR_WORK, check_weight_memory
 from .dbm_structure import mass_matrix_orders
 from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
@@ -248,6 +248,7 @@ class LagrangianDBM(nn.Module):
                 f"{max_memory / 2**30:.1f} GiB; use partial_fit, or DBM(structure='serial', ...).fit(method='kernel')"
             )
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        check_target_scale(tau, "tau")
         q, qd, qdd, tau = (x.reshape(-1, self.dof).double() for x in (q, qd, qdd, tau))
         n = q.shape[0]
         if n == 0:

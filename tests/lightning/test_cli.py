@@ -83,6 +83,14 @@ def test_fit_quickstart_config_then_validate_from_checkpoint(tmp_path):
     assert v["val/extrap_error"][-1][1] == pytest.approx(extrap, rel=1e-9, abs=0)
     assert "val/interp_error" in res.stdout  # Lightning's results table
 
+    # issue 13 case 4: a checkpoint with altered matrices used to validate with exit code 0 and a 3 m error
+    bad = torch.load(ckpt, weights_only=False)
+    bad["state_dict"]["model.matrices"] *= 7
+    torch.save(bad, tmp_path / "bad.ckpt")
+    res = kbm("validate", "--config", os.path.join(CONFIGS, "quickstart.yaml"), "--trainer.default_root_dir",
+              str(tmp_path), *QUIET, "--ckpt_path", str(tmp_path / "bad.ckpt"), cwd=tmp_path)
+    assert res.returncode != 0 and "corrupt checkpoint" in res.stderr, res.stderr[-2000:]
+
 
 @needs_lightning
 def test_fit_nlms_tool_config_logs_a_decreasing_learning_curve(tmp_path):

@@ -200,3 +200,15 @@ def test_case12_non_finite_incremental_options_are_refused(data, kw):
     m = KBM(3, 3, dtype=F64).fit(th[:60], x[:60], method="bayes")
     with pytest.raises((ValueError, TypeError)):
         m.partial_fit(th, x, **kw)
+
+
+def test_case12_dbm_options_and_case11_dbm_target_scale():
+    from kbm_torch import DBM, LagrangianDBM
+
+    g = torch.Generator().manual_seed(0)
+    q, qd, qdd, tau = (torch.rand(300, 2, generator=g, dtype=F64) for _ in range(4))
+    with pytest.raises(ValueError, match="e_max must be a finite"):
+        DBM(2, dtype=F64).fit(q, qd, qdd, tau, method="pls", e_max=float("nan"))
+    for model in (DBM(2, dtype=F64), LagrangianDBM(2, dtype=F64)):
+        with pytest.raises(ValueError, match="rescale the targets"):
+            model.fit(q, qd, qdd, tau * 1e150)
