@@ -317,3 +317,15 @@ def test_case09_kbm_half_angle_and_composed_refuse_non_real_model_dtypes(dtype):
                  lambda: ComposedKBM(4, dtype=dtype)):
         with pytest.raises(TypeError, match="real floating model dtype"):
             make()
+
+
+def test_case_truncated_mat_of_a_dataset_loader_names_the_file(tmp_path):
+    from scipy.io import savemat
+
+    from kbm_torch.datasets._files import load_mat
+
+    path = tmp_path / "sarcos_inv.mat"
+    savemat(path, {"sarcos_inv": np.ones((50, 28))})
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match="sarcos_inv.mat"):
+        load_mat(path)

@@ -61,7 +61,14 @@ def load_mat(path: pathlib.Path) -> dict:
         import scipy.io
     except ImportError as err:  # pragma: no cover - scipy is a dependency of pytorch-kinematics
         raise ImportError("reading .mat data files needs scipy: pip install scipy") from err
-    return {k: v for k, v in scipy.io.loadmat(str(path)).items() if not k.startswith("__")}
+    try:
+        raw = scipy.io.loadmat(str(path))
+    except Exception as err:  # scipy's messages ("could not read bytes", ...) do not name the file
+        raise ValueError(
+            f"could not read the data file {str(path)!r} as .mat ({type(err).__name__}: {err}); it may be truncated, "
+            "corrupt or of another format: re-download it (see the loader's docstring for the source)"
+        ) from err
+    return {k: v for k, v in raw.items() if not k.startswith("__")}
 
 
 def mat_table(path: pathlib.Path, mats: dict, name: str, columns: int, layout: str = "") -> torch.Tensor:
