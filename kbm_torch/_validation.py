@@ -138,7 +138,8 @@ def check_option(value, name: str, *, low: float | None = None, high: float | No
 
 
 def check_target_scale(x: torch.Tensor, name: str = "x", *, limit: float = 1e100) -> None:
-    """Refuse targets whose squares overflow the float64 fit statistics (|x| > ``limit``).
+    """Refuse non-finite targets (as :func:`check_finite`) and targets whose squares overflow the float64
+    fit statistics (|x| > ``limit``), from one reduction.
 
     The statistics hold sums of squared targets; past ~1e150 they overflow to inf and every fit
     (least squares residuals, the Bayesian evidence, PLS-1) turns to garbage. Rescaling is the user's
@@ -146,7 +147,9 @@ def check_target_scale(x: torch.Tensor, name: str = "x", *, limit: float = 1e100
     """
     if x.numel() == 0:
         return
-    big = float(x.detach().abs().amax())
+    big = float(x.detach().abs().amax())  # NaN if x has a NaN
+    if big != big or big == float("inf"):
+        check_finite(x, name)
     if big > limit:
         raise ValueError(
             f"{name} has entries of magnitude {big:.3g}, beyond {limit:g}: the squared-error statistics of a "

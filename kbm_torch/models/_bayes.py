@@ -33,8 +33,10 @@ class BayesMixin:
             self.register_buffer(name, None)
 
     def _clear_posterior(self) -> None:
+        buffers = self._buffers
         for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
-            setattr(self, name, None)
+            if buffers.get(name) is not None:  # nn.Module.__setattr__ costs ~20 us: only where needed
+                buffers[name] = None
 
     @property
     def has_posterior(self) -> bool:

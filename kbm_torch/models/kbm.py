@@ -260,8 +260,7 @@ class KBM(BayesMixin, nn.Module):
         x = as_tensor(x, name="x", like=self.control_points)
         check_last_dim(x, self.out_features, "x", "targets, one column per output")
         check_same_batch(theta, x, "theta", "x")
-        check_finite(x, "x")
-        check_target_scale(x, "x")
+        check_target_scale(x, "x")  # also refuses NaN / inf
         return x
 
     def _require_fitted(self) -> None:
