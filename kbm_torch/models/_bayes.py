@@ -57,12 +57,13 @@ class BayesMixin:
         with_prior = [prefix + n in state_dict for n in PRIOR_BUFFERS]
         if any(with_prior) and not (all(with_prior) and all(present)):
             raise ValueError("corrupt checkpoint: it holds only part of a KBM prior and posterior " + str(POSTERIOR_BUFFERS + PRIOR_BUFFERS))
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:  # check every shape before changing anything
+            t = state_dict.get(prefix + name)
+            if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shapes[name]):
+                raise ValueError(f"corrupt checkpoint: {name} has shape {getattr(t, 'shape', None)}, expected {shapes[name]}")
         for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
             key = prefix + name
             if key in state_dict:
-                t = state_dict[key]
-                if not isinstance(t, torch.Tensor) or tuple(t.shape) != shapes[name]:
-                    raise ValueError(f"corrupt checkpoint: {name} has shape {getattr(t, 'shape', None)}, expected {shapes[name]}")
                 if getattr(self, name) is None:
                     setattr(self, name, torch.empty(shapes[name], dtype=self.control_points.dtype, device=self.control_points.device))
             else:
@@ -128,11 +129,13 @@ class BayesMixin:
     def _store_posterior(self, mean, cov, noise, *, prior) -> None:
         """``prior = (w0 (P, out), variances (out, P))``: the diagonal Gaussian prior of this posterior."""
         dt, dev = self.control_points.dtype, self.control_points.device
-        self.posterior_mean = mean.to(dtype=dt, device=dev)
-        self.posterior_cov = cov.to(dtype=dt, device=dev)
-        self.noise_std = torch.as_tensor(noise).to(dtype=dt, device=dev)
-        self.prior_mean = prior[0].to(dtype=dt, device=dev)
-        self.prior_var = prior[1].to(dtype=dt, device=dev)
+        # copies: RLS updates the posterior in place, and .to() returns the same tensor when nothing
+        # changes, so a prior mean passed in as the posterior mean would move with it
+        self.posterior_mean = mean.to(dtype=dt, device=dev, copy=True)
+        self.posterior_cov = cov.to(dtype=dt, device=dev, copy=True)
+        self.noise_std = torch.as_tensor(noise).to(dtype=dt, device=dev, copy=True)
+        self.prior_mean = prior[0].to(dtype=dt, device=dev, copy=True)
+        self.prior_var = prior[1].to(dtype=dt, device=dev, copy=True)
         self._set_from_trig(mean)
 
     @atomic
@@ -157,6 +160,7 @@ class BayesMixin:
     def _trig_rows(self, theta: torch.Tensor) -> torch.Tensor:
         return basis.tensor_product_rows(basis.trig_features(theta))
 
+    @atomic
     @torch.no_grad()
     def predict_std(self, theta, *, include_noise: bool = True) -> torch.Tensor:
         """Predictive standard deviation per output, ``(..., dof) -> (..., out_features)``.

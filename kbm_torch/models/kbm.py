@@ -206,8 +206,14 @@ class KBM(BayesMixin, nn.Module):
             )
         self.set_extra_state(extra)  # raises on another structure, changes nothing
         for key, value in mine.items():
+            name = key[len(prefix):]
             if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
-                raise ValueError(f"corrupt checkpoint: {key[len(prefix):]} contains NaN or inf")
+                raise ValueError(f"corrupt checkpoint: {name} contains NaN or inf")
+            current = self._buffers.get(name, self._parameters.get(name))
+            if isinstance(current, torch.Tensor) and isinstance(value, torch.Tensor) and value.shape != current.shape:
+                # torch would copy the other tensors and report this one afterwards: refuse it first
+                raise ValueError(f"corrupt or mismatched checkpoint: {name} has shape {tuple(value.shape)}, expected "
+                                 f"{tuple(current.shape)} for this KBM")
         alpha, mats = state_dict.get(prefix + "alpha"), state_dict.get(prefix + "matrices")
         if alpha is None or mats is None:
             return  # strict loading reports the missing key
@@ -222,7 +228,8 @@ class KBM(BayesMixin, nn.Module):
             expected = basis.bezier_matrix(a)
         else:
             expected = basis.spline_matrix(dtype=torch.float64).expand(self.dof, 3, 3)
-        tol = 1e-5 if mats.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-10
+        # rounding of the stored alpha and matrices: ~eps of their dtype (float16: 1e-3), amplified a little
+        tol = max(1e-10, 64 * torch.finfo(mats.dtype).eps)
         if self.variant == "spline" and not torch.allclose(a, self.alpha.detach().to("cpu", torch.float64), rtol=tol, atol=tol):
             raise ValueError("corrupt checkpoint: a spline KBM's 'alpha' is fixed at pi/3, the file holds another value")
         if not torch.allclose(mats.detach().to("cpu", torch.float64), expected, rtol=tol, atol=tol):
@@ -669,7 +676,7 @@ class KBM(BayesMixin, nn.Module):
             raise ValueError(
                 f"the fit gave non-finite control points (in {where}; largest float64 magnitude "
                 f"{float(cp.abs().nan_to_num(posinf=math.inf).amax()):.3g}): for a low-precision model use float32 / "
-                "float64 or rescale the targets; the control points are unchanged"
+                "float64 or rescale the targets; the control points are unchanged (a posterior, if any, is cleared)"
             )
         self.control_points.copy_(cast)
         self.fitted.fill_(True)

@@ -212,3 +212,49 @@ def test_case12_dbm_options_and_case11_dbm_target_scale():
     for model in (DBM(2, dtype=F64), LagrangianDBM(2, dtype=F64)):
         with pytest.raises(ValueError, match="rescale the targets"):
             model.fit(q, qd, qdd, tau * 1e150)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32])
+@pytest.mark.parametrize("variant", ["bezier", "spline"])
+def test_case04_low_precision_models_reload_their_own_state_dict(dtype, variant):
+    m = KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype) if variant == "bezier" else KBM(2, 3, variant=variant, dtype=dtype)
+    back = KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype) if variant == "bezier" else KBM(2, 3, variant=variant, dtype=dtype)
+    back.load_state_dict(m.state_dict())
+    sd = m.state_dict()
+    sd["matrices"] = sd["matrices"] * 7
+    with pytest.raises(ValueError, match="corrupt checkpoint"):
+        back.load_state_dict(sd)
+
+
+def test_case04_a_refused_posterior_leaves_the_model_as_it_was(data):
+    th, x = data
+    bayes = KBM(3, 3, dtype=F64).fit(th, x, method="bayes")
+    sd = bayes.state_dict()
+    sd["noise_std"] = torch.ones(4, dtype=F64)
+    fresh = KBM(3, 3, dtype=F64).fit(th, x)
+    before = fresh.predict(th)
+    with pytest.raises(ValueError, match="noise_std"):
+        fresh.load_state_dict(sd)
+    assert not fresh.has_posterior
+    torch.testing.assert_close(fresh.predict(th), before, rtol=0, atol=0)
+    sd = bayes.state_dict()
+    sd["feature_map"] = torch.ones(2, 3, 3, dtype=F64)
+    with pytest.raises(ValueError, match="feature_map"):
+        fresh.load_state_dict(sd)
+    torch.testing.assert_close(fresh.predict(th), before, rtol=0, atol=0)
+
+
+def test_case01_rls_prior_stays_put_across_calls(data):
+    """set_prior used to store the prior mean and the posterior mean as one tensor, so each RLS update
+    moved the prior too: with forgetting, per-sample calls then missed the closed form."""
+    from kbm_torch.solvers import BayesHyper
+
+    th, x = data
+    hyper = BayesHyper(torch.ones(3, dtype=F64), torch.full((3,), 0.01, dtype=F64), torch.full((3,), 1e-3, dtype=F64))
+    one = KBM(3, 3, dtype=F64).set_prior(hyper)
+    assert one.prior_mean.data_ptr() != one.posterior_mean.data_ptr()
+    for i in range(40):
+        one.partial_fit(th[i], x[i], method="rls", forgetting=0.95)
+    assert float(one.prior_mean.abs().max()) == 0.0
+    block = KBM(3, 3, dtype=F64).set_prior(hyper).partial_fit(th[:40], x[:40], method="rls", forgetting=0.95)
+    torch.testing.assert_close(one.predict(th), block.predict(th), rtol=0, atol=1e-9)
