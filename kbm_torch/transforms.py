@@ -154,6 +154,13 @@ def orthonormality_tol(dtype: torch.dtype) -> float:
     return 1e-4 if dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-6
 
 
+def rotation_defect(rot: torch.Tensor) -> tuple[float, torch.Tensor]:
+    """``max |R^T R - I|`` over a non-empty batch ``(..., 3, 3)`` and the determinants ``(...)``."""
+    gram = rot.transpose(-1, -2) @ rot
+    dev = float((gram - torch.eye(3, dtype=rot.dtype, device=rot.device)).abs().max())
+    return dev, torch.linalg.det(rot)
+
+
 def check_poses(pose: torch.Tensor, name: str = "poses") -> torch.Tensor:
     """Validate rigid transforms given as ``(..., 4, 4)`` or ``(..., 3, 4)``; returns ``(..., 4, 4)``.
 
@@ -176,9 +183,7 @@ def check_poses(pose: torch.Tensor, name: str = "poses") -> torch.Tensor:
         pose = torch.cat((pose, _bottom_like(pose)), dim=-2)
     rot = pose[..., :3, :3]
     if rot.numel():
-        gram = rot.transpose(-1, -2) @ rot
-        dev = float((gram - torch.eye(3, dtype=pose.dtype, device=pose.device)).abs().max())
-        det = torch.linalg.det(rot)
+        dev, det = rotation_defect(rot)
         if dev > tol or bool((det <= 0).any()):
             raise ValueError(
                 f"{name} must be rigid transforms (SE(3)): their rotation blocks must be orthonormal with "

@@ -23,7 +23,7 @@ from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..solvers import RankDeficientWarning
-from ..transforms import check_poses, matrix_to_quaternion, orthonormality_tol, quaternion_conjugate
+from ..transforms import check_poses, matrix_to_quaternion, orthonormality_tol, quaternion_conjugate, rotation_defect
 from ..transforms import quaternion_multiply, quaternion_to_matrix
 from .kbm import NotFittedError
 from .quaternion_signs import consistent_quaternion_signs
@@ -371,9 +371,7 @@ def _check_rotations(rot: torch.Tensor) -> None:
     if not rot.numel():
         return
     tol = orthonormality_tol(rot.dtype)
-    gram = rot.transpose(-1, -2) @ rot
-    dev = float((gram - torch.eye(3, dtype=rot.dtype, device=rot.device)).abs().max())
-    det = torch.linalg.det(rot)
+    dev, det = rotation_defect(rot)
     if dev > tol or bool((det <= 0).any()):
         raise ValueError(
             f"rotations must be proper rotation matrices: max |R^T R - I| = {dev:.3g} (tolerance {tol:g}), "

@@ -41,6 +41,7 @@ from ..solvers import (
     symmetry_fit,
     warn_underdetermined,
 )
+from ..solvers.normal_equations import warn_rank_deficient_design
 from ..solvers.streaming_qr import pinv_svd_apply
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
@@ -596,12 +597,7 @@ class KBM(BayesMixin, nn.Module):
             if stats.count < p:
                 warn_underdetermined(stats.count, p, stacklevel=4)
             else:
-                warnings.warn(
-                    f"rank-deficient fit: the {p}-column design is numerically singular ({stats.count} samples); "
-                    "returning the minimum-norm solution (spread the samples over more configurations or set ridge > 0)",
-                    RankDeficientWarning,
-                    stacklevel=4,
-                )
+                warn_rank_deficient_design(stats.count, p, stacklevel=4)
         v = basis.kron_apply(mk.transpose(-1, -2), v_w)
         return self._set_from_coordinates(v, circle, stats._info("svd", rank, v))
 

@@ -217,6 +217,16 @@ def warn_underdetermined(count: int, n_parameters: int, *, stacklevel: int = 2) 
     )
 
 
+def warn_rank_deficient_design(count: int, n_parameters: int, *, stacklevel: int = 2) -> None:
+    """Emit the :class:`RankDeficientWarning` of a least-squares design that is numerically singular."""
+    warnings.warn(
+        f"rank-deficient fit: the {n_parameters}-column design is numerically singular ({count} samples); "
+        "returning the minimum-norm solution (spread the samples over more configurations or set ridge > 0)",
+        RankDeficientWarning,
+        stacklevel=stacklevel + 1,
+    )
+
+
 def kron_transformed(stats: NormalEquations, mats: torch.Tensor) -> NormalEquations:
     """Statistics of the features ``g = kron_j(M_j) f`` from those of ``f`` (a new object).
 

@@ -14,11 +14,10 @@ stacking them and refactorising (:meth:`merge`; across processes: all-gather :me
 """
 from __future__ import annotations
 
-import warnings
 
 import torch
 
-from .normal_equations import RankDeficientWarning, SolveInfo, default_rtol, warn_underdetermined
+from .normal_equations import SolveInfo, default_rtol, warn_rank_deficient_design, warn_underdetermined
 
 
 class StreamingQR:
@@ -182,12 +181,7 @@ class StreamingQR:
             if self.count < p and rows is None:
                 warn_underdetermined(self.count, p, stacklevel=3)
             else:
-                warnings.warn(
-                    f"rank-deficient fit: the {p}-column design is numerically singular ({self.count} samples); "
-                    "returning the minimum-norm solution (spread the samples wider or set ridge > 0)",
-                    RankDeficientWarning,
-                    stacklevel=3,
-                )
+                warn_rank_deficient_design(self.count, p, stacklevel=3)
         w, rank = pinv_svd_apply(r, qty, rtol)
         return w, self._info("svd", rank, w)
 
