@@ -7,9 +7,9 @@ import pathlib
 import torch
 import warnings
 
+from ..exceptions import DataIntegrityWarning
 
-class DataIntegrityWarning(UserWarning):
-    """A data file's size or sha256 differs from the one recorded in its PROVENANCE.txt."""
+
 
 
 def locate(root, folder: str, filename: str, where: str) -> pathlib.Path:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from .. import basis
+from ..exceptions import IncompleteSubdivisionWarning
 from ..basis.subdivision import bisect_control_points_stacked, rounding_bound, subdivide_control_points
 from ._refine import MERGE_DISTANCE, _merge, _refine
 from .nets import _excluded, _part_setup, part_position_net, position_columns, position_net
@@ -37,9 +38,6 @@ NET_BUDGET = 2**24
 LOCKED_HALF_WIDTH = 1e-9
 
 
-class IncompleteSubdivisionWarning(RuntimeWarning):
-    """``max_boxes`` stopped the subdivision before the resolution: the boxes still cover every
-    solution, but they are coarser and one refinement per box may miss solutions."""
 
 
 @dataclass

@@ -158,7 +158,7 @@ class BayesMixin:
 
     # ------------------------------------------------------------------ prediction
     def _trig_rows(self, theta: torch.Tensor) -> torch.Tensor:
-        return basis.tensor_product_rows(basis.trig_features(theta))
+        return basis.tensor_product_rows(self._joint_features(theta))
 
     @atomic
     @torch.no_grad()

@@ -14,6 +14,7 @@ from torch import nn
 
 from .._locks import atomic
 from .. import basis
+from ..exceptions import NotFittedError
 from .._validation import (
     as_tensor,
     check_finite,
@@ -66,10 +67,6 @@ REFINE_PASSES = 2
 # Bound on the elements of one materialised chunk (basis rows in fits, partial contractions in
 # prediction): 2**23 float64 = 64 MiB.
 CHUNK_ELEMENTS = 2**23
-
-
-class NotFittedError(RuntimeError):
-    """The model has no learned control points yet."""
 
 
 class KBM(BayesMixin, nn.Module):
@@ -293,7 +290,7 @@ class KBM(BayesMixin, nn.Module):
         flat = theta.reshape(-1, self.dof)
         step = self._chunk_rows(self._contraction_width())
         parts = [
-            basis.contract(self.control_points, basis.joint_basis(flat[i : i + step], self.matrices))
+            basis.contract(self.control_points, self._joint_basis(flat[i : i + step], self.matrices))
             for i in range(0, flat.shape[0], step)
         ]
         out = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features)
@@ -320,8 +317,8 @@ class KBM(BayesMixin, nn.Module):
         values, jacs = [flat.new_zeros(0, self.out_features)], [flat.new_zeros(0, self.out_features, self.dof)]
         for i in range(0, flat.shape[0], step):
             t = flat[i : i + step]
-            phi = basis.joint_basis(t, self.matrices)
-            dphi = basis.joint_basis_derivative(t, self.matrices)
+            phi = self._joint_basis(t, self.matrices)
+            dphi = self._joint_basis_derivative(t, self.matrices)
             value, jac = basis.contract_with_jacobian(self.control_points, phi, dphi)
             values.append(value)
             jacs.append(jac)
@@ -393,9 +390,21 @@ class KBM(BayesMixin, nn.Module):
         return self.pose_and_jacobian(theta)[1]
 
     # ----------------------------------------------------------------- basis rows
+    def _joint_features(self, theta: torch.Tensor) -> torch.Tensor:
+        """Per-joint feature values ``(..., dof, 3)`` (``(1, cos, sin)`` of each joint angle)."""
+        return basis.trig_features(theta)
+
+    def _joint_basis(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
+        """Per-joint basis values ``(..., dof, 3)``: ``matrices`` applied to :meth:`_joint_features`."""
+        return torch.einsum("jkl,...jl->...jk", matrices, self._joint_features(theta))
+
+    def _joint_basis_derivative(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
+        """``d/dtheta_j`` of :meth:`_joint_basis`, ``(..., dof, 3)``."""
+        return torch.einsum("jkl,...jl->...jk", matrices, basis.trig_features_derivative(theta))
+
     def basis_rows(self, theta: torch.Tensor) -> torch.Tensor:
         """Materialised normalised basis ``(n, dof) -> (n, 3**dof)`` (for fits and NLMS; chunk it)."""
-        return basis.tensor_product_rows(basis.joint_basis(theta, self.matrices))
+        return basis.tensor_product_rows(self._joint_basis(theta, self.matrices))
 
     # ----------------------------------------------------------------- batch learning
     @atomic
@@ -441,7 +450,7 @@ class KBM(BayesMixin, nn.Module):
         second = torch.zeros(self.dof, 3, 3, dtype=torch.float64, device=flat.device)
         step = self._chunk_rows(3 * self.dof)
         for i in range(0, flat.shape[0], step):
-            t = basis.trig_features(flat[i : i + step].double())  # (n, dof, 3)
+            t = self._joint_features(flat[i : i + step].double())  # (n, dof, 3)
             second += torch.einsum("njk,njl->jkl", t, t)
         second /= flat.shape[0]
         jitter = 1e-10 * second.diagonal(dim1=-2, dim2=-1).sum(-1)
@@ -501,7 +510,7 @@ class KBM(BayesMixin, nn.Module):
         wmap = (self._circle_map() if qr else self.feature_map).to(device=flat_t.device, dtype=dtype)
         step = self._chunk_rows(self.n_parameters)
         for i in range(0, flat_t.shape[0], step):
-            phi = basis.joint_basis(flat_t[i : i + step], wmap)  # (n, dof, 3)
+            phi = self._joint_basis(flat_t[i : i + step], wmap)  # (n, dof, 3)
             stats.update(basis.tensor_product_rows(phi), flat_x[i : i + step])
         return stats
 
@@ -635,13 +644,13 @@ class KBM(BayesMixin, nn.Module):
         step = self._chunk_rows(self.n_parameters)
         previous = math.inf
         # Samples that fit in one chunk: build their rows once for every pass (the rows dominate a pass).
-        one_chunk = basis.tensor_product_rows(basis.joint_basis(flat_t, circle)) if flat_t.shape[0] <= step else None
+        one_chunk = basis.tensor_product_rows(self._joint_basis(flat_t, circle)) if flat_t.shape[0] <= step else None
         for _ in range(REFINE_PASSES):
             g = torch.zeros_like(v)
             sse = v.new_zeros(self.out_features)
             for i in range(0, flat_t.shape[0], step):
                 rows = one_chunk if one_chunk is not None else basis.tensor_product_rows(
-                    basis.joint_basis(flat_t[i : i + step], circle))
+                    self._joint_basis(flat_t[i : i + step], circle))
                 res = flat_x[i : i + step] - rows @ v
                 g.addmm_(rows.T, res)
                 sse += res.pow(2).sum(0)
@@ -808,14 +817,14 @@ class KBM(BayesMixin, nn.Module):
         flat_x = x.reshape(-1, self.out_features).double()
         wmap = self.feature_map.to(device=flat_t.device, dtype=torch.float64)
         step = self._chunk_rows(self.n_parameters)
-        one_chunk = basis.tensor_product_rows(basis.joint_basis(flat_t, wmap)) if flat_t.shape[0] <= step else None
+        one_chunk = basis.tensor_product_rows(self._joint_basis(flat_t, wmap)) if flat_t.shape[0] <= step else None
 
         def chunks():
             if one_chunk is not None:
                 yield one_chunk, flat_x
                 return
             for i in range(0, flat_t.shape[0], step):
-                yield basis.tensor_product_rows(basis.joint_basis(flat_t[i : i + step], wmap)), flat_x[i : i + step]
+                yield basis.tensor_product_rows(self._joint_basis(flat_t[i : i + step], wmap)), flat_x[i : i + step]
 
         v, info = irls(chunks, n_features=self.n_parameters, n_outputs=self.out_features, loss=loss,
                        loss_scale=loss_scale, max_iter=max_iter, tol=tol, device=flat_t.device)
@@ -837,7 +846,7 @@ class KBM(BayesMixin, nn.Module):
         flat_x = x.reshape(-1, self.out_features).double()
         n = flat_t.shape[0]
         warn_underdetermined(n, p, stacklevel=3)
-        rows = basis.tensor_product_rows(basis.joint_basis(flat_t, wmap))  # (n, P), n < P: smaller than B^T B
+        rows = basis.tensor_product_rows(self._joint_basis(flat_t, wmap))  # (n, P), n < P: smaller than B^T B
         kernel = rows @ rows.T  # (n, n)
         coef, rank = pinv_eigh_apply(kernel, flat_x, default_rtol(p, kernel.dtype))  # NormalEquations.solve's cut-off
         v = rows.T @ coef  # (P, out)

@@ -12,14 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from ..basis.tensor import kron_apply
-
-
-class UnderdeterminedWarning(UserWarning):
-    """Fewer samples than parameters: the minimum-norm solution is returned."""
-
-
-class RankDeficientWarning(UserWarning):
-    """The normal equations are (numerically) singular: the minimum-norm solution is returned."""
+from ..exceptions import RankDeficientWarning, UnderdeterminedWarning
 
 
 @dataclass

@@ -38,6 +38,7 @@ from typing import Callable, Iterable
 
 import torch
 
+from ..exceptions import ConvergenceWarning
 from .normal_equations import NormalEquations
 
 LOSSES = ("squared", "huber", "tukey")
@@ -47,10 +48,6 @@ TUKEY_K = 4.685
 MAD_CONSISTENCY = 1.4826  # 1 / Phi^-1(3/4)
 DEFAULT_MAX_ITER = 50
 DEFAULT_TOL = 1e-6
-
-
-class ConvergenceWarning(RuntimeWarning):
-    """An iterative solver stopped at its iteration limit before its convergence test passed."""
 
 
 @dataclass
