@@ -42,7 +42,7 @@ import torch
 import kbm_torch
 from kbm_torch import KBM, HalfAngleKBM
 from kbm_torch.models import consistent_quaternion_signs
-from kbm_torch.poses import project_to_so3
+from kbm_torch.transforms import project_to_so3
 from kbm_torch.robots import panda, thesis_arm
 from kbm_torch.transforms import matrix_to_quaternion, pose_error, quaternion_distance, quaternion_to_matrix
 

@@ -1,7 +1,7 @@
 """The ``kbm`` command: the main job, and Lightning's ``fit`` / ``validate`` / ``test`` / ``predict``.
 
     kbm quickstart [--mlp-seconds 5] [--no-plot] [--out out/quickstart]   # needs no Lightning
-    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis ch. 6.1 and 6.3; --list
+    kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis ch. 6, from a checkout; --list
     kbm fit --config train/configs/quickstart.yaml [--trainer.max_epochs 1 ...]
     kbm validate --config train/configs/quickstart.yaml --ckpt_path <run>/checkpoints/<name>.ckpt
     kbm fit --config train/configs/quickstart.yaml --print_config          # the resolved config
@@ -19,6 +19,7 @@ and not ``main(argv)`` called with arguments that differ from ``sys.argv``).
 """
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
@@ -29,11 +30,14 @@ LIGHTNING_COMMANDS = {
     "predict": "predict on the datamodule's predict sets",
 }
 USAGE = "usage: kbm {quickstart,reproduce,fit,validate,test,predict} [options]"
+NOT_A_CHECKOUT = ("kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch "
+                  "repository (the directory with train/experiments/) and run it there; the installed package holds "
+                  "the library only")
 
 
 def _help() -> str:
     rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
-            ("reproduce", "the thesis's kinematics experiments, ch. 6.1 and 6.3, as JSON + PNG (kbm reproduce --list)")]
+            ("reproduce", "the thesis's experiments, ch. 6, as JSON + PNG, from a source checkout (kbm reproduce --list)")]
     rows += list(LIGHTNING_COMMANDS.items())
     lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
     lines += [f"  {name:11s} {text}" for name, text in rows]
@@ -59,14 +63,45 @@ def main(argv: list[str] | None = None) -> int:
         quickstart(args[1:])
         return 0
     if command == "reproduce":
-        from .experiments.reproduce import main as reproduce
-
-        return reproduce(args[1:])
+        return _reproduce_module().main(args[1:])
     if command in LIGHTNING_COMMANDS or command.startswith("-"):  # e.g. kbm --config all.yaml fit
         _lightning_cli(command, None if argv is None else args)
         return 0
     print(f"{USAGE}\nkbm: error: unknown command {command!r} (run 'kbm --help')", file=sys.stderr)
     return 2
+
+
+def checkout_root() -> str | None:
+    """The source checkout whose ``train/experiments/`` holds the thesis reproductions, or ``None``.
+
+    First the checkout this ``kbm_torch`` was imported from (a clone or an editable install), then the
+    current directory and the directories above it (an installed ``kbm_torch`` run inside a clone).
+    """
+    package_root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    here = os.path.abspath(os.getcwd())
+    candidates = [package_root, here]
+    while os.path.dirname(here) != here:
+        here = os.path.dirname(here)
+        candidates.append(here)
+    for root in candidates:
+        if os.path.isfile(os.path.join(root, "train", "experiments", "__init__.py")):
+            return root
+    return None
+
+
+def _reproduce_module():
+    """``train.experiments.reproduce`` from :func:`checkout_root` (``SystemExit`` outside a checkout)."""
+    root = checkout_root()
+    if root is None:
+        raise SystemExit(f"kbm reproduce: error: {NOT_A_CHECKOUT}")
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    experiments = importlib.import_module("train.experiments")
+    found = os.path.dirname(os.path.abspath(experiments.__file__))
+    if os.path.realpath(found) != os.path.realpath(os.path.join(root, "train", "experiments")):
+        raise SystemExit(f"kbm reproduce: error: 'train.experiments' was imported from {found}, not from the checkout "
+                         f"{root}; run kbm reproduce from the repository root")
+    return importlib.import_module("train.experiments.reproduce")
 
 
 def _lightning_cli(command: str, args: list[str] | None) -> None:

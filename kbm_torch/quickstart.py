@@ -29,6 +29,7 @@ import torch
 
 from .baselines import MLPRegressor
 from .data import joint_noise, sample_extra, sample_intra
+from .metrics import error_summary, position_error, position_error_mm
 from .models import KBM
 from .robots import thesis_arm
 
@@ -37,8 +38,8 @@ DELTA = math.radians(45)
 
 
 def errors_mm(pred: torch.Tensor, truth: torch.Tensor) -> dict:
-    e = (pred - truth).norm(dim=-1) * 1000
-    return {"mean": float(e.mean()), "rms": float(e.pow(2).mean().sqrt()), "max": float(e.max())}
+    """Mean / RMS / max end-effector position error in mm of ``(n, 3)`` positions in metres."""
+    return error_summary(position_error_mm(pred, truth))
 
 
 def one_joint_sweep(model, arm, gen, n=1500, angles_deg=range(0, 181, 5)):
@@ -50,7 +51,7 @@ def one_joint_sweep(model, arm, gen, n=1500, angles_deg=range(0, 181, 5)):
         j = torch.randint(0, DOF, (n,), generator=gen)
         sign = torch.where(torch.rand(n, generator=gen) < 0.5, -1.0, 1.0).double()
         theta[torch.arange(n), j] = sign * math.radians(phi)
-        out.append(float((model.predict(theta) - arm.position(theta)).norm(dim=-1).mean() * 1000))
+        out.append(float(position_error(model.predict(theta), arm.position(theta)).mean() * 1000))
     return list(angles_deg), out
 
 

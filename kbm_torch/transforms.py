@@ -2,10 +2,11 @@
 inverses, checks of measured poses, pose errors and the geometric Jacobian of a pose derivative.
 
 The projection is the polar factor ``R = U D V^T`` of ``M = U S V^T`` (``D = diag(1, 1, det(U V^T))``),
-the nearest rotation in the Frobenius norm (the same map as :func:`kbm_torch.poses.project_to_so3`).
-Its derivative is written out (:func:`project_to_so3_jvp`) instead of going through the SVD's own
-autograd, which divides by ``s_i^2 - s_j^2`` and so is NaN at an exact rotation (all ``s_i = 1``),
-the normal case for a sub-model that reproduces a kinematics exactly. With ``M = R H``,
+the nearest rotation in the Frobenius norm. Its derivative is written out (:func:`project_to_so3_jvp`)
+instead of going through the SVD's own autograd, which divides by ``s_i^2 - s_j^2`` and so is NaN at
+an exact rotation (all ``s_i = 1``), the normal case for a model that reproduces a kinematics
+exactly. :func:`project_to_so3_naive` is that plain-autograd version, kept as the tested reference
+(roma's ``procrustes`` / ``procrustes_naive`` pattern). With ``M = R H``,
 ``H = V D S V^T``, the tangent is ``dR = R Omega`` where the skew ``Omega`` solves
 ``H Omega + Omega H = A - A^T``, ``A = R^T dM``; in the basis of V that is
 ``Omega'_ij = B_ij / (h_i + h_j)``, defined whenever ``h_i + h_j != 0`` (always near a rotation).
@@ -16,7 +17,7 @@ import torch
 
 from ._validation import check_finite
 
-FEATURES = 12  # rows of [R | p], row-major (kbm_torch.poses)
+FEATURES = 12  # rows of [R | p], row-major (pose_to_features)
 POSITION_FEATURES = (3, 7, 11)  # the translation's entries among those 12 features
 
 
@@ -86,6 +87,18 @@ def project_to_so3(m: torch.Tensor) -> torch.Tensor:
     return _ProjectSO3.apply(m)[0]
 
 
+def project_to_so3_naive(m: torch.Tensor) -> torch.Tensor:
+    """Reference for :func:`project_to_so3`: the same polar factor through ``torch.linalg.svd``'s own
+    autograd. Equal in value; its gradient is NaN at exact rotations (repeated singular values), which
+    is why :func:`project_to_so3` has a closed-form derivative. For tests and comparisons only."""
+    u, _, vh = torch.linalg.svd(m)
+    det = torch.linalg.det(u @ vh)
+    sign = torch.where(det < 0, -torch.ones_like(det), torch.ones_like(det))
+    one = torch.ones_like(det)
+    d = torch.stack((one, one, sign), dim=-1)  # (..., 3)
+    return (u * d[..., None, :]) @ vh
+
+
 def project_to_so3_jvp(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The projection and its directional derivatives.
 
@@ -100,9 +113,13 @@ def project_to_so3_jvp(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor,
     return rot, _tangent(rot[..., None, :, :], v[..., None, :, :], h[..., None, :], dm)
 
 
-def features_to_se3(features: torch.Tensor) -> torch.Tensor:
+def features_to_pose(features: torch.Tensor) -> torch.Tensor:
     """``(..., 12)`` rows of ``[R | p]`` -> proper ``(..., 4, 4)`` poses, the rotation projected by
-    :func:`project_to_so3` (differentiable)."""
+    :func:`project_to_so3` (differentiable, also at exact rotations)."""
+    if features.shape[-1:] != (FEATURES,):
+        raise ValueError(
+            f"expected pose features of shape (..., 12) (rows of [R | p]), got {tuple(features.shape)}"
+        )
     m = features.reshape(*features.shape[:-1], 3, 4)
     top = torch.cat((project_to_so3(m[..., :3]), m[..., 3:]), dim=-1)  # (..., 3, 4)
     bottom = torch.zeros(*features.shape[:-1], 1, 4, dtype=features.dtype, device=features.device)
@@ -110,7 +127,7 @@ def features_to_se3(features: torch.Tensor) -> torch.Tensor:
     return torch.cat((top, bottom), dim=-2)
 
 
-def features_to_se3_derivatives(features: torch.Tensor, jac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def features_to_pose_derivatives(features: torch.Tensor, jac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Poses of ``[R | p]`` features and their derivatives through the projection onto SO(3).
 
     Args:
@@ -118,7 +135,7 @@ def features_to_se3_derivatives(features: torch.Tensor, jac: torch.Tensor) -> tu
         jac: ``(B, 12, d)`` their derivatives with respect to d variables.
 
     Returns:
-        ``pose (B, 4, 4)`` (:func:`features_to_se3`) and ``dpose (B, d, 4, 4)``, its derivative
+        ``pose (B, 4, 4)`` (:func:`features_to_pose`) and ``dpose (B, d, 4, 4)``, its derivative
         (the exact derivative of the projection, :func:`project_to_so3_jvp`).
     """
     b, d = jac.shape[0], jac.shape[-1]
@@ -132,14 +149,17 @@ def features_to_se3_derivatives(features: torch.Tensor, jac: torch.Tensor) -> tu
     return pose, dpose
 
 
-def se3_to_features(pose: torch.Tensor) -> torch.Tensor:
-    """``(..., 4, 4)`` -> ``(..., 12)`` (rows of ``[R | p]``)."""
+def pose_to_features(pose: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` (or ``(..., 3, 4)``) poses -> ``(..., 12)`` features, row-major ``[R | p]``
+    (rotation-matrix entries and positions lie exactly in the KBM function space, KBM_NOTES §1)."""
+    if pose.ndim < 2 or pose.shape[-1] != 4 or pose.shape[-2] not in (3, 4):
+        raise ValueError(f"expected poses of shape (..., 4, 4) or (..., 3, 4), got {tuple(pose.shape)}")
     return pose[..., :3, :].reshape(*pose.shape[:-2], FEATURES)
 
 
 def identity_features(dtype=None, device=None) -> torch.Tensor:
     """The identity pose as ``(12,)`` features."""
-    return se3_to_features(torch.eye(4, dtype=dtype, device=device))
+    return pose_to_features(torch.eye(4, dtype=dtype, device=device))
 
 
 def inverse_se3(pose: torch.Tensor) -> torch.Tensor:
@@ -188,7 +208,7 @@ def check_poses(pose: torch.Tensor, name: str = "poses") -> torch.Tensor:
             raise ValueError(
                 f"{name} must be rigid transforms (SE(3)): their rotation blocks must be orthonormal with "
                 f"det +1, but max |R^T R - I| = {dev:.3g} (tolerance {tol:g}) and min det = {float(det.min()):.3g}; "
-                "project noisy measurements first, e.g. with kbm_torch.poses.project_to_so3"
+                "project noisy measurements first, e.g. with kbm_torch.transforms.project_to_so3"
             )
     return pose
 
@@ -387,3 +407,21 @@ def quaternion_conjugate(q: torch.Tensor) -> torch.Tensor:
 def quaternion_distance(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """``min(|q - t|, |q + t|)``, ``(..., 4) x2 -> (...)``: the Euclidean error up to the sign ``q ~ -q``."""
     return torch.minimum((q - target).norm(dim=-1), (q + target).norm(dim=-1))
+
+
+_RENAMED = {
+    "features_to_se3": "features_to_pose",
+    "features_to_se3_derivatives": "features_to_pose_derivatives",
+    "se3_to_features": "pose_to_features",
+}
+
+
+def __getattr__(name: str):
+    """Old names of this module's functions: a DeprecationWarning, then the one current function."""
+    if name in _RENAMED:
+        import warnings
+
+        new = _RENAMED[name]
+        warnings.warn(f"kbm_torch.transforms.{name} is deprecated: use {new}", DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

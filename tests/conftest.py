@@ -46,7 +46,7 @@ def quick_dir(tmp_path_factory):
 def quick(quick_dir):
     """``quick(name)``: the record of ``kbm reproduce <name> --quick`` (run on first use)."""
     pytest.importorskip("matplotlib")
-    from kbm_torch.experiments import run
+    from train.experiments import run
 
     cache = {}
 

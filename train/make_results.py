@@ -4,8 +4,10 @@
 
 Per figure: the plot, the command that made the JSON, the setup choices, and a table of the
 thesis's claims beside our numbers with a "reproduces?" verdict that code decides from the JSON
-(``kbm_torch.experiments.compare``). Nothing here is typed by hand except the headings; the
-thesis's quotes live in the experiment modules (``THESIS`` in ``kbm_torch/experiments/fig6_*.py``).
+(``train.experiments.compare``). Nothing here is typed by hand except the headings; the
+thesis's quotes live in the experiment modules (``THESIS`` in ``train/experiments/fig6_*.py``).
+Run as a script, this file's directory is on ``sys.path``, so the reproductions import as ``experiments``
+(and ``kbm_torch`` from the environment: ``pip install -e .`` in the clone).
 """
 from __future__ import annotations
 
@@ -14,10 +16,9 @@ import json
 import os
 import sys
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))  # run from a clone without installing
+from experiments import EXPERIMENTS, command_line, compare
 
-from kbm_torch.experiments import EXPERIMENTS, command_line, compare  # noqa: E402
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def load(results_dir: str) -> dict:
@@ -141,7 +142,7 @@ def render(records: dict, results_dir: str, out_path: str) -> str:
         "Errors are Euclidean end-effector position errors in mm on noise-free test sets; the noise-induced",
         "error is ||f(theta + e) - f(theta)|| on the training data. The dynamics experiments (fig6_9a/b, fig6_10)",
         "report torque errors in N m (RMS over the joints) and nMSE instead. The verdicts are computed by",
-        "`kbm_torch.experiments.compare` from the numbers in the JSON; where a thesis claim is vague, the",
+        "`train.experiments.compare` from the numbers in the JSON; where a thesis claim is vague, the",
         "note says how it was decided. dbm_structures goes beyond the thesis (issue 4.6: smaller exact DBM",
         "structures); its rows are our own claims, and its verdict column says whether the JSON bears them out.",
         "",

@@ -1,7 +1,8 @@
-"""The thesis's kinematics experiments from a clone: the same as ``kbm reproduce`` (see
-kbm_torch/experiments/reproduce.py), e.g. ``python train/reproduce.py fig6_3a --quick``."""
+"""The thesis's experiments from a clone: the same as ``kbm reproduce`` (see
+train/experiments/reproduce.py), e.g. ``python train/reproduce.py fig6_3a --quick``.
+Run as a script, this file's directory is on ``sys.path``: the reproductions import as ``experiments``."""
 import sys
 
-from kbm_torch.experiments.reproduce import main
+from experiments.reproduce import main
 
 sys.exit(main())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from ..metrics import nmse  # noqa: F401 - re-exported: the protocol's error measure (population variance)
 from ._types import DynamicsData
 
 
@@ -121,34 +122,3 @@ def contiguous_split(data, *, test_fraction: float = 0.2, n_blocks: int = 5, gap
     else:
         tr, te = block_split(rows.shape[0], test_fraction=test_fraction, n_blocks=n_blocks, gap=gap, seed=seed)
     return rows[tr], rows[te]
-
-
-def nmse(pred: torch.Tensor, target: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
-    """Normalised mean squared error per output: ``mean((pred - target)^2) / var``.
-
-    Args:
-        pred, target: ``(n, out)`` predictions and targets (same shape, dtype, device).
-        var: ``(out,)`` normaliser; default the population variance of ``target`` over its rows
-            (the test variance; 1.0 means no better than predicting the test mean).
-
-    Returns:
-        ``(out,)`` nMSE per output.
-    """
-    if not (isinstance(pred, torch.Tensor) and isinstance(target, torch.Tensor)):
-        raise TypeError("expected pred and target as tensors")
-    if pred.shape != target.shape or pred.ndim != 2:
-        raise ValueError(f"expected pred and target of the same shape (n, out), got {tuple(pred.shape)} and {tuple(target.shape)}")
-    if pred.shape[0] < 2 and var is None:
-        raise ValueError("the test variance needs at least two rows; pass var explicitly")
-    if not (bool(torch.isfinite(pred).all()) and bool(torch.isfinite(target).all())):
-        raise ValueError("pred or target contains NaN or inf")
-    pred = pred.to(target.dtype)
-    if var is None:
-        var = target.var(0, unbiased=False)
-    else:
-        var = torch.as_tensor(var, dtype=target.dtype, device=target.device)
-        if var.shape != (target.shape[1],):
-            raise ValueError(f"expected var of shape ({target.shape[1]},), got {tuple(var.shape)}")
-    if bool((var <= 0).any()):
-        raise ValueError("a target column has zero variance: its nMSE is undefined; pass var")
-    return ((pred - target) ** 2).mean(0) / var

@@ -18,7 +18,7 @@ from typing import Sequence
 import torch
 
 from ._parts import evaluate, fit_constant, is_fitted
-from ..transforms import identity_features, inverse_se3, pose_error, se3_to_features
+from ..transforms import identity_features, inverse_se3, pose_error, pose_to_features
 from .info import ConcurrentFitInfo
 
 
@@ -152,7 +152,7 @@ def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float
                 tgt = x if i == 0 else inverse_se3(prefix[i]) @ x  # effective n_i target
                 tgt = tgt if i == len(eff) - 1 else tgt @ inverse_se3(suffix[i])
                 tgt = inv_left[i] @ tgt @ inv_right[i]  # in the sub-model's own (raw) gauge
-                targets.append(raw[i] + share * (se3_to_features(tgt) - raw[i]))
+                targets.append(raw[i] + share * (pose_to_features(tgt) - raw[i]))
         for i, learner, target in zip(parts, learners, targets):
             learner.partial_fit(t[:, model.slices[i]], target, lr=lr)
     empty = theta.new_zeros(0)

@@ -10,7 +10,7 @@ import torch
 
 from .._validation import as_tensor
 from ._parts import evaluate
-from ..transforms import features_to_se3, inverse_se3, pose_error, se3_to_features
+from ..transforms import features_to_pose, inverse_se3, pose_error, pose_to_features
 from .exploration import ExplorationSets
 from .info import IndependentFitInfo
 
@@ -51,9 +51,9 @@ def fit_parts(model, sets: ExplorationSets, poses, fit_kwargs: dict) -> Independ
     pos_err, rot_err = [], []
     for i, (part, target) in enumerate(zip(model.parts, targets)):
         angles = as_tensor(sets.part_angles(i), name="sets.parts", like=like)
-        part.fit(angles, se3_to_features(target), **fit_kwargs)
+        part.fit(angles, pose_to_features(target), **fit_kwargs)
         with torch.no_grad():
-            dp, dr = pose_error(features_to_se3(evaluate(part, angles)), target)
+            dp, dr = pose_error(features_to_pose(evaluate(part, angles)), target)
         pos_err.append(dp.max())
         rot_err.append(dr.max())
     model.reset_gauge()

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from kbm_torch.data import sample_intra
-from kbm_torch.experiments import _common as c
+from train.experiments import _common as c
 
 
 def test_summary_matches_numpy():
@@ -20,10 +20,8 @@ def test_summary_matches_numpy():
     assert s["max"] == 9.0 and s["n"] == 8
 
 
-def test_position_errors_and_noise_summary_in_mm():
-    pred = torch.zeros(2, 3, dtype=torch.float64)
+def test_noise_summary_in_mm():
     truth = torch.tensor([[0.003, 0.004, 0.0], [0.0, 0.0, 0.001]], dtype=torch.float64)
-    assert c.position_errors_mm(pred, truth).tolist() == pytest.approx([5.0, 1.0])
     n = c.noise_summary(truth)
     assert n["mean"] == pytest.approx(3.0) and n["rms"] == pytest.approx(math.sqrt(13.0))
     assert n["per_coordinate_mean_abs"] == pytest.approx(8.0 / 6) and n["per_coordinate_rms"] == pytest.approx(math.sqrt(26 / 6))

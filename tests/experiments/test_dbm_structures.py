@@ -11,10 +11,10 @@ import torch
 pytest.importorskip("roboticstoolbox")
 pytest.importorskip("pinocchio")
 
-from kbm_torch.experiments import EXPERIMENTS, compare  # noqa: E402
-from kbm_torch.experiments import dbm_structures as ds  # noqa: E402
-from kbm_torch.experiments import fig6_9  # noqa: E402
-from kbm_torch.experiments._common import generator  # noqa: E402
+from train.experiments import EXPERIMENTS, compare  # noqa: E402
+from train.experiments import dbm_structures as ds  # noqa: E402
+from train.experiments import fig6_9  # noqa: E402
+from train.experiments._common import generator  # noqa: E402
 
 TABLE_3_1 = [5, 34, 252, 1831, 12743, 85104, 549062]
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from kbm_torch.experiments import EXPERIMENTS, compare
+from train.experiments import EXPERIMENTS, compare
 
 NAMES = ("fig6_11", "fig6_13", "fig6_15")
 

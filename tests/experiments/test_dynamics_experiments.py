@@ -9,8 +9,8 @@ import torch
 pytest.importorskip("roboticstoolbox")
 pytest.importorskip("pinocchio")
 
-from kbm_torch.experiments import EXPERIMENTS, compare  # noqa: E402
-from kbm_torch.experiments import fig6_9, fig6_10  # noqa: E402
+from train.experiments import EXPERIMENTS, compare  # noqa: E402
+from train.experiments import fig6_9, fig6_10  # noqa: E402
 from kbm_torch.robots import from_dh  # noqa: E402
 
 NAMES = ("fig6_9a", "fig6_9b", "fig6_10")

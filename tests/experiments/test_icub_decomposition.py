@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from kbm_torch.experiments import icub_decomposition as icub
+from train.experiments import icub_decomposition as icub
 from kbm_torch.robots import icub_arm
 
 pytest.importorskip("lxml")

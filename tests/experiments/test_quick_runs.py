@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from kbm_torch.experiments import EXPERIMENTS, compare
-from kbm_torch.experiments.fig6_4 import linearity
+from train.experiments import EXPERIMENTS, compare
+from train.experiments.fig6_4 import linearity
 from kbm_torch.models import kbm as kbm_module
 
 

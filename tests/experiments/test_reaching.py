@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from kbm_torch.experiments import EXPERIMENTS, compare
-from kbm_torch.experiments import reaching as R
-from kbm_torch.experiments._composite_map import CompositeGaussian
+from train.experiments import EXPERIMENTS, compare
+from train.experiments import reaching as R
+from train.experiments._composite_map import CompositeGaussian
 from kbm_torch.robots import example_robot_data_path
 from kbm_torch.transforms import pose_error, vee
 

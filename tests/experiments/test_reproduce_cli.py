@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from kbm_torch.experiments import EXPERIMENTS, command_line, run
-from kbm_torch.experiments.reproduce import main
+from train.experiments import EXPERIMENTS, command_line, run
+from train.experiments.reproduce import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -94,3 +94,47 @@ def test_make_results_refuses_an_empty_directory(tmp_path):
     res = python(os.path.join(ROOT, "train", "make_results.py"), "--results", str(tmp_path), "--out", str(tmp_path / "R.md"),
                  cwd=tmp_path)
     assert res.returncode == 2 and "no experiment JSON" in res.stderr
+
+
+def test_the_reproductions_are_no_part_of_the_package():
+    import importlib.util
+
+    import kbm_torch
+
+    assert importlib.util.find_spec("kbm_torch.experiments") is None
+    package = os.path.dirname(kbm_torch.__file__)
+    for folder, _, files in os.walk(package):
+        for name in files:
+            if name.endswith(".py"):
+                with open(os.path.join(folder, name)) as f:
+                    text = f.read()
+                assert not re.search(r"^\s*(from train[. ]|import train\b)", text, re.M), name
+
+
+def test_kbm_reproduce_finds_the_checkout_from_the_package_or_the_working_directory(monkeypatch, tmp_path):
+    from kbm_torch import cli
+
+    assert os.path.realpath(cli.checkout_root()) == os.path.realpath(ROOT)  # the checkout kbm_torch came from
+    # an installed kbm_torch (no train/ beside it) run inside the clone, here from a subdirectory
+    monkeypatch.setattr(cli, "__file__", str(tmp_path / "site-packages" / "kbm_torch" / "cli.py"))
+    monkeypatch.chdir(os.path.join(ROOT, "train", "configs"))
+    assert os.path.realpath(cli.checkout_root()) == os.path.realpath(ROOT)
+
+
+def test_kbm_reproduce_outside_a_checkout_says_where_to_run_it(monkeypatch, tmp_path, capsys):
+    from kbm_torch import cli
+
+    monkeypatch.setattr(cli, "__file__", str(tmp_path / "site-packages" / "kbm_torch" / "cli.py"))
+    monkeypatch.chdir(tmp_path)
+    assert cli.checkout_root() is None
+    with pytest.raises(SystemExit) as err:
+        cli.main(["reproduce", "--list"])
+    assert "kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch repository" \
+        in str(err.value.code)
+
+
+def test_kbm_reproduce_list_through_the_kbm_command(capsys):
+    from kbm_torch import cli
+
+    assert cli.main(["reproduce", "--list"]) == 0
+    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()] == list(EXPERIMENTS)

@@ -14,7 +14,7 @@ import torch
 
 from kbm_torch import KBM, RankDeficientWarning, UnderdeterminedWarning
 from kbm_torch.robots import panda, thesis_arm
-from kbm_torch.transforms import se3_to_features
+from kbm_torch.transforms import pose_to_features
 
 F64 = torch.float64
 FAR = math.radians(160)
@@ -62,7 +62,7 @@ def test_thesis_arm_extrapolates_to_1e8(seed):
 
 def test_panda_pose_five_times_closer_than_normal_equations():
     robot = panda(dtype=F64)
-    theta, x, tests = _data(7, lambda t: se3_to_features(robot.pose(t)), 0)
+    theta, x, tests = _data(7, lambda t: pose_to_features(robot.pose(t)), 0)
     old = _err(_old_route(7, 12, theta, x), tests)
     new = _err(KBM(7, 12, dtype=F64).fit(theta, x), tests)
     # measured: old 7.8e-7 (signs) / 1.8e-7 (uniform); new 8.6e-8 / 2.4e-8. torch.linalg.lstsq (SVD) on the

@@ -86,7 +86,7 @@ def test_panda_pose_exact_from_samples_within_joint_limits():
     """A real 7-dof URDF arm (example-robot-data's Panda): learned from samples inside its joint
     limits, the 12-output KBM reproduces the full pose on the whole circle."""
     from kbm_torch.data import sample_uniform
-    from kbm_torch.poses import pose_to_features
+    from kbm_torch.transforms import pose_to_features
     from kbm_torch.robots import panda
 
     try:

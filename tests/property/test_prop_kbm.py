@@ -20,7 +20,7 @@ from prop_strategies import (
 )
 
 from kbm_torch import KBM
-from kbm_torch.transforms import se3_to_features
+from kbm_torch.transforms import pose_to_features
 
 
 def _samples(dof: int, seed: int) -> torch.Tensor:
@@ -31,7 +31,7 @@ def _samples(dof: int, seed: int) -> torch.Tensor:
 def _fit(arm, seed, out=3, dtype=torch.float64, **kw) -> tuple[KBM, object]:
     robot = arm.robot(torch.float64)
     theta = _samples(arm.dof, seed)
-    x = robot.position(theta) if out == 3 else se3_to_features(robot.pose(theta))
+    x = robot.position(theta) if out == 3 else pose_to_features(robot.pose(theta))
     model = KBM(arm.dof, out, dtype=torch.float64, **kw).fit(theta, x)
     return model.to(dtype), robot
 
@@ -74,7 +74,7 @@ def test_pose_fit_is_exact_over_the_whole_circle(arm, seed, variant, alpha):
     model, robot = _fit(arm, seed, out=12, **kw)
     test = uniform((64, arm.dof), -math.pi, math.pi, seed + 1)
     truth = robot.pose(test)
-    err = (model.predict(test) - se3_to_features(truth)).abs().max()
+    err = (model.predict(test) - pose_to_features(truth)).abs().max()
     assert float(err) < 1e-8, f"max pose feature error {float(err):.3g} for {arm}"
     with torch.no_grad():
         assert float((model.pose(test) - truth).abs().max()) < 1e-8

@@ -17,7 +17,7 @@ from prop_strategies import alphas, dh_arms, prop, seeds, uniform
 from kbm_torch import DBM, KBM, NotFittedError
 from kbm_torch.decomposition import ComposedKBM
 from kbm_torch.solvers import BayesHyper
-from kbm_torch.transforms import se3_to_features
+from kbm_torch.transforms import pose_to_features
 
 F64 = torch.float64
 
@@ -25,7 +25,7 @@ F64 = torch.float64
 def _fitted_kbm(arm, seed, *, out, variant, alpha, method="lstsq") -> KBM:
     robot = arm.robot(F64)
     theta = uniform((3 * 3**arm.dof, arm.dof), -1.0, 1.0, seed)
-    x = robot.position(theta) if out == 3 else se3_to_features(robot.pose(theta))
+    x = robot.position(theta) if out == 3 else pose_to_features(robot.pose(theta))
     kw = {"variant": "spline"} if variant == "spline" else {"alpha": alpha}
     model = KBM(arm.dof, out, dtype=F64, **kw)
     if method == "bayes":  # fixed hyperparameters: no evidence optimisation (slow)

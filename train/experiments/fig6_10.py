@@ -35,7 +35,9 @@ from functools import lru_cache
 
 import torch
 
-from ..data import sample_intra
+from kbm_torch import metrics
+from kbm_torch.data import sample_intra
+
 from ._common import Progress, finish_axes, generator, pyplot, row, save_figure
 from ._plots import COLORS
 
@@ -84,7 +86,7 @@ SETTINGS = {
 @lru_cache(maxsize=2)
 def robots():
     """``(tool-less, with tool)`` 4-dof PUMA-560 models, float64."""
-    from ..robots import puma560
+    from kbm_torch.robots import puma560
 
     return (puma560(dof=DOF, dtype=DTYPE),
             puma560(dof=DOF, tool_mass=TOOL_MASS_KG, tool_offset=(0.0, 0.0, TOOL_LENGTH_M), dtype=DTYPE))
@@ -259,7 +261,7 @@ def prior_model(n: int, seed: int, motion: dict):
     Angles uniform on the whole circle, velocities and accelerations uniform in boxes 1.5 times the
     motion's largest magnitudes, so the fit covers the motion (it is exact everywhere anyway).
     """
-    from ..models import DBM
+    from kbm_torch.models import DBM
 
     gen = generator(seed, "dbm-prior")
     qd_max = 1.5 * float(motion["qd"].abs().max())
@@ -273,11 +275,11 @@ def prior_model(n: int, seed: int, motion: dict):
 
 def _errors(model, q, qd, qdd, tau) -> tuple[float, float, list[float]]:
     """RMSE (N m, pooled), nMSE (mean over joints; joints with zero variance left out) and per-joint RMSE."""
-    err = model.predict(q, qd, qdd) - tau
-    mse = err.pow(2).mean(dim=0)  # (4,)
-    var = tau.var(dim=0)
-    moving = var > 0
-    return float(mse.mean().sqrt()), float((mse[moving] / var[moving]).mean()), [float(v) for v in mse.sqrt()]
+    pred = model.predict(q, qd, qdd)
+    mse = (pred - tau).pow(2).mean(dim=0)  # (4,)
+    moving = tau.var(dim=0) > 0  # (4,)
+    return (float(mse.mean().sqrt()), float(metrics.nmse(pred[:, moving], tau[:, moving], correction=1).mean()),
+            [float(v) for v in mse.sqrt()])
 
 
 def learning_curve(prior, motion: dict, tau: torch.Tensor, lr: float) -> dict:

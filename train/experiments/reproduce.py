@@ -1,4 +1,4 @@
-"""``kbm reproduce``: run the thesis's kinematics experiments (ch. 6.1, Fig. 6.3-6.8).
+"""``kbm reproduce``: run the thesis's experiments (ch. 6; ``kbm reproduce --list``) from a source checkout.
 
     kbm reproduce --list
     kbm reproduce fig6_3a [fig6_3b ...|all] [--quick] [--out train/results] [--seed 0]

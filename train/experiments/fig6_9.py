@@ -36,8 +36,10 @@ from functools import lru_cache
 
 import torch
 
-from ..data import sample_extra, sample_intra
-from ..solvers import RankDeficientWarning, UnderdeterminedWarning
+from kbm_torch import metrics
+from kbm_torch.data import sample_extra, sample_intra
+from kbm_torch.solvers import RankDeficientWarning, UnderdeterminedWarning
+
 from ._common import Progress, finish_axes, generator, mean_and_spread, pyplot, row, save_figure
 from ._plots import COLORS
 
@@ -106,14 +108,14 @@ SETTINGS = {
 @lru_cache(maxsize=2)
 def robot():
     """The thesis's 4-dof PUMA-560 with rigid-body dynamics, float64."""
-    from ..robots import puma560
+    from kbm_torch.robots import puma560
 
     return puma560(dof=DOF, dtype=DTYPE)
 
 
 def new_model():
     """A fresh ``DBM(4)`` (thesis Table 3.1 basis), float64."""
-    from ..models import DBM
+    from kbm_torch.models import DBM
 
     return DBM(DOF, dtype=DTYPE)
 
@@ -179,7 +181,7 @@ def torque_errors(pred: torch.Tensor, truth: torch.Tensor) -> dict:
     """
     err = pred - truth  # (n, 4)
     mse = err.pow(2).mean(dim=0)  # (4,)
-    nmse = mse / truth.var(dim=0)
+    nmse = metrics.nmse(pred, truth, correction=1)  # (4,) the sample variance of the true torques
     return {
         "rmse": float(mse.mean().sqrt()),
         "rmse_per_joint": [float(v) for v in mse.sqrt()],

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import torch
 
-from .. import basis
-from ..poses import pose_to_features
+from kbm_torch import basis
+from kbm_torch.transforms import pose_to_features
 
 FEATURES = 12
 

@@ -27,11 +27,13 @@ import warnings
 
 import torch
 
-from ..data import sample_extra, sample_intra
-from ..decomposition import ComposedKBM
-from ..models import KBM
-from ..robots import thesis_arm
-from ..solvers import UnderdeterminedWarning
+from kbm_torch.data import sample_extra, sample_intra
+from kbm_torch.decomposition import ComposedKBM
+from kbm_torch.metrics import position_error_mm
+from kbm_torch.models import KBM
+from kbm_torch.robots import thesis_arm
+from kbm_torch.solvers import UnderdeterminedWarning
+
 from ._common import DTYPE, Progress, finish_axes, generator, pyplot, quiet_fit, row, save_figure, summary
 
 # Thesis Table 6.1 (PSOM; precision mm, n_s single, n_d decomposition, ln(n_s)/ln(n_d/2)) -- the one place.
@@ -79,13 +81,13 @@ def _arm():
 
 
 def _psom(k: int):
-    from ..baselines import make_baseline
+    from kbm_torch.baselines import make_baseline
 
     return make_baseline("psom+", n_knots=k, lam=0.0)
 
 
 def _gmr():
-    from ..baselines import make_baseline
+    from kbm_torch.baselines import make_baseline
 
     return make_baseline("gmr")
 
@@ -97,7 +99,7 @@ def _grid(k: int, dof: int, delta: float) -> torch.Tensor:
 
 
 def _errors(predict, tests: dict) -> dict:
-    return {t: summary((predict(theta) - x).norm(dim=-1) * 1000.0) for t, (theta, x) in tests.items()}
+    return {t: summary(position_error_mm(predict(theta), x)) for t, (theta, x) in tests.items()}
 
 
 def run(name: str, *, quick: bool, seed: int) -> dict:

@@ -17,10 +17,11 @@ from __future__ import annotations
 import math
 import warnings
 
-from ..data import sample_extra, sample_intra
-from ..decomposition import ComposedKBM
-from ..robots import thesis_arm
-from ..solvers import UnderdeterminedWarning
+from kbm_torch.data import sample_extra, sample_intra
+from kbm_torch.decomposition import ComposedKBM
+from kbm_torch.robots import thesis_arm
+from kbm_torch.solvers import UnderdeterminedWarning
+
 from ._common import DTYPE, Progress, finish_axes, generator, pyplot, row, save_figure
 from .fig6_11 import _errors, _grid, _psom
 

@@ -9,7 +9,7 @@ The DH calibration is given nominal parameters that differ from the simulated ar
 errors of ``--dh-error-mm`` (a, d) and ``--dh-error-deg`` (alpha, offset), as a datasheet would;
 the row "(nominal DH, uncalibrated)" is that starting model.
 
-    python -m kbm_torch.baselines.compare [--samples 2187] [--noise-deg 2] [--seed 0]
+    python benchmarks/compare_baselines.py [--samples 2187] [--noise-deg 2] [--seed 0]
         [--only gp,psom+] [--gp-restarts 2] [--mlp-seconds 60] [--out out/baselines_compare.json]
 """
 from __future__ import annotations
@@ -22,19 +22,19 @@ import time
 
 import torch
 
-from ..data import joint_noise, sample_extra, sample_intra
-from ..models import KBM
-from ..robots import thesis_arm
-from .calibration import perturbed
-from .registry import BASELINES, make_baseline
+from kbm_torch.baselines import BASELINES, make_baseline, perturbed
+from kbm_torch.data import joint_noise, sample_extra, sample_intra
+from kbm_torch.metrics import error_summary, position_error_mm
+from kbm_torch.models import KBM
+from kbm_torch.robots import thesis_arm
 
 DOF = 6
 DELTA = math.radians(45)
 
 
 def errors_mm(pred: torch.Tensor, truth: torch.Tensor) -> dict:
-    e = (pred - truth).norm(dim=-1) * 1000
-    return {"mean": float(e.mean()), "rms": float(e.pow(2).mean().sqrt()), "max": float(e.max())}
+    """Mean / RMS / max end-effector position error in mm of ``(n, 3)`` positions in metres."""
+    return error_summary(position_error_mm(pred, truth))
 
 
 class _KBMAdapter:
@@ -55,7 +55,7 @@ class _KBMAdapter:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m kbm_torch.baselines.compare", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python benchmarks/compare_baselines.py", description=__doc__.split("\n")[0])
     p.add_argument("--samples", type=int, default=3 * 3**DOF)
     p.add_argument("--noise-deg", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=0)

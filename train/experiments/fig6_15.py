@@ -19,10 +19,12 @@ from __future__ import annotations
 
 import math
 
-from ..data import sample_intra
-from ..decomposition import ComposedKBM
-from ..models import KBM
-from ..robots import thesis_arm
+from kbm_torch.data import sample_intra
+from kbm_torch.decomposition import ComposedKBM
+from kbm_torch.metrics import position_error_mm
+from kbm_torch.models import KBM
+from kbm_torch.robots import thesis_arm
+
 from ._common import DTYPE, Progress, finish_axes, generator, mean_and_spread, pyplot, row, save_figure, summary
 
 THESIS = {
@@ -70,7 +72,7 @@ def _curve(model, update, theta, target, tests, checkpoints) -> list[dict]:
             update(model, theta[seen:c], target[seen:c])
             seen = c
         pred = model.position(test_theta) if isinstance(model, ComposedKBM) else model.predict(test_theta)
-        out.append(summary((pred - test_x).norm(dim=-1) * 1000.0))
+        out.append(summary(position_error_mm(pred, test_x)))
     return out
 
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-from ..models import KBM
+from kbm_torch.models import KBM
+
 from ._common import DOF, DTYPE, TrainingSet, quiet_fit
 
 

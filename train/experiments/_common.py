@@ -21,9 +21,10 @@ from functools import lru_cache
 
 import torch
 
-from ..data import joint_noise, sample_extra, sample_intra
-from ..robots import thesis_arm
-from ..solvers import RankDeficientWarning, UnderdeterminedWarning
+from kbm_torch.data import joint_noise, sample_extra, sample_intra
+from kbm_torch.metrics import position_error_mm
+from kbm_torch.robots import thesis_arm
+from kbm_torch.solvers import RankDeficientWarning, UnderdeterminedWarning
 
 DOF = 6
 DTYPE = torch.float64
@@ -83,12 +84,7 @@ def test_sets(n: int, delta_deg: float, gen: torch.Generator, *, tool: float = 0
     return out
 
 
-# ---------------------------------------------------------------- metrics
-def position_errors_mm(pred: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
-    """Euclidean end-effector position error per sample, ``(n, 3), (n, 3) -> (n,)``, in mm."""
-    return (pred - truth).norm(dim=-1) * 1000.0
-
-
+# ---------------------------------------------------------------- metrics (per-sample errors: kbm_torch.metrics)
 def summary(err_mm: torch.Tensor) -> dict:
     """Mean, median, std, quartiles, RMS and max of ``(n,)`` errors (mm)."""
     e = err_mm.double().flatten()
@@ -122,7 +118,7 @@ def noise_summary(noise: torch.Tensor) -> dict:
 
 def evaluate(model, tests: dict) -> dict:
     """Per-sample errors of ``model.predict`` on each test set: ``{name: (n,) tensor in mm}``."""
-    return {name: position_errors_mm(model.predict(theta), truth) for name, (theta, truth) in tests.items()}
+    return {name: position_error_mm(model.predict(theta), truth) for name, (theta, truth) in tests.items()}
 
 
 def mean_and_spread(values) -> dict:

@@ -13,10 +13,10 @@ smaller models that are still exact for serial revolute chains:
   each joint's torque standard deviation over the (noisy) training set (``torque_scale``), so the
   wrist's small torques count as much as the shoulder's.
 
-Setup: that of :mod:`~kbm_torch.experiments.fig6_9` (``fig6_9a``), reused through its public
+Setup: that of :mod:`~train.experiments.fig6_9` (``fig6_9a``), reused through its public
 functions: ``puma560(dof=4)``; training ``q in Theta_intra(45 deg)``, ``qd in [-0.25, 0.25]^4``,
 ``qdd in [-1, 1]^4``; torque noise ``N(0, (level * range_j)^2)`` with the per-joint torque ranges
-of :func:`~kbm_torch.experiments.fig6_9.torque_ranges`, levels 0 and 5 %; noise-free test sets of
+of :func:`~train.experiments.fig6_9.torque_ranges`, levels 0 and 5 %; noise-free test sets of
 2,000 samples (interpolation, extrapolation eq. 6.5 on q, qd, qdd, and the literal
 ``Theta_extra(90 deg)``); errors RMSE in N m (pooled over the joints) and nMSE (mean over joints).
 The training inputs and noise draws use fig6_9's generator keys, so at the sample counts both runs
@@ -36,7 +36,8 @@ import warnings
 
 import torch
 
-from ..solvers import RankDeficientWarning, UnderdeterminedWarning
+from kbm_torch.solvers import RankDeficientWarning, UnderdeterminedWarning
+
 from . import fig6_9
 from ._common import Progress, finish_axes, generator, mean_and_spread, pyplot, row, save_figure
 from ._plots import COLORS
@@ -74,7 +75,7 @@ SETTINGS = {
 # ---------------------------------------------------------------- structures
 def new_model(structure: str):
     """A fresh float64 model of one structure (``"full"``, ``"serial"`` or ``"lagrangian"``) for 4 dof."""
-    from ..models import DBM, LagrangianDBM
+    from kbm_torch.models import DBM, LagrangianDBM
 
     if structure == "lagrangian":
         return LagrangianDBM(DOF, dtype=DTYPE)
@@ -92,8 +93,8 @@ def parameter_counts(dof: int, structure: str) -> dict:
         fix every parameter (largest per-torque count; ``ceil(total / dof)`` for the Lagrangian model,
         each sample giving ``dof`` equations).
     """
-    from ..models.dbm_lagrangian import lagrangian_n_parameters
-    from ..models.dbm_structure import n_parameters
+    from kbm_torch.models.dbm_lagrangian import lagrangian_n_parameters
+    from kbm_torch.models.dbm_structure import n_parameters
 
     if structure == "lagrangian":
         total = lagrangian_n_parameters(dof)

@@ -3,9 +3,10 @@ import pytest
 import torch
 from torch.func import jacfwd, jacrev
 
-from kbm_torch.decomposition import check_poses, features_to_se3, inverse_se3, pose_error, project_to_so3
-from kbm_torch.decomposition import project_to_so3_jvp
-from kbm_torch.poses import project_to_so3 as project_reference
+import kbm_torch
+from kbm_torch.transforms import check_poses, features_to_pose, inverse_se3, pose_error, pose_to_features
+from kbm_torch.transforms import project_to_so3, project_to_so3_jvp
+from kbm_torch.transforms import project_to_so3_naive as project_reference
 
 F64 = torch.float64
 
@@ -59,9 +60,9 @@ def test_jvp_matches_finite_differences(gen):
     assert (drot - fd).abs().max() < 1e-8
 
 
-def test_features_to_se3_is_a_proper_pose(gen):
+def test_features_to_pose_is_a_proper_pose(gen):
     f = torch.randn(7, 12, generator=gen, dtype=F64)
-    pose = features_to_se3(f)
+    pose = features_to_pose(f)
     assert pose.shape == (7, 4, 4)
     assert torch.equal(pose[:, 3], torch.tensor([0.0, 0, 0, 1], dtype=F64).expand(7, 4))
     assert torch.allclose(pose[:, :3, 3], f.reshape(7, 3, 4)[..., 3])
@@ -108,3 +109,39 @@ def test_check_poses_rejects_bad_input(gen):
     with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
         check_poses(torch.zeros(3, 12, dtype=F64))
     assert check_poses(p[:, :3]).shape == (3, 4, 4)  # (..., 3, 4) is completed
+
+
+def test_public_projection_has_finite_gradient_at_exact_rotations(gen):
+    # regression: kbm_torch.project_to_so3 was the plain-SVD projection (NaN gradient at a rotation)
+    assert kbm_torch.project_to_so3 is project_to_so3
+    r = random_rotations(3, gen).requires_grad_()
+    kbm_torch.project_to_so3(r).sum().backward()
+    assert bool(torch.isfinite(r.grad).all())
+    # the features -> pose map of an exactly learned pose model differentiates there too
+    f = pose_to_features(random_poses(3, gen)).requires_grad_()
+    kbm_torch.features_to_pose(f).sum().backward()
+    assert bool(torch.isfinite(f.grad).all())
+
+
+def test_pose_features_round_trip_and_shape_errors(gen):
+    pose = random_poses(5, gen)
+    torch.testing.assert_close(features_to_pose(pose_to_features(pose)), pose, rtol=0, atol=1e-14)
+    assert pose_to_features(pose[:, :3]).shape == (5, 12)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\) or \(\.\.\., 3, 4\)"):
+        pose_to_features(torch.zeros(5, 3, 3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 12\)"):
+        features_to_pose(torch.zeros(5, 9))
+
+
+def test_old_names_warn_and_resolve_to_the_one_implementation():
+    import kbm_torch.poses
+    import kbm_torch.transforms as tf
+
+    with pytest.warns(DeprecationWarning, match="kbm_torch.transforms.project_to_so3"):
+        assert kbm_torch.poses.project_to_so3 is project_to_so3
+    with pytest.warns(DeprecationWarning, match="use features_to_pose"):
+        assert tf.features_to_se3 is features_to_pose
+    with pytest.warns(DeprecationWarning, match="use pose_to_features"):
+        assert tf.se3_to_features is pose_to_features
+    with pytest.raises(AttributeError):
+        tf.no_such_function  # noqa: B018

@@ -147,9 +147,10 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
 
 
 def _environment() -> dict:
-    from .. import __version__
+    import kbm_torch
 
     here = os.path.dirname(os.path.abspath(__file__))
+    library = os.path.dirname(os.path.abspath(kbm_torch.__file__))
 
     def git(*args):
         try:
@@ -158,10 +159,13 @@ def _environment() -> dict:
             return ""
 
     commit = git("rev-parse", "--short", "HEAD").strip() or None
-    # library files that differ from that commit (the numbers then come from the working tree)
-    dirty = [line[3:] for line in git("status", "--porcelain", "--", os.path.dirname(here)).splitlines()
-             if line[3:].endswith(".py")] if commit else []
-    return {"kbm_torch": __version__, "git_commit": commit, "uncommitted_changes": dirty, "torch": torch.__version__,
+    # library and experiment files that differ from that commit (the numbers then come from the
+    # working tree); a kbm_torch installed outside this checkout is not asked about
+    top = git("rev-parse", "--show-toplevel").strip()
+    paths = [p for p in (library, here) if top and os.path.commonpath([top, os.path.realpath(p)]) == top]
+    dirty = [line[3:] for line in git("status", "--porcelain", "--", *paths).splitlines()
+             if line[3:].endswith(".py")] if commit and paths else []
+    return {"kbm_torch": kbm_torch.__version__, "git_commit": commit, "uncommitted_changes": dirty, "torch": torch.__version__,
             "torch_threads": 1, "dtype": "float64", "device": "cpu"}
 
 

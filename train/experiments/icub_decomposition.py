@@ -28,10 +28,11 @@ import warnings
 
 import torch
 
-from ..decomposition import ComposedKBM, exploration_sets, features_to_se3, pose_error, project_to_so3
-from ..models import KBM
-from ..poses import pose_to_features
-from ..robots import check_kbm_representable, icub_arm
+from kbm_torch.decomposition import ComposedKBM, exploration_sets
+from kbm_torch.models import KBM
+from kbm_torch.robots import check_kbm_representable, icub_arm
+from kbm_torch.transforms import features_to_pose, pose_error, pose_to_features, project_to_so3
+
 from ._common import Progress, finish_axes, generator, mean_and_spread, pyplot, row, save_figure
 from ._plots import COLORS
 
@@ -199,7 +200,7 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
                 if splits is None:
                     used = int(math.ceil(cfg["single_margin"] * 3**rob.dof)) if sigma == 0 else margin * 3**rob.dof
                     model = fit_single(rob, used, sigma, gen)
-                    err = _evaluate(lambda th, m=model: features_to_se3(m.predict(th)), rob, tests)
+                    err = _evaluate(lambda th, m=model: features_to_pose(m.predict(th)), rob, tests)
                 else:
                     model, used = fit_decomposition(rob, splits, margin, sigma, gen)
                     err = _evaluate(model.pose, rob, tests)

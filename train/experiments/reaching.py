@@ -32,14 +32,14 @@ import time
 
 import torch
 
-from ..decomposition import ComposedKBM
-from ..ik import solve_ik
-from ..kinematics import PoseKinematics
-from ..models import KBM
-from ..poses import pose_to_features
-from ..robots import panda
-from ..solvers import BayesHyper
-from ..transforms import pose_error, so3_exp
+from kbm_torch.decomposition import ComposedKBM
+from kbm_torch.ik import solve_ik
+from kbm_torch.kinematics import PoseKinematics
+from kbm_torch.models import KBM
+from kbm_torch.robots import panda
+from kbm_torch.solvers import BayesHyper
+from kbm_torch.transforms import pose_error, pose_to_features, so3_exp
+
 from ._common import Progress, generator, pyplot, row, save_figure
 from ._composite_map import CompositeGaussian
 from ._plots import COLORS
