@@ -16,7 +16,10 @@ import json
 import os
 import sys
 
-from experiments import EXPERIMENTS, command_line, compare
+if __package__:  # imported as train.make_results (tests, python -m train.make_results)
+    from .experiments import EXPERIMENTS, command_line, compare
+else:  # run as a script: this file's directory is on sys.path
+    from experiments import EXPERIMENTS, command_line, compare
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -1,5 +1,5 @@
 """The quaternion benchmark (benchmarks/bench_quaternion.py) runs end to end in its --quick setting."""
-import importlib.util
+import importlib
 import json
 import pathlib
 
@@ -34,10 +34,7 @@ def test_quick_record_is_complete_and_shows_the_claim_fails(record):
 
 def test_results_md_section_quotes_the_json(record):
     rec, _, path = record
-    script = pathlib.Path(__file__).resolve().parents[2] / "train" / "make_results.py"
-    spec = importlib.util.spec_from_file_location("make_results", script)
-    make_results = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_results)
+    make_results = importlib.import_module("train.make_results")
     text = "\n".join(make_results.quaternion_section(str(path)))
     assert text.startswith("## Exact quaternions: the thesis's claim fails for its own basis")
     full = rec["robots"][-1]["tests"]["full_circle"]
