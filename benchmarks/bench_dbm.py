@@ -97,8 +97,10 @@ def section_solver():
     p = model.n_parameters
     q, qd, qdd = draw(3 * p, dof, 0)
     tau = rob.inverse_dynamics(q, qd, qdd)
-    blocks = list(range(len(model._groups[0].blocks)))
-    rows = model._rows(0, blocks, q, qd, qdd)
+    from kbm_torch.models._dbm_regressors import regressor_rows
+
+    group = model._groups[0]
+    rows = regressor_rows(group, list(range(len(group.blocks))), q, qd, qdd, model.coulomb_width)
     out = {}
     for name, cls in (("normal_equations", NormalEquations), ("streaming_qr", StreamingQR)):
         t0 = time.perf_counter()

@@ -30,81 +30,105 @@ The kernel fit needs ~``4 * 8 n^2`` bytes; ``LagrangianDBM`` (all torques share 
 """
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from .._chunks import map_rows, row_slices
 from .._locks import atomic
+from .._validation import check_model_dtype, check_option
 from ..basis import check_alpha
-from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
-from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pinv_eigh_apply, pls1, warn_underdetermined
-from .dbm_structure import STRUCTURES, Block, layout
-from .._validation import check_model_dtype, check_option, check_target_scale
-from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
-from .kbm import NotFittedError
+from ..exceptions import FitStatus
+from . import _dbm_regressors as reg
+from ._dynamics_base import (
+    KINDS,
+    DynamicsEstimator,
+    DynamicsFitInfo,
+    FitPart,
+    solve_status,
+)
+from ._dynamics_checks import (
+    MEMORY_BUDGET,
+    check_coulomb_width,
+    check_dof,
+    check_fit_options,
+    check_lr,
+    check_max_memory,
+    check_ridge,
+    check_weight_memory,
+    choose_fit_method,
+    one_of,
+)
+from .dbm_structure import STRUCTURES, layout
+
+__all__ = ["DBM", "KernelTerm", "FIT_METHODS", "FIT_OPTIONS", "check_weight_memory", "choose_fit_method"]
 
 FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
-KINDS = ("gravity", "inertia", "coriolis", "viscous", "coulomb")
-# Bound on the elements of one materialised chunk of regressor rows or kernel rows.
-CHUNK_ELEMENTS = 2**23
-# Default bound on the memory of a fit's big float64 matrices (QR factor and work space, or kernel).
-MEMORY_BUDGET = 8 * 2**30
-# Work space in units of one float64 P x P (or n x n) matrix: the QR update holds the old factor, the
-# stacked chunk (~P rows), Q and the new factor; PLS the Gram and two P x k bases; the kernel fit the
-# kernel, its symmetrised copy and the Cholesky factor.
-QR_WORK, PLS_WORK, KERNEL_WORK = 6, 3, 4
+# fit's options, each with its check (fit and fit_staged); partial_fit's.
+FIT_OPTIONS = {
+    "method": one_of("method", FIT_METHODS),
+    "ridge": check_ridge,
+    "e_max": lambda v: None if v is None else check_option(v, "e_max", low=0.0, what="RMS residual at which PLS-1 stops"),
+    "max_memory": check_max_memory,
+}
+PARTIAL_FIT_OPTIONS = {"lr": check_lr}
 
 
-def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memory: int, alternatives: str,
-                        *, at_least: bool = False) -> None:
-    """Refuse a model whose weights alone exceed ``max_memory`` bytes, before allocating them.
+def fit_options(**options) -> dict:
+    """``fit``'s options checked against :data:`FIT_OPTIONS` and each other (``e_max`` goes with ``"pls"``)."""
+    opts = check_fit_options(FIT_OPTIONS, **options)
+    if opts["method"] == "pls":
+        if opts["ridge"]:
+            raise ValueError("method='pls' regularises by stopping early (e_max); it takes no ridge")
+        opts["e_max"] = 0.0 if opts["e_max"] is None else opts["e_max"]
+    elif opts["e_max"] is not None:
+        raise ValueError("e_max applies to method='pls' only")
+    return opts
 
-    Args:
-        model: how the model was asked for, e.g. ``"DBM(12, structure='full')"``.
-        n_weights: number of weight elements (a Python int: no overflow).
-        dtype: of the weights.
-        max_memory: bytes allowed (the fits' ``max_memory`` idea, default :data:`MEMORY_BUDGET`).
-        alternatives: what to use instead, for the message.
-        at_least: ``n_weights`` is a lower bound (the exact count was too costly to compute).
 
-    Raises:
-        MemoryError: with the size needed, the bound, and the alternatives.
+@dataclass
+class KernelTerm:
+    """Blocks of one group of torques held by a kernel fit: its samples and dual coefficients.
+
+    The term's torques are ``K(x, X) coef`` with ``K`` the Gram matrix of the blocks' regressors
+    (:func:`~kbm_torch.models._dbm_regressors.gram`). float64 whatever the model's dtype; the
+    tensors follow the device of the inputs they are evaluated on.
+
+    Attributes:
+        blocks: indices of the group's blocks the term holds.
+        q, qd, qdd: ``(n, dof)`` the fit's samples.
+        coef: ``(n, torques of the group)`` dual coefficients.
     """
-    if not (isinstance(max_memory, (int, float)) and not isinstance(max_memory, bool) and max_memory > 0):
-        raise ValueError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
-    needed = n_weights * dtype.itemsize
-    if needed > max_memory:
-        bound = "at least " if at_least else ""
-        raise MemoryError(
-            f"{model} needs {bound}~{needed / 2**30:.3g} GiB for its weights alone ({bound}{n_weights:.3g} parameters in "
-            f"{dtype}), before any fit: more than max_memory = {max_memory / 2**30:.3g} GiB; {alternatives}, "
-            "or pass a larger max_memory= if the machine has the memory"
-        )
+
+    blocks: tuple[int, ...]
+    q: torch.Tensor
+    qd: torch.Tensor
+    qdd: torch.Tensor
+    coef: torch.Tensor
+
+    def on(self, device) -> "KernelTerm":
+        """This term with its tensors on ``device`` (itself if they are there)."""
+        if self.q.device == torch.device(device):
+            return self
+        q, qd, qdd, coef = (t.to(device) for t in (self.q, self.qd, self.qdd, self.coef))
+        return KernelTerm(self.blocks, q, qd, qdd, coef)
+
+    def state(self) -> dict:
+        return {"blocks": list(self.blocks), "q": self.q, "qd": self.qd, "qdd": self.qdd, "coef": self.coef}
+
+    @classmethod
+    def from_state(cls, state: dict, device) -> "KernelTerm":
+        coef = state["coef"] if "coef" in state else state["alpha"]  # "alpha": checkpoints before the record
+        tensors = [torch.as_tensor(t).to(device=device, dtype=torch.float64) for t in
+                   (state["q"], state["qd"], state["qdd"], coef)]
+        return cls(tuple(int(b) for b in state["blocks"]), *tensors)
 
 
-class _Group:
-    """Torques that share one block layout (all of them for ``"full"``), and their columns."""
-
-    def __init__(self, blocks: tuple[Block, ...], outputs: list[int]):
-        self.blocks = blocks
-        self.outputs = outputs
-        sizes = [b.size for b in blocks]
-        self.offsets = [0]
-        for s in sizes:
-            self.offsets.append(self.offsets[-1] + s)
-        self.size = self.offsets[-1]
-
-    def select(self, kinds) -> list[int]:
-        return [i for i, b in enumerate(self.blocks) if b.kind in kinds]
-
-    def columns(self, blocks: list[int], device) -> torch.Tensor:
-        idx = [torch.arange(self.offsets[i], self.offsets[i + 1]) for i in blocks]
-        return torch.cat(idx).to(device) if idx else torch.zeros(0, dtype=torch.long, device=device)
-
-
-class DBM(nn.Module):
-    """Dynamic Bézier Map for ``dof`` revolute joints.
+class DBM(DynamicsEstimator):
+    """Dynamic Bézier Map for ``dof`` revolute joints (a :class:`~kbm_torch.dynamics.DynamicsModel`).
 
     Args:
         dof: number of joints (>= 1).
@@ -123,8 +147,10 @@ class DBM(nn.Module):
     Attributes:
         n_parameters: parameters (basis functions) of the largest torque model; Table 3.1 for "full".
         n_parameters_per_torque: one count per torque.
-        fit_info_: after :meth:`fit`, one :class:`~kbm_torch.solvers.SolveInfo` per group of torques
-            sharing a basis (``PLSInfo`` for ``"pls"``).
+        kernel_terms: per group of torques sharing a basis, the :class:`KernelTerm` s of kernel fits.
+        fit_info_: a :class:`~kbm_torch.models.DynamicsFitInfo` after a fit: ``status``
+            and one part per group of torques (and stage), whose ``solve`` is the solver's
+            :class:`~kbm_torch.solvers.SolveInfo` (``PLSInfo`` for ``"pls"``).
 
     Example:
         >>> model = DBM(2, dtype=torch.float64)
@@ -141,8 +167,7 @@ class DBM(nn.Module):
                  coulomb_width: float = 1e-2, dtype=None, device=None, max_memory: int = MEMORY_BUDGET):
         super().__init__()
         check_dof(dof)
-        if structure not in STRUCTURES:
-            raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+        one_of("structure", STRUCTURES)(structure)
         dtype = check_model_dtype(dtype)
         what = f"DBM({dof}, structure={structure!r})"
         alternatives = ("use LagrangianDBM (one parameter set for all torques)"
@@ -152,23 +177,17 @@ class DBM(nn.Module):
         # building the layout (which itself grows as dof**3).
         check_weight_memory(what, dof * 3**dof, dtype, max_memory, alternatives, at_least=True)
         a = torch.as_tensor(alpha, dtype=torch.float64)
-        if a.ndim == 0:
-            a = a.expand(dof).clone()
+        a = a.expand(dof).clone() if a.ndim == 0 else a
         if a.shape != (dof,):
             raise ValueError(f"alpha must be a scalar or have shape ({dof},), got {tuple(a.shape)}")
         check_alpha(a)
-        coulomb_width = check_coulomb_width(coulomb_width)
-        self.dof = dof
-        self.structure = structure
-        self.friction = bool(friction)
-        self.coulomb_width = float(coulomb_width)
-        per_torque = layout(dof, structure, friction=self.friction)
-        groups: dict[tuple[Block, ...], list[int]] = {}
-        for i, blocks in enumerate(per_torque):
+        self.dof, self.structure, self.friction = dof, structure, bool(friction)
+        self.coulomb_width = check_coulomb_width(coulomb_width)
+        groups: dict[tuple, list[int]] = {}
+        for i, blocks in enumerate(layout(dof, structure, friction=self.friction)):
             groups.setdefault(blocks, []).append(i)
-        self._groups = [_Group(blocks, outs) for blocks, outs in groups.items()]
-        self._group_of = {i: (g, g_.outputs.index(i)) for g, g_ in enumerate(self._groups) for i in g_.outputs}
-        self.n_parameters_per_torque = [self._groups[self._group_of[i][0]].size for i in range(dof)]
+        self._groups = [reg.Group(blocks, outs) for blocks, outs in groups.items()]
+        self.n_parameters_per_torque = [next(g.size for g in self._groups if i in g.outputs) for i in range(dof)]
         self.n_parameters = max(self.n_parameters_per_torque)
         check_weight_memory(what, self.n_parameters_total, dtype, max_memory, alternatives)
         self.register_buffer("alpha", a.to(dtype=dtype, device=device))
@@ -176,144 +195,211 @@ class DBM(nn.Module):
             w = torch.zeros(group.size, len(group.outputs), dtype=dtype, device=device)
             self.register_parameter(f"weights_{g}", nn.Parameter(w, requires_grad=False))
         self.register_buffer("fitted", torch.tensor(False, device=device))
-        # Which blocks the weights hold (primal), and the kernel fits holding the others (dual):
-        # per group, dicts with "blocks", the fit's samples "q", "qd", "qdd" and "alpha" (float64).
-        self._primal = [set(range(len(g.blocks))) for g in self._groups]
-        self._dual = [[] for _ in self._groups]
-        self.fit_info_ = None
+        # The blocks not held by a kernel term are held by the weights.
+        self.kernel_terms: list[list[KernelTerm]] = [[] for _ in self._groups]
+        self.fit_info_: DynamicsFitInfo | None = None
 
     def extra_repr(self) -> str:
         return (f"dof={self.dof}, structure={self.structure!r}, friction={self.friction}, "
                 f"n_parameters={self.n_parameters}")
 
     # ------------------------------------------------------------------ state
+    @property
+    def _like(self) -> torch.Tensor:
+        return self.alpha
+
     def _weights(self, g: int) -> torch.Tensor:
         return getattr(self, f"weights_{g}")
+
+    def _weight_tensors(self) -> list[torch.Tensor]:
+        return [self._weights(g) for g in range(len(self._groups))]
 
     @property
     def n_parameters_total(self) -> int:
         """All weights of the model (every torque)."""
         return sum(g.size * len(g.outputs) for g in self._groups)
 
+    def get_extra_state(self):
+        return {"kernel_terms": [[t.state() for t in terms] for terms in self.kernel_terms]}
+
+    def set_extra_state(self, state) -> None:
+        groups = state["kernel_terms"] if "kernel_terms" in state else state["dual"]  # "dual": older checkpoints
+        if len(groups) != len(self._groups):
+            raise ValueError(f"the checkpoint's kernel terms are for {len(groups)} groups of torques, "
+                             f"this DBM has {len(self._groups)}: a DBM of another dof, structure or friction")
+        self.kernel_terms = [[KernelTerm.from_state(t, self.alpha.device) for t in terms] for terms in groups]
+        for g, terms in enumerate(self.kernel_terms):
+            for t in terms:
+                if t.q.shape[1:] != (self.dof,) or t.coef.shape != (t.q.shape[0], len(self._groups[g].outputs)) \
+                        or not set(t.blocks) <= set(range(len(self._groups[g].blocks))):
+                    raise ValueError("the checkpoint's kernel terms do not fit this DBM's layout")
+
+    # ------------------------------------------------------------------- fits
     @atomic
-    def trainable(self, mode: bool = True) -> "DBM":
-        """Let gradient-based optimisers update the weights (``mode=True``) or freeze them."""
-        for g in range(len(self._groups)):
-            self._weights(g).requires_grad_(mode)
+    @torch.no_grad()
+    def fit(self, q, qd, qdd, tau, *, method: str = "auto", ridge: float = 0.0, e_max: float | None = None,
+            max_memory: int = MEMORY_BUDGET) -> "DBM":
+        """Batch learning of all terms from samples of the inverse dynamics.
+
+        Args:
+            q, qd, qdd: ``(..., dof)`` joint positions, velocities, accelerations.
+            tau: ``(..., dof)`` measured torques.
+            method: ``"lstsq"`` streams a QR factor of the design (with fewer samples than
+                parameters or a rank-deficient design, the minimum-norm solution and a warning);
+                ``"kernel"`` gives the same solution through the samples' ``n x n`` Gram matrix (for
+                large dof); ``"pls"`` is PLS-1 per torque, stopping at RMS residual ``e_max``;
+                ``"auto"`` takes the smaller of the two matrices (:func:`choose_fit_method`).
+            ridge: adds ``ridge * ||w||^2`` to the *mean* squared error of each torque, ``w`` the
+                trigonometric coefficients (not with ``"pls"``, which regularises by stopping early).
+            e_max: ``"pls"`` only: the RMS residual at which PLS-1 stops (default 0: all
+                components, = lstsq).
+            max_memory: bound on the bytes of the fit's float64 matrices.
+
+        Returns:
+            ``self``; ``fit_info_`` holds the solves' details.
+        """
+        opts = fit_options(method=method, ridge=ridge, e_max=e_max, max_memory=max_memory)
+        parts, n = self._fit_kinds(KINDS, q, qd, qdd, tau, **opts)
+        self.fit_info_ = DynamicsFitInfo.of(parts, n)
         return self
 
-    # ------------------------------------------------------------- validation
-    def _inputs(self, *arrays, names) -> list[torch.Tensor]:
-        return joint_states(arrays, names, like=self.alpha, dof=self.dof)
+    @atomic
+    @torch.no_grad()
+    def fit_staged(self, static=None, no_acceleration=None, dynamic=None, *, method: str = "auto",
+                   ridge: float = 0.0, max_memory: int = MEMORY_BUDGET) -> "DBM":
+        """The thesis's staged learning: gravity, then Coriolis, then inertia (ch. 3.2.2).
 
-    def _require_fitted(self) -> None:
-        if not bool(self.fitted):
-            raise NotFittedError("this DBM has not been fitted: call fit() or partial_fit() first")
+        Args:
+            static: ``(q, tau)`` at rest (``qd = qdd = 0``): fits the gravity terms.
+            no_acceleration: ``(q, qd, tau)`` with ``qdd = 0``: fits the Coriolis (and friction)
+                terms to ``tau - g(q)``.
+            dynamic: ``(q, qd, qdd, tau)``: fits the inertia terms to ``tau - g - C qd``.
+                Each stage is optional and uses the terms learned before it.
+            method, ridge, max_memory: as in :meth:`fit`, for every stage.
 
-    # ------------------------------------------------------------- regressors
-    def _joint_factors(self, q: torch.Tensor, *, metric: bool = False) -> list[torch.Tensor]:
-        """Per-joint functions by order, each ``(n, dof, width)``.
-
-        ``metric=False``: trigonometric features (the coordinates of the weights).
-        ``metric=True``: the Bézier values ``b = A f`` and ``A^T b`` (for the delta rule), as pairs.
+        Returns:
+            ``self``; ``fit_info_`` has the parts of every stage, ``n_samples`` their sum.
         """
-        f = harmonic_features(q)  # (n, dof, 5)
-        trig = [f[..., : ORDER_WIDTH[o]] for o in range(3)]
-        if not metric:
-            return trig
-        mats = [m.to(q) for m in order_matrices(self.alpha.to(torch.float64))]
-        bez = [torch.einsum("jkl,njl->njk", m, t) for m, t in zip(mats, trig)]
-        back = [torch.einsum("jlk,njl->njk", m, b) for m, b in zip(mats, bez)]
-        return list(zip(bez, back))
+        opts = fit_options(method=method, ridge=ridge, e_max=None, max_memory=max_memory)
+        stages = []
+        if static is not None:
+            q, tau = static
+            zero = torch.zeros_like(torch.as_tensor(q))
+            stages.append((("gravity",), (q, zero, zero, tau)))
+        if no_acceleration is not None:
+            q, qd, tau = no_acceleration
+            stages.append((("coriolis", "viscous", "coulomb"), (q, qd, torch.zeros_like(torch.as_tensor(q)), tau)))
+        if dynamic is not None:
+            stages.append((("inertia",), dynamic))
+        parts, total = [], 0
+        for kinds, samples in stages:
+            new, n = self._fit_kinds(kinds, *samples, **opts)
+            parts, total = parts + new, total + n
+        if parts:
+            self.fit_info_ = DynamicsFitInfo.of(parts, total)
+        return self
 
-    def _scalars(self, block: Block, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
-        if block.kind == "gravity":
-            return torch.ones_like(qd[:, 0])
-        if block.kind == "inertia":
-            return qdd[:, block.joints[0]]
-        if block.kind == "viscous":
-            return qd[:, block.joints[0]]
-        if block.kind == "coulomb":
-            return torch.tanh(qd[:, block.joints[0]] / self.coulomb_width)
-        j, k = block.joints
-        return qd[:, j] * qd[:, k]
+    def _fit_kinds(self, kinds, q, qd, qdd, tau, *, method, ridge, e_max, max_memory):
+        """Fit the blocks of ``kinds`` of every group to ``tau`` minus the other terms; the parts and ``n``."""
+        q, qd, qdd, tau = self._samples(q, qd, qdd, tau)
+        n = q.shape[0]
+        others = tuple(k for k in KINDS if k not in kinds)
+        target = tau - self._evaluate(others, q, qd, qdd) if others and bool(self.fitted) else tau
+        if not bool(self.fitted):
+            self.kernel_terms = [[] for _ in self._groups]
+            for w in self._weight_tensors():
+                w.zero_()
+        x, parts = [t.double() for t in (q, qd, qdd)], []
+        for g, group in enumerate(self._groups):
+            blocks = group.select(kinds)
+            cols = group.columns(blocks, q.device)
+            chosen = choose_fit_method(method, n, len(cols), max_memory)
+            y = target[:, group.outputs].double()
+            weights = self._weights(g)
+            # the new fit replaces these blocks wherever they were held
+            terms = [KernelTerm(tuple(b for b in t.blocks if b not in blocks), t.q, t.qd, t.qdd, t.coef)
+                     for t in self.kernel_terms[g]]
+            self.kernel_terms[g] = [t for t in terms if t.blocks]
+            if chosen == "kernel":
+                coef, solve = reg.fit_kernel(group, blocks, x, y, ridge, self.coulomb_width)
+                weights[cols] = 0
+                self.kernel_terms[g].append(KernelTerm(tuple(blocks), *(t.clone() for t in x), coef))
+            else:
+                w, solve = reg.fit_dense(group, blocks, x, y, ridge, chosen, e_max, self.coulomb_width)
+                weights[cols] = w.to(weights)
+            parts.append(FitPart(tuple(group.outputs), tuple(kinds), chosen, solve, solve_status(solve)))
+        self.fitted.fill_(True)
+        return parts, n
 
-    @staticmethod
-    def _tensor_basis(orders, factors, cache: dict) -> torch.Tensor | None:
-        """Per-joint tensor product of one order tuple, ``(n, size)`` (None: the constant), cached per call."""
-        if orders not in cache:
-            parts = [factors[o][:, l] for l, o in enumerate(orders) if o > 0]
-            cache[orders] = kron_rows(parts) if parts else None
-        return cache[orders]
+    @atomic
+    @torch.no_grad()
+    def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "DBM":
+        """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.
 
-    def _rows(self, g: int, blocks: list[int], q, qd, qdd) -> torch.Tensor:
-        """Regressor rows of group ``g`` restricted to ``blocks``: ``(n, sum of block sizes)``."""
-        group = self._groups[g]
-        factors, cache = self._joint_factors(q), {}
-        rows = []
-        for b in blocks:
-            block = group.blocks[b]
-            basis = self._tensor_basis(block.orders, factors, cache)
-            s = self._scalars(block, qd, qdd)[:, None]
-            rows.append(s if basis is None else basis * s)
-        return torch.cat(rows, dim=1)
+        The step is taken in the Bézier coordinates (the thesis's metric): for the Bézier regressor
+        ``phi``, ``c <- c + lr * phi * r / (phi^T phi)`` with residual ``r``; ``lr = 1`` reproduces
+        the sample exactly after the update. Kernel-held terms are materialised first.
 
-    def _primal_apply(self, g: int, blocks: list[int], q, qd, qdd) -> torch.Tensor:
-        """``rows @ weights`` without materialising the rows: blocks that share a basis share one
-        product with their stacked weights, ``(n, outputs of g)``."""
-        group = self._groups[g]
-        weights = self._weights(g)
-        factors, cache = self._joint_factors(q), {}
-        by_orders: dict[tuple[int, ...], list[int]] = {}
-        for b in blocks:
-            by_orders.setdefault(group.blocks[b].orders, []).append(b)
-        out = q.new_zeros(q.shape[0], len(group.outputs))
-        for orders, members in by_orders.items():
-            basis = self._tensor_basis(orders, factors, cache)
-            w = torch.stack([weights[group.offsets[b]:group.offsets[b + 1]] for b in members], dim=1)  # (size, k, out)
-            values = w.sum(0, keepdim=True).expand(q.shape[0], -1, -1) if basis is None else \
-                (basis @ w.reshape(w.shape[0], -1)).reshape(q.shape[0], len(members), -1)
-            scalars = torch.stack([self._scalars(group.blocks[b], qd, qdd) for b in members], dim=1)
-            out = out + (values * scalars[..., None]).sum(1)
-        return out
+        Args:
+            q, qd, qdd, tau: ``(..., dof)`` samples, processed in order.
+            lr: learning rate in (0, 1].
 
-    def _chunk(self, width: int) -> int:
-        return max(1, CHUNK_ELEMENTS // max(width, 1))
+        Returns:
+            ``self``; ``fit_info_`` has status ``INCREMENTAL``.
+        """
+        lr = check_fit_options(PARTIAL_FIT_OPTIONS, lr=lr)["lr"]
+        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in
+                           self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau")))
+        self.materialize()  # afterwards the weights hold every block
+        for g, group in enumerate(self._groups):
+            weights = self._weights(g)
+            w = weights.detach().clone()
+            for s in row_slices(q.shape[0], 3 * group.size):
+                rows, direction, norm = reg.nlms_rows(group, q[s], qd[s], qdd[s], self.alpha, self.coulomb_width)
+                target = tau[s, group.outputs]
+                for t in range(rows.shape[0]):
+                    if float(norm[t]) <= 0:
+                        continue  # an all-zero regressor carries no information
+                    r = target[t] - rows[t] @ w
+                    w.addr_(direction[t], r, alpha=lr / float(norm[t]))
+            weights.copy_(w)
+        self.fitted.fill_(True)
+        parts = [FitPart(tuple(g.outputs), KINDS, "nlms", None, FitStatus.INCREMENTAL) for g in self._groups]
+        self.fit_info_ = DynamicsFitInfo.of(parts, q.shape[0])
+        return self
 
+    # ------------------------------------------------------------- prediction
     def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
         """Sum of the selected kinds of terms, ``(n, dof)``, in the inputs' dtype.
 
-        Blocks held as weights (primal) go through their regressor rows; blocks held by a kernel
-        fit (dual) through the kernel against that fit's samples.
+        Blocks held as weights go through their regressor rows; blocks held by a kernel term
+        through the kernel against that term's samples.
         """
         n = q.shape[0]
         out = q.new_zeros(n, self.dof)
         for g, group in enumerate(self._groups):
             selected = set(group.select(kinds))
-            blocks = sorted(selected & self._primal[g])
+            held = {b for t in self.kernel_terms[g] for b in t.blocks}
+            blocks = sorted(selected - held)
             part = q.new_zeros(n, len(group.outputs))
             if blocks:
-                step = self._chunk(max(self._groups[g].blocks[b].size for b in blocks) * 4)
-                part = part + torch.cat([self._primal_apply(g, blocks, q[s:s + step], qd[s:s + step], qdd[s:s + step])
-                                         for s in range(0, n, step)], dim=0)
-            for term in self._dual[g]:
-                used = sorted(selected & set(term["blocks"]))
+                weights, width = self._weights(g), 4 * max(group.blocks[b].size for b in blocks)
+                fn = functools.partial(reg.apply_weights, group, blocks, weights, coulomb_width=self.coulomb_width)
+                part = part + map_rows(fn, q, qd, qdd, per_row=width, empty=part)
+            for i, term in enumerate(self.kernel_terms[g]):
+                used = sorted(selected & set(term.blocks))
                 if used:
-                    part = part + self._dual_apply(g, used, term, (q, qd, qdd)).to(part)
+                    term = self.kernel_terms[g][i] = term.on(q.device)
+                    part = part + self._kernel_apply(group, used, term, (q, qd, qdd)).to(part)
             out[:, group.outputs] = part
         return out
 
-    def _kernel_chunks(self, g, blocks, xa, xb):
-        """:meth:`_kernel` of ``xa`` against ``xb`` in bounded row chunks: yields ``(start, (rows, nb))``."""
-        step = self._chunk(xb[0].shape[0] * (self.dof + 2))
-        for s in range(0, xa[0].shape[0], step):
-            yield s, self._kernel(g, blocks, tuple(t[s:s + step] for t in xa), xb)
-
-    def _dual_apply(self, g, blocks, term, x) -> torch.Tensor:
-        """``K(x, X_term) alpha_term`` over ``blocks``, float64."""
-        train = (term["q"], term["qd"], term["qdd"])
-        chunks = self._kernel_chunks(g, blocks, tuple(t.double() for t in x), train)
-        return torch.cat([k @ term["alpha"] for _, k in chunks], dim=0)
+    def _kernel_apply(self, group, blocks, term: KernelTerm, x) -> torch.Tensor:
+        """``K(x, X_term) coef_term`` over ``blocks``, float64 ``(n, torques of the group)``."""
+        train = (term.q, term.qd, term.qdd)
+        x = [t.double() for t in x]
+        return map_rows(lambda *xa: reg.gram(group, blocks, xa, train, self.coulomb_width) @ term.coef, *x,
+                        per_row=term.q.shape[0] * (self.dof + 2), empty=term.coef[:0])
 
     @torch.no_grad()
     def materialize(self) -> "DBM":
@@ -322,19 +408,17 @@ class DBM(nn.Module):
         :meth:`partial_fit` does this first. Costly at large dof (``P`` x samples work), which is
         why kernel fits keep their samples and coefficients instead.
         """
-        for g in range(len(self._groups)):
+        for g, group in enumerate(self._groups):
             weights = self._weights(g)
-            for term in self._dual[g]:
-                blocks = list(term["blocks"])
-                cols = self._groups[g].columns(blocks, weights.device)
-                x = (term["q"], term["qd"], term["qdd"])
-                step = self._chunk(len(cols))
+            for term in self.kernel_terms[g]:
+                term = term.on(weights.device)
+                cols = group.columns(term.blocks, weights.device)
                 w = torch.zeros(len(cols), weights.shape[1], dtype=torch.float64, device=weights.device)
-                for s in range(0, x[0].shape[0], step):
-                    w += self._rows(g, blocks, *(t[s:s + step] for t in x)).T @ term["alpha"][s:s + step]
+                for s in row_slices(term.q.shape[0], len(cols)):
+                    rows = reg.regressor_rows(group, term.blocks, term.q[s], term.qd[s], term.qdd[s], self.coulomb_width)
+                    w += rows.T @ term.coef[s]
                 weights[cols] = w.to(weights)
-                self._primal[g] |= set(blocks)
-            self._dual[g] = []
+            self.kernel_terms[g] = []
         return self
 
     @torch.no_grad()
@@ -347,358 +431,5 @@ class DBM(nn.Module):
         regressor times ``c`` equals the prediction. Kernel-fitted terms are materialised first.
         """
         self.materialize()
-        mats = [m.to(torch.float64) for m in order_matrices(self.alpha.to(torch.float64))]
-        out = []
-        for g, group in enumerate(self._groups):
-            w = self._weights(g).detach().to(torch.float64)
-            parts = []
-            for b, block in enumerate(group.blocks):
-                c = w[group.offsets[b]:group.offsets[b + 1]]
-                active = [l for l, o in enumerate(block.orders) if o > 0]
-                if active:
-                    widths = [ORDER_WIDTH[block.orders[l]] for l in active]
-                    t = c.reshape(*reversed(widths), -1)  # most significant joint first
-                    for axis, l in enumerate(reversed(active)):
-                        inv_t = torch.linalg.inv(mats[block.orders[l]][l]).T
-                        t = torch.movedim(torch.tensordot(inv_t, t, dims=([1], [axis])), 0, axis)
-                    c = t.reshape(block.size, -1)
-                parts.append(c)
-            out.append(torch.cat(parts).to(self.alpha.dtype))
-        return out
-
-    # ------------------------------------------------------ kernel-fit state
-    def get_extra_state(self):
-        return {"primal": [sorted(p) for p in self._primal],
-                "dual": [[dict(t, blocks=list(t["blocks"])) for t in d] for d in self._dual]}
-
-    def set_extra_state(self, state) -> None:
-        device = self.alpha.device
-        self._primal = [set(p) for p in state["primal"]]
-        self._dual = [[{k: (v.to(device=device, dtype=torch.float64) if isinstance(v, torch.Tensor) else tuple(v))
-                        for k, v in t.items()} for t in d] for d in state["dual"]]
-
-    def _apply(self, fn, recurse=True):
-        super()._apply(fn, recurse)
-        device = self.alpha.device
-        self._dual = [[{k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in d]
-                      for d in self._dual]
-        return self
-
-    # ------------------------------------------------------------- prediction
-    def forward(self, q, qd, qdd) -> torch.Tensor:
-        """Predicted joint torques (differentiable in the inputs and, when trainable, the weights).
-
-        Args:
-            q, qd, qdd: ``(..., dof)`` joint positions (rad), velocities and accelerations.
-
-        Returns:
-            ``(..., dof)`` torques in the units of the training targets.
-        """
-        q, qd, qdd = self._inputs(q, qd, qdd, names=("q", "qd", "qdd"))
-        batch = q.shape[:-1]
-        flat = [x.reshape(-1, self.dof) for x in (q, qd, qdd)]
-        return self._evaluate(KINDS, *flat).reshape(*batch, self.dof)
-
-    @atomic
-    @torch.no_grad()
-    def predict(self, q, qd, qdd) -> torch.Tensor:
-        """:meth:`forward` without autograd, after a fit."""
-        self._require_fitted()
-        return self.forward(q, qd, qdd)
-
-    @torch.no_grad()
-    def gravity(self, q) -> torch.Tensor:
-        """The learned gravity torques ``g(q)``: ``(..., dof) -> (..., dof)``."""
-        self._require_fitted()
-        (q,) = self._inputs(q, names=("q",))
-        zero = q.new_zeros(q.reshape(-1, self.dof).shape)
-        return self._evaluate(("gravity",), q.reshape(-1, self.dof), zero, zero).reshape(q.shape)
-
-    @torch.no_grad()
-    def coriolis(self, q, qd) -> torch.Tensor:
-        """The learned Coriolis and centripetal torques ``C(q, qd) qd``: ``(..., dof)`` each."""
-        self._require_fitted()
-        q, qd = self._inputs(q, qd, names=("q", "qd"))
-        flat_q, flat_qd = q.reshape(-1, self.dof), qd.reshape(-1, self.dof)
-        return self._evaluate(("coriolis",), flat_q, flat_qd, torch.zeros_like(flat_q)).reshape(q.shape)
-
-    @torch.no_grad()
-    def friction_torque(self, qd) -> torch.Tensor:
-        """The learned friction torques (zero without ``friction=True``): ``(..., dof)``."""
-        self._require_fitted()
-        (qd,) = self._inputs(qd, names=("qd",))
-        flat = qd.reshape(-1, self.dof)
-        zero = torch.zeros_like(flat)
-        return self._evaluate(("viscous", "coulomb"), zero, flat, zero).reshape(qd.shape)
-
-    @torch.no_grad()
-    def inertia(self, q) -> torch.Tensor:
-        """The learned joint-space inertia matrix: ``(..., dof) -> (..., dof, dof)``.
-
-        Entry ``[i, j]`` is the coefficient of ``qdd_j`` in torque ``i``. It is learned per torque,
-        so it is symmetric only as far as the data make it so.
-        """
-        self._require_fitted()
-        (q,) = self._inputs(q, names=("q",))
-        flat = q.reshape(-1, self.dof)
-        zero = torch.zeros_like(flat)
-        cols = []
-        for j in range(self.dof):
-            unit = torch.zeros_like(flat)
-            unit[:, j] = 1
-            cols.append(self._evaluate(("inertia",), flat, zero, unit))
-        return torch.stack(cols, dim=-1).reshape(*q.shape, self.dof)
-
-    # ------------------------------------------------------------------- fits
-    @atomic
-    @torch.no_grad()
-    def fit(self, q, qd, qdd, tau, *, method: str = "auto", ridge: float = 0.0, e_max: float | None = None,
-            max_memory: int = MEMORY_BUDGET) -> "DBM":
-        """Batch learning of all terms from samples of the inverse dynamics.
-
-        ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error of each torque, ``w`` the
-        trigonometric coefficients. ``"lstsq"`` streams the normal equations (Cholesky; with fewer
-        samples than parameters or a rank-deficient design, the minimum-norm solution and a
-        warning). ``"kernel"`` gives the same solution through the samples' ``n x n`` Gram matrix
-        (for large dof). ``"pls"`` is PLS-1 per torque, stopping at RMS residual ``e_max``
-        (0: all components, = lstsq). ``"auto"`` takes the smaller of the two matrices, within
-        ``max_memory`` bytes.
-
-        Args:
-            q, qd, qdd: ``(..., dof)`` joint positions, velocities, accelerations.
-            tau: ``(..., dof)`` measured torques.
-
-        Returns:
-            ``self``.
-        """
-        return self._fit_kinds(KINDS, q, qd, qdd, tau, method=method, ridge=ridge, e_max=e_max,
-                               max_memory=max_memory)
-
-    @torch.no_grad()
-    def fit_staged(self, static=None, no_acceleration=None, dynamic=None, *, method: str = "auto",
-                   ridge: float = 0.0, max_memory: int = MEMORY_BUDGET) -> "DBM":
-        """The thesis's staged learning: gravity, then Coriolis, then inertia (ch. 3.2.2).
-
-        Args:
-            static: ``(q, tau)`` at rest (``qd = qdd = 0``): fits the gravity terms.
-            no_acceleration: ``(q, qd, tau)`` with ``qdd = 0``: fits the Coriolis (and friction)
-                terms to ``tau - g(q)``.
-            dynamic: ``(q, qd, qdd, tau)``: fits the inertia terms to ``tau - g - C qd``.
-            Each stage is optional and uses the terms learned before it.
-
-        Returns:
-            ``self``.
-        """
-        kw = dict(method=method, ridge=ridge, e_max=None, max_memory=max_memory)
-        if static is not None:
-            q, tau = static
-            zero = torch.zeros_like(torch.as_tensor(q))
-            self._fit_kinds(("gravity",), q, zero, zero, tau, **kw)
-        if no_acceleration is not None:
-            q, qd, tau = no_acceleration
-            self._fit_kinds(("coriolis", "viscous", "coulomb"), q, qd, torch.zeros_like(torch.as_tensor(q)), tau, **kw)
-        if dynamic is not None:
-            self._fit_kinds(("inertia",), *dynamic, **kw)
-        return self
-
-    def _fit_kinds(self, kinds, q, qd, qdd, tau, *, method, ridge, e_max, max_memory) -> "DBM":
-        if method not in FIT_METHODS:
-            raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
-        check_ridge(ridge)
-        if method == "pls":
-            e_max = 0.0 if e_max is None else check_option(e_max, "e_max", low=0.0, what="RMS residual at which PLS-1 stops")
-        elif e_max is not None:
-            raise ValueError("e_max applies to method='pls' only")
-        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
-        check_target_scale(tau, "tau")
-        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
-        n = q.shape[0]
-        if n == 0:
-            raise ValueError("no samples given: q has zero rows")
-        others = tuple(k for k in KINDS if k not in kinds)
-        if others and bool(self.fitted):
-            target = tau - self._evaluate(others, q, qd, qdd)
-        else:
-            target = tau
-        infos = []
-        for g, group in enumerate(self._groups):
-            blocks = group.select(kinds)
-            cols = group.columns(blocks, q.device)
-            p = len(cols)
-            chosen = self._choose(method, n, p, max_memory)
-            y = target[:, group.outputs].double()
-            weights = self._weights(g)
-            if not bool(self.fitted):
-                weights.zero_()
-                self._primal[g], self._dual[g] = set(range(len(group.blocks))), []
-            for term in self._dual[g]:  # the new fit replaces these blocks wherever they were held
-                term["blocks"] = tuple(b for b in term["blocks"] if b not in blocks)
-            self._dual[g] = [t for t in self._dual[g] if t["blocks"]]
-            if chosen == "kernel":
-                alpha, info = self._solve_kernel(g, blocks, p, q, qd, qdd, y, ridge)
-                weights[cols] = 0
-                self._primal[g] -= set(blocks)
-                x = [t.detach().double().clone() for t in (q, qd, qdd)]
-                self._dual[g].append({"blocks": tuple(blocks), "q": x[0], "qd": x[1], "qdd": x[2], "alpha": alpha})
-            else:
-                w, info = self._solve_dense(g, blocks, p, q, qd, qdd, y, ridge, chosen, e_max)
-                weights[cols] = w.to(weights)
-                self._primal[g] |= set(blocks)
-            infos.append(info)
-        self.fitted.fill_(True)
-        self.fit_info_ = infos
-        return self
-
-    @staticmethod
-    def _choose(method: str, n: int, p: int, max_memory: int) -> str:
-        dense_bytes = (PLS_WORK if method == "pls" else QR_WORK) * 8 * p * p
-        kernel_bytes = KERNEL_WORK * 8 * n * n
-        if method == "pls" or method == "lstsq":
-            if dense_bytes > max_memory:
-                raise MemoryError(
-                    f"method={method!r} with {p} parameters per torque needs ~{dense_bytes / 2**30:.1f} GiB "
-                    f"(> max_memory {max_memory / 2**30:.1f} GiB); use method='kernel' (~{kernel_bytes / 2**30:.1f} GiB "
-                    f"for {n} samples), structure='serial', LagrangianDBM, partial_fit, or raise max_memory"
-                )
-            return method
-        if method == "kernel":
-            if kernel_bytes > max_memory:
-                raise MemoryError(
-                    f"method='kernel' with {n} samples needs ~{kernel_bytes / 2**30:.1f} GiB (> max_memory "
-                    f"{max_memory / 2**30:.1f} GiB); fit on fewer samples or raise max_memory"
-                )
-            return method
-        if min(dense_bytes, kernel_bytes) > max_memory:
-            raise MemoryError(
-                f"no fit fits into max_memory = {max_memory / 2**30:.1f} GiB: lstsq with {p} parameters per torque "
-                f"needs ~{dense_bytes / 2**30:.1f} GiB and the kernel of {n} samples ~{kernel_bytes / 2**30:.1f} GiB; "
-                "subsample, use structure='serial', LagrangianDBM or partial_fit, or raise max_memory"
-            )
-        if dense_bytes <= max_memory and (dense_bytes <= kernel_bytes or kernel_bytes > max_memory):
-            return "lstsq"
-        return "kernel"
-
-    def _solve_dense(self, g, blocks, p, q, qd, qdd, y, ridge, method, e_max):
-        n = q.shape[0]
-        if method == "pls" and ridge:
-            raise ValueError("method='pls' regularises by stopping early (e_max); it takes no ridge")
-        # PLS-1 works on the normal equations; LLMS on a streamed QR factor (the DBM's designs are too
-        # ill-conditioned to square, see kbm_torch.solvers.streaming_qr). Chunks of ~P rows keep QR cheap.
-        if method == "pls":
-            stats = NormalEquations(p, y.shape[1], dtype=torch.float64, device=q.device)
-        else:
-            stats = StreamingQR(p, y.shape[1], dtype=torch.float64, device=q.device)
-        step = max(self._chunk(p), p)
-        for s in range(0, n, step):
-            rows = self._rows(g, blocks, q[s:s + step].double(), qd[s:s + step].double(), qdd[s:s + step].double())
-            stats.update(rows, y[s:s + step])
-        if method == "pls":
-            return pls1(stats, e_max=e_max)
-        return stats.solve(ridge * n if ridge else None)
-
-    def _kernel(self, g, blocks, xa, xb) -> torch.Tensor:
-        """Gram matrix of the group's regressors between two sample sets, ``(na, nb)`` float64."""
-        group = self._groups[g]
-        qa, qda, qdda = xa
-        qb, qdb, qddb = xb
-        by_orders: dict[tuple[int, ...], list[Block]] = {}
-        for b in blocks:
-            by_orders.setdefault(group.blocks[b].orders, []).append(group.blocks[b])
-        c1 = torch.cos(qa.T[:, :, None] - qb.T[:, None, :])  # (dof, na, nb), contiguous per joint
-        per_order = (None, 1 + c1, 1 + c1 + (2 * c1 * c1 - 1))
-        k = qa.new_zeros(qa.shape[0], qb.shape[0])
-        for orders, members in by_orders.items():
-            sa = torch.stack([self._scalars(b, qda, qdda) for b in members], dim=1)
-            sb = torch.stack([self._scalars(b, qdb, qddb) for b in members], dim=1)
-            part = sa @ sb.T
-            for l, o in enumerate(orders):
-                if o > 0:
-                    part.mul_(per_order[o][l])
-            k += part
-        return k
-
-    def _solve_kernel(self, g, blocks, p, q, qd, qdd, y, ridge):
-        n = q.shape[0]
-        x = tuple(t.double() for t in (q, qd, qdd))
-        gram = q.new_zeros(n, n, dtype=torch.float64)
-        for s, k in self._kernel_chunks(g, blocks, x, x):
-            gram[s:s + k.shape[0]] = k
-        gram = (gram + gram.T) / 2
-        solved = None
-        if ridge:
-            gram.diagonal().add_(ridge * n)
-            # Round-off can leave a tiny ridge short of positive definiteness (e.g. repeated rows): retry
-            # with a jitter of up to 1e-10 of the mean diagonal before the (much slower) eigh fallback.
-            scale = float(gram.diagonal().mean())
-            for jitter in (0.0, 1e-14, 1e-12, 1e-10):
-                if jitter:
-                    gram.diagonal().add_(jitter * scale)
-                chol, info = torch.linalg.cholesky_ex(gram)
-                if int(info) == 0:
-                    solved = torch.cholesky_solve(y, chol)
-                    break
-        if solved is None:
-            if n < p and not ridge:
-                warn_underdetermined(n, p, stacklevel=4)
-            solved, _ = pinv_eigh_apply(gram, y, default_rtol(n, torch.float64))
-        fitted = gram @ solved - (ridge * n) * solved  # K alpha, with the ridge taken back out
-        rms = (y - fitted).pow(2).mean(0).sqrt()
-        return solved, SolveInfo("kernel", min(n, p), n, p, rms)
-
-    # ----------------------------------------------------------- incremental
-    @atomic
-    @torch.no_grad()
-    def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "DBM":
-        """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.
-
-        The step is taken in the Bézier coordinates (the thesis's metric): for the Bézier regressor
-        ``phi``, ``c <- c + lr * phi * r / (phi^T phi)`` with residual ``r``; ``lr = 1`` reproduces
-        the sample exactly after the update.
-
-        Args:
-            q, qd, qdd, tau: ``(..., dof)`` samples, processed in order.
-            lr: learning rate in (0, 1].
-
-        Returns:
-            ``self``.
-        """
-        check_lr(lr)
-        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
-        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
-        self.materialize()  # afterwards the weights hold every block
-        for g, group in enumerate(self._groups):
-            weights = self._weights(g)
-            w = weights.detach().clone()
-            step = self._chunk(3 * group.size)
-            for s in range(0, q.shape[0], step):
-                rows, direction, norm = self._nlms_rows(g, q[s:s + step], qd[s:s + step], qdd[s:s + step])
-                target = tau[s:s + step, group.outputs]
-                for t in range(rows.shape[0]):
-                    if float(norm[t]) <= 0:
-                        continue  # an all-zero regressor carries no information
-                    r = target[t] - rows[t] @ w
-                    w.addr_(direction[t], r, alpha=lr / float(norm[t]))
-            weights.copy_(w)
-        self.fitted.fill_(True)
-        return self
-
-    def _nlms_rows(self, g, q, qd, qdd):
-        """Trig rows, NLMS directions ``K^T phi`` and ``phi^T phi`` for a chunk of samples."""
-        group = self._groups[g]
-        trig = self._joint_factors(q)
-        metric = self._joint_factors(q, metric=True)
-        back = [m[1] for m in metric]
-        caches = ({}, {})
-        rows, dirs = [], []
-        norm = q.new_zeros(q.shape[0])
-        for block in group.blocks:
-            s = self._scalars(block, qd, qdd)[:, None]
-            for out, factors, cache in ((rows, trig, caches[0]), (dirs, back, caches[1])):
-                basis = self._tensor_basis(block.orders, factors, cache)
-                out.append(s if basis is None else basis * s)
-            sq = s[:, 0] * s[:, 0]
-            for l, o in enumerate(block.orders):
-                if o > 0:
-                    sq = sq * metric[o][0][:, l].pow(2).sum(-1)
-            norm += sq
-        return torch.cat(rows, 1), torch.cat(dirs, 1), norm
+        return [reg.trig_to_bezier(group, self._weights(g).detach().double(), self.alpha).to(self.alpha.dtype)
+                for g, group in enumerate(self._groups)]

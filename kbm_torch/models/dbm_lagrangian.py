@@ -24,7 +24,7 @@ dof     parameters, all torques          thesis DBM (Table 3.1 x dof)
 (``n_parameters`` computes them.) The streamed QR factor is ``P x P`` float64, ~6 such matrices
 with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7, which needs :meth:`LagrangianDBM.partial_fit`
 (or the kernel fit of :class:`~kbm_torch.DBM`) on a 24 GiB machine. Optional friction columns (viscous ``qd_i`` and Coulomb
-``sign(qd_i)`` per joint) are for real robots; rigid-body data do not need them.
+``tanh(qd_i / coulomb_width)``, a smooth sign, per joint) are for real robots; rigid-body data do not need them.
 """
 from __future__ import annotations
 
@@ -33,14 +33,36 @@ import math
 import torch
 from torch import nn
 
+from .._chunks import chunk_rows, map_rows, row_slices
 from .._locks import atomic
-from ..basis.harmonic import ORDER_WIDTH, harmonic_features, harmonic_features_derivative, kron_rows
+from .._validation import check_model_dtype
+from ..basis.harmonic import (
+    ORDER_WIDTH,
+    harmonic_features,
+    harmonic_features_derivative,
+    kron_rows,
+)
+from ..exceptions import FitStatus
 from ..solvers import StreamingQR
-from .._validation import check_model_dtype, check_target_scale
-from .dbm import CHUNK_ELEMENTS, MEMORY_BUDGET, QR_WORK, check_weight_memory
+from ._dynamics_base import (
+    KINDS,
+    DynamicsEstimator,
+    DynamicsFitInfo,
+    FitPart,
+    solve_status,
+)
+from ._dynamics_checks import (
+    MEMORY_BUDGET,
+    check_coulomb_width,
+    check_dof,
+    check_fit_options,
+    check_lr,
+    check_max_memory,
+    check_qr_memory,
+    check_ridge,
+    check_weight_memory,
+)
 from .dbm_structure import mass_matrix_orders
-from ._dynamics_checks import check_coulomb_width, check_dof, check_lr, check_ridge, joint_states
-from .kbm import NotFittedError
 
 
 def lagrangian_layout(dof: int) -> list[tuple[int, int, tuple[int, ...]]]:
@@ -58,20 +80,51 @@ def lagrangian_n_parameters(dof: int, *, friction: bool = False) -> int:
     return m + 3**dof - 1 + (2 * dof if friction else 0)
 
 
-class LagrangianDBM(nn.Module):
-    """Inverse dynamics from a learned inertia matrix and potential (module docstring).
+def _check_torque_scale(scale):
+    if scale is None:
+        return None
+    s = torch.as_tensor(scale, dtype=torch.float64)
+    if s.ndim != 1 or not bool((s > 0).all()) or not bool(torch.isfinite(s).all()):
+        raise ValueError(f"torque_scale must be one finite positive number per joint, got {s.tolist()}")
+    return s
+
+
+# fit's options, each with its check; partial_fit's.
+FIT_OPTIONS = {"ridge": check_ridge, "torque_scale": _check_torque_scale, "max_memory": check_max_memory}
+PARTIAL_FIT_OPTIONS = {"lr": check_lr}
+
+
+def kron_and_partials(f, df, orders):
+    """Tensor-product functions of one entry ``(n, size)`` and their partial derivatives per active joint."""
+    active = [l for l, o in enumerate(orders) if o > 0]
+    if not active:
+        return torch.ones(f.shape[0], 1, dtype=f.dtype, device=f.device), {}
+    parts = [f[:, l, : ORDER_WIDTH[orders[l]]] for l in active]
+    partial = {}
+    for i, l in enumerate(active):
+        dparts = list(parts)
+        dparts[i] = df[:, l, : ORDER_WIDTH[orders[l]]]
+        partial[l] = kron_rows(dparts)
+    return kron_rows(parts), partial
+
+
+class LagrangianDBM(DynamicsEstimator):
+    """Inverse dynamics from a learned inertia matrix and potential (module docstring); a
+    :class:`~kbm_torch.dynamics.DynamicsModel`.
 
     Args:
         dof: number of revolute joints.
-        friction: add viscous and Coulomb friction per joint (``2 dof`` parameters).
-        coulomb_width: the Coulomb term is ``tanh(qd / coulomb_width)`` (a smooth sign; rad/s).
+        friction: add viscous ``qd`` and Coulomb ``tanh(qd / coulomb_width)`` friction per joint
+            (``2 dof`` parameters).
+        coulomb_width: rad/s; the smooth sign of the Coulomb term.
         dtype, device: of the parameters (a real floating dtype).
         max_memory: bytes the parameters may take (default 8 GiB, as :meth:`fit`'s); a larger model
             raises :class:`MemoryError` before allocating (the potential alone has ``3**dof`` terms).
 
     Attributes:
         n_parameters: all parameters (shared by the torques).
-        fit_info_: :class:`~kbm_torch.solvers.SolveInfo` of the last :meth:`fit`.
+        fit_info_: a :class:`~kbm_torch.models.DynamicsFitInfo` after a fit, with one
+            part (all torques), whose ``solve`` is the QR's :class:`~kbm_torch.solvers.SolveInfo`.
 
     Example:
         >>> model = LagrangianDBM(4)
@@ -87,14 +140,11 @@ class LagrangianDBM(nn.Module):
         dtype = check_model_dtype(dtype)
         what, alternatives = f"LagrangianDBM({dof})", "split the arm into models of fewer joints"
         check_weight_memory(what, 3**dof - 1, dtype, max_memory, alternatives, at_least=True)  # the potential alone
-        self.dof = dof
-        self.friction = bool(friction)
-        self.coulomb_width = float(coulomb_width)
+        self.dof, self.friction, self.coulomb_width = dof, bool(friction), coulomb_width
         self._entries = lagrangian_layout(dof)
-        sizes = [math.prod(ORDER_WIDTH[o] for o in orders) for _, _, orders in self._entries]
         self._offsets = [0]
-        for s in sizes:
-            self._offsets.append(self._offsets[-1] + s)
+        for _, _, orders in self._entries:
+            self._offsets.append(self._offsets[-1] + math.prod(ORDER_WIDTH[o] for o in orders))
         self._n_inertia = self._offsets[-1]
         self._n_potential = 3**dof - 1
         self.n_parameters = lagrangian_n_parameters(dof, friction=friction)
@@ -103,125 +153,62 @@ class LagrangianDBM(nn.Module):
             "weights", nn.Parameter(torch.zeros(self.n_parameters, dtype=dtype, device=device), requires_grad=False)
         )
         self.register_buffer("fitted", torch.tensor(False, device=device))
-        self.fit_info_ = None
+        self.fit_info_: DynamicsFitInfo | None = None
 
-    def extra_repr(self) -> str:
-        return f"dof={self.dof}, friction={self.friction}, n_parameters={self.n_parameters}"
+    @property
+    def _like(self) -> torch.Tensor:
+        return self.weights
 
-    @atomic
-    def trainable(self, mode: bool = True) -> "LagrangianDBM":
-        """Let gradient-based optimisers update the parameters (``mode=True``) or freeze them."""
-        self.weights.requires_grad_(mode)
-        return self
-
-    # ------------------------------------------------------------- validation
-    def _inputs(self, *arrays, names) -> list[torch.Tensor]:
-        return joint_states(arrays, names, like=self.weights, dof=self.dof)
-
-    def _require_fitted(self) -> None:
-        if not bool(self.fitted):
-            raise NotFittedError("this LagrangianDBM has not been fitted: call fit() or partial_fit() first")
+    def _weight_tensors(self) -> list[torch.Tensor]:
+        return [self.weights]
 
     # ------------------------------------------------------------- regressors
-    @staticmethod
-    def _kron_and_partials(f, df, orders):
-        """Tensor-product functions of one entry and their partial derivatives per active joint."""
-        active = [l for l, o in enumerate(orders) if o > 0]
-        if not active:
-            return torch.ones(f.shape[0], 1, dtype=f.dtype, device=f.device), {}
-        parts = [f[:, l, : ORDER_WIDTH[orders[l]]] for l in active]
-        value = kron_rows(parts)
-        partial = {}
-        for i, l in enumerate(active):
-            dparts = list(parts)
-            dparts[i] = df[:, l, : ORDER_WIDTH[orders[l]]]
-            partial[l] = kron_rows(dparts)
-        return value, partial
-
-    def _rows(self, q, qd, qdd, *, inertia=True, potential=True, friction=True) -> torch.Tensor:
-        """Regressor ``(n, dof, n_parameters)``: ``tau[n, i] = rows[n, i] @ weights`` (unused parts zero)."""
+    def _rows(self, q, qd, qdd, kinds=KINDS) -> torch.Tensor:
+        """Regressor ``(n, dof, n_parameters)`` of the selected kinds: ``tau[n, i] = rows[n, i] @ weights``."""
         n, d = q.shape
         f, df = harmonic_features(q), harmonic_features_derivative(q)
         out = q.new_zeros(n, d, self.n_parameters)
-        if inertia:
-            for e, (a, b, orders) in enumerate(self._entries):
-                lo, hi = self._offsets[e], self._offsets[e + 1]
-                phi, partial = self._kron_and_partials(f, df, orders)
+        inertia, coriolis = "inertia" in kinds, "coriolis" in kinds
+        for e, (a, b, orders) in enumerate(self._entries if inertia or coriolis else ()):
+            phi, partial = kron_and_partials(f, df, orders)
+            block = out[:, :, self._offsets[e]:self._offsets[e + 1]]
+            pairs = ((a, b), (b, a)) if a != b else ((a, b),)
+            if inertia:  # d/dt (dL/dqd): M qdd ...
+                for i, k in pairs:
+                    block[:, i] += phi * qdd[:, k, None]
+            if coriolis:  # ... + (dM/dt) qd - 1/2 d(qd^T M qd)/dq
                 phidot = sum((p * qd[:, l, None] for l, p in partial.items()), torch.zeros_like(phi))
-                block = out[:, :, lo:hi]
-                block[:, a] += phi * qdd[:, b, None] + phidot * qd[:, b, None]
-                if a != b:
-                    block[:, b] += phi * qdd[:, a, None] + phidot * qd[:, a, None]
+                for i, k in pairs:
+                    block[:, i] += phidot * qd[:, k, None]
                 quad = (qd[:, a] * qd[:, b] * (1.0 if a == b else 2.0))[:, None]
                 for l, p in partial.items():
                     block[:, l] -= 0.5 * quad * p
-        if potential:
-            _, partial = self._kron_and_partials(f, df, (1,) * d)
+        if "gravity" in kinds:  # dV/dq
+            _, partial = kron_and_partials(f, df, (1,) * d)
             lo = self._n_inertia
             for l, p in partial.items():
                 out[:, l, lo:lo + self._n_potential] = p[:, 1:]  # the constant has no gradient
-        if friction and self.friction:
-            lo = self._n_inertia + self._n_potential
-            idx = torch.arange(d, device=q.device)
-            out[:, idx, lo + idx] = qd
-            out[:, idx, lo + d + idx] = torch.tanh(qd / self.coulomb_width)
+        if self.friction:
+            lo, idx = self._n_inertia + self._n_potential, torch.arange(d, device=q.device)
+            if "viscous" in kinds:
+                out[:, idx, lo + idx] = qd
+            if "coulomb" in kinds:
+                out[:, idx, lo + d + idx] = torch.tanh(qd / self.coulomb_width)
         return out
 
-    def _chunk(self) -> int:
-        return max(1, CHUNK_ELEMENTS // (self.dof * self.n_parameters))
+    def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
+        return map_rows(lambda *x: self._rows(*x, kinds) @ self.weights, q, qd, qdd,
+                        per_row=self.dof * self.n_parameters, empty=q.new_zeros(0, self.dof))
 
-    def _evaluate(self, q, qd, qdd, **parts) -> torch.Tensor:
-        step = self._chunk()
-        outs = [self._rows(q[s:s + step], qd[s:s + step], qdd[s:s + step], **parts) @ self.weights
-                for s in range(0, q.shape[0], step)]
-        return torch.cat(outs, dim=0) if outs else q.new_zeros(0, self.dof)
-
-    # ------------------------------------------------------------- prediction
-    def forward(self, q, qd, qdd) -> torch.Tensor:
-        """Predicted torques ``(..., dof)`` from ``(..., dof)`` positions, velocities, accelerations."""
-        q, qd, qdd = self._inputs(q, qd, qdd, names=("q", "qd", "qdd"))
-        batch = q.shape[:-1]
-        flat = [x.reshape(-1, self.dof) for x in (q, qd, qdd)]
-        return self._evaluate(*flat).reshape(*batch, self.dof)
-
-    @atomic
-    @torch.no_grad()
-    def predict(self, q, qd, qdd) -> torch.Tensor:
-        """:meth:`forward` without autograd, after a fit."""
-        self._require_fitted()
-        return self.forward(q, qd, qdd)
-
-    @torch.no_grad()
-    def gravity(self, q) -> torch.Tensor:
-        """``g(q) = dV/dq``: ``(..., dof) -> (..., dof)``."""
-        self._require_fitted()
-        (q,) = self._inputs(q, names=("q",))
-        flat = q.reshape(-1, self.dof)
-        zero = torch.zeros_like(flat)
-        return self._evaluate(flat, zero, zero, inertia=False, friction=False).reshape(q.shape)
-
-    @torch.no_grad()
-    def coriolis(self, q, qd) -> torch.Tensor:
-        """``C(q, qd) qd`` implied by the learned ``M``: ``(..., dof)`` each."""
-        self._require_fitted()
-        q, qd = self._inputs(q, qd, names=("q", "qd"))
-        fq, fqd = q.reshape(-1, self.dof), qd.reshape(-1, self.dof)
-        return self._evaluate(fq, fqd, torch.zeros_like(fq), potential=False, friction=False).reshape(q.shape)
-
-    @torch.no_grad()
-    def inertia(self, q) -> torch.Tensor:
-        """The learned inertia matrix (symmetric by construction): ``(..., dof) -> (..., dof, dof)``."""
-        self._require_fitted()
-        (q,) = self._inputs(q, names=("q",))
-        flat = q.reshape(-1, self.dof)
-        f, df = harmonic_features(flat), harmonic_features_derivative(flat)
-        m = flat.new_zeros(flat.shape[0], self.dof, self.dof)
+    def _mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """The learned ``M(q)``, symmetric by construction: ``(n, dof) -> (n, dof, dof)``."""
+        f, df = harmonic_features(q), harmonic_features_derivative(q)
+        m = q.new_zeros(q.shape[0], self.dof, self.dof)
         for e, (a, b, orders) in enumerate(self._entries):
-            phi, _ = self._kron_and_partials(f, df, orders)
-            value = phi @ self.weights[self._offsets[e]:self._offsets[e + 1]]
+            value = kron_and_partials(f, df, orders)[0] @ self.weights[self._offsets[e]:self._offsets[e + 1]]
             m[:, a, b] = value
             m[:, b, a] = value
-        return m.reshape(*q.shape, self.dof)
+        return m
 
     # ------------------------------------------------------------------- fits
     @atomic
@@ -240,38 +227,24 @@ class LagrangianDBM(nn.Module):
         Returns:
             ``self``; ``fit_info_`` holds the solve's details.
         """
-        check_ridge(ridge)
+        opts = check_fit_options(FIT_OPTIONS, ridge=ridge, torque_scale=torque_scale, max_memory=max_memory)
         p = self.n_parameters
-        if QR_WORK * 8 * p * p > max_memory:
-            raise MemoryError(
-                f"the QR fit of {p} parameters needs ~{QR_WORK * 8 * p * p / 2**30:.1f} GiB > max_memory "
-                f"{max_memory / 2**30:.1f} GiB; use partial_fit, or DBM(structure='serial', ...).fit(method='kernel')"
-            )
-        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
-        check_target_scale(tau, "tau")
-        q, qd, qdd, tau = (x.reshape(-1, self.dof).double() for x in (q, qd, qdd, tau))
+        check_qr_memory(p, opts["max_memory"], "use partial_fit, or DBM(structure='serial', ...).fit(method='kernel')")
+        q, qd, qdd, tau = (x.double() for x in self._samples(q, qd, qdd, tau))
         n = q.shape[0]
-        if n == 0:
-            raise ValueError("no samples given: q has zero rows")
-        scale = self._scale(torque_scale, q)
+        scale = torch.ones(self.dof, dtype=torch.float64) if opts["torque_scale"] is None else opts["torque_scale"]
+        if scale.shape != (self.dof,):
+            raise ValueError(f"torque_scale must be {self.dof} finite positive numbers, got {scale.tolist()}")
+        scale = scale.to(q.device)
         stats = StreamingQR(p, 1, dtype=torch.float64, device=q.device)
-        step = max(self._chunk(), p // self.dof + 1)
-        for s in range(0, n, step):
-            rows = self._rows(q[s:s + step], qd[s:s + step], qdd[s:s + step]) / scale[:, None]
-            stats.update(rows.reshape(-1, p), (tau[s:s + step] / scale).reshape(-1, 1))
+        for s in row_slices(n, 1, elements=max(chunk_rows(self.dof * p), p // self.dof + 1)):
+            rows = self._rows(q[s], qd[s], qdd[s]) / scale[:, None]
+            stats.update(rows.reshape(-1, p), (tau[s] / scale).reshape(-1, 1))
         w, info = stats.solve(ridge * n * self.dof if ridge else None)
         self.weights.copy_(w[:, 0].to(self.weights))
         self.fitted.fill_(True)
-        self.fit_info_ = info
+        self.fit_info_ = DynamicsFitInfo.of([FitPart(tuple(range(self.dof)), KINDS, "lstsq", info, solve_status(info))], n)
         return self
-
-    def _scale(self, torque_scale, like) -> torch.Tensor:
-        if torque_scale is None:
-            return torch.ones(self.dof, dtype=torch.float64, device=like.device)
-        s = torch.as_tensor(torque_scale, dtype=torch.float64, device=like.device)
-        if s.shape != (self.dof,) or not bool((s > 0).all()) or not bool(torch.isfinite(s).all()):
-            raise ValueError(f"torque_scale must be {self.dof} finite positive numbers, got {s.tolist()}")
-        return s
 
     @atomic
     @torch.no_grad()
@@ -281,22 +254,28 @@ class LagrangianDBM(nn.Module):
         ``Phi`` is the sample's ``(dof, P)`` regressor and ``r`` its torque residuals; with
         ``lr = 1`` the sample is reproduced exactly (affine projection, the NLMS of ``dof``
         equations at once). Memory: the parameters only, so it works at every dof.
+
+        Args:
+            q, qd, qdd, tau: ``(..., dof)`` samples, processed in order.
+            lr: learning rate in (0, 1].
+
+        Returns:
+            ``self``; ``fit_info_`` has status ``INCREMENTAL``.
         """
-        check_lr(lr)
-        q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
-        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in (q, qd, qdd, tau))
+        lr = check_fit_options(PARTIAL_FIT_OPTIONS, lr=lr)["lr"]
+        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in
+                           self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau")))
         w = self.weights.detach().clone()
-        step = self._chunk()
-        for s in range(0, q.shape[0], step):
-            rows = self._rows(q[s:s + step], qd[s:s + step], qdd[s:s + step])
-            for t in range(rows.shape[0]):
-                phi = rows[t]
-                r = tau[s + t] - phi @ w
+        for s in row_slices(q.shape[0], self.dof * self.n_parameters):
+            rows = self._rows(q[s], qd[s], qdd[s])
+            for phi, target in zip(rows, tau[s]):
+                r = target - phi @ w
                 gram = phi @ phi.T
                 if float(gram.diagonal().max()) <= 0:
                     continue
-                coef = torch.linalg.lstsq(gram, r[:, None]).solution[:, 0]
-                w += lr * (phi.T @ coef)
+                w += lr * (phi.T @ torch.linalg.lstsq(gram, r[:, None]).solution[:, 0])
         self.weights.copy_(w)
         self.fitted.fill_(True)
+        self.fit_info_ = DynamicsFitInfo.of(
+            [FitPart(tuple(range(self.dof)), KINDS, "nlms", None, FitStatus.INCREMENTAL)], q.shape[0])
         return self

@@ -38,7 +38,7 @@ class Block:
 
     Attributes:
         kind: ``"gravity"``, ``"inertia"``, ``"coriolis"``, or (optional) ``"viscous"`` / ``"coulomb"``.
-        joints: ``()`` (gravity), ``(j,)`` (factor ``qdd_j``; ``qd_j`` or ``sign(qd_j)`` for friction)
+        joints: ``()`` (gravity), ``(j,)`` (factor ``qdd_j``; ``qd_j`` or ``tanh(qd_j / coulomb_width)`` for friction)
             or ``(j, k)`` with ``j <= k`` (factor ``qd_j qd_k``), 0-based.
         orders: per-joint trigonometric order (0, 1 or 2), length ``dof``.
     """
@@ -74,7 +74,8 @@ def christoffel_orders(dof: int, i: int, j: int, k: int) -> tuple[int, ...] | No
 
 
 def friction_blocks(dof: int) -> tuple[Block, ...]:
-    """Viscous ``qd_j`` and Coulomb ``sign(qd_j)`` columns for every joint (constant coefficients).
+    """Viscous ``qd_j`` and Coulomb ``tanh(qd_j / coulomb_width)`` (a smooth sign) columns for every joint
+    (constant coefficients).
 
     Every torque gets all ``2 dof`` of them, so torques keep sharing one layout; the coefficients
     of other joints' friction come out near zero.

@@ -1,5 +1,8 @@
 """Rigid-body dynamics ground truth of a :class:`Robot` with Pinocchio: RNEA, CRBA, gravity, Coriolis, regressor.
 
+The Robot's methods of the same names make it a :class:`~kbm_torch.dynamics.DynamicsModel`
+(``Robot.predict`` is :func:`inverse_dynamics`; :func:`friction_torque` is zero).
+
 ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (thesis ch. 3.2.2, friction neglected). The Pinocchio model is
 built once per Robot from ``robot.urdf`` (bodies from the URDF's ``<inertial>`` tags), every joint off
 the Robot's path is locked at 0 (``pin.buildReducedModel``), and the model is cached on the Robot. A Robot
@@ -118,7 +121,7 @@ def _check_robot(robot) -> None:
         raise TypeError(f"expected a kbm_torch.robots.Robot, got {type(robot).__name__}")
 
 
-def _cached(robot: Robot) -> _PinModel:
+def _check_uncoupled(robot: Robot) -> None:
     _check_robot(robot)
     if robot.is_coupled:
         raise NotImplementedError(
@@ -126,6 +129,10 @@ def _cached(robot: Robot) -> _PinModel:
             f"{robot.path_joint_names} are coupled to the independent joints {robot.joint_names}; "
             "pick an end link whose path has no mimic joints"
         )
+
+
+def _cached(robot: Robot) -> _PinModel:
+    _check_uncoupled(robot)
     cache = getattr(robot, "_pin_model", None)
     if cache is None:
         cache = _PinModel(robot)
@@ -265,6 +272,24 @@ def coriolis(robot: Robot, q, qd) -> torch.Tensor:
     for i in range(q64.shape[0]):
         out[i] = pin.rnea(m.model, m.data, m.config(q64[i]), qd64[i], zero)
     return _result(out, batch, like, (robot.dof,))
+
+
+def friction_torque(robot: Robot, qd) -> torch.Tensor:
+    """Friction torques of the rigid-body model: none (URDF ``<dynamics>`` friction is not modelled).
+
+    The :class:`~kbm_torch.dynamics.DynamicsModel` contract's fourth term, so that
+    ``inverse_dynamics == M qdd + coriolis + gravity + friction_torque`` holds for every model.
+
+    Args:
+        robot: a :class:`Robot`.
+        qd: ``(..., dof)`` joint velocities.
+
+    Returns:
+        ``(..., dof)`` zeros in the dtype/device of ``qd``.
+    """
+    (qd64,), batch, like = _inputs(robot, qd=qd)
+    _check_uncoupled(robot)
+    return _result(np.zeros_like(qd64), batch, like, (robot.dof,))
 
 
 def torque_regressor(robot: Robot, q, qd, qdd, *, gravity=None) -> torch.Tensor:

@@ -41,7 +41,8 @@ class Robot(PoseKinematics):
         joint_names: their names, in order of first use on the path, root to tip.
         joint_types: ``"revolute"`` or ``"prismatic"`` per independent joint.
         joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the independent joints, each its own URDF
-            limit (continuous joints, missing limits: ``[-pi, pi]``).
+            limit (continuous joints, missing limits: ``[-pi, pi]``); metres for a prismatic joint: its
+            stroke, which ``KBM.for_robot`` uses (kinds: :func:`kbm_torch.robots.kbm_joint_types`).
         path_joint_names: the ``n_path`` movable joints on the path, root to tip (mimic joints included).
         path_joint_types: ``"revolute"`` or ``"prismatic"`` per path joint.
         coupling: ``(n_path, dof)`` float64 CPU tensor, ``coupling[i, k]`` = multiplier of independent
@@ -248,6 +249,23 @@ class Robot(PoseKinematics):
         from .dynamics import inverse_dynamics
 
         return inverse_dynamics(self, q, qd, qdd, gravity=gravity)
+
+    def predict(self, q, qd, qdd) -> torch.Tensor:
+        """The :class:`~kbm_torch.dynamics.DynamicsModel` name of :meth:`inverse_dynamics` (default gravity).
+
+        Args:
+            q, qd, qdd: ``(..., dof)``.
+
+        Returns:
+            ``(..., dof)`` torques, ``mass_matrix(q) qdd + coriolis(q, qd) + gravity(q) + friction_torque(qd)``.
+        """
+        return self.inverse_dynamics(q, qd, qdd)
+
+    def friction_torque(self, qd) -> torch.Tensor:
+        """Friction torques of the rigid-body model: zeros ``(..., dof)``; see :func:`.dynamics.friction_torque`."""
+        from .dynamics import friction_torque
+
+        return friction_torque(self, qd)
 
     def mass_matrix(self, q) -> torch.Tensor:
         """Joint-space inertia ``M(q)``, ``(..., dof)`` -> ``(..., dof, dof)``: see :func:`.dynamics.mass_matrix`."""

@@ -4,9 +4,11 @@ import warnings
 
 import pytest
 import torch
-
 from conftest import BATCH_SHAPES, DTYPES
+
 from kbm_torch import DBM, NotFittedError, UnderdeterminedWarning
+from kbm_torch.exceptions import FitStatus
+from kbm_torch.models import _dbm_regressors as reg
 
 
 def toy_dynamics(q, qd, qdd):
@@ -39,7 +41,7 @@ def test_batched_shapes(model, batch):
     assert model.predict(q, q, q).shape == (*batch, 2)
     assert model.gravity(q).shape == (*batch, 2)
     assert model.coriolis(q, q).shape == (*batch, 2)
-    assert model.inertia(q).shape == (*batch, 2, 2)
+    assert model.mass_matrix(q).shape == (*batch, 2, 2)
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -58,7 +60,7 @@ def test_components_of_the_toy_system(model):
     zero = torch.zeros_like(q)
     assert torch.allclose(model.gravity(q), toy_dynamics(q, zero, zero), atol=1e-9)
     assert torch.allclose(model.coriolis(q, qd), toy_dynamics(q, qd, zero) - toy_dynamics(q, zero, zero), atol=1e-9)
-    m = model.inertia(q)
+    m = model.mass_matrix(q)
     assert torch.allclose(m[:, 0, 1], 1 + torch.cos(q[:, 1]), atol=1e-9)
     assert torch.allclose(m, m.transpose(-1, -2), atol=1e-9)
 
@@ -68,7 +70,7 @@ def test_forward_is_differentiable_in_the_inputs(model):
     qdd = qdd.clone().requires_grad_(True)
     model(q, qd, qdd).sum().backward()
     # d tau / d qdd summed over torques = column sums of M
-    assert torch.allclose(qdd.grad, model.inertia(q).sum(-2), atol=1e-9)
+    assert torch.allclose(qdd.grad, model.mass_matrix(q).sum(-2), atol=1e-9)
 
 
 def test_trainable_weights_get_gradients():
@@ -111,7 +113,8 @@ def test_pls_with_zero_threshold_equals_lstsq_and_stops_early_otherwise():
     qt, qdt, qddt, _ = data(50, seed=4)
     assert torch.allclose(pls.predict(qt, qdt, qddt), lstsq.predict(qt, qdt, qddt), atol=1e-6)
     early = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="pls", e_max=0.5)
-    assert max(early.fit_info_[0].n_components) < 34
+    assert max(early.fit_info_.parts[0].solve.n_components) < 34
+    assert early.fit_info_.method == "pls" and early.fit_info_.status is FitStatus.SOLVED
 
 
 def test_ridge_shrinks_the_weights():
@@ -134,9 +137,12 @@ def test_auto_picks_the_smaller_matrix():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau)
-    assert m.fit_info_[0].method != "qr"  # 20 samples < 34 parameters: the kernel route
+    assert m.fit_info_.method == "kernel"  # 20 samples < 34 parameters: the kernel route
+    assert m.fit_info_.status is FitStatus.RANK_DEFICIENT  # the minimum-norm interpolant
+    assert all(p.status is p.solve.status is FitStatus.RANK_DEFICIENT for p in m.fit_info_.parts)
     m = DBM(2, dtype=torch.float64).fit(*data(300))
-    assert m.fit_info_[0].method == "qr"
+    assert m.fit_info_.method == "lstsq" and m.fit_info_.parts[0].solve.method == "qr"
+    assert m.fit_info_.status is FitStatus.SOLVED and m.fit_info_.n_samples == 300
 
 
 def test_memory_limit_is_explained():
@@ -200,16 +206,16 @@ def test_friction_columns(structure):
 def test_kernel_fit_keeps_samples_and_materializes_to_the_same_model():
     q, qd, qdd, tau = data(300)
     m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", ridge=1e-8)
-    assert m.fit_info_[0].method == "kernel"
+    assert m.fit_info_.method == "kernel" and m.fit_info_.status is FitStatus.SOLVED
     assert float(m.weights_0.abs().max()) == 0  # held by the kernel fit, not as weights
     qt, qdt, qddt, taut = data(50, seed=6)
     dual = m.predict(qt, qdt, qddt)
     assert float((dual - taut).abs().max()) < 1e-4
-    grav, inertia = m.gravity(qt), m.inertia(qt)
+    grav, inertia = m.gravity(qt), m.mass_matrix(qt)
     m.materialize()
     assert float(m.weights_0.abs().max()) > 0
     assert torch.allclose(m.predict(qt, qdt, qddt), dual, atol=1e-9)
-    assert torch.allclose(m.gravity(qt), grav, atol=1e-9) and torch.allclose(m.inertia(qt), inertia, atol=1e-9)
+    assert torch.allclose(m.gravity(qt), grav, atol=1e-9) and torch.allclose(m.mass_matrix(qt), inertia, atol=1e-9)
 
 
 def test_kernel_fit_survives_state_dict_and_dtype_moves():
@@ -233,7 +239,7 @@ def test_staged_fit_mixes_kernel_and_lstsq_and_refits_replace_terms():
     qt, qdt, qddt, taut = data(50, seed=8)
     assert float((m.predict(qt, qdt, qddt) - taut).abs().max()) < 1e-3
     m.fit(q, qd, qdd, tau, method="lstsq")  # a full refit drops the kernel term
-    assert m.get_extra_state()["dual"] == [[]]
+    assert m.kernel_terms == [[]] and m.get_extra_state()["kernel_terms"] == [[]]
     assert float((m.predict(qt, qdt, qddt) - taut).abs().max()) < 1e-9
 
 
@@ -245,15 +251,61 @@ def test_control_points_reproduce_the_model_in_the_bezier_basis(structure):
     m = DBM(2, structure=structure, alpha=1.1, dtype=torch.float64).fit(q, qd, qdd, tau)
     cps = m.control_points()
     qt, qdt, qddt, _ = data(40, seed=9)
-    metric = m._joint_factors(qt, metric=True)  # per order: (Bézier values, A^T b)
+    metric = reg.bezier_factors(qt, m.alpha)  # per order: (Bézier values, A^T b)
     for g, group in enumerate(m._groups):
         cols = []
         for block in group.blocks:
             parts = [metric[o][0][:, l] for l, o in enumerate(block.orders) if o > 0]
             basis = kron_rows(parts) if parts else torch.ones(qt.shape[0], 1, dtype=qt.dtype)
-            cols.append(basis * m._scalars(block, qdt, qddt)[:, None])
+            cols.append(basis * reg.block_scalars(block, qdt, qddt, m.coulomb_width)[:, None])
         pred = torch.cat(cols, 1) @ cps[g]
         assert torch.allclose(pred, m.predict(qt, qdt, qddt)[:, group.outputs], atol=1e-9)
     # the Bézier basis is a partition of unity: a constant gravity torque has constant control points
     const = DBM(1, dtype=torch.float64).fit(q[:, :1], qd[:, :1], qdd[:, :1], torch.full((300, 1), 2.0, dtype=torch.float64))
     assert torch.allclose(const.control_points()[0][:3], torch.full((3, 1), 2.0, dtype=torch.float64), atol=1e-9)
+
+
+def test_unfitted_model_raises_like_an_unfitted_kbm_and_trainable_counts_as_fitted():
+    q = torch.zeros(3, 2, dtype=torch.float64)
+    m = DBM(2, dtype=torch.float64)
+    for call in (lambda: m(q, q, q), lambda: m.predict(q, q, q), lambda: m.gravity(q), lambda: m.coriolis(q, q),
+                 lambda: m.friction_torque(q), lambda: m.mass_matrix(q)):
+        with pytest.raises(NotFittedError, match="DBM is not fitted yet: call fit"):
+            call()
+    assert m.trainable()(q, q, q).shape == (3, 2)  # a gradient-trained layer starts from zeros
+
+
+def test_inertia_is_a_deprecated_alias_of_mass_matrix(model):
+    q, _, _, _ = data(5, seed=10)
+    with pytest.warns(DeprecationWarning, match="mass_matrix"):
+        m = model.inertia(q)
+    assert torch.equal(m, model.mass_matrix(q))
+
+
+def test_partial_fit_and_staged_fit_records():
+    q, qd, qdd, tau = data(30)
+    m = DBM(2, dtype=torch.float64).partial_fit(q, qd, qdd, tau)
+    assert m.fit_info_.status is FitStatus.INCREMENTAL and m.fit_info_.method == "nlms" and m.fit_info_.n_samples == 30
+    zero = torch.zeros_like(q)
+    s = DBM(2, structure="serial", dtype=torch.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s.fit_staged(static=(q, toy_dynamics(q, zero, zero)), dynamic=(q, qd, qdd, tau), method="lstsq")
+    kinds = [p.kinds for p in s.fit_info_.parts]
+    assert kinds == [("gravity",)] * 2 + [("inertia",)] * 2  # per stage, one part per group of torques
+    assert sorted(o for p in s.fit_info_.parts[:2] for o in p.outputs) == [0, 1] and s.fit_info_.n_samples == 60
+
+
+def test_kernel_terms_of_an_older_checkpoint_load():
+    q, qd, qdd, tau = data(100)
+    m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", ridge=1e-6)
+    sd = m.state_dict()
+    t = m.kernel_terms[0][0]
+    sd["_extra_state"] = {"primal": [[]], "dual": [[{"blocks": list(t.blocks), "q": t.q, "qd": t.qd, "qdd": t.qdd,
+                                                     "alpha": t.coef}]]}
+    old = DBM(2, dtype=torch.float64)
+    old.load_state_dict(sd)
+    assert torch.equal(old.predict(q, qd, qdd), m.predict(q, qd, qdd))
+    sd["_extra_state"] = {"kernel_terms": [[], []]}
+    with pytest.raises(ValueError, match="groups of torques"):
+        DBM(2, dtype=torch.float64).load_state_dict(sd)

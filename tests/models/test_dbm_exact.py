@@ -45,7 +45,7 @@ def test_predicts_torques_inside_and_outside_the_training_ranges(fitted, puma, s
 def test_learned_components_equal_the_rigid_body_terms(fitted, puma):
     q, qd, _ = draw(200, [math.pi / 2, 0.5, 1.0], 2)
     assert torch.allclose(fitted.gravity(q), puma.gravity(q), atol=1e-8)
-    assert torch.allclose(fitted.inertia(q), puma.mass_matrix(q), atol=1e-7)
+    assert torch.allclose(fitted.mass_matrix(q), puma.mass_matrix(q), atol=1e-7)
     assert torch.allclose(fitted.coriolis(q, qd), puma.coriolis(q, qd), atol=1e-7)
 
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from kbm_torch import LagrangianDBM, NotFittedError
+from kbm_torch.exceptions import FitStatus
 from kbm_torch.models.dbm_lagrangian import lagrangian_n_parameters
 
 TRAIN = (math.pi / 4, 0.25, 1.0)
@@ -46,7 +47,9 @@ def test_exact_from_few_samples(fitted, puma, scale, tol):
 
 def test_components_and_symmetry(fitted, puma):
     q, qd, _ = draw(200, TRAIN, 2, 4)
-    m = fitted.inertia(q)
+    assert fitted.fit_info_.status is FitStatus.SOLVED and fitted.fit_info_.method == "lstsq"
+    assert fitted.fit_info_.n_samples == 154 and fitted.fit_info_.parts[0].outputs == (0, 1, 2, 3)
+    m = fitted.mass_matrix(q)
     assert torch.equal(m, m.transpose(-1, -2))
     assert torch.allclose(m, puma.mass_matrix(q), atol=1e-8)
     assert torch.allclose(fitted.gravity(q), puma.gravity(q), atol=1e-9)
@@ -62,6 +65,8 @@ def test_friction_columns_learn_viscous_and_coulomb_friction(puma):
     lo = model.n_parameters - 8
     assert torch.allclose(model.weights[lo:lo + 4], fv, atol=1e-8)
     assert torch.allclose(model.weights[lo + 4:], fc, atol=1e-8)
+    assert torch.allclose(model.friction_torque(qd), fv * qd + fc * torch.tanh(qd / 1e-2), atol=1e-8)
+    assert torch.equal(LagrangianDBM(4, dtype=torch.float64).fit(q, qd, qdd, tau).friction_torque(qd), torch.zeros_like(qd))
     plain = LagrangianDBM(4, dtype=torch.float64).fit(q, qd, qdd, tau)
     assert float((plain.predict(q, qd, qdd) - tau).abs().max()) > 1e-3  # negative control
 
@@ -85,7 +90,7 @@ def test_dtypes_and_batches(puma, dtype):
     model = LagrangianDBM(4, dtype=dtype).fit(q.to(dtype), qd.to(dtype), qdd.to(dtype), tau.to(dtype))
     x = torch.zeros(2, 3, 4, dtype=dtype)
     assert model.predict(x, x, x).shape == (2, 3, 4)
-    assert model.inertia(x).shape == (2, 3, 4, 4)
+    assert model.mass_matrix(x).shape == (2, 3, 4, 4)
     err = (model.predict(q.to(dtype), qd.to(dtype), qdd.to(dtype)) - tau.to(dtype)).abs().max()
     assert float(err) < (1e-8 if dtype == torch.float64 else 1e-2)
 
@@ -100,8 +105,9 @@ def test_forward_is_differentiable():
 def test_errors():
     model = LagrangianDBM(2, dtype=torch.float64)
     q = torch.zeros(3, 2, dtype=torch.float64)
-    with pytest.raises(NotFittedError):
-        model.predict(q, q, q)
+    for call in (lambda: model.predict(q, q, q), lambda: model(q, q, q), lambda: model.friction_torque(q)):
+        with pytest.raises(NotFittedError, match="LagrangianDBM is not fitted yet"):
+            call()
     with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
         model.fit(torch.zeros(3, 3, dtype=torch.float64), q, q, q)
     with pytest.raises(MemoryError, match="partial_fit"):
