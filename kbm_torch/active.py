@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import torch
 
-from . import basis
 from .data import sample_uniform
 
 
@@ -34,7 +33,7 @@ def propose_next(model, n: int, low, high, *, n_candidates: int = 2000, generato
         raise ValueError(f"need 0 < n <= n_candidates, got n={n}, n_candidates={n_candidates}")
     cp = model.control_points
     cand = sample_uniform(n_candidates, low, high, generator=generator, dtype=cp.dtype, device=cp.device)
-    rows = basis.tensor_product_rows(basis.trig_features(cand))  # (c, P)
+    rows = model._trig_rows(cand)  # (c, P): the posterior's coordinates, (1, cos, sin) / (1, s, s^2) per joint
     cov = model.posterior_cov.clone()  # (out, P, P)
     noise_var = model.noise_std**2  # (out,)
     proj = torch.einsum("cp,opq->ocq", rows, cov)  # (out, c, P): S_o t_c

@@ -1,5 +1,5 @@
-"""Pure tensor maths of the KBM basis: per-joint functions, tensor products, derivatives, subdivision
-of the control net onto joint boxes."""
+"""Pure tensor maths of the KBM basis: per-joint functions by joint kind (:mod:`.joint_types`: revolute
+or prismatic), tensor products, derivatives, subdivision of the control net onto joint boxes."""
 from .joint import (
     SPLINE_CENTRES,
     bezier_matrix,
@@ -10,6 +10,16 @@ from .joint import (
     spline_matrix,
     trig_features,
     trig_features_derivative,
+)
+from .joint_types import (
+    JOINT_TYPES,
+    bernstein_matrix,
+    check_joint_types,
+    check_stroke,
+    joint_features,
+    joint_features_derivative,
+    joint_type_matrices,
+    prismatic_mask,
 )
 from .half_angle import (
     half_angle_features,
@@ -44,6 +54,14 @@ __all__ = [
     "spline_matrix",
     "trig_features",
     "trig_features_derivative",
+    "JOINT_TYPES",
+    "bernstein_matrix",
+    "check_joint_types",
+    "check_stroke",
+    "joint_features",
+    "joint_features_derivative",
+    "joint_type_matrices",
+    "prismatic_mask",
     "half_angle_features",
     "half_angle_features_derivative",
     "half_angle_square_features",

@@ -163,18 +163,25 @@ def joint_basis_derivative(theta: torch.Tensor, matrices: torch.Tensor) -> torch
     return torch.einsum("jkl,...jl->...jk", matrices, trig_features_derivative(theta))
 
 
-def linear_init_points(matrices: torch.Tensor) -> torch.Tensor:
-    """Per-joint control coordinates ``rho`` with ``sum_k beta_hat_k(theta) rho_k = sin(theta)``.
+def linear_init_points(matrices: torch.Tensor, joint_types=None, stroke=None) -> torch.Tensor:
+    """Per-joint control coordinates ``rho`` with ``sum_k beta_hat_k(theta) rho_k = sin(theta)``
+    (revolute) or ``= d`` (prismatic: the Bernstein control values ``(low, centre, high)`` of the line).
 
     For the Bézier variant this is ``(-sin alpha, 0, sin alpha)`` (the thesis's Alg. 8 uses
     ``+-alpha``, which gives a slope of ``alpha / sin(alpha)`` instead of 1, KBM_NOTES §2).
 
     Args:
         matrices: ``(dof, 3, 3)``.
+        joint_types: per-joint kinds (None: all revolute); stroke: ``(dof, 2)`` with them.
 
     Returns:
         ``(dof, 3)``.
     """
-    e_sin = torch.zeros(matrices.shape[0], 3, 1, dtype=matrices.dtype, device=matrices.device)
-    e_sin[:, 2] = 1
-    return torch.linalg.solve(matrices.transpose(-1, -2), e_sin)[..., 0]
+    if joint_types is None or "prismatic" not in joint_types:
+        e = torch.zeros(matrices.shape[0], 3, 1, dtype=matrices.dtype, device=matrices.device)
+        e[:, 2] = 1
+    else:
+        from .joint_types import linear_coordinate_coefficients
+
+        e = linear_coordinate_coefficients(joint_types, stroke, dtype=matrices.dtype, device=matrices.device)[..., None]
+    return torch.linalg.solve(matrices.transpose(-1, -2), e)[..., 0]

@@ -23,6 +23,11 @@ Conditioning: ``G^-1 = R(m)^T A(h)^-1`` is written in closed form, ``A(h)^-1 = [
 homogeneous form), so no factor grows as a box shrinks: a net is computed directly from the model's
 control points at any depth, with rounding error a few ulp of the net's size.
 
+Prismatic joints (``prismatic`` mask and ``stroke``, :mod:`.joint_types`): their box basis is the
+polynomial quadratic Bernstein basis of the sub-interval (weight 1, no width limit), ``G = P T`` with the
+closed-form inverse ``T^-1 P^-1`` (:func:`~.joint_types.polynomial_interval_inverse`, blossoming), so the
+same Kronecker change of basis gives the net of a box of a mixed model.
+
 Index convention as in :mod:`.tensor`: joint 0 is the fastest (least significant) digit.
 All functions are pure tensor maths: no state, no nn.Module.
 """
@@ -33,14 +38,21 @@ import math
 import torch
 
 from .joint import bezier_matrix
+from .joint_types import (
+    bernstein_inverse,
+    polynomial_bisection_matrices,
+    polynomial_box_to_stroke,
+    polynomial_interval_inverse,
+    polynomial_interval_matrices,
+)
 
 # Widths at or beyond pi make the middle weight cos(h) <= 0: the box basis is no longer non-negative.
 MAX_WIDTH = math.pi
 
 
-def _boxes(low, high) -> tuple[torch.Tensor, torch.Tensor, bool]:
+def _boxes(low, high, prismatic=None) -> tuple[torch.Tensor, torch.Tensor, bool]:
     """Validate ``low, high`` (``(B, dof)`` or ``(dof,)``): returns ``(B, dof)`` tensors and whether
-    the input was unbatched."""
+    the input was unbatched. The width limit applies to revolute joints only (``prismatic`` mask)."""
     low = torch.as_tensor(low)
     high = torch.as_tensor(high)
     if not (low.is_floating_point() and high.is_floating_point()):
@@ -55,6 +67,8 @@ def _boxes(low, high) -> tuple[torch.Tensor, torch.Tensor, bool]:
     if bool((width <= 0).any()):
         bad = int((width <= 0).sum())
         raise ValueError(f"need low < high for every joint of every box, got {bad} joint interval(s) with low >= high")
+    if prismatic is not None:
+        width = torch.where(prismatic.to(width.device), torch.zeros_like(width), width)
     if bool((width >= MAX_WIDTH).any()):
         raise ValueError(
             f"box widths must be < pi (the box basis has weight cos(width / 2), which must be > 0), got a width "
@@ -93,7 +107,7 @@ def _bezier_inverse(h: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, dim=-2)
 
 
-def interval_matrices(low, high) -> torch.Tensor:
+def interval_matrices(low, high, prismatic=None, stroke=None) -> torch.Tensor:
     """Maps ``G`` from ``(1, cos theta, sin theta)`` to each box's Bernstein basis.
 
     ``beta'_j(theta_j) = G[b, j] @ (1, cos theta_j, sin theta_j)`` is non-negative on
@@ -102,45 +116,59 @@ def interval_matrices(low, high) -> torch.Tensor:
 
     Args:
         low, high: ``(B, dof)`` (or ``(dof,)``) box bounds in radians, ``0 < high - low < pi``.
+        prismatic, stroke: ``(dof,)`` mask and ``(dof, 2)`` strokes of a mixed model (None: all
+            revolute); prismatic rows map ``(1, s, s**2)`` (bounds in metres, any width).
 
     Returns:
         ``(B, dof, 3, 3)`` (or ``(dof, 3, 3)``).
 
     Raises:
-        ValueError: shapes differ, non-finite bounds, ``low >= high`` or a width ``>= pi``.
+        ValueError: shapes differ, non-finite bounds, ``low >= high`` or a (revolute) width ``>= pi``.
     """
-    lo, hi, unbatched = _boxes(low, high)
+    lo, hi, unbatched = _boxes(low, high, prismatic)
     g = bezier_matrix((hi - lo) / 2) @ _rotation((hi + lo) / 2)  # (B, dof, 3, 3)
+    if prismatic is not None:
+        g = torch.where(prismatic.to(g.device)[:, None, None], polynomial_interval_matrices(lo, hi, stroke.to(lo)), g)
     return g[0] if unbatched else g
 
 
-def interval_inverse(low, high) -> torch.Tensor:
+def interval_inverse(low, high, prismatic=None, stroke=None) -> torch.Tensor:
     """``G^-1 = R(m)^T A(h)^-1`` in closed form: box Bernstein basis -> ``(1, cos, sin)``.
 
     Args:
-        low, high: ``(B, dof)`` (or ``(dof,)``) box bounds, as in :func:`interval_matrices`.
+        low, high, prismatic, stroke: box bounds and joint kinds, as in :func:`interval_matrices`.
 
     Returns:
         ``(B, dof, 3, 3)`` (or ``(dof, 3, 3)``).
     """
-    lo, hi, unbatched = _boxes(low, high)
-    g_inv = _rotation((hi + lo) / 2).transpose(-1, -2) @ _bezier_inverse((hi - lo) / 2)  # (B, dof, 3, 3)
+    lo, hi, unbatched = _boxes(low, high, prismatic)
+    g_inv = _inverse(lo, hi, prismatic, stroke)
     return g_inv[0] if unbatched else g_inv
 
 
-def subdivision_matrices(matrices: torch.Tensor, low, high) -> torch.Tensor:
+def _inverse(lo, hi, prismatic, stroke) -> torch.Tensor:
+    """``G^-1`` of validated ``(B, dof)`` boxes, by joint kind."""
+    g_inv = _rotation((hi + lo) / 2).transpose(-1, -2) @ _bezier_inverse((hi - lo) / 2)  # (B, dof, 3, 3)
+    if prismatic is not None:
+        poly = polynomial_interval_inverse(lo, hi, stroke.to(lo))
+        g_inv = torch.where(prismatic.to(g_inv.device)[:, None, None], poly, g_inv)
+    return g_inv
+
+
+def subdivision_matrices(matrices: torch.Tensor, low, high, prismatic=None, stroke=None) -> torch.Tensor:
     """Per-joint changes of basis ``M_j = A_j G_j^-1`` with ``beta_hat = M_j beta'``.
 
     Args:
         matrices: ``(dof, 3, 3)`` the model's per-joint maps ``A_j`` (``KBM.matrices``).
         low, high: ``(B, dof)`` (or ``(dof,)``) box bounds.
+        prismatic, stroke: joint kinds of a mixed model (see :func:`interval_matrices`).
 
     Returns:
         ``(B, dof, 3, 3)`` (or ``(dof, 3, 3)``).
     """
-    lo, hi, unbatched = _boxes(low, high)
+    lo, hi, unbatched = _boxes(low, high, prismatic)
     _check_matrices(matrices, lo.shape[-1])
-    g_inv = _rotation((hi + lo) / 2).transpose(-1, -2) @ _bezier_inverse((hi - lo) / 2)
+    g_inv = _inverse(lo, hi, prismatic, stroke)
     m = matrices.to(g_inv) @ g_inv  # (B, dof, 3, 3)
     return m[0] if unbatched else m
 
@@ -174,7 +202,9 @@ def batched_kron_apply(mats: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return t.reshape(b, k**dof, out)
 
 
-def subdivide_control_points(control_points: torch.Tensor, matrices: torch.Tensor, low, high) -> torch.Tensor:
+def subdivide_control_points(
+    control_points: torch.Tensor, matrices: torch.Tensor, low, high, prismatic=None, stroke=None
+) -> torch.Tensor:
     """Control nets of boxes: ``b(theta) = sum_l c'[b, l] prod_j beta'_{l_j}(theta_j)`` on box ``b``.
 
     Every prediction of the model inside box ``b`` is a convex combination of the ``c'[b]``.
@@ -183,6 +213,7 @@ def subdivide_control_points(control_points: torch.Tensor, matrices: torch.Tenso
         control_points: ``(3**dof, out)`` the model's control points (joint 0 fastest).
         matrices: ``(dof, 3, 3)`` the model's per-joint maps (``KBM.matrices``).
         low, high: ``(B, dof)`` (or ``(dof,)``) box bounds in radians, ``0 < high - low < pi``.
+        prismatic, stroke: ``KBM.prismatic`` and ``KBM.stroke`` of a mixed model (None: all revolute).
 
     Returns:
         ``(B, 3**dof, out)`` (or ``(3**dof, out)``), dtype of ``control_points``.
@@ -196,14 +227,14 @@ def subdivide_control_points(control_points: torch.Tensor, matrices: torch.Tenso
         >>> subdivide_control_points(c, a, low, high).shape
         torch.Size([4, 9, 3])
     """
-    lo, hi, unbatched = _boxes(low, high)
+    lo, hi, unbatched = _boxes(low, high, prismatic)
     dof = lo.shape[-1]
     if control_points.ndim != 2 or control_points.shape[0] != 3**dof:
         raise ValueError(
             f"expected control_points of shape (3**{dof} = {3**dof}, out) for boxes of {dof} joints, "
             f"got {tuple(control_points.shape)}"
         )
-    m = subdivision_matrices(matrices, lo, hi).to(control_points)  # (B, dof, 3, 3)
+    m = subdivision_matrices(matrices, lo, hi, prismatic, stroke).to(control_points)  # (B, dof, 3, 3)
     nets = batched_kron_apply(m, control_points)  # (B, 3**dof, out)
     return nets[0] if unbatched else nets
 
@@ -261,8 +292,11 @@ def bisect_control_points(nets: torch.Tensor, joint: int, half_width) -> tuple[t
     return halves[: nets.shape[0]], halves[nets.shape[0] :]
 
 
-def bisect_control_points_stacked(nets: torch.Tensor, joint: int, half_width) -> torch.Tensor:
-    """:func:`bisect_control_points` as one ``(2B, 3**dof, out)`` tensor: all lower halves, then all upper."""
+def bisect_control_points_stacked(nets: torch.Tensor, joint: int, half_width, prismatic: bool = False) -> torch.Tensor:
+    """:func:`bisect_control_points` as one ``(2B, 3**dof, out)`` tensor: all lower halves, then all upper.
+
+    ``prismatic``: the joint is prismatic, its split the polynomial de Casteljau one
+    (:func:`~.joint_types.polynomial_bisection_matrices`, independent of ``half_width``)."""
     if nets.ndim != 3:
         raise ValueError(f"expected nets of shape (B, 3**dof, out), got {tuple(nets.shape)}")
     b, p, out = nets.shape
@@ -271,7 +305,10 @@ def bisect_control_points_stacked(nets: torch.Tensor, joint: int, half_width) ->
         raise ValueError(
             f"expected nets of shape (B, 3**dof, out) and an int 0 <= joint < dof, got {tuple(nets.shape)}, joint={joint!r}"
         )
-    s = bisection_matrices(torch.as_tensor(half_width, dtype=torch.float64)).to(nets)  # (2, 3, 3)
+    if prismatic:
+        s = polynomial_bisection_matrices(dtype=nets.dtype, device=nets.device)
+    else:
+        s = bisection_matrices(torch.as_tensor(half_width, dtype=torch.float64)).to(nets)  # (2, 3, 3)
     view = nets.reshape(b, 3 ** (dof - 1 - joint), 3, 3**joint * out)  # digit of `joint` on axis 2
     return torch.einsum("bpiq,kil->kbplq", view, s).reshape(2 * b, p, out)  # c'_l = sum_i S[i, l] c_i
 
@@ -298,12 +335,13 @@ def subdivide_control_points_naive(control_points: torch.Tensor, matrices: torch
     return nets[0] if unbatched else nets
 
 
-def rounding_bound(control_points: torch.Tensor, matrices: torch.Tensor, low, high) -> torch.Tensor:
+def rounding_bound(control_points: torch.Tensor, matrices: torch.Tensor, low, high, prismatic=None, stroke=None) -> torch.Tensor:
     """Upper bound on the floating-point error of :func:`subdivide_control_points`, per box.
 
     First-order forward error of ``dof`` stages of 3-term sums with matrix entries that are products
     of three 3x3 factors: ``|c'_computed - c'| <= (12 dof + 12) eps (prod_j ||N_j^T||_inf) max|c|`` with
-    ``N_j = |A_j| |R(m)^T| |A(h)^-1|`` elementwise (taken with a factor 2 for the second-order terms).
+    ``N_j = |A_j| |R(m)^T| |A(h)^-1|`` elementwise (taken with a factor 2 for the second-order terms);
+    ``N_j = |P| |T^-1| |P^-1|`` for a prismatic joint (``prismatic``, ``stroke`` as in :func:`interval_matrices`).
 
     Args:
         control_points: ``(3**dof, out)``.
@@ -313,9 +351,13 @@ def rounding_bound(control_points: torch.Tensor, matrices: torch.Tensor, low, hi
     Returns:
         ``(B,)`` a bound valid for every coordinate of every control point of the box.
     """
-    lo, hi, _ = _boxes(low, high)
+    lo, hi, _ = _boxes(low, high, prismatic)
     dof = lo.shape[-1]
     n = matrices.abs().to(lo) @ _rotation((hi + lo) / 2).abs().transpose(-1, -2) @ _bezier_inverse((hi - lo) / 2).abs()
+    if prismatic is not None:
+        t_inv = polynomial_box_to_stroke(lo, hi, stroke.to(lo)).abs()
+        n_p = matrices.abs().to(lo) @ t_inv @ bernstein_inverse(dtype=lo.dtype, device=lo.device).abs()
+        n = torch.where(prismatic.to(lo.device)[:, None, None], n_p, n)
     norms = n.sum(-2).amax(-1).prod(-1)  # (B,) prod_j ||N_j^T||_inf: c'_l = sum_i M[i, l] c_i sums a column
     eps = torch.finfo(control_points.dtype).eps
     return 2 * (12 * dof + 12) * eps * norms * control_points.abs().max().to(lo)

@@ -65,10 +65,10 @@ def part_slices(splits: Sequence[int]) -> list[slice]:
     return out
 
 
-def build_part(factory: Callable | None, dof: int, *, alpha, dtype, device):
-    """The learner of one part: ``factory(dof)`` or ``KBM(dof, 12, alpha=alpha)``."""
+def build_part(factory: Callable | None, dof: int, *, alpha, dtype, device, joint_types=None, stroke=None):
+    """The learner of one part: ``factory(dof)`` or ``KBM(dof, 12, alpha=alpha, joint_types=, stroke=)``."""
     if factory is None:
-        return KBM(dof, FEATURES, alpha=alpha, dtype=dtype, device=device)
+        return KBM(dof, FEATURES, alpha=alpha, joint_types=joint_types, stroke=stroke, dtype=dtype, device=device)
     model = factory(dof)
     missing = [m for m in ("fit", "predict") if not callable(getattr(model, m, None))]
     if missing:

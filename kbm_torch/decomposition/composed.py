@@ -17,6 +17,7 @@ from typing import Callable
 import torch
 from torch import nn
 
+from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..models import KBM
@@ -24,8 +25,8 @@ from ..robots.coupling import check_kbm_representable
 from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
 from ..transforms import (
     check_poses,
-    features_to_se3,
-    features_to_se3_derivatives,
+    features_to_pose,
+    features_to_pose_derivatives,
     identity_features,
     inverse_se3,
     twist_jacobian,
@@ -47,6 +48,9 @@ class ComposedKBM(PoseKinematics, nn.Module):
             ``KBM(d, 12, alpha=alpha)``. A learner needs ``fit(theta, x)`` and ``predict(theta)``,
             ``partial_fit(theta, x, lr=)`` for :meth:`partial_fit`; see :mod:`._parts`.
         alpha: opening angle of the default KBM parts.
+        joint_types: ``"revolute"`` / ``"prismatic"`` per joint of the default KBM parts (None: all
+            revolute); stroke: their prismatic strokes, as for :class:`~kbm_torch.KBM` (``(dof, 2)``
+            rows, e.g. the robot's joint limits, or one pair). :meth:`for_robot` takes both from a robot.
         joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the robot (IK and subdivision respect
             them); default ``[-pi, pi]`` per joint.
         dtype, device: of the buffers and the default parts.
@@ -82,6 +86,8 @@ class ComposedKBM(PoseKinematics, nn.Module):
         submodel: Callable | None = None,
         alpha: float = math.pi / 4,
         joint_limits=None,
+        joint_types=None,
+        stroke=None,
         dtype: torch.dtype | None = None,
         device=None,
     ):
@@ -90,7 +96,14 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.dof = dof
         self.slices = part_slices(self.splits)
         dtype = check_model_dtype(dtype)
-        learners = [build_part(submodel, d, alpha=alpha, dtype=dtype, device=device) for d in self.splits]
+        kinds = basis.check_joint_types(joint_types, dof)
+        strokes = basis.check_stroke(stroke, kinds)  # (dof, 2)
+        if submodel is not None and joint_types is not None:
+            raise ValueError("joint_types / stroke configure the default KBM parts: give them to your submodel instead")
+        learners = [
+            build_part(submodel, d, alpha=alpha, dtype=dtype, device=device, joint_types=kinds[sl], stroke=strokes[sl])
+            for d, sl in zip(self.splits, self.slices)
+        ]
         if all(isinstance(p, nn.Module) for p in learners):
             self.parts = nn.ModuleList(learners)
         else:
@@ -104,6 +117,26 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.fit_info_: IndependentFitInfo | ConcurrentFitInfo | None = None
         # which parts this composite has fitted, for learners that do not report it themselves
         self.trained = [False] * m
+
+    @classmethod
+    def for_robot(cls, robot, splits=None, **kwargs) -> "ComposedKBM":
+        """An unfitted decomposition of a robot's joints with KBM parts of the robot's joint kinds
+        (:func:`~kbm_torch.robots.coupling.kbm_joint_types`), prismatic strokes and joint limits from
+        its limits; ``kwargs``: ``alpha``, ``dtype`` / ``device`` (default the robot's)."""
+        from ..robots.coupling import kbm_joint_types
+
+        kinds = kbm_joint_types(robot)
+        check_kbm_representable(robot, joint_types=kinds)
+        limits = torch.as_tensor(robot.joint_limits).detach().to("cpu", torch.float64)
+        kwargs.setdefault("dtype", getattr(robot, "dtype", None))
+        kwargs.setdefault("device", getattr(robot, "device", None))
+        return cls(robot.dof, splits, joint_types=kinds, stroke=limits, joint_limits=limits, **kwargs)
+
+    @property
+    def joint_types(self) -> tuple[str, ...] | None:
+        """Per-joint kinds of the KBM parts, base first (None when a part is no KBM)."""
+        kinds = [getattr(p, "joint_types", None) for p in self.parts]
+        return None if any(k is None for k in kinds) else tuple(k for part in kinds for k in part)
 
     def extra_repr(self) -> str:
         return f"dof={self.dof}, splits={self.splits}"
@@ -133,7 +166,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
     # ----------------------------------------------------------------- composition
     def _effective(self, raw: list[torch.Tensor]) -> list[torch.Tensor]:
         """Raw features per part ``(B, 12)`` -> the parts' poses ``L_i proj(f_i) R_i``, ``(B, 4, 4)``."""
-        return [self.gauge_left[i] @ features_to_se3(f) @ self.gauge_right[i] for i, f in enumerate(raw)]
+        return [self.gauge_left[i] @ features_to_pose(f) @ self.gauge_right[i] for i, f in enumerate(raw)]
 
     def part_poses(self, theta) -> list[torch.Tensor]:
         """Each part's pose ``n_i(theta_i)``, a list of ``(..., 4, 4)`` (differentiable for module parts).
@@ -178,7 +211,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         flat = theta.reshape(-1, self.dof)
         eff, deff = [], []
         for i, (part, sl) in enumerate(zip(self.parts, self.slices)):
-            pose, dpose = features_to_se3_derivatives(*jacobian(part, flat[:, sl]))  # (B, 4, 4), (B, d, 4, 4)
+            pose, dpose = features_to_pose_derivatives(*jacobian(part, flat[:, sl]))  # (B, 4, 4), (B, d, 4, 4)
             left, right = self.gauge_left[i], self.gauge_right[i]
             eff.append(left @ pose @ right)
             deff.append(left @ dpose @ right)  # (B, d, 4, 4)
@@ -242,7 +275,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
 
     def _effective_one(self, i: int, angles: torch.Tensor) -> torch.Tensor:
         raw = evaluate(self.parts[i], angles[None])[0]
-        return self.gauge_left[i] @ features_to_se3(raw) @ self.gauge_right[i]
+        return self.gauge_left[i] @ features_to_pose(raw) @ self.gauge_right[i]
 
     @torch.no_grad()
     def init_identity(self) -> "ComposedKBM":
@@ -310,8 +343,8 @@ class ComposedKBM(PoseKinematics, nn.Module):
                     f"build the model as ComposedKBM({robot_dof}, ...), or pick a chain of {self.dof} joints "
                     "(from_urdf's end_link / root_link)"
                 )
-            if all(isinstance(p, KBM) for p in self.parts):
-                check_kbm_representable(source)  # revolute-only KBM parts: refuse prismatic / coupled chains
+            if all(isinstance(p, KBM) for p in self.parts):  # refuse coupled chains and mismatched joint kinds
+                check_kbm_representable(source, joint_types=self.joint_types)
             if poses is not None and n_per_part is not None:
                 raise ValueError("with an fk give n_per_part (the poses are measured), not poses")
             n_per_part = poses if n_per_part is None else n_per_part

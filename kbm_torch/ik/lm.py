@@ -145,6 +145,14 @@ def _null_motion(a: torch.Tensor, theta: torch.Tensor, problem: IKProblem) -> to
     return (null @ (problem.rest_gain * (problem.rest - theta))[..., None])[..., 0]
 
 
+def _prismatic(model, like: torch.Tensor) -> torch.Tensor:
+    """``(dof,)`` bool: the model's prismatic joints (a Robot's or a KBM's joint types); they never wrap."""
+    kinds = getattr(model, "joint_types", None)
+    if kinds is None or len(kinds) != like.shape[0]:
+        return torch.zeros(like.shape[0], dtype=torch.bool, device=like.device)
+    return torch.tensor([k == "prismatic" for k in kinds], dtype=torch.bool, device=like.device)
+
+
 def _targets(model, target):
     like = model.joint_limits
     target = as_tensor(target, name="target", like=like, owner="the model")
@@ -274,7 +282,7 @@ def solve_ik(
         rotation_weight=float(rotation_weight),
         lower=lim[:, 0],
         upper=lim[:, 1],
-        periodic=(lim[:, 1] - lim[:, 0]) >= 2 * math.pi - 1e-9,
+        periodic=((lim[:, 1] - lim[:, 0]) >= 2 * math.pi - 1e-9) & ~_prismatic(model, lim),
         rest=rest_flat,
         rest_gain=float(rest_gain),
         rest_tolerance=float(rest_tolerance),

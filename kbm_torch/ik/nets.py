@@ -116,6 +116,14 @@ def _kbm_buffers(model) -> tuple[torch.Tensor, torch.Tensor]:
     return cp.detach().double(), mats.detach().double()
 
 
+def joint_kinds(model) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """A KBM's ``prismatic (dof,)`` mask and ``stroke (dof, 2)`` (float64), or ``(None, None)`` when all
+    its joints are revolute (:mod:`kbm_torch.basis.joint_types`)."""
+    if not getattr(model, "has_prismatic", False):
+        return None, None
+    return model.prismatic.detach(), model.stroke.detach().double()
+
+
 def position_columns(out: int, columns=None) -> list[int]:
     """The three output indices holding x, y, z: ``columns``, or from ``out`` (3: 0, 1, 2; 12: 3, 7, 11)."""
     if columns is None:

@@ -25,7 +25,7 @@ from .. import basis
 from ..exceptions import IncompleteSubdivisionWarning
 from ..basis.subdivision import bisect_control_points_stacked, rounding_bound, subdivide_control_points
 from ._refine import MERGE_DISTANCE, _merge, _refine
-from .nets import _excluded, _part_setup, part_position_net, position_columns, position_net
+from .nets import _excluded, _part_setup, joint_kinds, part_position_net, position_columns, position_net
 
 # Start boxes are cut into equal pieces no wider than this: the box basis needs width < pi, and a
 # quarter circle keeps the net's middle points close (their distance grows like 1 / cos(width / 2)).
@@ -85,7 +85,9 @@ def subdivision_ik(
 
     Args:
         model: a fitted :class:`~kbm_torch.KBM` with 3 outputs (positions) or 12 (``[R | p]``; the
-            position columns 3, 7, 11 are used), or another width with ``columns``.
+            position columns 3, 7, 11 are used), or another width with ``columns``. Prismatic joints
+            (``joint_types``) are subdivided in their polynomial Bernstein basis; their bounds,
+            resolution and merge distance are in metres.
         target: ``(3,)`` position, metres.
         low, high: start box, scalars or ``(dof,)`` radians, ``low < high``; default
             ``model.joint_limits`` when the model has them (a locked joint, lower = upper, gets a box of
@@ -119,6 +121,7 @@ def subdivision_ik(
         True
     """
     cp, mats = position_net(model, columns)
+    kinds = joint_kinds(model)  # prismatic joints: polynomial box bases (kbm_torch.basis.joint_types)
     cols = position_columns(model.control_points.shape[1], columns)
     like = model.control_points
     dof = mats.shape[0]
@@ -132,7 +135,7 @@ def subdivision_ik(
 
     return _solve(
         cp, mats, x, low, high, dof, error, like,
-        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps,
+        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps, kinds,
     )
 
 
@@ -186,7 +189,7 @@ def subdivision_ik_part(
 
     return _solve(
         cp, mats, x, low, high, mats.shape[0], error, composed.reference,
-        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps,
+        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps, joint_kinds(part),
     )
 
 
@@ -295,19 +298,19 @@ def _chunk(points: int) -> int:
     return max(1, CHUNK_ELEMENTS // (points * 3 * 2))
 
 
-def _start_level(cp, mats, x, low, high, tolerance, steps):
+def _start_level(cp, mats, x, low, high, tolerance, steps, kinds):
     """Nets of the start boxes from the root (:func:`subdivide_control_points`), tested."""
     kept = _Survivors(cp.shape[0])
     step = _chunk(cp.shape[0])
     for s in range(0, low.shape[0], step):
         lo, hi = low[s : s + step], high[s : s + step]
-        nets, margin = subdivide_control_points(cp, mats, lo, hi), rounding_bound(cp, mats, lo, hi)  # (b, P, 3), (b,)
+        nets, margin = subdivide_control_points(cp, mats, lo, hi, *kinds), rounding_bound(cp, mats, lo, hi, *kinds)  # (b, P, 3), (b,)
         out, scale = _excluded(nets, x, tolerance, margin, steps)
         kept.add(lo, hi, nets, margin, ~out, scale)
     return kept.result(mats.shape[0], cp)
 
 
-def _next_level(cp, mats, x, parents, joint: int, half: float, tolerance, steps):
+def _next_level(cp, mats, x, parents, joint: int, half: float, tolerance, steps, kinds):
     """Bisect every parent along ``joint`` (half-width ``half`` there) and test the halves."""
     low, high, nets, margin, scale = parents
     kept = _Survivors(cp.shape[0])
@@ -321,36 +324,48 @@ def _next_level(cp, mats, x, parents, joint: int, half: float, tolerance, steps)
         lo_b[:, joint] = mid  # the halves share one float mid: no gap between them
         c_lo, c_hi = torch.cat((lo, lo_b)), torch.cat((hi_a, hi))
         if nets is not None:  # the split is a convex combination: the error grows by a few ulp only
-            child = bisect_control_points_stacked(nets[s : s + step], joint, half)  # (2b, P, 3)
+            prismatic = kinds[0] is not None and bool(kinds[0][joint])
+            child = bisect_control_points_stacked(nets[s : s + step], joint, half, prismatic)  # (2b, P, 3)
             c_margin = (margin[s : s + step] + 8 * eps * scale[s : s + step]).repeat(2)
         else:
-            child, c_margin = subdivide_control_points(cp, mats, c_lo, c_hi), rounding_bound(cp, mats, c_lo, c_hi)
+            child = subdivide_control_points(cp, mats, c_lo, c_hi, *kinds)
+            c_margin = rounding_bound(cp, mats, c_lo, c_hi, *kinds)
         out, c_scale = _excluded(child, x, tolerance, c_margin, steps)
         kept.add(c_lo, c_hi, child, c_margin, ~out, c_scale)
     return kept.result(mats.shape[0], cp)
 
 
-def _edge_allowance(cp, mats, lo, hi) -> float:
+def _edge_allowance(cp, mats, lo, hi, kinds=(None, None)) -> float:
     """Position change allowed for box bounds that are off the nets' exact intervals by rounding.
 
     ``|d b / d theta_j| <= sum_l |w_l|`` with ``w`` the model's trigonometric coefficients
     (``b = sum_l w_l prod_j t_{l_j}(theta_j)``, every ``|d t / d theta| <= 1``); bounds are within
-    64 ulp of the exact intervals (one rounding of each midpoint per level).
+    64 ulp of the exact intervals (one rounding of each midpoint per level). A prismatic joint's
+    features ``(1, s, s**2)`` are bounded by ``F = max(1, S**2)`` and their derivatives by
+    ``max(1, 2 S) / half_width`` on the box (``S = max |s|``): the bound takes their products.
     """
-    w = basis.kron_apply(mats.transpose(1, 2), cp)  # (3**dof, 3): c in the (1, cos, sin) product basis
+    w = basis.kron_apply(mats.transpose(1, 2), cp)  # (3**dof, 3): c in the per-joint feature product basis
     lipschitz = float(w.norm(dim=-1).sum())
+    prismatic, stroke = kinds
+    if prismatic is not None:
+        half = (stroke[:, 1] - stroke[:, 0]) / 2
+        s_max = torch.maximum(basis.joint_types.stroke_coordinate(lo, stroke).abs(),
+                              basis.joint_types.stroke_coordinate(hi, stroke).abs())  # (dof,)
+        feat = torch.where(prismatic, torch.clamp(s_max**2, min=1.0), torch.ones_like(s_max))
+        deriv = torch.where(prismatic, torch.clamp(2 * s_max, min=1.0) / half, torch.ones_like(s_max))
+        lipschitz *= float(feat.prod()) * float(deriv.max())
     angle = 64 * torch.finfo(cp.dtype).eps * max(float(lo.abs().max()), float(hi.abs().max()), 1.0)
     return mats.shape[0] * angle * lipschitz
 
 
-def _search(cp, mats, x, lo, hi, tolerance, res, max_boxes, steps):
+def _search(cp, mats, x, lo, hi, tolerance, res, max_boxes, steps, kinds=(None, None)):
     """Bisect and prune level by level; returns surviving ``low, high (K, dof)``, nets evaluated,
     levels, truncated. All boxes of a level share their widths, so one joint is bisected per level:
     the widest relative to the resolution."""
     low, high, width = _split_start(lo, hi)
     n_eval, levels, truncated = low.shape[0], 0, False
-    tolerance = tolerance + _edge_allowance(cp, mats, lo, hi)
-    boxes = _start_level(cp, mats, x, low, high, tolerance, steps)
+    tolerance = tolerance + _edge_allowance(cp, mats, lo, hi, kinds)
+    boxes = _start_level(cp, mats, x, low, high, tolerance, steps, kinds)
     while boxes[0].shape[0] > 0:
         ratio = width / res  # (dof,)
         if not bool((ratio > 1).any()):
@@ -360,14 +375,15 @@ def _search(cp, mats, x, lo, hi, tolerance, res, max_boxes, steps):
             break
         j = int(ratio.argmax())
         n_eval += 2 * boxes[0].shape[0]
-        boxes = _next_level(cp, mats, x, boxes, j, float(width[j]) / 2, tolerance, steps)
+        boxes = _next_level(cp, mats, x, boxes, j, float(width[j]) / 2, tolerance, steps, kinds)
         width[j] = width[j] / 2
         levels += 1
     return boxes[0], boxes[1], n_eval, levels, truncated
 
 
 def _solve(
-    cp, mats, x, low, high, dof, error, like, tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps
+    cp, mats, x, low, high, dof, error, like, tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps,
+    kinds=(None, None),
 ):
     """Validate the options, search, refine, merge and package a :class:`SubdivisionResult`.
 
@@ -377,7 +393,7 @@ def _solve(
     t0 = time.perf_counter()
     res = _check_options(tolerance, resolution, max_boxes, merge_distance, max_iter, steps, dof, cp)
     lo, hi = _start_box(low, high, dof, cp.device)
-    b_lo, b_hi, n_eval, levels, truncated = _search(cp, mats, x, lo, hi, float(tolerance), res, max_boxes, steps)
+    b_lo, b_hi, n_eval, levels, truncated = _search(cp, mats, x, lo, hi, float(tolerance), res, max_boxes, steps, kinds)
     if truncated:
         warnings.warn(
             f"subdivision stopped at {b_lo.shape[0]} boxes (max_boxes={max_boxes}) before the resolution: the boxes "
@@ -393,12 +409,12 @@ def _solve(
         # without holding one (the hull is larger than the image), and clamping there would stall
         # the iteration on the box's face; from a start this close it converges to that solution.
         lower, upper = lo.expand_as(b_lo), hi.expand_as(b_hi)
-        theta, err = _refine(cp, mats, x, (b_lo + b_hi) / 2, lower, upper, max_iter)
+        theta, err = _refine(cp, mats, x, (b_lo + b_hi) / 2, lower, upper, max_iter, kinds)
         good = err <= tolerance
         theta, err = theta[good], err[good]
         if theta.shape[0] > 0:
             dist = MERGE_DISTANCE if merge_distance is None else float(merge_distance)
-            theta = theta[_merge(theta, err, dist)]
+            theta = theta[_merge(theta, err, dist, kinds[0])]
             check = error(theta).double()  # the model's own error (composite: projected)
             solutions, errors = theta[check <= tolerance], check[check <= tolerance]
     boxes = torch.stack((b_lo, b_hi), dim=-1)  # (K, dof, 2)

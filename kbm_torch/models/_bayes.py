@@ -5,6 +5,14 @@ Mixed into :class:`~kbm_torch.models.KBM`. The coefficients ``w`` of ``t(theta) 
 ``S = kron_j diag(1, r_j, r_j)``: a GP with kernel ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``, computed
 in weight space from the streaming normal equations. See :mod:`kbm_torch.solvers.bayes`.
 
+Prismatic joints (``KBM(joint_types=...)``): their coordinates are ``(1, s, s**2)`` of the stroke-normalised
+``s = (d - centre) / half_width`` instead of ``(1, cos, sin)``, with the same prior ``diag(1, r_j, r_j)``:
+kernel factor ``1 + r_j (s s' + s**2 s'**2)``. On the stroke ``s`` and ``s**2`` have the range of ``cos``
+and ``sin`` on the circle (|.| <= 1), so one ratio per joint means the same thing for both kinds and the
+evidence optimisation is unchanged; the quadratic term is not shrunk further because the data
+already pin its coefficient near 0 on rigid robots (forward kinematics is affine in d), and a smaller
+variance would only bias fits of real, non-rigid prismatic axes (e.g. sag along a gantry beam).
+
 Besides the posterior (``posterior_mean``, ``posterior_cov``, ``noise_std``) the model keeps the prior it
 came from (``prior_mean (P, out)``, ``prior_var (out, P)``, its diagonal covariance): RLS with forgetting
 < 1 forgets the data, not the prior, which bounds the covariance by it (:mod:`kbm_torch.solvers.rls`).
@@ -13,10 +21,11 @@ from __future__ import annotations
 
 import torch
 
+from .._chunks import map_rows, row_slices
 from .._locks import atomic
 from .. import basis
 from ..solvers import NormalEquations, kron_transformed
-from ..solvers.bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
+from ..solvers.bayes import BayesHyper, fit_posterior, prior_variances
 from ..solvers.rls import rls_sequence
 
 POSTERIOR_BUFFERS = ("posterior_mean", "posterior_cov", "noise_std")
@@ -99,30 +108,9 @@ class BayesMixin:
                     f"({self.n_parameters}, {self.out_features}), got {tuple(cp0.shape)}"
                 )
             w0 = self._trig_coefficients(cp0.to(device=trig.gram.device))
-            trig = residual_statistics(trig, w0)
-        # Work in units of each output's RMS: the evidence optimisation has absolute tolerances and a
-        # noise floor, so targets in nanometres or at 1e90 otherwise give garbage (issue 13 case 11).
-        unit = (trig.sq / trig.count).sqrt()
-        unit = torch.where((unit > 0) & torch.isfinite(unit), unit, torch.ones_like(unit))
-        trig = _scaled_statistics(trig, unit)
-        if hyper is None:
-            hyper_u, info = optimise_evidence(trig, self.dof)
-        else:
-            hyper = hyper.to(trig.gram)
-            hyper_u = BayesHyper(hyper.ratio, hyper.scale / unit**2, hyper.noise / unit)
-            with torch.no_grad():
-                info = BayesInfo(hyper_u, log_evidence(trig, hyper_u), False)
-        with torch.no_grad():
-            mean, cov = posterior(trig, hyper_u)
-        hyper = BayesHyper(hyper_u.ratio, hyper_u.scale * unit**2, hyper_u.noise * unit)
-        # p(x) = p(x / u) / u^n per output
-        info = BayesInfo(hyper, info.log_evidence - trig.count * unit.log(), info.optimised, info.history)
-        mean, cov = mean * unit, cov * (unit**2)[:, None, None]
-        if w0 is not None:
-            mean = mean + w0
-        else:
-            w0 = torch.zeros_like(mean)
-        self._store_posterior(mean, cov, hyper.noise, prior=(w0, _prior_var(hyper, mean)))
+        mean, cov, hyper, info = fit_posterior(trig, self.dof, hyper=hyper, prior_mean=w0, stacklevel=4)
+        w0 = torch.zeros_like(mean) if w0 is None else w0
+        self._store_posterior(mean, cov, hyper.noise, prior=(w0, prior_variances(hyper, mean)))
         self.fit_info_ = info
         return self
 
@@ -152,7 +140,7 @@ class BayesMixin:
             w0 = self._trig_coefficients(self.control_points)
         else:
             w0 = torch.zeros(self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device)
-        var = _prior_var(hyper, w0)
+        var = prior_variances(hyper, w0)
         self._store_posterior(w0, torch.diag_embed(var), hyper.noise, prior=(w0, var))
         return self
 
@@ -174,16 +162,15 @@ class BayesMixin:
             )
         theta = self._theta(theta)
         flat = theta.reshape(-1, self.dof)
-        step = self._chunk_rows(self.n_parameters * (self.out_features + 1))
-        parts = []
-        for i in range(0, flat.shape[0], step):
-            rows = self._trig_rows(flat[i : i + step])  # (n, P)
+
+        def std(t: torch.Tensor) -> torch.Tensor:
+            rows = self._trig_rows(t)  # (n, P)
             var = torch.einsum("np,opq,nq->no", rows, self.posterior_cov, rows).clamp_min(0)
-            if include_noise:
-                var = var + self.noise_std**2
-            parts.append(var.sqrt())
-        std = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features)
-        return std.reshape(*theta.shape[:-1], self.out_features)
+            return (var + self.noise_std**2 if include_noise else var).sqrt()
+
+        out = map_rows(std, flat, per_row=self.n_parameters * (self.out_features + 1),
+                       empty=flat.new_zeros(0, self.out_features), elements=self._chunk_elements())
+        return out.reshape(*theta.shape[:-1], self.out_features)
 
     # ------------------------------------------------------------------ recursive update
     @torch.no_grad()
@@ -203,23 +190,9 @@ class BayesMixin:
         flat_t = theta.reshape(-1, self.dof)
         flat_x = x.reshape(-1, self.out_features)
         noise_var = self.noise_std**2
-        step = self._chunk_rows(self.n_parameters)
-        for i in range(0, flat_t.shape[0], step):
-            rows = self._trig_rows(flat_t[i : i + step])
+        for part in row_slices(flat_t.shape[0], self.n_parameters, elements=self._chunk_elements()):
             rls_sequence(
-                self.posterior_mean, self.posterior_cov, rows, flat_x[i : i + step], noise_var, forgetting,
-                prior_mean=self.prior_mean, prior_var=self.prior_var,
+                self.posterior_mean, self.posterior_cov, self._trig_rows(flat_t[part]), flat_x[part], noise_var,
+                forgetting, prior_mean=self.prior_mean, prior_var=self.prior_var,
             )
         self._set_from_trig(self.posterior_mean)
-
-
-def _scaled_statistics(stats: NormalEquations, unit: torch.Tensor) -> NormalEquations:
-    """Statistics of the targets ``x / unit`` (per output) from those of ``x``."""
-    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
-    out.gram, out.moment, out.sq, out.count = stats.gram, stats.moment / unit, stats.sq / unit**2, stats.count
-    return out
-
-
-def _prior_var(hyper: BayesHyper, like: torch.Tensor) -> torch.Tensor:
-    """Diagonal of the prior covariance ``s_o S``, ``(out, P)``."""
-    return hyper.scale.to(like)[:, None] * prior_shape(hyper.ratio.to(like))[None]

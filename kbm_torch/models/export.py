@@ -30,9 +30,15 @@ class KBMInference(nn.Module):
     input, by default ``(B, dof)`` with a dynamic ``B``; feed other batch shapes through a reshape:
     ``program.module()(theta.reshape(-1, dof)).reshape(*theta.shape[:-1], out_features)``.
 
+    Prismatic joints (``KBM(joint_types=...)``) take the features ``(1, s, s**2)`` of
+    ``s = (d - centre) / half_width`` of their stroke (:func:`kbm_torch.basis.joint_features`),
+    selected by ``torch.where`` on a fixed mask: the graph has no branch either way.
+
     Args:
         control_points: ``(3**dof, out_features)`` fitted control points.
-        matrices: ``(dof, 3, 3)`` per-joint maps from ``(1, cos, sin)`` to the normalised basis.
+        matrices: ``(dof, 3, 3)`` per-joint maps from the joint features to the normalised basis.
+        prismatic: ``(dof,)`` bool mask of prismatic joints (None: all revolute).
+        stroke: ``(dof, 2)`` strokes ``[low, high]`` (needed with ``prismatic``).
 
     Example:
         >>> import torch
@@ -47,7 +53,10 @@ class KBMInference(nn.Module):
         True
     """
 
-    def __init__(self, control_points: torch.Tensor, matrices: torch.Tensor):
+    def __init__(
+        self, control_points: torch.Tensor, matrices: torch.Tensor,
+        prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
+    ):
         super().__init__()
         dof = matrices.shape[0]
         if matrices.shape != (dof, 3, 3) or dof < 1:
@@ -65,6 +74,22 @@ class KBMInference(nn.Module):
         self.n_high = 3 ** (dof - self.split)
         self.register_buffer("control_points", control_points.detach().clone())
         self.register_buffer("matrices", matrices.detach().clone())
+        self.has_prismatic = bool(prismatic is not None and bool(torch.as_tensor(prismatic).any()))
+        if self.has_prismatic:
+            if stroke is None or tuple(stroke.shape) != (dof, 2) or tuple(torch.as_tensor(prismatic).shape) != (dof,):
+                raise ValueError(f"expected prismatic of shape ({dof},) and stroke of shape ({dof}, 2)")
+            lo, hi = stroke[:, 0].detach(), stroke[:, 1].detach()
+            mask = torch.as_tensor(prismatic, dtype=torch.bool, device=matrices.device)
+            # revolute rows: centre 0, half-width 1 (unused), so the division never sees a bad stroke
+            centre = torch.where(mask, (lo + hi) / 2, torch.zeros_like(lo)).to(matrices)
+            half = torch.where(mask, (hi - lo) / 2, torch.ones_like(lo)).to(matrices)
+        else:
+            mask = torch.zeros(dof, dtype=torch.bool, device=matrices.device)
+            centre = torch.zeros(dof, dtype=matrices.dtype, device=matrices.device)
+            half = torch.ones(dof, dtype=matrices.dtype, device=matrices.device)
+        self.register_buffer("prismatic", mask)
+        self.register_buffer("stroke_centre", centre)
+        self.register_buffer("stroke_half", half)
 
     @classmethod
     def from_kbm(cls, model: KBM) -> "KBMInference":
@@ -75,6 +100,8 @@ class KBMInference(nn.Module):
             raise NotFittedError(
                 "cannot export an unfitted KBM: call fit(), partial_fit(), init_linear() or init_from() first"
             )
+        if getattr(model, "has_prismatic", False):
+            return cls(model.control_points, model.matrices, model.prismatic, model.stroke)
         return cls(model.control_points, model.matrices)
 
     def extra_repr(self) -> str:
@@ -91,6 +118,10 @@ class KBMInference(nn.Module):
         """
         flat = theta.reshape(-1, self.dof)  # (B, dof)
         trig = torch.stack((torch.ones_like(flat), torch.cos(flat), torch.sin(flat)), dim=-1)  # (B, dof, 3)
+        if self.has_prismatic:  # basis.joint_features: (1, s, s^2) of the normalised stroke coordinate
+            s = (flat - self.stroke_centre) / self.stroke_half  # (B, dof)
+            poly = torch.stack((torch.ones_like(s), s, s * s), dim=-1)
+            trig = torch.where(self.prismatic.unsqueeze(-1), poly, trig)
         phi = (self.matrices * trig.unsqueeze(-2)).sum(-1)  # (B, dof, 3), basis.joint_basis
         # basis.contract: tensor products of both halves, one GEMM in the middle. Products start
         # from ones so that dof = 1 (empty low half) needs no branch.

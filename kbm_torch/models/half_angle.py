@@ -20,18 +20,18 @@ import torch
 from torch import nn
 
 from .. import basis
+from .._chunks import map_rows
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..solvers import RankDeficientWarning
 from ..transforms import check_poses, matrix_to_quaternion, orthonormality_tol, quaternion_conjugate, rotation_defect
 from ..transforms import quaternion_multiply, quaternion_to_matrix
-from .kbm import NotFittedError
+from ..exceptions import FitStatus, NotFittedError
 from .quaternion_signs import consistent_quaternion_signs
 
 __all__ = ["HalfAngleKBM"]
 
 SIGNS = ("auto", "given")
-_CHUNK_ELEMENTS = 1 << 22
 _MAX_DOF = 12
 
 
@@ -140,11 +140,6 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
                 "quaternion() / rotation(), or build HalfAngleKBM(dof, position=True) and fit it with positions"
             )
 
-    def _flat_chunks(self, theta: torch.Tensor, per_row: int):
-        flat = theta.reshape(-1, self.dof)
-        step = max(1, _CHUNK_ELEMENTS // max(1, per_row))
-        return flat, [flat[i : i + step] for i in range(0, flat.shape[0], step)]
-
     # ----------------------------------------------------------------- prediction
     def _quaternion_raw(self, flat: torch.Tensor) -> torch.Tensor:
         return basis.contract(self.quaternion_coefficients, basis.half_angle_features(flat))
@@ -155,8 +150,8 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
     def _map(self, theta, fn, width: int, per_row: int) -> torch.Tensor:
         theta = self._theta(theta)
         self._require_fitted()
-        flat, chunks = self._flat_chunks(theta, per_row)
-        out = torch.cat([fn(c) for c in chunks]) if chunks else flat.new_zeros(0, width)
+        flat = theta.reshape(-1, self.dof)
+        out = map_rows(fn, flat, per_row=per_row, empty=flat.new_zeros(0, width))
         return out.reshape(*theta.shape[:-1], width)
 
     def quaternion(self, theta) -> torch.Tensor:
@@ -309,7 +304,8 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
                 (:func:`kbm_torch.models.quaternion_signs.consistent_quaternion_signs`).
 
         Returns:
-            ``self``; ``fit_info_`` holds the sample count, sign flips, ranks and RMS residuals.
+            ``self``; ``fit_info_`` holds the ``status`` (a :class:`~kbm_torch.exceptions.FitStatus`), the
+            sample count, sign flips, ranks and RMS residuals.
 
         Raises:
             ValueError: wrong shapes, NaN/inf, non-unit quaternions, non-rotations, too few samples
@@ -353,7 +349,8 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         phi = basis.tensor_product_rows(basis.half_angle_features(flat64))
         wq, rank_q = _lstsq(phi, signed, "quaternion")
         info = dict(
-            n_samples=n, signs=signs, sign_flips=int((signed * q64).sum(-1).lt(0).sum()), rank_quaternion=rank_q,
+            status=FitStatus.SOLVED, method="lstsq", n_samples=n, signs=signs,
+            sign_flips=int((signed * q64).sum(-1).lt(0).sum()), rank_quaternion=rank_q,
             quaternion_rms=float((phi @ wq - signed).pow(2).mean().sqrt()),
         )
         if self.learns_position:
@@ -361,6 +358,9 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
             wp, rank_p = _lstsq(psi, pos.double(), "position")
             info.update(rank_position=rank_p, position_rms=float((psi @ wp - pos.double()).pow(2).mean().sqrt()))
             self.position_coefficients.copy_(wp.to(self.position_coefficients))
+        ranks = ((rank_q, phi.shape[1]), (info.get("rank_position"), 3**self.dof))
+        if any(rank is not None and rank < width for rank, width in ranks):
+            info["status"] = FitStatus.RANK_DEFICIENT  # the rank-deficiency warning was issued
         self.quaternion_coefficients.copy_(wq.to(self.quaternion_coefficients))
         self.fitted.fill_(True)
         self.fit_info_ = info

@@ -6,12 +6,13 @@ Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with 
 from __future__ import annotations
 
 import math
-import warnings
 from typing import Callable
 
 import torch
 from torch import nn
 
+from .._chunks import CHUNK_ELEMENTS as _DEFAULT_CHUNK_ELEMENTS
+from .._chunks import map_rows, row_slices
 from .._locks import atomic
 from .. import basis
 from ..exceptions import NotFittedError
@@ -20,60 +21,63 @@ from .._validation import (
     check_finite,
     check_last_dim,
     check_model_dtype,
-    check_option,
     check_same_batch,
     check_target_scale,
 )
 from ..kinematics import check_joint_limits
-from ..transforms import POSITION_FEATURES, features_to_se3, features_to_se3_derivatives, twist_jacobian
+from ..transforms import POSITION_FEATURES, features_to_pose, features_to_pose_derivatives, twist_jacobian
 from ..solvers import (
     BayesHyper,
+    IncrementalInfo,
     NormalEquations,
-    RankDeficientWarning,
-    SolveInfo,
     StreamingQR,
-    UnderdeterminedWarning,
-    default_rtol,
-    kron_transformed,
+    TensorDesign,
+    box_nodes,
+    circle_maps,
+    coordinates_to_control_points,
+    linear_init,
+    min_norm_lstsq,
     nlms_sequence,
-    pinv_eigh_apply,
-    pls1,
-    shift_control_points,
-    symmetry_fit,
-    warn_underdetermined,
+    refined_lstsq,
+    robust_lstsq,
+    solve_qr,
+    solve_statistics,
+    symmetry_fit_samples,
+    whitening_maps,
 )
-from ..solvers.normal_equations import warn_rank_deficient_design
-from ..solvers.streaming_qr import pinv_svd_apply
+from ..solvers.fit_options import (  # noqa: F401  (METHODS ... SOLVERS: importable here as before)
+    FIT_METHODS,
+    INCREMENTAL_METHODS,
+    METHODS,
+    RIDGE_SPACES,
+    SOLVERS,
+    SYMMETRY_INITS,
+    check_fit_options,
+    check_incremental_options,
+    check_statistics_options,
+    check_symmetry_init,
+    check_symmetry_model,
+    fit_route,
+)
+from ..solvers.robust import RunningScale, robust_nlms_sequence
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
-from ..solvers.robust import DEFAULT_MAX_ITER as ROBUST_MAX_ITER
-from ..solvers.robust import DEFAULT_TOL as ROBUST_TOL
-from ..solvers.robust import RunningScale, check_robust_options, irls, robust_nlms_sequence
+from ..solvers.tensor_lstsq import REFINE_PASSES  # noqa: F401
+from ..solvers.tensor_lstsq import control_point_digits as _digits
 from ._bayes import BayesMixin
 
 VARIANTS = ("bezier", "spline")
-METHODS = ("lstsq", "pls", "bayes")
-FIT_METHODS = METHODS + ("symmetry",)  # symmetry needs the samples (normalisation), not only statistics
-SYMMETRY_INITS = ("lstsq", "linear", "current")
-# Ridge (per sample, trigonometric coordinates, normalised data) that defines the LLMS start of a
-# symmetry fit when the normal equations are singular (fewer samples than 3**dof).
-_SYMMETRY_START_RIDGE = 1e-9
-INCREMENTAL_METHODS = ("nlms", "rls")
-RIDGE_SPACES = ("trig", "bezier")
-SOLVERS = ("normal", "qr")  # statistics of fit_statistics: normal equations or a streamed QR factor
-# Iterative refinement of the exact LLMS fit (fit()): at most this many passes over the samples.
-REFINE_PASSES = 2
 
-# Bound on the elements of one materialised chunk (basis rows in fits, partial contractions in
-# prediction): 2**23 float64 = 64 MiB.
-CHUNK_ELEMENTS = 2**23
+# Bound on the elements of one materialised chunk (:mod:`kbm_torch._chunks`); read at every call,
+# so a test can shrink it here.
+CHUNK_ELEMENTS = _DEFAULT_CHUNK_ELEMENTS
 
 
 class KBM(BayesMixin, nn.Module):
     """Kinematic Bézier Map ``(..., dof) -> (..., out_features)``.
 
     Args:
-        dof: number of revolute joints.
+        dof: number of joints (revolute unless joint_types says otherwise).
         out_features: output width: 3 (position), 9 (rotation entries), 12 (3x4 pose), any.
         alpha: opening angle(s) of the Bézier variant, scalar or ``(dof,)``, radians in (0, pi),
             not pi/2. Least-squares predictions do not depend on it; NLMS, PLS-1 and the
@@ -81,10 +85,19 @@ class KBM(BayesMixin, nn.Module):
         variant: ``"bezier"`` (thesis eq. 3.16) or ``"spline"`` (hyperparameter-free, eq. 3.25 ff.).
         joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the robot it models (IK and subdivision
             respect them); default ``[-pi, pi]`` per joint.
+        joint_types: per joint ``"revolute"`` or ``"prismatic"`` (None: all revolute). A prismatic
+            joint (metres) has the features ``(1, s, s**2)`` of ``s = (d - centre) / half_width`` of its
+            stroke and the quadratic Bernstein basis on the stroke (:mod:`kbm_torch.basis.joint_types`:
+            exact, forward kinematics is affine in d); ``alpha`` / ``variant`` apply to revolute joints.
+        stroke: ``[low, high]`` (metres) of the prismatic joints: one pair for all, ``(n_prismatic, 2)``
+            or ``(dof, 2)`` (e.g. the joint limits); default ``(-1, 1)``. :meth:`for_robot` takes the
+            kinds and strokes from a robot.
         dtype, device: of the buffers.
 
     Buffers: ``control_points (3**dof, out_features)``, ``matrices (dof, 3, 3)`` (per-joint map from
-    ``(1, cos, sin)`` to the normalised basis), ``alpha (dof,)``, ``fitted ()``, ``joint_limits (dof, 2)``.
+    the joint's features, ``(1, cos, sin)`` or ``(1, s, s**2)``, to the normalised basis), ``alpha (dof,)``,
+    ``fitted ()``, ``joint_limits (dof, 2)``, ``stroke (dof, 2)`` (rows of revolute joints unused) and the
+    unsaved ``prismatic (dof,)`` mask.
 
     Kinematics (:class:`kbm_torch.kinematics.KinematicsModel`): a 12-output model (rows of
     ``[R | p]``) has ``pose``, ``position``, ``pose_jacobian`` (geometric, through the projection
@@ -110,6 +123,8 @@ class KBM(BayesMixin, nn.Module):
         alpha: float | torch.Tensor = math.pi / 4,
         variant: str = "bezier",
         joint_limits=None,
+        joint_types=None,
+        stroke=None,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
     ):
@@ -126,6 +141,8 @@ class KBM(BayesMixin, nn.Module):
         self.dof = dof
         self.out_features = out_features
         self.variant = variant
+        self.joint_types = basis.check_joint_types(joint_types, dof)  # the joint-type branch: basis.joint_types
+        self.has_prismatic = "prismatic" in self.joint_types
         if variant == "bezier":
             a = torch.as_tensor(alpha, dtype=torch.float64).flatten()
             if a.numel() == 1:
@@ -137,6 +154,10 @@ class KBM(BayesMixin, nn.Module):
         else:
             a = torch.full((dof,), math.pi / 3, dtype=torch.float64)
             mats = basis.spline_matrix(dtype=torch.float64).expand(dof, 3, 3).clone()
+        mats = basis.joint_type_matrices(mats, basis.prismatic_mask(self.joint_types))  # Bernstein where prismatic
+        # prismatic: derived from joint_types (checked in the extra state), so not saved; stroke: saved
+        self.register_buffer("prismatic", basis.prismatic_mask(self.joint_types, device=device), persistent=False)
+        self.register_buffer("stroke", basis.check_stroke(stroke, self.joint_types).to(dtype=dtype, device=device))
         self.register_buffer("alpha", a.to(dtype=dtype, device=device))
         self.register_buffer("matrices", mats.to(dtype=dtype, device=device))
         self.register_buffer("control_points", torch.zeros(3**dof, out_features, dtype=dtype, device=device))
@@ -148,6 +169,35 @@ class KBM(BayesMixin, nn.Module):
         self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
         self._init_posterior()  # posterior_mean, posterior_cov, noise_std: set by Bayesian fits
         self.fit_info_ = None
+
+    @classmethod
+    def for_robot(cls, robot, out_features: int = 3, **kwargs) -> "KBM":
+        """An unfitted KBM of a robot's independent joints, with its joint kinds and limits.
+
+        Kinds from :func:`~kbm_torch.robots.coupling.kbm_joint_types` (prismatic where a joint moves
+        prismatic path joints only), strokes of the prismatic joints and ``joint_limits`` from the
+        robot's (URDF) limits. Refuses robots that no KBM represents exactly
+        (:func:`~kbm_torch.robots.coupling.check_kbm_representable`).
+
+        Args:
+            robot: a :class:`~kbm_torch.robots.Robot` (``dof``, ``joint_limits``, ``joint_types``, ``coupling``).
+            out_features: 3 (positions), 12 (rows of ``[R | p]``), ...
+            kwargs: ``alpha``, ``variant``, ``dtype`` (default the robot's), ``device`` (default the robot's).
+
+        Example:
+            >>> model = KBM.for_robot(robot, 12).fit(theta, robot_features)  # doctest: +SKIP
+        """
+        from ..robots.coupling import check_kbm_representable, kbm_joint_types
+
+        taken = [k for k in ("joint_types", "stroke", "joint_limits") if k in kwargs]
+        if taken:
+            raise ValueError(f"for_robot takes {', '.join(taken)} from the robot; build KBM(...) directly to set them")
+        kinds = kbm_joint_types(robot)
+        check_kbm_representable(robot, joint_types=kinds)
+        limits = torch.as_tensor(robot.joint_limits).detach().to("cpu", torch.float64)
+        kwargs.setdefault("dtype", getattr(robot, "dtype", None))
+        kwargs.setdefault("device", getattr(robot, "device", None))
+        return cls(robot.dof, out_features, joint_types=kinds, stroke=limits, joint_limits=limits, **kwargs)
 
     # ----------------------------------------------------------------- gradient mode
     @atomic
@@ -179,12 +229,22 @@ class KBM(BayesMixin, nn.Module):
         return f"dof={self.dof}, out_features={self.out_features}, variant={self.variant!r}"
 
     def get_extra_state(self):
-        return {"dof": self.dof, "out_features": self.out_features, "variant": self.variant}
+        state = {"dof": self.dof, "out_features": self.out_features, "variant": self.variant}
+        if self.has_prismatic:  # all-revolute models keep the extra state of older checkpoints
+            state["joint_types"] = list(self.joint_types)
+        return state
 
     def set_extra_state(self, state):
         if not isinstance(state, dict):
             raise ValueError(f"corrupt KBM checkpoint: extra state is {type(state).__name__}, expected dict")
         mine = self.get_extra_state()
+        if "joint_types" in state and list(state["joint_types"]) != mine.get("joint_types", ["revolute"] * self.dof):
+            raise ValueError(
+                f"checkpoint is for a KBM with joint_types {list(state['joint_types'])}, this model has "
+                f"{list(self.joint_types)}; build a KBM with the checkpoint's joint_types"
+            )
+        if "joint_types" in state:
+            state = {**state, "joint_types": list(state["joint_types"])}
         if state != mine:
             raise ValueError(f"checkpoint is for a KBM with {state}, this model has {mine}; build a matching KBM")
 
@@ -226,6 +286,10 @@ class KBM(BayesMixin, nn.Module):
             expected = basis.bezier_matrix(a)
         else:
             expected = basis.spline_matrix(dtype=torch.float64).expand(self.dof, 3, 3)
+        expected = basis.joint_type_matrices(expected, self.prismatic.cpu())  # Bernstein rows of prismatic joints
+        stroke = state_dict.get(prefix + "stroke")
+        if stroke is not None and self.has_prismatic and not bool((stroke[self.prismatic.to(stroke.device), 1] > stroke[self.prismatic.to(stroke.device), 0]).all()):
+            raise ValueError("corrupt checkpoint: a prismatic joint's stroke has low >= high")
         # rounding of the stored alpha and matrices: ~eps of their dtype (float16: 1e-3), amplified a little
         tol = max(1e-10, 64 * torch.finfo(mats.dtype).eps)
         if self.variant == "spline" and not torch.allclose(a, self.alpha.detach().to("cpu", torch.float64), rtol=tol, atol=tol):
@@ -252,6 +316,7 @@ class KBM(BayesMixin, nn.Module):
         self._prepare_posterior_load(state_dict, prefix)
         # checkpoints from before joint_limits was a buffer: keep this model's limits
         state_dict.setdefault(prefix + "joint_limits", self.joint_limits.clone())
+        state_dict.setdefault(prefix + "stroke", self.stroke.clone())  # checkpoints from before joint types
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ----------------------------------------------------------------- validation
@@ -279,8 +344,17 @@ class KBM(BayesMixin, nn.Module):
         h = basis.split_point(self.dof)
         return 3**h * self.out_features + 3 ** (self.dof - h) + 3**h
 
-    def _chunk_rows(self, per_row: int) -> int:
-        return max(1, CHUNK_ELEMENTS // max(per_row, 1))
+    def _chunk_elements(self) -> int:
+        """Elements of one chunk of intermediates (the module's ``CHUNK_ELEMENTS``, read per call)."""
+        return CHUNK_ELEMENTS
+
+    def _design(self, theta: torch.Tensor, x: torch.Tensor, dtype: torch.dtype | None = None) -> TensorDesign:
+        """The samples ``(..., dof)``, ``(..., out)`` as a flat :class:`~kbm_torch.solvers.TensorDesign`
+        of this model's basis (``dtype``: of the rows; default the model's)."""
+        flat_t, flat_x = theta.reshape(-1, self.dof), x.reshape(-1, self.out_features)
+        if dtype is not None:
+            flat_t, flat_x = flat_t.to(dtype), flat_x.to(dtype)
+        return TensorDesign(flat_t, flat_x, self._joint_basis, self.n_parameters, self._chunk_elements())
 
     # ----------------------------------------------------------------- prediction
     def forward(self, theta: torch.Tensor) -> torch.Tensor:
@@ -288,12 +362,9 @@ class KBM(BayesMixin, nn.Module):
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
-        step = self._chunk_rows(self._contraction_width())
-        parts = [
-            basis.contract(self.control_points, self._joint_basis(flat[i : i + step], self.matrices))
-            for i in range(0, flat.shape[0], step)
-        ]
-        out = torch.cat(parts) if parts else flat.new_zeros(0, self.out_features)
+        out = map_rows(lambda t: basis.contract(self.control_points, self._joint_basis(t, self.matrices)), flat,
+                       per_row=self._contraction_width(), empty=flat.new_zeros(0, self.out_features),
+                       elements=self._chunk_elements())
         return out.reshape(*theta.shape[:-1], self.out_features)
 
     @atomic
@@ -313,13 +384,11 @@ class KBM(BayesMixin, nn.Module):
         """Validated ``(..., dof)`` -> outputs ``(B, out)`` and raw Jacobian ``(B, out, dof)`` (flat batch)."""
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
-        step = self._chunk_rows(self._contraction_width() * (self.dof + 1))
         values, jacs = [flat.new_zeros(0, self.out_features)], [flat.new_zeros(0, self.out_features, self.dof)]
-        for i in range(0, flat.shape[0], step):
-            t = flat[i : i + step]
-            phi = self._joint_basis(t, self.matrices)
-            dphi = self._joint_basis_derivative(t, self.matrices)
-            value, jac = basis.contract_with_jacobian(self.control_points, phi, dphi)
+        for part in row_slices(flat.shape[0], self._contraction_width() * (self.dof + 1), elements=self._chunk_elements()):
+            t = flat[part]
+            value, jac = basis.contract_with_jacobian(
+                self.control_points, self._joint_basis(t, self.matrices), self._joint_basis_derivative(t, self.matrices))
             values.append(value)
             jacs.append(jac)
         return torch.cat(values), torch.cat(jacs)
@@ -356,7 +425,7 @@ class KBM(BayesMixin, nn.Module):
         """Proper SE(3) poses ``(..., 4, 4)`` from a 12-output model (rotation projected onto SO(3)
         by the polar factor; differentiable, also at exact rotations)."""
         self._require_pose("pose()")
-        return features_to_se3(self.forward(theta))
+        return features_to_pose(self.forward(theta))
 
     def position(self, theta: torch.Tensor) -> torch.Tensor:
         """End-effector position ``(..., dof) -> (..., 3)`` of a 3- or 12-output model (differentiable)."""
@@ -380,7 +449,7 @@ class KBM(BayesMixin, nn.Module):
         """:meth:`pose` ``(..., 4, 4)`` and :meth:`pose_jacobian` ``(..., 6, dof)`` from one pass."""
         self._require_pose("pose_and_jacobian()")
         theta = self._theta(theta)
-        pose, dpose = features_to_se3_derivatives(*self._value_and_jacobian(theta))
+        pose, dpose = features_to_pose_derivatives(*self._value_and_jacobian(theta))
         batch = theta.shape[:-1]
         return pose.reshape(*batch, 4, 4), twist_jacobian(pose, dpose).reshape(*batch, 6, self.dof)
 
@@ -391,8 +460,11 @@ class KBM(BayesMixin, nn.Module):
 
     # ----------------------------------------------------------------- basis rows
     def _joint_features(self, theta: torch.Tensor) -> torch.Tensor:
-        """Per-joint feature values ``(..., dof, 3)`` (``(1, cos, sin)`` of each joint angle)."""
-        return basis.trig_features(theta)
+        """Per-joint feature values ``(..., dof, 3)``: ``(1, cos, sin)`` of a revolute joint's angle,
+        ``(1, s, s**2)`` of a prismatic joint's normalised coordinate (:func:`basis.joint_features`)."""
+        if not self.has_prismatic:
+            return basis.trig_features(theta)
+        return basis.joint_features(theta, self.prismatic, self.stroke.to(theta))
 
     def _joint_basis(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
         """Per-joint basis values ``(..., dof, 3)``: ``matrices`` applied to :meth:`_joint_features`."""
@@ -400,7 +472,10 @@ class KBM(BayesMixin, nn.Module):
 
     def _joint_basis_derivative(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
         """``d/dtheta_j`` of :meth:`_joint_basis`, ``(..., dof, 3)``."""
-        return torch.einsum("jkl,...jl->...jk", matrices, basis.trig_features_derivative(theta))
+        if not self.has_prismatic:
+            return torch.einsum("jkl,...jl->...jk", matrices, basis.trig_features_derivative(theta))
+        dfeat = basis.joint_features_derivative(theta, self.prismatic, self.stroke.to(theta))
+        return torch.einsum("jkl,...jl->...jk", matrices, dfeat)
 
     def basis_rows(self, theta: torch.Tensor) -> torch.Tensor:
         """Materialised normalised basis ``(n, dof) -> (n, 3**dof)`` (for fits and NLMS; chunk it)."""
@@ -410,15 +485,10 @@ class KBM(BayesMixin, nn.Module):
     @atomic
     @torch.no_grad()
     def set_feature_map(self, theta) -> "KBM":
-        """Precondition the fit statistics for the distribution of ``theta``.
-
-        Normal equations square the condition number, and in the plain ``(1, cos, sin)`` or Bézier
-        coordinates small training regions are badly conditioned (for |theta| <= 45 deg the 6-joint
-        Gram matrix has condition ~1e15 in trig coordinates). The statistics are therefore
-        accumulated for the features ``W_j (1, cos theta_j, sin theta_j)`` with ``W_j`` whitening the
-        empirical per-joint second moments. This changes no result in exact arithmetic, only the
-        rounding. :meth:`fit` calls it; call it yourself before streaming :meth:`fit_statistics`
-        (every process of a distributed fit must use the same map).
+        """Precondition the fit statistics for the distribution of ``theta``: ``feature_map`` whitens
+        each joint's features (:mod:`kbm_torch.solvers.whitening`; no result changes in exact
+        arithmetic, only the rounding). :meth:`fit` calls it; call it yourself before streaming
+        :meth:`fit_statistics` (every process of a distributed fit must use the same map).
 
         Args:
             theta: ``(..., dof)`` representative joint angles (e.g. the first chunk).
@@ -435,28 +505,12 @@ class KBM(BayesMixin, nn.Module):
             low, high: scalars or ``(dof,)`` bounds in radians, ``low < high``.
             points: quadrature nodes per joint (midpoint rule).
         """
-        lo = torch.as_tensor(low, dtype=torch.float64).expand(self.dof)
-        hi = torch.as_tensor(high, dtype=torch.float64).expand(self.dof)
-        if not bool((hi > lo).all()):
-            raise ValueError(f"need low < high for every joint, got low={lo.tolist()}, high={hi.tolist()}")
-        u = (torch.arange(points, dtype=torch.float64) + 0.5) / points  # (points,)
-        nodes = lo + (hi - lo) * u[:, None]  # (points, dof): per-joint marginals, uniform
+        nodes = box_nodes(low, high, self.dof, points)  # (points, dof): per-joint marginals, uniform
         return self._set_feature_map(nodes.to(device=self.control_points.device, dtype=self.control_points.dtype))
 
     def _set_feature_map(self, theta: torch.Tensor) -> "KBM":
-        flat = theta.reshape(-1, self.dof)
-        if flat.shape[0] == 0:
-            raise ValueError("set_feature_map needs at least one sample")
-        second = torch.zeros(self.dof, 3, 3, dtype=torch.float64, device=flat.device)
-        step = self._chunk_rows(3 * self.dof)
-        for i in range(0, flat.shape[0], step):
-            t = self._joint_features(flat[i : i + step].double())  # (n, dof, 3)
-            second += torch.einsum("njk,njl->jkl", t, t)
-        second /= flat.shape[0]
-        jitter = 1e-10 * second.diagonal(dim1=-2, dim2=-1).sum(-1)
-        eye = torch.eye(3, dtype=second.dtype, device=second.device)
-        chol = torch.linalg.cholesky(second + jitter[:, None, None] * eye)
-        self.feature_map.copy_(torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False))
+        wmap = whitening_maps(self._joint_features, theta.reshape(-1, self.dof), elements=self._chunk_elements())
+        self.feature_map.copy_(wmap)
         return self
 
     @atomic
@@ -489,12 +543,6 @@ class KBM(BayesMixin, nn.Module):
         theta = self._theta(theta)
         return self._accumulate(theta, self._targets(theta, x), stats)
 
-    def _circle_map(self) -> torch.Tensor:
-        """``(dof, 3, 3)`` maps ``diag(1, sqrt2, sqrt2)``: features orthonormal for angles uniform on the
-        circle and bounded by ``sqrt2`` per joint everywhere (the coordinates of exact LLMS)."""
-        d = torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64, device=self.feature_map.device)
-        return torch.diag(d).expand(self.dof, 3, 3)
-
     def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats):
         if stats is None:
             stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
@@ -505,14 +553,9 @@ class KBM(BayesMixin, nn.Module):
             )
         qr = isinstance(stats, StreamingQR)
         dtype = stats.dtype if qr else stats.gram.dtype
-        flat_t = theta.reshape(-1, self.dof).to(dtype)
-        flat_x = x.reshape(-1, self.out_features)
-        wmap = (self._circle_map() if qr else self.feature_map).to(device=flat_t.device, dtype=dtype)
-        step = self._chunk_rows(self.n_parameters)
-        for i in range(0, flat_t.shape[0], step):
-            phi = self._joint_basis(flat_t[i : i + step], wmap)  # (n, dof, 3)
-            stats.update(basis.tensor_product_rows(phi), flat_x[i : i + step])
-        return stats
+        # features: circle coordinates for a QR factor (exact LLMS), feature_map for the normal equations
+        wmap = circle_maps(self.dof, device=self.feature_map.device) if qr else self.feature_map
+        return self._design(theta, x, dtype).accumulate(wmap.to(device=theta.device, dtype=dtype), stats)
 
     @atomic
     def fit_from_statistics(
@@ -532,13 +575,17 @@ class KBM(BayesMixin, nn.Module):
             stats: from :meth:`fit_statistics`: :class:`~kbm_torch.solvers.NormalEquations` (any
                 method; under the same ``feature_map``) or :class:`~kbm_torch.solvers.StreamingQR`
                 (``method="lstsq"`` with or without ridge).
+            method: ``"lstsq"`` (default), ``"pls"`` or ``"bayes"`` (``"symmetry"`` needs the samples).
+            ridge, ridge_space: penalty per sample and what it penalises (``method="lstsq"``).
+            e_max: RMS residual at which PLS-1 stops (``method="pls"``).
+            hyper, prior_mean: prior of ``method="bayes"`` (``hyper`` None: maximise the evidence).
         """
         if method == "symmetry":
             raise ValueError(
                 "method='symmetry' normalises the raw samples (thesis eq. 4.20/4.21), which the statistics "
                 "do not allow: call fit(theta, x, method='symmetry')"
             )
-        _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
+        check_statistics_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
         if stats.count == 0:
             raise ValueError("no samples: fit() needs at least one (theta, x) pair")
         if isinstance(stats, StreamingQR):
@@ -547,134 +594,22 @@ class KBM(BayesMixin, nn.Module):
                     f"method={method!r} needs the normal equations: accumulate them with fit_statistics(..., solver='normal')"
                 )
             self._clear_posterior()
-            return self._fit_from_qr(stats, ridge=ridge, ridge_space=ridge_space)
+            solved = solve_qr(stats, ridge=ridge, ridge_space=ridge_space, matrices=self.matrices,
+                              feature_map=self.feature_map, stacklevel=3)
+            return self._set_from_coordinates(*solved)
         if method == "bayes":
             return self._fit_bayes(stats, hyper=hyper, prior_mean=prior_mean)
         self._clear_posterior()
-        bez = self.matrices.to(stats.gram)  # A_j: Bézier basis = A_j (1, cos, sin)
-        wmap = self.feature_map.to(stats.gram)  # W_j: accumulated features = W_j (1, cos, sin)
-        # Solve in coordinates u = kron(U_j) (1, cos, sin): the preconditioned ones for plain LLMS,
-        # those the penalty acts on for ridge (trig: U = I; control points: U = A), the Bézier basis
-        # for PLS-1 (defined there). Control points are then C = kron(A_j^-T U_j^T) v.
-        if method == "pls" or (ridge > 0 and ridge_space == "bezier"):
-            coords = bez
-        elif ridge > 0:
-            coords = torch.eye(3, dtype=bez.dtype, device=bez.device).expand_as(bez)
-        else:
-            coords = wmap
-        if coords is not wmap:
-            stats = kron_transformed(stats, coords @ torch.linalg.inv(wmap))
-        if method == "lstsq":
-            # ridge is per sample: mean squared error + ridge * ||v||^2.
-            v, info = stats.solve(ridge * stats.count if ridge > 0 else None)
-        else:
-            v, info = pls1(stats, e_max=0.0 if e_max is None else float(e_max))
-        return self._set_from_coordinates(v, coords, info)
-
-    def _fit_from_qr(self, stats: StreamingQR, *, ridge: float, ridge_space: str) -> "KBM":
-        """LLMS / ridge from a QR factor in the circle coordinates (see :meth:`fit_statistics`).
-
-        Ridge adds the rows ``sqrt(ridge n) L`` to the factor, with ``L v`` the trigonometric
-        coefficients (diagonal) or the control points. Without ridge, a factor that is singular in
-        the circle coordinates (e.g. a narrow training box) is judged as the normal equations judge
-        it, in the ``feature_map`` coordinates: full rank there gives the plain solution, otherwise
-        the minimum-norm solution in those coordinates, with the usual warning.
-        """
-        circle = self._circle_map().to(stats.dtype)
-        p = self.n_parameters
-        if ridge > 0:
-            if ridge_space == "trig":  # w_trig = kron(diag(1, sqrt2, sqrt2)) v: weights kron(1, 2, 2)
-                rows = ridge * stats.count * basis.tensor_product_rows(circle.diagonal(dim1=-2, dim2=-1)[None] ** 2)[0]
-            else:  # control points C = T v with T = kron(A_j^-T U_j^T)
-                rows = (ridge * stats.count) ** 0.5 * basis.kron_apply(self._to_control_points(circle), torch.eye(p, dtype=stats.dtype, device=stats.device))
-            v, info = stats.solve(rows)
-            return self._set_from_coordinates(v, circle, info)
-        r, qty = stats.r, stats.qty
-        rtol = default_rtol(p, stats.dtype)
-        if r.shape[0] == p:
-            diag = r.diagonal().abs()
-            if float(diag.min()) > rtol * float(diag.max()):
-                v = torch.linalg.solve_triangular(r, qty, upper=True)
-                return self._set_from_coordinates(v, circle, stats._info("qr", p, v))
-        # Singular in circle coordinates: decide and solve in the feature_map coordinates
-        # f_w = kron(M_j) f_u, M_j = W_j U_j^-1, whose R factor is R M^T; cut-off sqrt(rtol) on its
-        # singular values = rtol on the eigenvalues of the normal equations (NormalEquations.solve).
-        mk = self.feature_map.to(stats.dtype) @ torch.linalg.inv(circle)
-        r_w = basis.kron_apply(mk, r.T).T
-        v_w, rank = pinv_svd_apply(r_w, qty, rtol**0.5)
-        if rank < p:
-            if stats.count < p:
-                warn_underdetermined(stats.count, p, stacklevel=4)
-            else:
-                warn_rank_deficient_design(stats.count, p, stacklevel=4)
-        v = basis.kron_apply(mk.transpose(-1, -2), v_w)
-        return self._set_from_coordinates(v, circle, stats._info("svd", rank, v))
-
-    @torch.no_grad()
-    def _fit_refined(self, theta: torch.Tensor, x: torch.Tensor) -> "KBM":
-        """Exact LLMS for ``n >= 3**dof`` samples: the preconditioned normal equations, then iterative
-        refinement of the solution in the circle coordinates with residuals from the samples.
-
-        Where precision goes (6R thesis arm, 3 * 3**6 samples in +-45 deg, every joint at +-160 deg):
-        not in the Cholesky factor (it agrees with an SVD solve to 1e-14 in those coordinates), but
-        in the coordinates themselves. The whitened per-joint features that make the normal
-        equations well conditioned (condition ~50 for the design) grow ~20x per joint outside the
-        training box, so their rounding-level errors extrapolate to ~1e-7 whatever the solver. In the
-        circle coordinates ``kron_j diag(1, sqrt2, sqrt2) (1, cos, sin)`` (bounded everywhere, design
-        condition ~1e7) the same errors stay ~1e-9, but the normal equations there are singular in
-        float64. So the whitened Cholesky factor serves as the preconditioner of a refinement
-        ``v <- v + M^T G_w^-1 M F_u^T (x - F_u v)`` whose residuals are computed in circle
-        coordinates: each pass streams the samples in chunks again (memory O(P^2)), about 10 % of
-        the accumulation, and the passes stop when a correction no longer shrinks
-        (at most ``REFINE_PASSES``). Singular normal equations take the minimum-norm route of
-        :meth:`fit_from_statistics` unchanged.
-        """
-        stats = self._accumulate(theta, x, None)
-        gram = stats.gram
-        p = self.n_parameters
-        chol, bad = torch.linalg.cholesky_ex(gram)
-        if int(bad) != 0 or float((chol.diagonal() ** 2).min()) <= default_rtol(p, gram.dtype) * float(gram.diagonal().max()):
-            return self.fit_from_statistics(stats)  # singular: minimum norm + warning, as before
-        self._clear_posterior()
-        circle = self._circle_map().to(gram)
-        mk = self.feature_map.to(gram) @ torch.linalg.inv(circle)  # f_w = kron(M_j) f_u
-        v = basis.kron_apply(mk.transpose(-1, -2), torch.cholesky_solve(stats.moment, chol))  # circle coordinates
-        flat_t = theta.reshape(-1, self.dof).to(gram.dtype)
-        flat_x = x.reshape(-1, self.out_features).to(gram.dtype)
-        step = self._chunk_rows(self.n_parameters)
-        previous = math.inf
-        # Samples that fit in one chunk: build their rows once for every pass (the rows dominate a pass).
-        one_chunk = basis.tensor_product_rows(self._joint_basis(flat_t, circle)) if flat_t.shape[0] <= step else None
-        for _ in range(REFINE_PASSES):
-            g = torch.zeros_like(v)
-            sse = v.new_zeros(self.out_features)
-            for i in range(0, flat_t.shape[0], step):
-                rows = one_chunk if one_chunk is not None else basis.tensor_product_rows(
-                    self._joint_basis(flat_t[i : i + step], circle))
-                res = flat_x[i : i + step] - rows @ v
-                g.addmm_(rows.T, res)
-                sse += res.pow(2).sum(0)
-            delta = basis.kron_apply(mk.transpose(-1, -2), torch.cholesky_solve(basis.kron_apply(mk, g), chol))
-            size = float(delta.abs().max())
-            if size >= previous:  # stagnated at the rounding level
-                break
-            v += delta
-            previous = size / 2  # continue only while corrections at least halve
-        info = SolveInfo("cholesky", p, stats.count, p, (sse / stats.count).sqrt())
-        return self._set_from_coordinates(v, circle, info)
-
-    def _to_control_points(self, coords: torch.Tensor) -> torch.Tensor:
-        """Per-joint ``A_j^-T U_j^T`` mapping coefficients in ``coords`` (``U_j``) to control points."""
-        bez = self.matrices.to(coords)
-        return torch.linalg.solve(bez.transpose(-1, -2), coords.transpose(-1, -2))
+        return self._set_from_coordinates(*solve_statistics(
+            stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, matrices=self.matrices,
+            feature_map=self.feature_map, stacklevel=3))
 
     @torch.no_grad()  # also when the control points are a Parameter (gradient mode)
     def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info) -> "KBM":
         """Set the control points from coefficients ``v (P, out)`` of the features
         ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
         ``C = kron(A_j^-T U_j^T) v``."""
-        to_cp = self._to_control_points(coords.to(v))
-        cp = basis.kron_apply(to_cp, v)
+        cp = coordinates_to_control_points(v, coords, self.matrices)
         cast = cp.to(self.control_points)
         if not bool(torch.isfinite(cast).all()):
             where = "the solve" if not bool(torch.isfinite(cp).all()) else f"the cast to {self.control_points.dtype}"
@@ -709,218 +644,103 @@ class KBM(BayesMixin, nn.Module):
     ) -> "KBM":
         """Batch learning from samples (thesis ch. 4.1, 4.2, 4.4; Bayesian: beyond the thesis).
 
-        ``"lstsq"`` (LLMS) is exact to ~1e-9 also far outside the training box (:meth:`_fit_refined`):
-        the normal equations of the preconditioned features, streamed in bounded chunks and solved by
-        Cholesky, give the start, and refinement passes over the samples with residuals in the
-        bounded circle coordinates remove the ~1e-7 extrapolation error of that solve (memory
-        O(9**dof)). With fewer samples than ``3**dof`` or a rank-deficient design it returns the
-        minimum-norm solution and warns. Streamed or distributed, ``fit_statistics(...,
-        solver="qr")`` + :meth:`fit_from_statistics` reach the same accuracy in one pass with a
-        mergeable QR factor (slower: QR costs ~3x the normal equations). ``ridge`` adds ``ridge * ||w||^2`` to the *mean* squared error, acting on
-        the trigonometric coefficients ``w`` (``ridge_space="trig"``, the default and the better
-        extrapolator, KBM_NOTES §2) or on the control points (``"bezier"``). ``"pls"`` is PLS-1 per
-        output, stopping once the RMS training residual is <= ``e_max`` (0: all components = LLMS).
-        ``"bayes"`` is the posterior under a Gaussian prior on the trigonometric coefficients
-        (kernel ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``, mean ``prior_mean``, e.g. a nominal
-        KBM), with hyperparameters ``hyper`` or, when None, those maximising the evidence
-        (``fit_info_`` is then a :class:`~kbm_torch.solvers.BayesInfo`); ``predict(...,
-        return_std=True)`` gives the predictive spread.
+        The options are checked from one table (:mod:`kbm_torch.solvers.fit_options`), the maths is
+        in :mod:`kbm_torch.solvers`:
 
-        ``"symmetry"`` (thesis ch. 4.4, position models of the Bézier variant, dof <= 7) adds to the
-        mean squared error the residuals of the isosceles triangles of the control net, weighted by
-        ``symmetry_weight`` (nu, default 1.0), and minimises by Levenberg-Marquardt (at most
-        ``max_iter`` trial steps, default 150 as in the thesis; tolerance ``tol``, default 1e-10),
-        starting from ``init``: ``"lstsq"`` (default; LLMS, with a tiny ridge when the normal
-        equations are singular), ``"linear"`` (:meth:`init_linear`) or ``"current"`` (the present
-        control points). See :meth:`_fit_symmetry`; ``fit_info_`` is a
-        :class:`~kbm_torch.solvers.SymmetryInfo`.
-
-        ``loss="huber"`` / ``"tukey"`` (``method="lstsq"`` without ridge) fits robustly against
-        mislabelled frames: IRLS from the LLMS fit, weights from the norm of each sample's residual
-        row, threshold ``1.345 s`` / ``4.685 s`` with ``s = loss_scale`` or, by default, the MAD
-        ``1.4826 median(|r|)`` re-estimated per iteration; weighted normal equations streamed in
-        chunks (memory O(9**dof)); at most ``max_iter`` iterations (default 50), converged when the
-        largest coefficient change is <= ``tol`` (default 1e-6) times the largest coefficient, else a
-        :class:`~kbm_torch.solvers.robust.ConvergenceWarning`. ``fit_info_`` is a
-        :class:`~kbm_torch.solvers.robust.RobustInfo` (``weights``: per-sample, small = suspect frame).
-        See :mod:`kbm_torch.solvers.robust`.
+        - ``"lstsq"`` (LLMS): exact to ~1e-9 also far outside the training box
+          (:func:`~kbm_torch.solvers.refined_lstsq`, memory O(9**dof)); fewer samples than ``3**dof``
+          or a rank-deficient design: the minimum-norm solution and a warning
+          (:func:`~kbm_torch.solvers.min_norm_lstsq`). ``ridge`` adds ``ridge * ||w||^2`` to the *mean*
+          squared error. ``loss="huber"`` / ``"tukey"`` fits robustly against mislabelled frames (IRLS,
+          :mod:`kbm_torch.solvers.robust`; ``fit_info_.weights``: small = suspect frame).
+          Streamed or distributed: :meth:`fit_statistics` + :meth:`fit_from_statistics`.
+        - ``"pls"``: PLS-1 per output, stopping once the RMS training residual is <= ``e_max``.
+        - ``"bayes"``: the posterior under a Gaussian prior on the trigonometric coefficients (kernel
+          ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``; :func:`~kbm_torch.solvers.fit_posterior`);
+          ``predict(..., return_std=True)`` gives the predictive spread.
+        - ``"symmetry"`` (position models of the Bézier variant, dof <= 7): the mean squared error plus
+          the residuals of the isosceles triangles of the control net, by Levenberg-Marquardt
+          (:func:`~kbm_torch.solvers.symmetry_fit_samples`).
 
         Args:
             theta: ``(..., dof)`` joint angles (radians).
             x: ``(..., out_features)`` targets.
             method: ``"lstsq"`` (default), ``"pls"``, ``"bayes"`` or ``"symmetry"``.
             ridge: penalty per sample (``method="lstsq"``), >= 0.
-            ridge_space: ``"trig"`` (default) or ``"bezier"``: what the ridge penalises.
-            e_max: RMS residual at which PLS-1 stops (``method="pls"``).
+            ridge_space: what the ridge penalises: ``"trig"`` (default; the trigonometric coefficients,
+                the better extrapolator, KBM_NOTES §2) or ``"bezier"`` (the control points).
+            e_max: RMS residual at which PLS-1 stops (``method="pls"``; default 0: all components = LLMS).
             hyper: prior hyperparameters (``method="bayes"``; None: maximise the evidence).
-            prior_mean: prior mean (``method="bayes"``).
-            symmetry_weight, init: of ``method="symmetry"``.
-            max_iter, tol: iteration limit and tolerance of ``method="symmetry"`` or of a robust loss.
-            loss: ``"squared"`` (default), ``"huber"`` or ``"tukey"``.
-            loss_scale: fixed positive scale ``s`` of the residual norms for a robust loss (None: MAD).
+            prior_mean: prior mean, a KBM (e.g. a nominal model) or control points (``method="bayes"``).
+            symmetry_weight: weight nu of the symmetry term (``method="symmetry"``; default 1.0).
+            init: start of ``method="symmetry"``: ``"lstsq"`` (default; with a tiny ridge when the
+                normal equations are singular), ``"linear"`` (:meth:`init_linear`) or ``"current"``.
+            max_iter: iteration limit: LM trial steps of ``method="symmetry"`` (default 150, as in the
+                thesis) or IRLS iterations of a robust loss (default 50); reaching it warns
+                (:class:`~kbm_torch.exceptions.ConvergenceWarning`).
+            tol: tolerance of ``method="symmetry"`` (default 1e-10) or of a robust loss (default 1e-6,
+                relative change of the coefficients).
+            loss: ``"squared"`` (default), ``"huber"`` or ``"tukey"`` (``method="lstsq"`` without ridge).
+            loss_scale: fixed positive scale ``s`` of the residual norms for a robust loss (None: the MAD
+                ``1.4826 median(|r|)``, re-estimated per iteration).
 
         Returns:
-            ``self``; details of the solve in ``self.fit_info_``.
+            ``self``; ``fit_info_`` says what the solve did: a :class:`~kbm_torch.solvers.SolveInfo`,
+            ``PLSInfo``, ``BayesInfo``, ``SymmetryInfo`` or ``RobustInfo``, each with ``method`` and
+            ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
         """
         theta = self._theta(theta)
         x = self._targets(theta, x)
-        if method not in FIT_METHODS:
-            raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
-        robust = loss != "squared"
-        check_robust_options(loss, loss_scale, max_iter if robust else None, tol if robust else None)
-        if robust and (method != "lstsq" or ridge != 0):
-            raise ValueError(f"loss={loss!r} applies to method='lstsq' without ridge, got method={method!r}, ridge={ridge}")
-        if method == "symmetry":
-            if ridge != 0 or e_max is not None or hyper is not None or prior_mean is not None:
-                raise ValueError(
-                    "method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises"
-                )
-            return self._fit_symmetry(
-                theta,
-                x,
-                symmetry_weight=1.0 if symmetry_weight is None else symmetry_weight,
-                init="lstsq" if init is None else init,
-                max_iter=150 if max_iter is None else max_iter,
-                tol=1e-10 if tol is None else tol,
-            )
-        options = dict(symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol)
-        if robust:  # the robust loss takes max_iter / tol
-            options = dict(symmetry_weight=symmetry_weight, init=init)
-        given = [k for k, v in options.items() if v is not None]
-        if given:
-            raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
-        _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean)
+        opts = check_fit_options(
+            method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean,
+            symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol, loss=loss, loss_scale=loss_scale,
+        )
         n = theta.reshape(-1, self.dof).shape[0]
+        route = fit_route(method, loss=loss, ridge=ridge, n=n, n_parameters=self.n_parameters)
+        if route == "symmetry":
+            return self._fit_symmetry(theta, x, symmetry_weight=opts["symmetry_weight"], init=opts["init"],
+                                      max_iter=opts["max_iter"], tol=opts["tol"])
         if n == 0:
             raise ValueError("no samples: fit() needs at least one (theta, x) pair, got theta of shape "
                              f"{tuple(theta.shape)}")
         self._set_feature_map(theta)
-        if robust:
-            return self._fit_robust(
-                theta, x, loss=loss, loss_scale=loss_scale,
-                max_iter=ROBUST_MAX_ITER if max_iter is None else max_iter, tol=ROBUST_TOL if tol is None else tol,
-            )
-        if method == "lstsq" and ridge == 0 and 0 < n < self.n_parameters:
-            return self._fit_min_norm(theta, x)
-        if method == "lstsq" and ridge == 0:
-            return self._fit_refined(theta, x)
+        if route in ("robust", "min_norm"):  # min_norm: n < 3**dof, the (n, n) kernel, warned
+            design = self._design(theta, x, torch.float64)
+            solved = (robust_lstsq(design, self.feature_map, loss=loss, loss_scale=loss_scale, max_iter=opts["max_iter"],
+                                   tol=opts["tol"], stacklevel=3) if route == "robust"
+                      else min_norm_lstsq(design, self.feature_map, stacklevel=3))
+            self._clear_posterior()
+            return self._set_from_coordinates(*solved)
         stats = self._accumulate(theta, x, None)
+        if route == "refined":  # exact LLMS; singular normal equations: the minimum-norm route below
+            solved = refined_lstsq(self._design(theta, x, torch.float64), stats, self.feature_map)
+            if solved is not None:
+                self._clear_posterior()
+                return self._set_from_coordinates(*solved)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
         )
 
     @torch.no_grad()
-    def _fit_robust(self, theta: torch.Tensor, x: torch.Tensor, *, loss: str, loss_scale, max_iter: int, tol: float) -> "KBM":
-        """Huber / Tukey IRLS (:func:`kbm_torch.solvers.robust.irls`) on the ``feature_map`` features,
-        their rows streamed in chunks every pass (built once when the samples fit in one chunk)."""
-        flat_t = theta.reshape(-1, self.dof).double()
-        flat_x = x.reshape(-1, self.out_features).double()
-        wmap = self.feature_map.to(device=flat_t.device, dtype=torch.float64)
-        step = self._chunk_rows(self.n_parameters)
-        one_chunk = basis.tensor_product_rows(self._joint_basis(flat_t, wmap)) if flat_t.shape[0] <= step else None
-
-        def chunks():
-            if one_chunk is not None:
-                yield one_chunk, flat_x
-                return
-            for i in range(0, flat_t.shape[0], step):
-                yield basis.tensor_product_rows(self._joint_basis(flat_t[i : i + step], wmap)), flat_x[i : i + step]
-
-        v, info = irls(chunks, n_features=self.n_parameters, n_outputs=self.out_features, loss=loss,
-                       loss_scale=loss_scale, max_iter=max_iter, tol=tol, device=flat_t.device)
-        self._clear_posterior()
-        return self._set_from_coordinates(v, wmap, info)
-
-    @torch.no_grad()
-    def _fit_min_norm(self, theta: torch.Tensor, x: torch.Tensor) -> "KBM":
-        """Minimum-norm LLMS for ``n < 3**dof`` samples through the ``(n, n)`` kernel ``U U^T``.
-
-        The same solution as the ``eigh`` pseudo-inverse of the ``(P, P)`` normal equations that
-        :meth:`fit_from_statistics` computes (``v = U^T (U U^T)^+ X`` = ``(U^T U)^+ U^T X``, the same
-        nonzero eigenvalues and cut-off), in the same preconditioned coordinates, at ``O(n^2 P + n^3)``
-        instead of ``O(P^3)`` (an 8-joint fit on 181 samples: about a second instead of minutes).
-        """
-        p = self.n_parameters
-        wmap = self.feature_map.double()
-        flat_t = theta.reshape(-1, self.dof).double()
-        flat_x = x.reshape(-1, self.out_features).double()
-        n = flat_t.shape[0]
-        warn_underdetermined(n, p, stacklevel=3)
-        rows = basis.tensor_product_rows(self._joint_basis(flat_t, wmap))  # (n, P), n < P: smaller than B^T B
-        kernel = rows @ rows.T  # (n, n)
-        coef, rank = pinv_eigh_apply(kernel, flat_x, default_rtol(p, kernel.dtype))  # NormalEquations.solve's cut-off
-        v = rows.T @ coef  # (P, out)
-        rms = (rows @ v - flat_x).pow(2).mean(0).sqrt()
-        self._clear_posterior()
-        return self._set_from_coordinates(v, wmap, SolveInfo("eigh", rank, n, p, rms))
-
-    @torch.no_grad()
     def _fit_symmetry(
         self, theta: torch.Tensor, x: torch.Tensor, *, symmetry_weight: float, init: str, max_iter: int, tol: float
     ) -> "KBM":
-        """Symmetry-constrained fit (thesis ch. 4.4; :mod:`kbm_torch.solvers.symmetry`).
-
-        The optimisation runs in normalised coordinates: ``theta~ = theta - mean(theta)`` (eq. 4.21)
-        and ``x~ = (x - mean(x)) / s`` with ONE scalar ``s = max - min`` of all coordinates of the
-        centred targets (eq. 4.20). A scale per coordinate would distort the triangles of the net
-        (isosceles and opening angle are invariant only under similarities). A shift of the angles
-        keeps the model in the KBM space, so the result is transformed back exactly
-        (:func:`~kbm_torch.solvers.shift_control_points`): ``predict`` takes raw angles and gives
-        the targets' units. The residual guard is ``1e-6 s**2`` (``DEFAULT_GUARD``).
-        """
-        if self.variant != "bezier":
-            raise ValueError(
-                "method='symmetry' needs variant='bezier': the spline variant's control net has another "
-                "geometry (three congruent segments), without the isosceles triangles of eq. 3.19"
-            )
-        if self.out_features != 3:
-            raise ValueError(
-                "method='symmetry' constrains a net of positions: it needs out_features=3, "
-                f"this model has {self.out_features}"
-            )
-        if self.dof > SYMMETRY_MAX_DOF:
-            raise ValueError(
-                f"method='symmetry' supports dof <= {SYMMETRY_MAX_DOF} (a dense system of 3 * 3**dof unknowns), "
-                f"this model has dof = {self.dof}; use lstsq / ridge or a decomposition"
-            )
+        """Symmetry-constrained fit (thesis ch. 4.4; :func:`~kbm_torch.solvers.symmetry_fit_samples`:
+        normalised as eq. 4.20/4.21, transformed back exactly)."""
+        check_symmetry_model(self.variant, self.out_features, self.dof, prismatic=self.has_prismatic,
+                             max_dof=SYMMETRY_MAX_DOF)
         check_symmetry_options(symmetry_weight, max_iter, tol)
-        if init not in SYMMETRY_INITS:
-            raise ValueError(f"init must be one of {SYMMETRY_INITS}, got {init!r}")
-        t = theta.reshape(-1, self.dof).double()
-        y = x.reshape(-1, 3).double()
-        if init == "linear" and t.shape[0] < self.dof + 1:
-            raise ValueError(f"init='linear' needs at least dof + 1 = {self.dof + 1} samples, got {t.shape[0]}")
+        check_symmetry_init(init, theta.reshape(-1, self.dof).shape[0], self.dof)
         if init == "current":
             self._require_fitted()
-        if t.shape[0] == 0:
-            raise ValueError("no samples: fit() needs at least one (theta, x) pair")
-        shift = t.mean(0)  # (dof,) eq. 4.21
-        centre = y.mean(0)  # (3,)
-        scale = float((y - centre).max() - (y - centre).min())  # eq. 4.20: one scalar for all coordinates
-        if not scale > 0:
-            raise ValueError("method='symmetry' needs targets that vary: all x are equal")
-        t_n, y_n = t - shift, (y - centre) / scale
-        # A float64 helper on the normalised data gives the statistics, the start and the basis maps.
-        helper = KBM(self.dof, 3, alpha=self.alpha.double(), dtype=torch.float64, device=t.device)
-        mats = helper.matrices  # (dof, 3, 3)
-        helper._set_feature_map(t_n)
-        stats = helper._accumulate(t_n, y_n, None)
-        if init == "lstsq":
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", (UnderdeterminedWarning, RankDeficientWarning))
-                helper.fit_from_statistics(stats)
-            if helper.fit_info_.method != "cholesky":  # singular: a tiny ridge defines the start
-                helper.fit_from_statistics(stats, ridge=_SYMMETRY_START_RIDGE)
-            start = helper.control_points
-        elif init == "linear":
-            start = helper.init_linear(t_n, y_n).control_points
-        else:
-            start = (shift_control_points(self.control_points.double(), mats, shift) - centre) / scale
-        bezier = kron_transformed(stats, mats @ torch.linalg.inv(helper.feature_map))  # Bézier basis rows
-        cp, info = symmetry_fit(
-            bezier, torch.tan(helper.alpha) ** 2, start, symmetry_weight=symmetry_weight, max_iter=max_iter, tol=tol
+        alpha = self.alpha.double()
+        mats = basis.bezier_matrix(alpha)  # float64 from the stored alpha (a float32 model's too)
+        cp, info = symmetry_fit_samples(
+            theta.reshape(-1, self.dof), x.reshape(-1, 3), alpha=alpha, matrices=mats, joint_basis=self._joint_basis,
+            joint_features=self._joint_features, rho=basis.linear_init_points(mats), init=init,
+            current=self.control_points if init == "current" else None, symmetry_weight=symmetry_weight,
+            max_iter=max_iter, tol=tol, elements=self._chunk_elements(), stacklevel=5,
         )
-        cp = scale * shift_control_points(cp, mats, -shift) + centre  # b(theta) = s b~(theta - mean) + mean
         self._set_feature_map(theta)
         self._clear_posterior()
         self.control_points.copy_(cp.to(self.control_points))
@@ -957,39 +777,35 @@ class KBM(BayesMixin, nn.Module):
                 ``min(1, c / |e|)``, ``c = k * 1.4826 * m``, ``k`` = 1.345 / 4.685, ``m`` a running median
                 of the error norms, kept in ``robust_scale_`` across calls; not in checkpoints).
             loss_scale: fixed positive scale instead of the running estimate (None: estimated).
+
+        Returns:
+            ``self``; ``fit_info_`` an :class:`~kbm_torch.solvers.IncrementalInfo` (status
+            ``INCREMENTAL``, the batch fit's record kept as ``previous``).
         """
-        if method not in INCREMENTAL_METHODS:
-            raise ValueError(f"method must be one of {INCREMENTAL_METHODS}, got {method!r}")
-        check_robust_options(loss, loss_scale)
-        if loss != "squared" and method != "nlms":
-            raise ValueError(f"loss={loss!r} applies to method='nlms' only (RLS has no robust step yet)")
-        if method == "rls":
-            theta = self._theta(theta)
-            self._partial_fit_rls(theta, self._targets(theta, x), forgetting)
-            return self
-        lr = check_option(lr, "lr", low=0.0, high=2.0, low_open=True, high_open=True,
-                          what="NLMS step size nu; (0, 2) gives a stable update")
-        check_option(passes, "passes", low=1, integer=True, what="sweeps over the batch")
+        lr, passes = check_incremental_options(method, loss=loss, loss_scale=loss_scale, lr=lr, passes=passes)
         theta = self._theta(theta)
         x = self._targets(theta, x)
-        flat_t = theta.reshape(-1, self.dof)
-        flat_x = x.reshape(-1, self.out_features)
-        step = self._chunk_rows(self.n_parameters)
-        cp = self.control_points
-        scale = None
-        if loss != "squared":
-            scale = getattr(self, "robust_scale_", None)
-            if scale is None or (scale.loss, scale.fixed) != (loss, None if loss_scale is None else float(loss_scale)):
-                scale = self.robust_scale_ = RunningScale(loss, loss_scale)
-        self._clear_posterior()  # the control points leave the posterior behind
-        for _ in range(passes):
-            for i in range(0, flat_t.shape[0], step):
-                if scale is None:
-                    nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], lr)
-                else:
-                    robust_nlms_sequence(cp, self.basis_rows(flat_t[i : i + step]), flat_x[i : i + step], scale, lr)
-        if flat_t.shape[0] > 0:
-            self.fitted.fill_(True)
+        n = theta.reshape(-1, self.dof).shape[0]
+        if method == "rls":
+            self._partial_fit_rls(theta, x, forgetting)
+        else:
+            scale = None
+            if loss != "squared":
+                scale = getattr(self, "robust_scale_", None)
+                if scale is None or (scale.loss, scale.fixed) != (loss, None if loss_scale is None else float(loss_scale)):
+                    scale = self.robust_scale_ = RunningScale(loss, loss_scale)
+            self._clear_posterior()  # the control points leave the posterior behind
+            design, cp = self._design(theta, x), self.control_points
+            for _ in range(passes):
+                for rows, target in design.chunks(self.matrices):
+                    if scale is None:
+                        nlms_sequence(cp, rows, target, lr)
+                    else:
+                        robust_nlms_sequence(cp, rows, target, scale, lr)
+            if n > 0:
+                self.fitted.fill_(True)
+        if n > 0:  # the coefficients are no batch fit's solution any more
+            self.fit_info_ = IncrementalInfo.after(self.fit_info_, method, n, passes if method == "nlms" else 1, loss)
         return self
 
     # ----------------------------------------------------------------- initialisation
@@ -1007,17 +823,8 @@ class KBM(BayesMixin, nn.Module):
         """
         theta = self._theta(theta)
         x = self._targets(theta, x)
-        a = theta.reshape(-1, self.dof).double()
-        if a.shape[0] < self.dof + 1:
-            raise ValueError(f"init_linear needs at least dof + 1 = {self.dof + 1} samples, got {a.shape[0]}")
-        design = torch.cat((a, torch.ones_like(a[:, :1])), dim=1)
-        if int(torch.linalg.matrix_rank(design)) < self.dof + 1:
-            raise ValueError("init_linear: the joint angles do not span all joints (rank-deficient design)")
-        lin = torch.linalg.lstsq(design, x.reshape(-1, self.out_features).double()).solution  # (dof+1, out)
-        rho = basis.linear_init_points(self.matrices.double())  # (dof, 3)
-        digits = _digits(self.dof, a.device)  # (3**dof, dof)
-        points = torch.gather(rho.T, 0, digits)  # (3**dof, dof): rho[j, i_j]
-        cp = points @ lin[: self.dof] + lin[self.dof]
+        rho = basis.linear_init_points(self.matrices.double(), self.joint_types, self.stroke)  # (dof, 3)
+        cp = linear_init(theta.reshape(-1, self.dof).double(), x.reshape(-1, self.out_features), rho)
         self._clear_posterior()
         self.control_points.copy_(cp.to(self.control_points))
         self.fitted.fill_(True)
@@ -1030,7 +837,8 @@ class KBM(BayesMixin, nn.Module):
 
         Args:
             fn: maps ``(n, dof)`` joint angles to ``(n, out_features)`` targets (e.g. ``robot.position``).
-            theta: where to sample ``fn``; default the tensor grid ``{-2pi/3, 0, 2pi/3}^dof``
+            theta: where to sample ``fn``; default the tensor grid ``{-2pi/3, 0, 2pi/3}^dof`` (low,
+                centre and high of the stroke for prismatic joints)
                 (3**dof points, a perfectly conditioned interpolation: exact for any ``fn`` in the
                 KBM space, i.e. any revolute serial chain's position or rotation entries).
         """
@@ -1038,10 +846,13 @@ class KBM(BayesMixin, nn.Module):
         if owner is not None and hasattr(owner, "coupling"):
             from ..robots.coupling import check_kbm_representable
 
-            check_kbm_representable(owner)
+            check_kbm_representable(owner, joint_types=self.joint_types)
         if theta is None:
             nodes = torch.tensor(basis.SPLINE_CENTRES, dtype=self.control_points.dtype, device=self.control_points.device)
             theta = nodes[_digits(self.dof, nodes.device)]
+            if self.has_prismatic:  # prismatic joints: low, centre and high of the stroke
+                lo, hi = self.stroke[:, 0], self.stroke[:, 1]
+                theta = torch.where(self.prismatic, (lo + hi) / 2 + (hi - lo) / 2 * torch.sign(theta), theta)
         theta = self._theta(theta)
         x = fn(theta)
         if not isinstance(x, torch.Tensor):
@@ -1049,27 +860,5 @@ class KBM(BayesMixin, nn.Module):
         return self.fit(theta, x.to(self.control_points))
 
 
-def _check_options(method, ridge, ridge_space, e_max, hyper, prior_mean) -> None:
-    """Validate the solver options of :meth:`KBM.fit` / :meth:`KBM.fit_from_statistics`."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if ridge_space not in RIDGE_SPACES:
-        raise ValueError(f"ridge_space must be one of {RIDGE_SPACES}, got {ridge_space!r}")
-    check_option(ridge, "ridge", low=0.0)
-    if e_max is not None:
-        check_option(e_max, "e_max", low=0.0, what="RMS training residual at which PLS-1 stops")
-    if method == "lstsq" and e_max is not None:
-        raise ValueError("e_max applies to method='pls' only")
-    if method == "pls" and ridge > 0:
-        raise ValueError("ridge applies to method='lstsq' only; PLS-1 regularises by stopping early (e_max)")
-    if method != "bayes" and (hyper is not None or prior_mean is not None):
-        raise ValueError("hyper and prior_mean apply to method='bayes' only")
-    if method == "bayes" and (ridge > 0 or e_max is not None):
-        raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
-
-
-def _digits(dof: int, device) -> torch.Tensor:
-    """Base-3 digits of every control point index, ``(3**dof, dof)``; column j is joint j."""
-    idx = torch.arange(3**dof, device=device)
-    return torch.stack([(idx // 3**j) % 3 for j in range(dof)], dim=1)
+_check_options = check_statistics_options  # the old private name
 

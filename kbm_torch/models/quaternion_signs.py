@@ -28,9 +28,9 @@ import math
 
 import torch
 
-__all__ = ["consistent_quaternion_signs"]
+from .._chunks import chunk_rows
 
-_CHUNK_ELEMENTS = 1 << 22
+__all__ = ["consistent_quaternion_signs"]
 
 
 def consistent_quaternion_signs(
@@ -73,7 +73,7 @@ def consistent_quaternion_signs(
             break
         best = torch.zeros(unknown.numel(), dtype=quaternions.dtype, device=quaternions.device)
         best_sign = torch.zeros_like(best)
-        step = max(1, _CHUNK_ELEMENTS // max(1, unknown.numel() * dof))
+        step = chunk_rows(unknown.numel() * dof)
         tu, qu = theta[unknown], quaternions[unknown]
         for i in range(0, frontier.numel(), step):
             f = frontier[i : i + step]

@@ -1,6 +1,28 @@
-"""Solvers on tensors: they never import models and never mutate them."""
-from .bayes import BayesHyper, BayesInfo, log_evidence, optimise_evidence, posterior, prior_shape, residual_statistics
-from .nlms import nlms_sequence, nlms_step
+"""Solvers on tensors: they never import models and never mutate them.
+
+Accumulators and direct solves (``normal_equations``, ``streaming_qr``, ``kernel``, ``pls``), the
+tensor-product design streamed in chunks (``design``), its preconditioners (``whitening``), the
+KBM's least-squares routes (``tensor_lstsq``) and the table of its fit options (``fit_options``),
+iterative solvers (``symmetry`` + ``symmetry_samples``, ``robust``, ``bayes``) and incremental
+updates (``nlms``, ``rls``). Every info record has a ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
+"""
+from .bayes import (
+    BayesHyper,
+    BayesInfo,
+    EvidenceReference,
+    evidence_reference,
+    fit_posterior,
+    log_evidence,
+    optimise_evidence,
+    posterior,
+    prior_shape,
+    prior_variances,
+    residual_statistics,
+    scaled_statistics,
+)
+from .design import TensorDesign
+from .kernel import KernelSolveInfo, solve_kernel
+from .nlms import IncrementalInfo, nlms_sequence, nlms_step
 from .normal_equations import (
     NormalEquations,
     RankDeficientWarning,
@@ -15,6 +37,15 @@ from .pls import PLSInfo, pls1
 from .rls import rls_sequence
 from .robust import ConvergenceWarning, RobustInfo, RunningScale, irls, robust_nlms_sequence
 from .streaming_qr import StreamingQR
+from .tensor_lstsq import (
+    coordinates_to_control_points,
+    linear_init,
+    min_norm_lstsq,
+    refined_lstsq,
+    robust_lstsq,
+    solve_qr,
+    solve_statistics,
+)
 from .symmetry import (
     SymmetryInfo,
     isosceles_triangles,
@@ -25,8 +56,30 @@ from .symmetry import (
     triangle_residual_jacobian,
     triangle_residuals,
 )
+from .symmetry_samples import symmetry_fit_samples
+from .whitening import box_nodes, circle_maps, whitening_maps
 
 __all__ = [
+    "TensorDesign",
+    "KernelSolveInfo",
+    "solve_kernel",
+    "solve_statistics",
+    "solve_qr",
+    "refined_lstsq",
+    "min_norm_lstsq",
+    "robust_lstsq",
+    "coordinates_to_control_points",
+    "linear_init",
+    "whitening_maps",
+    "circle_maps",
+    "box_nodes",
+    "symmetry_fit_samples",
+    "IncrementalInfo",
+    "EvidenceReference",
+    "evidence_reference",
+    "fit_posterior",
+    "prior_variances",
+    "scaled_statistics",
     "NormalEquations",
     "StreamingQR",
     "kron_transformed",

@@ -13,11 +13,13 @@ scale ``s_o`` and noise ``noise_o``.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import torch
 
 from ..basis.tensor import tensor_product_rows
+from ..exceptions import ConvergenceWarning, FitStatus
 from .normal_equations import NormalEquations
 
 
@@ -51,12 +53,21 @@ class BayesInfo:
         log_evidence: ``(out,)`` log marginal likelihood per output.
         optimised: whether the hyperparameters were chosen by maximising the evidence.
         history: negative total log evidence per optimiser evaluation.
+        status: :attr:`FitStatus.SOLVED` for given hyperparameters; after the evidence
+            optimisation :attr:`FitStatus.CONVERGED`, or :attr:`FitStatus.MAX_ITERATIONS` when it
+            stopped at its iteration / evaluation limit or on a failed step (with a
+            :class:`~kbm_torch.exceptions.ConvergenceWarning`).
+        n_iter: L-BFGS iterations of the optimisation (0 for given hyperparameters).
+        method: ``"bayes"``.
     """
 
     hyper: BayesHyper
     log_evidence: torch.Tensor
     optimised: bool
     history: list[float] = field(default_factory=list)
+    status: FitStatus = FitStatus.SOLVED
+    n_iter: int = 0
+    method: str = "bayes"
 
 
 def prior_shape(ratio: torch.Tensor) -> torch.Tensor:
@@ -88,11 +99,53 @@ def _precision_chol(gram, shape, scale_o, noise_o):
     return torch.linalg.cholesky(a)
 
 
-def log_evidence(stats: NormalEquations, hyper: BayesHyper) -> torch.Tensor:
+@dataclass
+class EvidenceReference:
+    """The data term of the evidence at a fixed point, to evaluate it elsewhere without cancellation.
+
+    With ``Lambda = noise^2 (s S)^-1`` the data term is ``[sq - h^T (G + Lambda)^-1 h] / noise^2``:
+    for nearly noiseless data a difference of two numbers ~``sq / noise^2`` (~1e14 for 200 samples at
+    the noise floor 1e-6 RMS) whose rounding error (~0.05 nats) exceeds the optimiser's tolerance
+    and swamps the gradient. From a reference ``Lambda_0`` with ``m_0 = (G + Lambda_0)^-1 h`` and
+    ``r_0 = sq - h^T m_0`` (one rounding error, the same at every point),
+    ``sq - h^T (G + Lambda)^-1 h = r_0 + m_0^T (Lambda - Lambda_0) m`` exactly, ``m = (G + Lambda)^-1 h``:
+    a small correction computed to relative precision.
+
+    Attributes:
+        penalty: ``(out, P)`` diagonal of ``Lambda_0`` per output.
+        mean: ``(P, out)`` ``m_0``.
+        residual: ``(out,)`` ``r_0``.
+    """
+
+    penalty: torch.Tensor
+    mean: torch.Tensor
+    residual: torch.Tensor
+
+
+@torch.no_grad()
+def evidence_reference(stats: NormalEquations, hyper: BayesHyper) -> EvidenceReference | None:
+    """The :class:`EvidenceReference` at ``hyper`` (None when its precision matrix is not positive definite)."""
+    _check(stats, hyper)
+    shape = prior_shape(hyper.ratio.to(stats.gram))
+    penalty = (hyper.noise.to(stats.gram) ** 2)[:, None] / (hyper.scale.to(stats.gram)[:, None] * shape[None])
+    means = []
+    for o in range(stats.n_outputs):
+        chol, bad = torch.linalg.cholesky_ex(stats.gram + torch.diag(penalty[o]))
+        if int(bad) != 0:
+            return None
+        means.append(torch.cholesky_solve(stats.moment[:, o : o + 1], chol)[:, 0])
+    mean = torch.stack(means, dim=1)
+    return EvidenceReference(penalty, mean, stats.sq - (stats.moment * mean).sum(0))
+
+
+def log_evidence(stats: NormalEquations, hyper: BayesHyper, *, reference: EvidenceReference | None = None) -> torch.Tensor:
     """Log marginal likelihood per output, ``(out,)``; differentiable in the hyperparameters.
 
     ``log N(x; 0, noise^2 I + T (s S) T^T)`` by the matrix determinant lemma and Woodbury:
     ``-1/2 [sq/noise^2 - h^T A^-1 h / noise^4 + log|A| + log|s S| + n log(2 pi noise^2)]``.
+    With a ``reference`` (:func:`evidence_reference`) the data term is taken from it without the
+    cancellation of the first two terms (the value differs by a constant rounding offset; smooth
+    in the hyperparameters, for optimisation).
     """
     _check(stats, hyper)
     shape = prior_shape(hyper.ratio.to(stats.gram))
@@ -101,8 +154,13 @@ def log_evidence(stats: NormalEquations, hyper: BayesHyper) -> torch.Tensor:
         s, nz = hyper.scale[o].to(stats.gram), hyper.noise[o].to(stats.gram)
         chol = _precision_chol(stats.gram, shape, s, nz)
         h = stats.moment[:, o]
-        z = torch.linalg.solve_triangular(chol, h[:, None], upper=False)[:, 0]
-        quad = stats.sq[o] / nz**2 - (z @ z) / nz**4
+        if reference is None:
+            z = torch.linalg.solve_triangular(chol, h[:, None], upper=False)[:, 0]
+            quad = stats.sq[o] / nz**2 - (z @ z) / nz**4
+        else:
+            m = torch.cholesky_solve(h[:, None], chol)[:, 0] / nz**2  # (G + Lambda)^-1 h
+            penalty = nz**2 / (s * shape)  # Lambda
+            quad = (reference.residual[o] + reference.mean[:, o] @ ((penalty - reference.penalty[o]) * m)) / nz**2
         logdet_a = 2 * chol.diagonal().log().sum()
         logdet_prior = (torch.log(s) * shape.numel()) + shape.log().sum()
         out.append(-0.5 * (quad + logdet_a + logdet_prior + stats.count * torch.log(2 * math.pi * nz**2)))
@@ -155,6 +213,7 @@ def optimise_evidence(
     max_iter: int = 40,
     tolerance: float = 1e-2,
     min_noise: float = 1e-9,
+    stacklevel: int = 2,
 ) -> tuple[BayesHyper, BayesInfo]:
     """Choose the hyperparameters by maximising the total log evidence (L-BFGS on log-parameters).
 
@@ -168,8 +227,14 @@ def optimise_evidence(
         min_noise: absolute lower bound of the noise standard deviation; the bound used is the larger
             of this and 1e-6 times the RMS of each output (keeps noiseless data well posed).
 
+    The objective is evaluated from a reference at the noise floor (:class:`EvidenceReference`):
+    the plain formula's rounding noise exceeds ``tolerance`` for nearly noiseless data, which
+    made the result depend on the targets' units at the 1e-3 level.
+
     Returns:
-        the best evaluated :class:`BayesHyper` and a :class:`BayesInfo`.
+        the best evaluated :class:`BayesHyper` and a :class:`BayesInfo` (a
+        :class:`~kbm_torch.exceptions.ConvergenceWarning` when L-BFGS stopped at ``max_iter`` or at
+        its evaluation limit, or a step failed).
     """
     init = initial_hyper(stats, dof) if init is None else init
     _check(stats, init)
@@ -187,6 +252,8 @@ def optimise_evidence(
     def unpack(ps):
         return BayesHyper(ps[0].exp(), ps[1].exp(), floor + ps[2].exp())
 
+    reference = evidence_reference(stats, BayesHyper(init.ratio.to(stats.gram), init.scale.to(stats.gram), floor))
+
     opt = torch.optim.LBFGS(
         params, lr=1.0, max_iter=max_iter, tolerance_change=tolerance, tolerance_grad=1e-5, line_search_fn="strong_wolfe"
     )
@@ -200,7 +267,7 @@ def optimise_evidence(
             history.append(float("inf"))
             return bad
         try:
-            loss = -log_evidence(stats, unpack(params)).sum()
+            loss = -log_evidence(stats, unpack(params), reference=reference).sum()
         except (torch.linalg.LinAlgError, ValueError):  # a trial step left the well-posed region
             history.append(float("inf"))
             return bad
@@ -214,11 +281,79 @@ def optimise_evidence(
             best["loss"], best["params"] = value, [p.detach().clone() for p in params]
         return loss
 
+    failed = False
     try:
         opt.step(closure)
     except (torch.linalg.LinAlgError, ValueError, RuntimeError):
-        pass  # keep the best point evaluated so far
+        failed = True  # keep the best point evaluated so far
+    state = opt.state[opt.param_groups[0]["params"][0]]
+    n_iter = int(state.get("n_iter", 0))
+    limit = n_iter >= max_iter or int(state.get("func_evals", 0)) >= opt.param_groups[0]["max_eval"]
+    if failed or limit:
+        warnings.warn(
+            f"evidence optimisation stopped {'on a failed step' if failed else 'at its iteration limit'} "
+            f"(max_iter={max_iter} L-BFGS iterations, {len(history)} evaluations) before the change of the "
+            f"log evidence fell below tolerance={tolerance:g} nats; the best point evaluated is kept "
+            "(raise max_iter, or pass hyper)",
+            ConvergenceWarning,
+            stacklevel=stacklevel + 1,
+        )
     with torch.no_grad():
         hyper = unpack(best["params"])
         ev = log_evidence(stats, hyper)
-    return hyper, BayesInfo(hyper, ev, True, history)
+    status = FitStatus.MAX_ITERATIONS if (failed or limit) else FitStatus.CONVERGED
+    return hyper, BayesInfo(hyper, ev, True, history, status=status, n_iter=n_iter)
+
+
+def scaled_statistics(stats: NormalEquations, unit: torch.Tensor) -> NormalEquations:
+    """Statistics of the targets ``x / unit`` (per output) from those of ``x``."""
+    out = NormalEquations(stats.n_features, stats.n_outputs, dtype=stats.gram.dtype, device=stats.gram.device)
+    out.gram, out.moment, out.sq, out.count = stats.gram, stats.moment / unit, stats.sq / unit**2, stats.count
+    return out
+
+
+def prior_variances(hyper: BayesHyper, like: torch.Tensor) -> torch.Tensor:
+    """Diagonal of the prior covariance ``s_o S``, ``(out, P)``."""
+    return hyper.scale.to(like)[:, None] * prior_shape(hyper.ratio.to(like))[None]
+
+
+def fit_posterior(
+    stats: NormalEquations, dof: int, *, hyper: BayesHyper | None = None, prior_mean: torch.Tensor | None = None,
+    stacklevel: int = 2,
+) -> tuple[torch.Tensor, torch.Tensor, BayesHyper, BayesInfo]:
+    """Posterior of the trigonometric coefficients, with the hyperparameters given or maximising the evidence.
+
+    Works in units of each output's RMS: the evidence optimisation has absolute tolerances and a
+    noise floor, so targets in nanometres or at 1e90 otherwise give garbage (issue 13 case 11).
+    Results are transformed back (``p(x) = p(x / u) / u^n`` per output).
+
+    Args:
+        stats: statistics of the plain trigonometric features ``kron_j (1, cos, sin)``.
+        dof: number of joints.
+        hyper: the hyperparameters (None: :func:`optimise_evidence`).
+        prior_mean: ``(P, out)`` prior mean ``w0`` of the coefficients (None: zero).
+
+    Returns:
+        posterior mean ``(P, out)``, covariance ``(out, P, P)``, the hyperparameters and a :class:`BayesInfo`.
+    """
+    if prior_mean is not None:
+        stats = residual_statistics(stats, prior_mean)
+    unit = (stats.sq / stats.count).sqrt()
+    unit = torch.where((unit > 0) & torch.isfinite(unit), unit, torch.ones_like(unit))
+    stats = scaled_statistics(stats, unit)
+    if hyper is None:
+        hyper_u, info = optimise_evidence(stats, dof, stacklevel=stacklevel + 1)
+    else:
+        hyper = hyper.to(stats.gram)
+        hyper_u = BayesHyper(hyper.ratio, hyper.scale / unit**2, hyper.noise / unit)
+        with torch.no_grad():
+            info = BayesInfo(hyper_u, log_evidence(stats, hyper_u), False)
+    with torch.no_grad():
+        mean, cov = posterior(stats, hyper_u)
+    hyper = BayesHyper(hyper_u.ratio, hyper_u.scale * unit**2, hyper_u.noise * unit)
+    info = BayesInfo(hyper, info.log_evidence - stats.count * unit.log(), info.optimised, info.history,
+                     status=info.status, n_iter=info.n_iter)
+    mean, cov = mean * unit, cov * (unit**2)[:, None, None]
+    if prior_mean is not None:
+        mean = mean + prior_mean.to(mean)
+    return mean, cov, hyper, info

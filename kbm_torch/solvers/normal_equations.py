@@ -12,7 +12,10 @@ from dataclasses import dataclass
 import torch
 
 from ..basis.tensor import kron_apply
-from ..exceptions import RankDeficientWarning, UnderdeterminedWarning
+from ..exceptions import FitStatus, RankDeficientWarning, UnderdeterminedWarning
+
+# Routes of a direct solve that return the minimum-norm solution of a singular / underdetermined system.
+MIN_NORM_METHODS = ("eigh", "svd")
 
 
 @dataclass
@@ -28,6 +31,8 @@ class SolveInfo:
         rms_residual: ``(out,)`` root mean squared training residual per output, computed from the
             statistics: it cancels below about ``sqrt(eps) * |x|``, so it cannot resolve residuals
             of near-exact fits (evaluate the data for that).
+        status: :attr:`FitStatus.SOLVED`, or :attr:`FitStatus.RANK_DEFICIENT` for a minimum-norm
+            solution (``"eigh"`` / ``"svd"``; the default follows from ``method``).
     """
 
     method: str
@@ -35,6 +40,11 @@ class SolveInfo:
     n_samples: int
     n_parameters: int
     rms_residual: torch.Tensor
+    status: FitStatus | None = None
+
+    def __post_init__(self) -> None:
+        if self.status is None:
+            self.status = FitStatus.RANK_DEFICIENT if self.method in MIN_NORM_METHODS else FitStatus.SOLVED
 
 
 class NormalEquations:
@@ -127,7 +137,8 @@ class NormalEquations:
         w = solution.to(self.gram.dtype)
         return (self.sq - 2 * (w * self.moment).sum(0) + (w * (self.gram @ w)).sum(0)).clamp_min(0)
 
-    def solve(self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True):
+    def solve(self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True,
+              stacklevel: int = 2):
         """Solve ``(F^T F + penalty) W = F^T X``.
 
         Cholesky when the system is well posed; otherwise (fewer samples than unknowns without a
@@ -138,6 +149,7 @@ class NormalEquations:
             penalty: None, a scalar ``lambda`` (adds ``lambda I``), or a ``(P, P)`` PSD matrix.
             rtol: eigenvalues below ``rtol * max`` count as zero (default ``P * eps``... see code).
             warn: emit warnings for underdetermined / rank-deficient systems.
+            stacklevel: of the warnings, counted from the caller of this method (default: its caller's caller).
 
         Returns:
             ``W (P, out)`` and a :class:`SolveInfo`.
@@ -166,14 +178,14 @@ class NormalEquations:
                     return w, self._info("cholesky", p, w)
         if warn:
             if underdetermined:
-                warn_underdetermined(self.count, p, stacklevel=3)
+                warn_underdetermined(self.count, p, stacklevel=stacklevel + 1)
             else:
                 warnings.warn(
                     f"rank-deficient fit: the {p}x{p} normal equations are numerically singular "
                     f"({self.count} samples); returning the minimum-norm solution "
                     "(spread the samples over more configurations or set ridge > 0)",
                     RankDeficientWarning,
-                    stacklevel=3,
+                    stacklevel=stacklevel + 1,
                 )
         w, rank = pinv_eigh_apply(a, self.moment, rtol)
         return w, self._info("eigh", rank, w)

@@ -16,15 +16,22 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ..exceptions import FitStatus
 from .normal_equations import NormalEquations
 
 
 @dataclass
 class PLSInfo:
-    """Per output: number of components and RMS training residual after each component."""
+    """Per output: number of components and RMS training residual after each component.
+
+    ``status`` is :attr:`FitStatus.SOLVED`: PLS-1 is a direct solve that stops by design (``e_max``,
+    an exhausted Krylov space), not at an iteration limit.
+    """
 
     n_components: list[int] = field(default_factory=list)
     rms_history: list[list[float]] = field(default_factory=list)
+    status: FitStatus = FitStatus.SOLVED
+    method: str = "pls"
 
 
 def pls1(

@@ -38,7 +38,7 @@ from typing import Callable, Iterable
 
 import torch
 
-from ..exceptions import ConvergenceWarning
+from ..exceptions import ConvergenceWarning, FitStatus
 from .normal_equations import NormalEquations
 
 LOSSES = ("squared", "huber", "tukey")
@@ -66,6 +66,7 @@ class RobustInfo:
         rms_residual: ``(out,)`` root mean squared residual per output of the final solution
             (unweighted, all samples, outliers included).
         method: ``"irls"``.
+        status: :attr:`FitStatus.CONVERGED`, or :attr:`FitStatus.MAX_ITERATIONS` (with the warning).
     """
 
     loss: str
@@ -79,6 +80,11 @@ class RobustInfo:
     n_parameters: int
     rms_residual: torch.Tensor
     method: str = "irls"
+    status: FitStatus | None = None
+
+    def __post_init__(self) -> None:
+        if self.status is None:
+            self.status = FitStatus.CONVERGED if self.converged else FitStatus.MAX_ITERATIONS
 
 
 def check_robust_options(loss: str, loss_scale=None, max_iter: int | None = None, tol: float | None = None) -> None:
@@ -152,6 +158,7 @@ def irls(
     solve: Callable[[NormalEquations], torch.Tensor] = _default_solve,
     dtype=torch.float64,
     device=None,
+    stacklevel: int = 2,
 ) -> tuple[torch.Tensor, RobustInfo]:
     """Robust linear fit ``X ~ F W`` by IRLS on streamed, weighted normal equations.
 
@@ -167,6 +174,7 @@ def irls(
         start: ``(P, out)`` initial solution; default the ordinary LS fit of the chunks.
         solve: maps accumulated (weighted) :class:`NormalEquations` to the solution ``(P, out)``.
         dtype, device: of the statistics.
+        stacklevel: of the :class:`ConvergenceWarning`, counted from the caller of this function.
 
     Returns:
         ``W (P, out)`` and a :class:`RobustInfo`.
@@ -233,7 +241,7 @@ def irls(
             f"robust fit (loss={loss!r}) stopped at max_iter={max_iter} before the solution settled "
             f"(relative change > tol={tol:g}); raise max_iter or tol",
             ConvergenceWarning,
-            stacklevel=3,
+            stacklevel=stacklevel + 1,
         )
     return w, _info(loss, scale, threshold, n_iter, converged, weights, sse, n, n_features)
 

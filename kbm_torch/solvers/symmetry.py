@@ -29,11 +29,13 @@ has the wrong sign and its line search keeps steps that raise the error, KBM_NOT
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
 
 from ..basis.tensor import kron_apply
+from ..exceptions import ConvergenceWarning, FitStatus
 from .normal_equations import NormalEquations
 
 # 3 * 3**7 = 6561 unknowns: the dense LM system is ~350 MB in float64. Beyond that it is too big.
@@ -59,6 +61,9 @@ class SymmetryInfo:
             for :meth:`KBM.fit` the normalised ones, i.e. divided by ``s**2``).
         symmetry_term: ``(||r_leg||^2 + ||r_angle||^2) / n_triangles`` at the result (not weighted).
         n_triangles: number of isosceles triangles, ``3**dof - 2**dof``.
+        status: :attr:`FitStatus.CONVERGED`, or :attr:`FitStatus.MAX_ITERATIONS` (``max_iter``
+            trial steps, with a :class:`~kbm_torch.exceptions.ConvergenceWarning`).
+        method: ``"symmetry"``.
     """
 
     iterations: int
@@ -68,6 +73,12 @@ class SymmetryInfo:
     data_term: float
     symmetry_term: float
     n_triangles: int
+    status: FitStatus | None = None
+    method: str = "symmetry"
+
+    def __post_init__(self) -> None:
+        if self.status is None:
+            self.status = FitStatus.CONVERGED if self.converged else FitStatus.MAX_ITERATIONS
 
 
 # ---------------------------------------------------------------------- triangles
@@ -210,6 +221,7 @@ def symmetry_fit(
     max_iter: int = 150,
     tol: float = 1e-10,
     guard: float = DEFAULT_GUARD,
+    stacklevel: int = 2,
 ) -> tuple[torch.Tensor, SymmetryInfo]:
     """Minimise ``e(C)`` (module docstring) by Levenberg-Marquardt.
 
@@ -219,7 +231,7 @@ def symmetry_fit(
     Stopping: an accepted step that lowers ``e`` by at most ``tol * e`` (relative decrease), a
     gradient with ``max |g| <= tol``, a step ``||dC|| <= tol * (||C|| + tol)`` (no progress possible),
     damping grown so large that no decrease is possible (rounding level), or ``max_iter`` trial steps
-    (not converged). Damping after Nielsen (1999):
+    (not converged: a :class:`~kbm_torch.exceptions.ConvergenceWarning`). Damping after Nielsen (1999):
     ``mu *= max(1/3, 1 - (2 rho - 1)**3)`` on acceptance (gain ratio ``rho > 0``), else ``mu *= v, v *= 2``.
 
     Args:
@@ -230,6 +242,7 @@ def symmetry_fit(
         max_iter: >= 1 trial steps (thesis: 150 iterations).
         tol: >= 0.
         guard: denominator guard of the residuals (squared units of the control points).
+        stacklevel: of the warning, counted from the caller of this function.
 
     Returns:
         control points ``(P, 3)`` (float64 on the device of ``stats``) and a :class:`SymmetryInfo`.
@@ -341,6 +354,13 @@ def symmetry_fit(
         symmetry_term=rr / m,
         n_triangles=m,
     )
+    if not converged:
+        warnings.warn(
+            f"symmetry fit stopped at max_iter={max_iter} Levenberg-Marquardt trial steps before a "
+            f"tolerance (tol={tol:g}) was met; the last accepted iterate is returned (raise max_iter or tol)",
+            ConvergenceWarning,
+            stacklevel=stacklevel + 1,
+        )
     return c, info
 
 

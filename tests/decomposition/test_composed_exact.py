@@ -151,7 +151,11 @@ def test_fit_kwargs_reach_the_parts(arm8):
     model.fit_independent(arm8, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(0), method="pls", e_max=0.0)
     assert all(type(p.fit_info_).__name__ == "PLSInfo" for p in model.parts)
     theta = regions(8, n=200)["inside"]
-    assert (model.pose(theta) - arm8.pose(theta)).abs().max() < 1e-6
+    # PLS-1 is a Krylov method on B^T B (condition ~5e7 for these 4-joint parts on +-45 deg samples), so it
+    # reaches the LLMS solution only to about cond * eps = 1e-8 relative per coefficient, amplified by its
+    # loss of orthogonality and the 8-joint composition: measured below 1e-6 on one CPU, 2.2e-6 on
+    # another, against 6e-14 for the default exact fit of the same parts.
+    assert (model.pose(theta) - arm8.pose(theta)).abs().max() < 1e-5
 
 
 def test_state_dict_round_trip_and_to(composed8):

@@ -4,7 +4,7 @@ Training: uniform in +-45 deg. Test: every joint at +-160 deg (random signs) and
 The old route (normal equations of the whitened features, Cholesky; still what
 ``fit_from_statistics(fit_statistics(...))`` does by default) is computed alongside for reference:
 it extrapolates to ~6e-8 (6R arm) and ~2.5e-7 (Panda pose), because the whitened coordinates grow
-~20x per joint outside the training box (see ``KBM._fit_refined``).
+~20x per joint outside the training box (see ``kbm_torch.solvers.refined_lstsq``).
 """
 import math
 import warnings
@@ -12,7 +12,7 @@ import warnings
 import pytest
 import torch
 
-from kbm_torch import KBM, RankDeficientWarning, UnderdeterminedWarning
+from kbm_torch import KBM, RankDeficientWarning, UnderdeterminedWarning, basis
 from kbm_torch.robots import panda, thesis_arm
 from kbm_torch.transforms import pose_to_features
 
@@ -60,16 +60,44 @@ def test_thesis_arm_extrapolates_to_1e8(seed):
     assert qr.fit_info_.method == "qr" and qr.fit_info_.rms_residual.max() < 1e-13
 
 
+def _rounding_floor(dof, theta, x, tests):
+    """Prediction error any float64 least-squares solve must expect at the test points, per test set:
+    ``eps * max|x| * max_t ||t^T F^+||``.
+
+    First-order perturbation of LLMS: rounding the samples (targets and design rows) by a relative
+    ``eps`` moves the solution by ``F^+ delta`` and a prediction at ``t`` by ``t^T F^+ delta``, i.e.
+    by about ``eps * |x| * ||t^T F^+||``; a backward-stable solver adds a backward error of a few
+    ``eps`` of its own. ``||t^T F^+|| = sqrt(t^T G^-1 t)`` does not depend on the coordinates, so it
+    is computed from the well-conditioned whitened normal equations (Cholesky of ``G_w``).
+    """
+    m = KBM(dof, x.shape[1], dtype=F64).set_feature_map(theta)
+    chol = torch.linalg.cholesky(m.fit_statistics(theta, x).gram)
+    floor = {}
+    for name, (t, _) in tests.items():
+        rows = basis.tensor_product_rows(torch.einsum("jkl,njl->njk", m.feature_map, basis.trig_features(t)))
+        cond = torch.linalg.solve_triangular(chol, rows.T, upper=False).pow(2).sum(0).sqrt()  # ||t^T F^+||
+        floor[name] = torch.finfo(F64).eps * float(x.abs().max()) * float(cond.max())
+    return floor
+
+
 def test_panda_pose_five_times_closer_than_normal_equations():
     robot = panda(dtype=F64)
     theta, x, tests = _data(7, lambda t: pose_to_features(robot.pose(t)), 0)
     old = _err(_old_route(7, 12, theta, x), tests)
     new = _err(KBM(7, 12, dtype=F64).fit(theta, x), tests)
-    # measured: old 7.8e-7 (signs) / 1.8e-7 (uniform); new 8.6e-8 / 2.4e-8. torch.linalg.lstsq (SVD) on the
-    # same trig basis reaches only ~8e-8 / 1.6e-8 here, so 10x is out of reach at +-160 deg for this sample.
     assert new["uniform"] * 5 < old["uniform"], (old, new)
     assert new["signs"] * 5 < old["signs"], (old, new)
-    assert max(new.values()) < 1e-7, new
+    # The attainable accuracy at +-160 deg is set by the conditioning, not by the solver: the rounding
+    # floor (_rounding_floor) is 2.2e-8 (signs) / 7.4e-9 (uniform) for this sample, and perturbing the
+    # targets alone by one relative eps moves an exact (SVD) solution by 8.9e-8 / 2.3e-8 there. The
+    # refined fit measures 3.5x-6x the floor on every problem tried (6R arm and Panda) on two machines
+    # (Panda signs: 8.6e-8 on one, 1.2e-7 on the other; an SVD lstsq in the circle coordinates: 8e-8 and
+    # 3.9e-7), so the former fixed bound 1e-7 (4.5x the floor) held only by one machine's rounding.
+    # 16x leaves room for rounding differences and still fails a solve that loses a digit (the
+    # normal-equation route: 2.3e-5 here, 1000x).
+    floor = _rounding_floor(7, theta, x, tests)
+    for name in tests:
+        assert new[name] < 16 * floor[name], (name, new, floor)
 
 
 def test_streamed_merged_and_one_shot_qr_agree():

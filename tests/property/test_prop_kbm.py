@@ -75,9 +75,21 @@ def test_pose_fit_is_exact_over_the_whole_circle(arm, seed, variant, alpha):
     test = uniform((64, arm.dof), -math.pi, math.pi, seed + 1)
     truth = robot.pose(test)
     err = (model.predict(test) - pose_to_features(truth)).abs().max()
-    assert float(err) < 1e-8, f"max pose feature error {float(err):.3g} for {arm}"
+    tol = _representation_tol(model)
+    assert float(err) < tol, f"max pose feature error {float(err):.3g} (bound {tol:.3g}) for {arm}, alpha {alpha}"
     with torch.no_grad():
-        assert float((model.pose(test) - truth).abs().max()) < 1e-8
+        assert float((model.pose(test) - truth).abs().max()) < tol
+
+
+def _representation_tol(model: KBM) -> float:
+    """Rounding bound of an exact fit held as control points: the circle coordinates are exact to about
+    eps, and the map to control points multiplies their rounding by up to the product of the per-joint
+    basis maps' condition numbers (``alpha_condition`` per joint: 5.8 at pi/4, ~190 at this strategy's
+    extremes 0.15 and pi - 0.15, so 2e-16 * 190**4 ~ 3e-7 there). Measured errors stay 10-100x below
+    ``eps * prod(cond)``; the 1e-10 floor covers well-conditioned maps (measured ~3e-12 at pi/4)."""
+    s = torch.linalg.svdvals(model.matrices.double())  # (dof, 3)
+    cond = float((s[:, 0] / s[:, -1]).prod())
+    return 1e-10 + 10 * torch.finfo(torch.float64).eps * cond
 
 
 @prop(15)
