@@ -25,7 +25,7 @@ Sections (``P = 3**dof`` control points, robot ``kbm_torch.robots.thesis_arm(dof
    beforehand: the unavoidable cost of forming the Gram matrix. The fit accumulates in float64
    whatever the model's dtype, so the floor is float64 too. Target: ratio <= 2. A breakdown of the
    fit (feature map / accumulation / solve) is printed for information. Since the exact fit (issue 18:
-   refinement passes with residuals in bounded coordinates, ``KBM._fit_refined``) the same loop also
+   refinement passes with residuals in bounded coordinates, ``kbm_torch.solvers.tensor_lstsq.refined_lstsq``) the same loop also
    times the plain normal-equation route it replaced (feature map, ``fit_statistics(solver="normal")``,
    ``fit_from_statistics``). Target: fit / normal route <= 1.5.
 3. NLMS single-sample latency. ``model.partial_fit(theta_i, x_i, lr=0.5)`` with ``theta_i`` of shape

@@ -44,7 +44,7 @@ class DataIntegrityWarning(UserWarning):
     """A data file's size or sha256 differs from the one recorded in its PROVENANCE.txt."""
 
 
-class FitStatus(enum.Enum):
+class FitStatus(str, enum.Enum):
     """How a fit ended; stored as ``fit_info_.status`` on every model.
 
     - ``SOLVED``: a closed-form (direct) solve of a well-posed problem.
@@ -54,6 +54,9 @@ class FitStatus(enum.Enum):
     - ``MAX_ITERATIONS``: an iterative solve stopped at its iteration limit (a
       :class:`ConvergenceWarning` was issued); the last iterate is kept.
     - ``INCREMENTAL``: the coefficients come from ``partial_fit`` updates (NLMS / RLS).
+
+    A ``str`` enum: ``FitStatus.SOLVED == "solved"``, and ``json.dumps`` writes the value, so records
+    holding a status serialise as they are.
     """
 
     SOLVED = "solved"

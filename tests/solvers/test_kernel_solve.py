@@ -62,3 +62,10 @@ def test_chunks_cover_the_batch_and_map_rows_matches_one_call():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert map_rows(lambda t: t, x, per_row=1, empty=x).data_ptr() == x.data_ptr()
+
+
+def test_fit_status_serialises_as_its_value():
+    import json
+
+    assert json.loads(json.dumps({"status": FitStatus.MAX_ITERATIONS})) == {"status": "max_iterations"}
+    assert FitStatus("solved") is FitStatus.SOLVED and FitStatus.SOLVED.ok and not FitStatus.RANK_DEFICIENT.ok
