@@ -10,36 +10,30 @@ For inverse dynamics: :class:`RigidBodyIdentification` (inertial parameters and 
 torques through Pinocchio's regressor, ``[dynamics]``) and :class:`TorchGPRegressor` (exact GPyTorch
 GP, ``[gp]``); ``MLPRegressor`` takes any ``(n, in) -> (n, out)`` data.
 """
-from .base import BaselineRegressor, Regressor, require
+from .base import BaselineRegressor, Regressor
 from .calibration import DHCalibration, perturbed
-from .dynamics_id import RigidBodyIdentification, friction_columns
-from .dh_kinematics import PANDA_MODIFIED_DH, dh_link_transforms, dh_positions
+from .dynamics_id import RigidBodyIdentification
+from .dh_kinematics import PANDA_MODIFIED_DH, dh_positions
 from .gp import GPRegressor
 from .gp_torch import TorchGPRegressor
 from .mixture import GMRRegressor
 from .mlp import MLPRegressor
-from .psom import PSOMPlusRegressor, curvature_penalty, lagrange_basis, lagrange_second_derivatives
+from .psom import PSOMPlusRegressor
 from .registry import BASELINES, make_baseline
 
 __all__ = [
     "Regressor",
     "BaselineRegressor",
-    "require",
     "make_baseline",
     "BASELINES",
     "MLPRegressor",
     "GPRegressor",
     "TorchGPRegressor",
     "RigidBodyIdentification",
-    "friction_columns",
     "GMRRegressor",
     "PSOMPlusRegressor",
     "DHCalibration",
     "perturbed",
     "PANDA_MODIFIED_DH",
     "dh_positions",
-    "dh_link_transforms",
-    "curvature_penalty",
-    "lagrange_basis",
-    "lagrange_second_derivatives",
 ]

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from kbm_torch import NotFittedError
-from kbm_torch.baselines import BASELINES, Regressor, make_baseline, perturbed, require
+from kbm_torch.baselines import BASELINES, Regressor, make_baseline, perturbed
+from kbm_torch.baselines.base import require
 from kbm_torch.data import sample_intra
 from kbm_torch.robots import thesis_arm
 

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from kbm_torch import KBM
-from kbm_torch.baselines import PSOMPlusRegressor, curvature_penalty, lagrange_basis, lagrange_second_derivatives
+from kbm_torch.baselines import PSOMPlusRegressor
+from kbm_torch.baselines.psom import curvature_penalty, lagrange_basis, lagrange_second_derivatives
 from kbm_torch.baselines.base import validation_split
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import thesis_arm
