@@ -28,6 +28,7 @@ quaternion is multilinear in ``(cos(theta_j/2), sin(theta_j/2))`` and flips sign
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -105,7 +106,7 @@ def run_robot(name: str, cfg: dict, gen: torch.Generator, log) -> dict:
     with torch.no_grad():
         q_fit = kbm_q.predict(theta)
     train_rms = dict(kbm_quaternion=float((q_fit - q_signed).pow(2).sum(-1).mean().sqrt()),
-                     half_angle_quaternion=half.fit_info_["quaternion_rms"] * 2)  # per-entry RMS x sqrt(4)
+                     half_angle_quaternion=half.fit_info_.quaternion_rms * 2)  # per-entry RMS x sqrt(4)
     tests = {}
     for label, deg in (("interpolation", cfg["train_deg"]), ("full_circle", 180.0), ("two_turns", 360.0)):
         t = uniform(cfg["n_test"], dof, deg, gen)
@@ -127,7 +128,7 @@ def run_robot(name: str, cfg: dict, gen: torch.Generator, log) -> dict:
         fit_s=dict(signs=sign_s, kbm_quaternion=kbm_q_s, kbm_rotation_entries=kbm_r_s, half_angle=half_s),
         parameters=dict(kbm_quaternion=4 * 3**dof, kbm_rotation_entries=9 * 3**dof, half_angle_quaternion=4 * 2**dof,
                         half_angle_position=3 * 3**dof),
-        half_angle_fit_info=half.fit_info_, train_rms=train_rms, tests=tests,
+        half_angle_fit_info=dataclasses.asdict(half.fit_info_), train_rms=train_rms, tests=tests,
     )
 
 

@@ -9,12 +9,16 @@ from __future__ import annotations
 import functools
 import threading
 import weakref
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 _LOCKS: "weakref.WeakKeyDictionary[object, threading.RLock]" = weakref.WeakKeyDictionary()
 _GUARD = threading.Lock()
 
+_F = TypeVar("_F", bound=Callable[..., Any])
 
-def model_lock(obj) -> threading.RLock:
+
+def model_lock(obj: object) -> threading.RLock:
     """The lock of ``obj`` (created on first use)."""
     with _GUARD:
         lock = _LOCKS.get(obj)
@@ -23,13 +27,13 @@ def model_lock(obj) -> threading.RLock:
         return lock
 
 
-def atomic(method):
+def atomic(method: _F) -> _F:
     """Run ``method`` while holding its object's :func:`model_lock` (re-entrant: atomic methods may
     call each other)."""
 
     @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
+    def wrapper(self: object, *args: Any, **kwargs: Any) -> Any:
         with model_lock(self):
             return method(self, *args, **kwargs)
 
-    return wrapper
+    return cast(_F, wrapper)  # functools.wraps keeps the signature

@@ -48,7 +48,7 @@ class DynamicsModel(Protocol):
     def friction_torque(self, qd: torch.Tensor) -> torch.Tensor: ...
 
 
-def torques_from_terms(model: DynamicsModel, q, qd, qdd) -> torch.Tensor:
+def torques_from_terms(model: DynamicsModel, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
     """``M(q) qdd + C(q, qd) qd + g(q) + friction(qd)`` from the model's terms, ``(..., dof)``.
 
     The slow, obvious reference of ``model.predict`` (the contract tests assert both agree).

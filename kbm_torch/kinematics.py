@@ -29,6 +29,8 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
+from ._typing import ArrayLike, Device, DType
+
 __all__ = ["KinematicsModel", "PoseKinematics", "default_joint_limits", "check_joint_limits"]
 
 
@@ -55,38 +57,46 @@ class KinematicsModel(Protocol):
     def position_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
+class _PoseSource(Protocol):
+    """What a :class:`PoseKinematics` model implements itself (the mixin's methods' ``self`` type)."""
+
+    def pose(self, theta: torch.Tensor) -> torch.Tensor: ...
+
+    def pose_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
 class PoseKinematics:
     """Mixin for models with orientation: the contract's other methods from ``pose`` and
     ``pose_and_jacobian``, which the model implements."""
 
     has_orientation = True
 
-    def position(self, theta) -> torch.Tensor:
+    def position(self: _PoseSource, theta: torch.Tensor) -> torch.Tensor:
         """End-effector position ``(..., dof) -> (..., 3)``: the translation of :meth:`pose`."""
         return self.pose(theta)[..., :3, 3]
 
-    def pose_jacobian(self, theta) -> torch.Tensor:
+    def pose_jacobian(self: _PoseSource, theta: torch.Tensor) -> torch.Tensor:
         """Geometric Jacobian ``(..., dof) -> (..., 6, dof)``, rows ``(v; w)`` in the base frame
         (:mod:`kbm_torch.kinematics`)."""
         return self.pose_and_jacobian(theta)[1]
 
-    def position_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+    def position_and_jacobian(self: _PoseSource, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`position` ``(..., 3)`` and :meth:`position_jacobian` ``(..., 3, dof)`` from one pass."""
         pose, jac = self.pose_and_jacobian(theta)
         return pose[..., :3, 3], jac[..., :3, :]
 
-    def position_jacobian(self, theta) -> torch.Tensor:
+    def position_jacobian(self: _PoseSource, theta: torch.Tensor) -> torch.Tensor:
         """``d position / d theta``, ``(..., dof) -> (..., 3, dof)``: the ``v`` rows of :meth:`pose_jacobian`."""
         return self.pose_and_jacobian(theta)[1][..., :3, :]
 
 
-def default_joint_limits(dof: int, *, dtype=None, device=None) -> torch.Tensor:
+def default_joint_limits(dof: int, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """``[-pi, pi]`` per joint, ``(dof, 2)``: the limits of a model that was not told its robot's."""
     row = torch.tensor([-math.pi, math.pi], dtype=dtype or torch.get_default_dtype(), device=device)
     return row.expand(dof, 2).clone()
 
 
-def check_joint_limits(limits, dof: int, *, dtype=None, device=None) -> torch.Tensor:
+def check_joint_limits(limits: ArrayLike | None, dof: int, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """Validate joint limits: ``(dof, 2)`` finite ``[lower, upper]`` with ``lower <= upper``.
 
     Args:

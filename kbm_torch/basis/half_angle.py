@@ -23,6 +23,8 @@ import math
 
 import torch
 
+from .._typing import ArrayLike, Device, DType
+
 __all__ = [
     "half_angle_features",
     "half_angle_features_derivative",
@@ -73,7 +75,8 @@ def half_angle_square_features_derivative(theta: torch.Tensor) -> torch.Tensor:
 
 
 def half_angle_grid(
-    dof: int, points: int = 2, *, half_width=None, centre=0.0, dtype=None, device=None
+    dof: int, points: int = 2, *, half_width: ArrayLike | None = None, centre: ArrayLike = 0.0, dtype: DType = None,
+    device: Device = None,
 ) -> torch.Tensor:
     """A tensor grid of joint configurations on which a half-angle fit is well posed and signs are exact.
 

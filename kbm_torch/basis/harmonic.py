@@ -9,6 +9,8 @@ a fixed linear map of the trigonometric features, :func:`bezier4_matrix`.
 """
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 
 from .joint import bezier_matrix
@@ -36,7 +38,7 @@ def harmonic_features_derivative(theta: torch.Tensor) -> torch.Tensor:
     return torch.stack((torch.zeros_like(theta), -s, c, -4 * s * c, 2 * (c * c - s * s)), dim=-1)
 
 
-def _product_table(dtype, device) -> torch.Tensor:
+def _product_table(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """``T[m, n]``: the order-2 coordinates of ``f_m f_n`` for ``f = (1, cos, sin)``, ``(3, 3, 5)``."""
     t = torch.zeros(3, 3, 5, dtype=dtype, device=device)
     t[0, 0, 0] = 1
@@ -60,7 +62,8 @@ def bezier4_matrix(alpha: torch.Tensor) -> torch.Tensor:
     a2 = bezier_matrix(alpha)  # (..., 3, 3)
     t = _product_table(a2.dtype, a2.device)
     pair = torch.einsum("...am,...bn,mnk->...abk", a2, a2, t)  # (..., 3, 3, 5): beta_a beta_b
-    rows = [sum(pair[..., a, k - a, :] for a in range(3) if 0 <= k - a <= 2) for k in range(5)]
+    # sum() of at least one tensor is a tensor (mypy sees the int start 0 too)
+    rows = [cast(torch.Tensor, sum(pair[..., a, k - a, :] for a in range(3) if 0 <= k - a <= 2)) for k in range(5)]
     return torch.stack(rows, dim=-2)
 
 

@@ -23,8 +23,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import torch
+
+from .._typing import Device, DType
 
 SPLINE_CENTRES = (-2.0 * math.pi / 3.0, 0.0, 2.0 * math.pi / 3.0)
 
@@ -138,7 +141,7 @@ def bezier_matrix(alpha: torch.Tensor) -> torch.Tensor:
     return torch.stack((row0, row1, row2), dim=-2) / denom[..., None, None]
 
 
-def spline_matrix(*, dtype=None, device=None) -> torch.Tensor:
+def spline_matrix(*, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """Matrix ``S`` with ``N = S @ (1, cos, sin)`` for the spline variant, ``(3, 3)``."""
     phi = torch.tensor(SPLINE_CENTRES, dtype=torch.float64)
     s = torch.stack((torch.ones(3, dtype=torch.float64), torch.cos(phi), torch.sin(phi)), dim=-1) / 3
@@ -163,7 +166,9 @@ def joint_basis_derivative(theta: torch.Tensor, matrices: torch.Tensor) -> torch
     return torch.einsum("jkl,...jl->...jk", matrices, trig_features_derivative(theta))
 
 
-def linear_init_points(matrices: torch.Tensor, joint_types=None, stroke=None) -> torch.Tensor:
+def linear_init_points(
+    matrices: torch.Tensor, joint_types: Sequence[str] | None = None, stroke: torch.Tensor | None = None
+) -> torch.Tensor:
     """Per-joint control coordinates ``rho`` with ``sum_k beta_hat_k(theta) rho_k = sin(theta)``
     (revolute) or ``= d`` (prismatic: the Bernstein control values ``(low, centre, high)`` of the line).
 
@@ -183,5 +188,7 @@ def linear_init_points(matrices: torch.Tensor, joint_types=None, stroke=None) ->
     else:
         from .joint_types import linear_coordinate_coefficients
 
+        if stroke is None:
+            raise ValueError("linear_init_points needs the strokes of the prismatic joints (stroke=)")
         e = linear_coordinate_coefficients(joint_types, stroke, dtype=matrices.dtype, device=matrices.device)[..., None]
     return torch.linalg.solve(matrices.transpose(-1, -2), e)[..., 0]

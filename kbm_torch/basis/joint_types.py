@@ -38,6 +38,7 @@ from collections.abc import Sequence
 
 import torch
 
+from .._typing import ArrayLike, Device, DType
 from .joint import trig_features, trig_features_derivative
 
 JOINT_TYPES = ("revolute", "prismatic")
@@ -47,7 +48,7 @@ DEFAULT_STROKE = (-1.0, 1.0)
 REVOLUTE_ROW = (-math.pi, math.pi)
 
 
-def check_joint_types(joint_types, dof: int) -> tuple[str, ...]:
+def check_joint_types(joint_types: str | Sequence[str] | None, dof: int) -> tuple[str, ...]:
     """Validate per-joint kinds: None means all revolute.
 
     Args:
@@ -76,12 +77,12 @@ def check_joint_types(joint_types, dof: int) -> tuple[str, ...]:
     return types
 
 
-def prismatic_mask(joint_types: Sequence[str], *, device=None) -> torch.Tensor:
+def prismatic_mask(joint_types: Sequence[str], *, device: Device = None) -> torch.Tensor:
     """``(dof,)`` bool: True where the joint is prismatic."""
     return torch.tensor([k == "prismatic" for k in joint_types], dtype=torch.bool, device=device)
 
 
-def check_stroke(stroke, joint_types: Sequence[str]) -> torch.Tensor:
+def check_stroke(stroke: ArrayLike | None, joint_types: Sequence[str]) -> torch.Tensor:
     """Per-joint strokes ``(dof, 2)`` float64: ``[low, high]`` of prismatic joints, :data:`REVOLUTE_ROW`
     for revolute ones.
 
@@ -159,6 +160,8 @@ def joint_features(theta: torch.Tensor, prismatic: torch.Tensor | None = None, s
     trig = trig_features(theta)
     if prismatic is None:
         return trig
+    if stroke is None:
+        raise ValueError("joint_features needs the strokes of the prismatic joints (stroke=)")
     return torch.where(prismatic[:, None], polynomial_features(theta, stroke), trig)
 
 
@@ -169,10 +172,12 @@ def joint_features_derivative(
     trig = trig_features_derivative(theta)
     if prismatic is None:
         return trig
+    if stroke is None:
+        raise ValueError("joint_features_derivative needs the strokes of the prismatic joints (stroke=)")
     return torch.where(prismatic[:, None], polynomial_features_derivative(theta, stroke), trig)
 
 
-def bernstein_matrix(*, dtype=None, device=None) -> torch.Tensor:
+def bernstein_matrix(*, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """``(3, 3)`` map ``P`` from ``(1, s, s**2)`` to the quadratic Bernstein basis on ``s in [-1, 1]``.
 
     ``(1-u)**2 = (1 - 2s + s**2)/4``, ``2u(1-u) = (1 - s**2)/2``, ``u**2 = (1 + 2s + s**2)/4`` with
@@ -183,7 +188,7 @@ def bernstein_matrix(*, dtype=None, device=None) -> torch.Tensor:
     return p.to(dtype=dtype or torch.get_default_dtype(), device=device)
 
 
-def bernstein_inverse(*, dtype=None, device=None) -> torch.Tensor:
+def bernstein_inverse(*, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """``P^-1``: columns are the Bernstein control values of ``(1, s, s**2)``: ``1 = (1, 1, 1)``,
     ``s = (-1, 0, 1)`` (the line's equidistant points), ``s**2 = (1, -1, 1)`` (its blossom)."""
     p = torch.tensor([[1.0, 1.0, 1.0], [-1.0, 0.0, 1.0], [1.0, -1.0, 1.0]], dtype=torch.float64)
@@ -196,7 +201,7 @@ def joint_type_matrices(revolute_matrices: torch.Tensor, prismatic: torch.Tensor
     return torch.where(prismatic.to(revolute_matrices.device)[:, None, None], p, revolute_matrices)
 
 
-def linear_coordinate_coefficients(joint_types: Sequence[str], stroke: torch.Tensor, *, dtype=None, device=None) -> torch.Tensor:
+def linear_coordinate_coefficients(joint_types: Sequence[str], stroke: torch.Tensor, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """Feature coefficients ``(dof, 3)`` of each joint's linear coordinate: ``sin theta`` (revolute,
     ``(0, 0, 1)``, first order in theta) and ``d = centre + half_width s`` (prismatic, ``(centre, half, 0)``)."""
     dof = len(joint_types)
@@ -216,7 +221,7 @@ def _unit_box(low, high, stroke):
     return (hi + lo) / 2, (hi - lo) / 2
 
 
-def polynomial_interval_matrices(low, high, stroke) -> torch.Tensor:
+def polynomial_interval_matrices(low: torch.Tensor, high: torch.Tensor, stroke: torch.Tensor) -> torch.Tensor:
     """``G`` with ``beta'(d) = G @ (1, s, s**2)`` the quadratic Bernstein basis of the box ``[low, high]``.
 
     With ``s' = (s - m) / w`` the box's own normalised coordinate, ``G = P T`` where
@@ -233,14 +238,14 @@ def polynomial_interval_matrices(low, high, stroke) -> torch.Tensor:
     return bernstein_matrix(dtype=t.dtype, device=t.device) @ t
 
 
-def polynomial_interval_inverse(low, high, stroke) -> torch.Tensor:
+def polynomial_interval_inverse(low: torch.Tensor, high: torch.Tensor, stroke: torch.Tensor) -> torch.Tensor:
     """``G^-1 = T^-1 P^-1`` in closed form (the blossom of ``(1, s, s**2)`` on the box: de Casteljau):
     ``T^-1 = [[1, 0, 0], [m, w, 0], [m**2, 2 m w, w**2]]``. ``(B, dof)`` -> ``(B, dof, 3, 3)``."""
     t_inv = polynomial_box_to_stroke(low, high, stroke)
     return t_inv @ bernstein_inverse(dtype=t_inv.dtype, device=t_inv.device)
 
 
-def polynomial_box_to_stroke(low, high, stroke) -> torch.Tensor:
+def polynomial_box_to_stroke(low: torch.Tensor, high: torch.Tensor, stroke: torch.Tensor) -> torch.Tensor:
     """``T^-1``: ``(1, s, s**2) = T^-1 (1, s', s'**2)`` with ``s'`` the box's normalised coordinate,
     ``(B, dof) -> (B, dof, 3, 3)``."""
     m, w = _unit_box(low, high, stroke)
@@ -253,7 +258,7 @@ def polynomial_box_to_stroke(low, high, stroke) -> torch.Tensor:
     return torch.stack(rows, dim=-2)
 
 
-def polynomial_bisection_matrices(*, dtype=None, device=None) -> torch.Tensor:
+def polynomial_bisection_matrices(*, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """``(2, 3, 3)`` de Casteljau split of a quadratic Bézier segment at its midpoint:
     ``S_left = [[1, 1/2, 1/4], [0, 1/2, 1/2], [0, 0, 1/4]]`` and ``S_right`` with both indices reversed
     (the weight-1 case of :func:`~kbm_torch.basis.subdivision.bisection_matrices`; independent of the width)."""

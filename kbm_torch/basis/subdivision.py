@@ -107,7 +107,9 @@ def _bezier_inverse(h: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, dim=-2)
 
 
-def interval_matrices(low, high, prismatic=None, stroke=None) -> torch.Tensor:
+def interval_matrices(
+    low: torch.Tensor, high: torch.Tensor, prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None
+) -> torch.Tensor:
     """Maps ``G`` from ``(1, cos theta, sin theta)`` to each box's Bernstein basis.
 
     ``beta'_j(theta_j) = G[b, j] @ (1, cos theta_j, sin theta_j)`` is non-negative on
@@ -128,11 +130,15 @@ def interval_matrices(low, high, prismatic=None, stroke=None) -> torch.Tensor:
     lo, hi, unbatched = _boxes(low, high, prismatic)
     g = bezier_matrix((hi - lo) / 2) @ _rotation((hi + lo) / 2)  # (B, dof, 3, 3)
     if prismatic is not None:
+        if stroke is None:
+            raise ValueError("interval_matrices needs the strokes of the prismatic joints (stroke=)")
         g = torch.where(prismatic.to(g.device)[:, None, None], polynomial_interval_matrices(lo, hi, stroke.to(lo)), g)
     return g[0] if unbatched else g
 
 
-def interval_inverse(low, high, prismatic=None, stroke=None) -> torch.Tensor:
+def interval_inverse(
+    low: torch.Tensor, high: torch.Tensor, prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None
+) -> torch.Tensor:
     """``G^-1 = R(m)^T A(h)^-1`` in closed form: box Bernstein basis -> ``(1, cos, sin)``.
 
     Args:
@@ -155,7 +161,10 @@ def _inverse(lo, hi, prismatic, stroke) -> torch.Tensor:
     return g_inv
 
 
-def subdivision_matrices(matrices: torch.Tensor, low, high, prismatic=None, stroke=None) -> torch.Tensor:
+def subdivision_matrices(
+    matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor, prismatic: torch.Tensor | None = None,
+    stroke: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Per-joint changes of basis ``M_j = A_j G_j^-1`` with ``beta_hat = M_j beta'``.
 
     Args:
@@ -203,7 +212,8 @@ def batched_kron_apply(mats: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def subdivide_control_points(
-    control_points: torch.Tensor, matrices: torch.Tensor, low, high, prismatic=None, stroke=None
+    control_points: torch.Tensor, matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
+    prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Control nets of boxes: ``b(theta) = sum_l c'[b, l] prod_j beta'_{l_j}(theta_j)`` on box ``b``.
 
@@ -239,7 +249,7 @@ def subdivide_control_points(
     return nets[0] if unbatched else nets
 
 
-def bisection_matrices(half_width) -> torch.Tensor:
+def bisection_matrices(half_width: torch.Tensor | float) -> torch.Tensor:
     """Change of basis from a box's Bernstein basis to those of its two halves along one joint.
 
     For an interval of half-width ``h`` (centre m), the left half ``[m - h, m]`` and the right half
@@ -274,7 +284,7 @@ def bisection_matrices(half_width) -> torch.Tensor:
     return torch.stack((left, left.flip(0, 1)))
 
 
-def bisect_control_points(nets: torch.Tensor, joint: int, half_width) -> tuple[torch.Tensor, torch.Tensor]:
+def bisect_control_points(nets: torch.Tensor, joint: int, half_width: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
     """Control nets of the two halves of boxes bisected along ``joint`` (all of half-width ``half_width`` there).
 
     Equal to :func:`subdivide_control_points` on the halves (in exact arithmetic), at the cost of one
@@ -292,7 +302,9 @@ def bisect_control_points(nets: torch.Tensor, joint: int, half_width) -> tuple[t
     return halves[: nets.shape[0]], halves[nets.shape[0] :]
 
 
-def bisect_control_points_stacked(nets: torch.Tensor, joint: int, half_width, prismatic: bool = False) -> torch.Tensor:
+def bisect_control_points_stacked(
+    nets: torch.Tensor, joint: int, half_width: torch.Tensor | float, prismatic: bool = False
+) -> torch.Tensor:
     """:func:`bisect_control_points` as one ``(2B, 3**dof, out)`` tensor: all lower halves, then all upper.
 
     ``prismatic``: the joint is prismatic, its split the polynomial de Casteljau one
@@ -313,7 +325,9 @@ def bisect_control_points_stacked(nets: torch.Tensor, joint: int, half_width, pr
     return torch.einsum("bpiq,kil->kbplq", view, s).reshape(2 * b, p, out)  # c'_l = sum_i S[i, l] c_i
 
 
-def subdivide_control_points_naive(control_points: torch.Tensor, matrices: torch.Tensor, low, high) -> torch.Tensor:
+def subdivide_control_points_naive(
+    control_points: torch.Tensor, matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor
+) -> torch.Tensor:
     """Slow, obvious reference of :func:`subdivide_control_points` (tiny dof only).
 
     Per box: ``G_j`` from its definition, ``M_j = A_j inv(G_j)`` by ``torch.linalg.inv``, the full
@@ -335,7 +349,10 @@ def subdivide_control_points_naive(control_points: torch.Tensor, matrices: torch
     return nets[0] if unbatched else nets
 
 
-def rounding_bound(control_points: torch.Tensor, matrices: torch.Tensor, low, high, prismatic=None, stroke=None) -> torch.Tensor:
+def rounding_bound(
+    control_points: torch.Tensor, matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
+    prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Upper bound on the floating-point error of :func:`subdivide_control_points`, per box.
 
     First-order forward error of ``dof`` stages of 3-term sums with matrix entries that are products
@@ -355,6 +372,8 @@ def rounding_bound(control_points: torch.Tensor, matrices: torch.Tensor, low, hi
     dof = lo.shape[-1]
     n = matrices.abs().to(lo) @ _rotation((hi + lo) / 2).abs().transpose(-1, -2) @ _bezier_inverse((hi - lo) / 2).abs()
     if prismatic is not None:
+        if stroke is None:
+            raise ValueError("rounding_bound needs the strokes of the prismatic joints (stroke=)")
         t_inv = polynomial_box_to_stroke(lo, hi, stroke.to(lo)).abs()
         n_p = matrices.abs().to(lo) @ t_inv @ bernstein_inverse(dtype=lo.dtype, device=lo.device).abs()
         n = torch.where(prismatic.to(lo.device)[:, None, None], n_p, n)

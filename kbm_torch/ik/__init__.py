@@ -2,7 +2,6 @@
 Levenberg-Marquardt (:func:`solve_ik`) and, on a KBM (or one part of a ``ComposedKBM``), subdivision IK
 that returns every solution of a position target in a joint box (:func:`subdivision_ik`)."""
 from .lm import solve_ik
-from .nets import net_excludes_ball, part_position_net, position_net
 from .solution import IKSolution
 from .subdivision import IncompleteSubdivisionWarning, SubdivisionResult, subdivision_ik, subdivision_ik_part
 
@@ -13,7 +12,4 @@ __all__ = [
     "subdivision_ik_part",
     "SubdivisionResult",
     "IncompleteSubdivisionWarning",
-    "net_excludes_ball",
-    "position_net",
-    "part_position_net",
 ]

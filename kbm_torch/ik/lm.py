@@ -21,13 +21,17 @@ A model learned by a KBM is solved exactly like the true robot: the solver sees 
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import torch
 
+from .._typing import ArrayLike
 from .._validation import as_tensor, check_finite
 from ..transforms import check_poses, so3_log, so3_right_jacobian_inverse
 from .solution import IKSolution
+
+if TYPE_CHECKING:
+    from ..kinematics import KinematicsModel
 
 _LAMBDA_MIN, _LAMBDA_MAX = 1e-12, 1e8
 _LAMBDA_DOWN, _LAMBDA_UP = 0.1, 4.0
@@ -64,7 +68,9 @@ class IKProblem(NamedTuple):
     rotation_tolerance: float
 
 
-def residual(model, theta: torch.Tensor, problem: IKProblem):
+def residual(
+    model: KinematicsModel, theta: torch.Tensor, problem: IKProblem
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Weighted residual ``(B, m)``, its Jacobian ``(B, m, dof)`` and the errors ``(B,)``, ``(B,)``."""
     if problem.target_rotation is None:
         p, jac = model.position_and_jacobian(theta)
@@ -87,7 +93,7 @@ def project_to_limits(theta: torch.Tensor, problem: IKProblem) -> torch.Tensor:
     return torch.where(problem.periodic, wrapped, torch.minimum(torch.maximum(theta, lo), hi))
 
 
-def lm_step(model, state: IKState, problem: IKProblem) -> IKState:
+def lm_step(model: KinematicsModel, state: IKState, problem: IKProblem) -> IKState:
     """One Levenberg-Marquardt iteration on every (target, start) pair; pure (no host syncs of its
     own), so it can be wrapped in ``torch.compile``."""
     a, e = state.jacobian, state.residual
@@ -140,6 +146,7 @@ def lm_step(model, state: IKState, problem: IKProblem) -> IKState:
 def _null_motion(a: torch.Tensor, theta: torch.Tensor, problem: IKProblem) -> torch.Tensor:
     """``(I - A^+ A) k (rest - theta)``, ``(B, dof)``: motion towards the rest posture that leaves the
     task unchanged to first order."""
+    assert problem.rest is not None  # called only with a rest posture
     eye = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
     null = eye - torch.linalg.pinv(a) @ a  # (B, dof, dof) projector onto the task's null space
     return (null @ (problem.rest_gain * (problem.rest - theta))[..., None])[..., 0]
@@ -201,16 +208,16 @@ def _starts(model, n: int, seeds, restarts: int, generator) -> torch.Tensor:
 
 
 def solve_ik(
-    model,
-    target,
+    model: KinematicsModel,
+    target: ArrayLike,
     *,
-    seeds=None,
+    seeds: ArrayLike | None = None,
     restarts: int = 8,
     max_iter: int = 100,
     position_tolerance: float = 1e-4,
     rotation_tolerance: float = 1e-3,
     rotation_weight: float = 0.2,
-    rest=None,
+    rest: ArrayLike | None = None,
     rest_gain: float = 0.0,
     rest_tolerance: float = 1e-4,
     damping: float = 1e-3,

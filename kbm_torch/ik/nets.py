@@ -23,13 +23,23 @@ robot up to the fit's error.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, Sequence
+
 import torch
 
+from .._typing import ArrayLike
 from ..models.kbm import NotFittedError
 from ..transforms import POSITION_FEATURES
 
+if TYPE_CHECKING:
+    from ..models.kbm import KBM
+
+    # a kbm_torch.decomposition.ComposedKBM: not imported for the type checker, whose files stop at
+    # kbm_torch/{basis,solvers,models,robots,ik} (following the import would check the decomposition too)
+    ComposedKBM = Any
+
 def net_excludes_ball(
-    nets: torch.Tensor, target: torch.Tensor, tolerance: float, *, margin=0.0, steps: int = 4
+    nets: torch.Tensor, target: torch.Tensor, tolerance: float, *, margin: torch.Tensor | float = 0.0, steps: int = 4
 ) -> torch.Tensor:
     """Whether each net's convex hull provably misses the ball ``B(target, tolerance)`` (module docstring).
 
@@ -90,7 +100,7 @@ def _excluded(nets, target, tolerance, margin, steps) -> tuple[torch.Tensor, tor
 
 
 # ----------------------------------------------------------------------------- position nets
-def position_net(model, columns=None) -> tuple[torch.Tensor, torch.Tensor]:
+def position_net(model: KBM, columns: Sequence[int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The 3-output net of a KBM's positions: ``(3**dof, 3)`` control points and ``(dof, 3, 3)`` maps, float64.
 
     Args:
@@ -116,7 +126,7 @@ def _kbm_buffers(model) -> tuple[torch.Tensor, torch.Tensor]:
     return cp.detach().double(), mats.detach().double()
 
 
-def joint_kinds(model) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+def joint_kinds(model: KBM) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """A KBM's ``prismatic (dof,)`` mask and ``stroke (dof, 2)`` (float64), or ``(None, None)`` when all
     its joints are revolute (:mod:`kbm_torch.basis.joint_types`)."""
     if not getattr(model, "has_prismatic", False):
@@ -124,7 +134,7 @@ def joint_kinds(model) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     return model.prismatic.detach(), model.stroke.detach().double()
 
 
-def position_columns(out: int, columns=None) -> list[int]:
+def position_columns(out: int, columns: Sequence[int] | None = None) -> list[int]:
     """The three output indices holding x, y, z: ``columns``, or from ``out`` (3: 0, 1, 2; 12: 3, 7, 11)."""
     if columns is None:
         if out == 3:
@@ -141,7 +151,7 @@ def position_columns(out: int, columns=None) -> list[int]:
     return columns
 
 
-def part_position_net(composed, part_index: int, theta_other) -> tuple[torch.Tensor, torch.Tensor]:
+def part_position_net(composed: ComposedKBM, part_index: int, theta_other: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
     """End position of a :class:`~kbm_torch.decomposition.ComposedKBM` as a 3-output net of one part.
 
     With the other parts fixed (thesis eq. 5.9) the end position is

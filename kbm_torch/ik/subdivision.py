@@ -18,14 +18,21 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 
 from .. import basis
+from .._typing import ArrayLike
 from ..exceptions import IncompleteSubdivisionWarning
 from ..basis.subdivision import bisect_control_points_stacked, rounding_bound, subdivide_control_points
 from ._refine import MERGE_DISTANCE, _merge, _refine
 from .nets import _excluded, _part_setup, joint_kinds, part_position_net, position_columns, position_net
+
+if TYPE_CHECKING:
+    from ..models.kbm import KBM
+    from .nets import ComposedKBM
 
 # Start boxes are cut into equal pieces no wider than this: the box basis needs width < pi, and a
 # quarter circle keeps the net's middle points close (their distance grows like 1 / cos(width / 2)).
@@ -67,16 +74,16 @@ class SubdivisionResult:
 
 
 def subdivision_ik(
-    model,
-    target,
+    model: KBM,
+    target: ArrayLike,
     *,
-    low=None,
-    high=None,
+    low: ArrayLike | None = None,
+    high: ArrayLike | None = None,
     tolerance: float = 1e-3,
-    resolution=math.radians(2),
+    resolution: ArrayLike = math.radians(2),
     max_boxes: int = 200_000,
     refine: bool = True,
-    columns=None,
+    columns: Sequence[int] | None = None,
     merge_distance: float | None = None,
     max_iter: int = 50,
     steps: int = 4,
@@ -140,15 +147,15 @@ def subdivision_ik(
 
 
 def subdivision_ik_part(
-    composed,
+    composed: ComposedKBM,
     part_index: int,
-    theta_other,
-    target_position,
+    theta_other: ArrayLike,
+    target_position: ArrayLike,
     *,
-    low=None,
-    high=None,
+    low: ArrayLike | None = None,
+    high: ArrayLike | None = None,
     tolerance: float = 1e-3,
-    resolution=math.radians(2),
+    resolution: ArrayLike = math.radians(2),
     max_boxes: int = 200_000,
     refine: bool = True,
     merge_distance: float | None = None,
@@ -273,10 +280,18 @@ def _split_start(lo: torch.Tensor, hi: torch.Tensor):
 class _Survivors:
     """Boxes kept by a level: bounds, and their nets and rounding allowances while they fit NET_BUDGET."""
 
-    def __init__(self, points: int):
-        self.points, self.low, self.high, self.nets, self.margin, self.scale, self.size = points, [], [], [], [], [], 0
+    def __init__(self, points: int) -> None:
+        self.points, self.size = points, 0
+        self.low: list[torch.Tensor] = []
+        self.high: list[torch.Tensor] = []
+        self.nets: list[torch.Tensor] | None = []
+        self.margin: list[torch.Tensor] = []
+        self.scale: list[torch.Tensor] = []
 
-    def add(self, low, high, nets, margin, keep, scale):
+    def add(
+        self, low: torch.Tensor, high: torch.Tensor, nets: torch.Tensor, margin: torch.Tensor, keep: torch.Tensor,
+        scale: torch.Tensor,
+    ) -> None:
         self.low.append(low[keep])
         self.high.append(high[keep])
         self.margin.append(margin[keep])
@@ -287,7 +302,9 @@ class _Survivors:
         else:
             self.nets = None  # too many to keep: the next level computes them from the root
 
-    def result(self, dof, like):
+    def result(
+        self, dof: int, like: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor, torch.Tensor]:
         cat = lambda xs, shape: torch.cat(xs) if xs else like.new_zeros(shape)  # noqa: E731
         low, high = cat(self.low, (0, dof)), cat(self.high, (0, dof))
         nets = None if self.nets is None else cat(self.nets, (0, self.points, 3))

@@ -19,12 +19,16 @@ came from (``prior_mean (P, out)``, ``prior_var (out, P)``, its diagonal covaria
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, Mapping
+
 import torch
 
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
 from .. import basis
-from ..solvers import NormalEquations, kron_transformed
+from .._typing import ArrayLike
+from ..solvers import NormalEquations
+from ..solvers.normal_equations import kron_transformed
 from ..solvers.bayes import BayesHyper, fit_posterior, prior_variances
 from ..solvers.rls import rls_sequence
 
@@ -33,9 +37,41 @@ POSTERIOR_BUFFERS = ("posterior_mean", "posterior_cov", "noise_std")
 # bounded by it. Optional in checkpoints (those from before it was stored load without it).
 PRIOR_BUFFERS = ("prior_mean", "prior_var")
 
+if TYPE_CHECKING:  # the mixin is only ever mixed into an nn.Module (the KBM)
+    from typing_extensions import Self
 
-class BayesMixin:
+    _ModuleBase = torch.nn.Module
+else:
+    _ModuleBase = object
+
+
+class BayesMixin(_ModuleBase):
     """Bayesian fit, predictive standard deviation and recursive (Kalman) updates."""
+
+    # posterior / prior buffers (None until a Bayesian fit or set_prior)
+    posterior_mean: torch.Tensor | None
+    posterior_cov: torch.Tensor | None
+    noise_std: torch.Tensor | None
+    prior_mean: torch.Tensor | None
+    prior_var: torch.Tensor | None
+    # provided by the KBM this is mixed into
+    control_points: torch.Tensor
+    matrices: torch.Tensor
+    feature_map: torch.Tensor
+    fitted: torch.Tensor
+    dof: int
+    out_features: int
+    fit_info_: Any  # the record of the last fit: SolveInfo, PLSInfo, BayesInfo, ... or None
+
+    if TYPE_CHECKING:
+        @property
+        def n_parameters(self) -> int: ...
+
+        def _theta(self, theta: Any) -> torch.Tensor: ...
+
+        def _joint_features(self, theta: torch.Tensor) -> torch.Tensor: ...
+
+        def _chunk_elements(self) -> int: ...
 
     def _init_posterior(self) -> None:
         for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
@@ -51,7 +87,7 @@ class BayesMixin:
     def has_posterior(self) -> bool:
         return self.posterior_cov is not None
 
-    def _prepare_posterior_load(self, state_dict, prefix) -> None:
+    def _prepare_posterior_load(self, state_dict: Mapping[str, Any], prefix: str) -> None:
         """Make the optional posterior buffers match a checkpoint before it is loaded."""
         shapes = {
             "posterior_mean": (self.n_parameters, self.out_features),
@@ -97,7 +133,7 @@ class BayesMixin:
         return kron_transformed(stats, torch.linalg.inv(self.feature_map.to(stats.gram)))
 
     # ------------------------------------------------------------------ batch posterior
-    def _fit_bayes(self, stats: NormalEquations, *, hyper: BayesHyper | None, prior_mean) -> "BayesMixin":
+    def _fit_bayes(self, stats: NormalEquations, *, hyper: BayesHyper | None, prior_mean: Any) -> Self:
         trig = self.trig_statistics(stats)
         w0 = None
         if prior_mean is not None:
@@ -114,7 +150,10 @@ class BayesMixin:
         self.fit_info_ = info
         return self
 
-    def _store_posterior(self, mean, cov, noise, *, prior) -> None:
+    def _store_posterior(
+        self, mean: torch.Tensor, cov: torch.Tensor, noise: torch.Tensor | float,
+        *, prior: tuple[torch.Tensor, torch.Tensor],
+    ) -> None:
         """``prior = (w0 (P, out), variances (out, P))``: the diagonal Gaussian prior of this posterior."""
         dt, dev = self.control_points.dtype, self.control_points.device
         # copies: RLS updates the posterior in place, and .to() returns the same tensor when nothing
@@ -127,7 +166,7 @@ class BayesMixin:
         self._set_from_trig(mean)
 
     @atomic
-    def set_prior(self, hyper: BayesHyper, *, prior_mean=None) -> "BayesMixin":
+    def set_prior(self, hyper: BayesHyper, *, prior_mean: Any = None) -> Self:
         """Start a posterior from the prior alone (no data), e.g. for :meth:`partial_fit` with
         ``method="rls"``. ``prior_mean``: a KBM of the same size (default: the current control points
         if the model is fitted, else zero)."""
@@ -150,7 +189,7 @@ class BayesMixin:
 
     @atomic
     @torch.no_grad()
-    def predict_std(self, theta, *, include_noise: bool = True) -> torch.Tensor:
+    def predict_std(self, theta: ArrayLike, *, include_noise: bool = True) -> torch.Tensor:
         """Predictive standard deviation per output, ``(..., dof) -> (..., out_features)``.
 
         Epistemic ``sqrt(t^T S_o t)`` from the posterior covariance, plus the observation noise when
@@ -162,11 +201,13 @@ class BayesMixin:
             )
         theta = self._theta(theta)
         flat = theta.reshape(-1, self.dof)
+        cov, noise_std = self.posterior_cov, self.noise_std
+        assert cov is not None and noise_std is not None  # stored together (has_posterior)
 
         def std(t: torch.Tensor) -> torch.Tensor:
             rows = self._trig_rows(t)  # (n, P)
-            var = torch.einsum("np,opq,nq->no", rows, self.posterior_cov, rows).clamp_min(0)
-            return (var + self.noise_std**2 if include_noise else var).sqrt()
+            var = torch.einsum("np,opq,nq->no", rows, cov, rows).clamp_min(0)
+            return (var + noise_std**2 if include_noise else var).sqrt()
 
         out = map_rows(std, flat, per_row=self.n_parameters * (self.out_features + 1),
                        empty=flat.new_zeros(0, self.out_features), elements=self._chunk_elements())
@@ -189,6 +230,8 @@ class BayesMixin:
             )
         flat_t = theta.reshape(-1, self.dof)
         flat_x = x.reshape(-1, self.out_features)
+        # stored together (has_posterior)
+        assert self.posterior_mean is not None and self.posterior_cov is not None and self.noise_std is not None
         noise_var = self.noise_std**2
         for part in row_slices(flat_t.shape[0], self.n_parameters, elements=self._chunk_elements()):
             rls_sequence(

@@ -7,19 +7,27 @@ model state (the estimator :class:`~kbm_torch.DBM` holds the weights and calls t
 """
 from __future__ import annotations
 
+from collections.abc import Collection, Iterable, Sequence
+from typing import TypeAlias
+
 import torch
 
 from .._chunks import chunk_rows, row_slices
+from .._typing import Device
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
-from ..solvers import NormalEquations, SolveInfo, StreamingQR, default_rtol, pls1
+from ..solvers import NormalEquations, PLSInfo, SolveInfo, StreamingQR, pls1
+from ..solvers.normal_equations import default_rtol
 from ..solvers.kernel import solve_kernel
 from .dbm_structure import Block
+
+# Tensor products per order tuple within one call (None: the constant).
+BasisCache: TypeAlias = dict[tuple[int, ...], torch.Tensor | None]
 
 
 class Group:
     """Torques that share one block layout (all of them for ``"full"``), and their columns."""
 
-    def __init__(self, blocks: tuple[Block, ...], outputs: list[int]):
+    def __init__(self, blocks: tuple[Block, ...], outputs: list[int]) -> None:
         self.blocks = blocks
         self.outputs = outputs
         self.offsets = [0]
@@ -27,11 +35,11 @@ class Group:
             self.offsets.append(self.offsets[-1] + b.size)
         self.size = self.offsets[-1]
 
-    def select(self, kinds) -> list[int]:
+    def select(self, kinds: Collection[str]) -> list[int]:
         """Indices of the blocks of the given kinds."""
         return [i for i, b in enumerate(self.blocks) if b.kind in kinds]
 
-    def columns(self, blocks, device) -> torch.Tensor:
+    def columns(self, blocks: Iterable[int], device: Device) -> torch.Tensor:
         """Weight rows of ``blocks``, a long tensor."""
         idx = [torch.arange(self.offsets[i], self.offsets[i + 1]) for i in blocks]
         return torch.cat(idx).to(device) if idx else torch.zeros(0, dtype=torch.long, device=device)
@@ -65,7 +73,7 @@ def block_scalars(block: Block, qd: torch.Tensor, qdd: torch.Tensor, coulomb_wid
     return qd[:, j] * qd[:, k]
 
 
-def tensor_basis(orders, factors, cache: dict) -> torch.Tensor | None:
+def tensor_basis(orders: tuple[int, ...], factors: Sequence[torch.Tensor], cache: BasisCache) -> torch.Tensor | None:
     """Per-joint tensor product of one order tuple, ``(n, size)`` (None: the constant), cached per call."""
     if orders not in cache:
         parts = [factors[o][:, l] for l, o in enumerate(orders) if o > 0]
@@ -73,10 +81,12 @@ def tensor_basis(orders, factors, cache: dict) -> torch.Tensor | None:
     return cache[orders]
 
 
-def regressor_rows(group: Group, blocks, q, qd, qdd, coulomb_width: float) -> torch.Tensor:
+def regressor_rows(group: Group, blocks: Iterable[int], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
+                   coulomb_width: float) -> torch.Tensor:
     """Regressor rows of ``group`` restricted to ``blocks``: ``(n, sum of block sizes)``."""
-    factors, cache = joint_factors(q), {}
-    rows = []
+    factors = joint_factors(q)
+    cache: BasisCache = {}
+    rows: list[torch.Tensor] = []
     for b in blocks:
         block = group.blocks[b]
         basis = tensor_basis(block.orders, factors, cache)
@@ -85,10 +95,12 @@ def regressor_rows(group: Group, blocks, q, qd, qdd, coulomb_width: float) -> to
     return torch.cat(rows, dim=1)
 
 
-def apply_weights(group: Group, blocks, weights, q, qd, qdd, coulomb_width: float) -> torch.Tensor:
+def apply_weights(group: Group, blocks: Iterable[int], weights: torch.Tensor, q: torch.Tensor, qd: torch.Tensor,
+                  qdd: torch.Tensor, coulomb_width: float) -> torch.Tensor:
     """``rows @ weights`` without materialising the rows: blocks that share a basis share one product
     with their stacked weights, ``(n, outputs of the group)``."""
-    factors, cache = joint_factors(q), {}
+    factors = joint_factors(q)
+    cache: BasisCache = {}
     by_orders: dict[tuple[int, ...], list[int]] = {}
     for b in blocks:
         by_orders.setdefault(group.blocks[b].orders, []).append(b)
@@ -104,7 +116,8 @@ def apply_weights(group: Group, blocks, weights, q, qd, qdd, coulomb_width: floa
     return out
 
 
-def gram(group: Group, blocks, xa, xb, coulomb_width: float) -> torch.Tensor:
+def gram(group: Group, blocks: Iterable[int], xa: Sequence[torch.Tensor], xb: Sequence[torch.Tensor],
+         coulomb_width: float) -> torch.Tensor:
     """Gram matrix of the group's regressors between two sample sets ``(q, qd, qdd)``, ``(na, nb)``.
 
     The entries are products over the joints of ``1 + cos(q_l - q'_l) [+ cos 2(q_l - q'_l)]`` (the
@@ -117,7 +130,7 @@ def gram(group: Group, blocks, xa, xb, coulomb_width: float) -> torch.Tensor:
     for b in blocks:
         by_orders.setdefault(group.blocks[b].orders, []).append(group.blocks[b])
     c1 = torch.cos(qa.T[:, :, None] - qb.T[:, None, :])  # (dof, na, nb), contiguous per joint
-    per_order = (None, 1 + c1, 1 + c1 + (2 * c1 * c1 - 1))
+    per_order = {1: 1 + c1, 2: 1 + c1 + (2 * c1 * c1 - 1)}
     k = qa.new_zeros(qa.shape[0], qb.shape[0])
     for orders, members in by_orders.items():
         sa = torch.stack([block_scalars(b, qda, qdda, coulomb_width) for b in members], dim=1)
@@ -130,13 +143,15 @@ def gram(group: Group, blocks, xa, xb, coulomb_width: float) -> torch.Tensor:
     return k
 
 
-def nlms_rows(group: Group, q, qd, qdd, alpha, coulomb_width: float):
+def nlms_rows(group: Group, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, alpha: torch.Tensor,
+              coulomb_width: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Trig rows ``(n, P)``, NLMS directions ``K^T phi`` ``(n, P)`` and ``phi^T phi`` ``(n,)`` (``phi`` Bézier)."""
     trig = joint_factors(q)
     metric = bezier_factors(q, alpha)
     back = [m[1] for m in metric]
-    caches = ({}, {})
-    rows, dirs = [], []
+    caches: tuple[BasisCache, BasisCache] = ({}, {})
+    rows: list[torch.Tensor] = []
+    dirs: list[torch.Tensor] = []
     norm = q.new_zeros(q.shape[0])
     for block in group.blocks:
         s = block_scalars(block, qd, qdd, coulomb_width)[:, None]
@@ -169,7 +184,8 @@ def trig_to_bezier(group: Group, w: torch.Tensor, alpha: torch.Tensor) -> torch.
     return torch.cat(parts)
 
 
-def fit_dense(group: Group, blocks, x, y, ridge: float, method: str, e_max, coulomb_width: float):
+def fit_dense(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y: torch.Tensor, ridge: float, method: str,
+              e_max: float | None, coulomb_width: float) -> tuple[torch.Tensor, SolveInfo | PLSInfo]:
     """Weights of ``blocks`` from float64 samples ``x = (q, qd, qdd)`` and targets ``y (n, out)``.
 
     ``method="lstsq"``: a streamed QR factor (the DBM's designs are too ill-conditioned to square,
@@ -180,15 +196,19 @@ def fit_dense(group: Group, blocks, x, y, ridge: float, method: str, e_max, coul
         ``w (P, out)`` and the solver's :class:`~kbm_torch.solvers.SolveInfo` / ``PLSInfo``.
     """
     p = sum(group.blocks[b].size for b in blocks)
-    stats = (NormalEquations if method == "pls" else StreamingQR)(p, y.shape[1], dtype=torch.float64, device=y.device)
+    stats: NormalEquations | StreamingQR = \
+        (NormalEquations if method == "pls" else StreamingQR)(p, y.shape[1], dtype=torch.float64, device=y.device)
     for s in row_slices(y.shape[0], 1, elements=max(chunk_rows(p), p)):
-        stats.update(regressor_rows(group, blocks, *(t[s] for t in x), coulomb_width), y[s])
+        q, qd, qdd = (t[s] for t in x)
+        stats.update(regressor_rows(group, blocks, q, qd, qdd, coulomb_width), y[s])
     if method == "pls":
+        assert isinstance(stats, NormalEquations) and e_max is not None  # DBM's fit_options: e_max 0.0 by default
         return pls1(stats, e_max=e_max)
     return stats.solve(ridge * y.shape[0] if ridge else None)
 
 
-def fit_kernel(group: Group, blocks, x, y, ridge: float, coulomb_width: float):
+def fit_kernel(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y: torch.Tensor, ridge: float,
+               coulomb_width: float) -> tuple[torch.Tensor, SolveInfo]:
     """Dual coefficients of ``blocks``: ``(K + ridge n I) a = y`` with the samples' Gram matrix ``K``.
 
     The same ridge solution as :func:`fit_dense`, through the ``n x n`` kernel (for large dof).

@@ -10,12 +10,15 @@ terms (:data:`KINDS`) on flat ``(n, dof)`` inputs.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import torch
 from torch import nn
 
 from .._locks import atomic
+from .._typing import ArrayLike
 from .._validation import check_target_scale
 from ..dynamics import unit_columns
 from ..exceptions import FitStatus, NotFittedError
@@ -24,6 +27,8 @@ from ._dynamics_checks import joint_states
 # The kinds of terms of a torque: g(q), M(q) qdd, C(q, qd) qd, viscous and Coulomb friction.
 KINDS = ("gravity", "inertia", "coriolis", "viscous", "coulomb")
 FRICTION = ("viscous", "coulomb")
+
+_Estimator = TypeVar("_Estimator", bound="DynamicsEstimator")
 
 
 @dataclass
@@ -67,13 +72,14 @@ class DynamicsFitInfo:
         return methods.pop() if len(methods) == 1 else "mixed"
 
     @classmethod
-    def of(cls, parts, n_samples: int) -> "DynamicsFitInfo":
+    def of(cls, parts: Iterable[FitPart], n_samples: int) -> "DynamicsFitInfo":
+        parts = tuple(parts)
         statuses = [p.status for p in parts]
         status = FitStatus.RANK_DEFICIENT if FitStatus.RANK_DEFICIENT in statuses else statuses[0]
-        return cls(status, int(n_samples), tuple(parts))
+        return cls(status, int(n_samples), parts)
 
 
-def solve_status(info) -> FitStatus:
+def solve_status(info: object) -> FitStatus:
     """The status of a solver record: its own ``status``, else rank deficient after a minimum-norm
     solve (``"svd"`` / ``"eigh"``, or a rank below the parameter count), else solved (PLS-1 too)."""
     status = getattr(info, "status", None)
@@ -90,6 +96,8 @@ class DynamicsEstimator(nn.Module):
 
     dof: int
     friction: bool
+    n_parameters: int
+    fitted: torch.Tensor  # a bool buffer: registered by the subclass
 
     # ------------------------------------------------------------- subclass hooks
     @property
@@ -99,7 +107,8 @@ class DynamicsEstimator(nn.Module):
     def _weight_tensors(self) -> list[torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:  # pragma: no cover - abstract
+    def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor,
+                  qdd: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
@@ -114,7 +123,7 @@ class DynamicsEstimator(nn.Module):
         return f"dof={self.dof}, friction={self.friction}, n_parameters={self.n_parameters}"
 
     @atomic
-    def trainable(self, mode: bool = True):
+    def trainable(self: _Estimator, mode: bool = True) -> _Estimator:
         """Let gradient-based optimisers update the weights (``mode=True``) or freeze them.
 
         In gradient mode the model is an ordinary differentiable layer starting from its current
@@ -133,7 +142,7 @@ class DynamicsEstimator(nn.Module):
         return self
 
     # ------------------------------------------------------------- validation
-    def _inputs(self, *arrays, names) -> list[torch.Tensor]:
+    def _inputs(self, *arrays: ArrayLike, names: Sequence[str]) -> list[torch.Tensor]:
         return joint_states(arrays, names, like=self._like, dof=self.dof)
 
     def _require_fitted(self) -> None:
@@ -142,7 +151,7 @@ class DynamicsEstimator(nn.Module):
                 f"{type(self).__name__} is not fitted yet: call fit(), partial_fit() or trainable() first"
             )
 
-    def _samples(self, q, qd, qdd, tau) -> list[torch.Tensor]:
+    def _samples(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike) -> list[torch.Tensor]:
         """Validated training samples, flat ``(n, dof)`` each, ``n >= 1``."""
         q, qd, qdd, tau = self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
         check_target_scale(tau, "tau")
@@ -151,7 +160,7 @@ class DynamicsEstimator(nn.Module):
             raise ValueError("no samples given: q has zero rows")
         return out
 
-    def _terms(self, kinds, **given) -> torch.Tensor:
+    def _terms(self, kinds: Sequence[str], **given: ArrayLike) -> torch.Tensor:
         """The selected kinds of terms at the given states (the others zero), ``(..., dof)``."""
         self._require_fitted()
         names = tuple(given)
@@ -163,7 +172,7 @@ class DynamicsEstimator(nn.Module):
         return out.reshape(shape)
 
     # ------------------------------------------------------------- prediction
-    def forward(self, q, qd, qdd) -> torch.Tensor:
+    def forward(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> torch.Tensor:
         """Predicted joint torques, differentiable in the inputs and, when :meth:`trainable`, the weights.
 
         Args:
@@ -176,28 +185,28 @@ class DynamicsEstimator(nn.Module):
 
     @atomic
     @torch.no_grad()
-    def predict(self, q, qd, qdd) -> torch.Tensor:
+    def predict(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> torch.Tensor:
         """:meth:`forward` without autograd: ``(..., dof)`` each -> ``(..., dof)`` torques."""
         return self.forward(q, qd, qdd)
 
     @torch.no_grad()
-    def gravity(self, q) -> torch.Tensor:
+    def gravity(self, q: ArrayLike) -> torch.Tensor:
         """The learned gravity torques ``g(q)``: ``(..., dof) -> (..., dof)``."""
         return self._terms(("gravity",), q=q)
 
     @torch.no_grad()
-    def coriolis(self, q, qd) -> torch.Tensor:
+    def coriolis(self, q: ArrayLike, qd: ArrayLike) -> torch.Tensor:
         """The learned Coriolis and centripetal torques ``C(q, qd) qd``: ``(..., dof)`` each."""
         return self._terms(("coriolis",), q=q, qd=qd)
 
     @torch.no_grad()
-    def friction_torque(self, qd) -> torch.Tensor:
+    def friction_torque(self, qd: ArrayLike) -> torch.Tensor:
         """The learned friction torques, viscous ``qd`` and Coulomb ``tanh(qd / coulomb_width)``
         (zero without ``friction=True``): ``(..., dof) -> (..., dof)``."""
         return self._terms(FRICTION, qd=qd)
 
     @torch.no_grad()
-    def mass_matrix(self, q) -> torch.Tensor:
+    def mass_matrix(self, q: ArrayLike) -> torch.Tensor:
         """The learned joint-space inertia matrix ``M(q)``: ``(..., dof) -> (..., dof, dof)``.
 
         Entry ``[i, j]`` is the coefficient of ``qdd_j`` in torque ``i``.
@@ -206,7 +215,7 @@ class DynamicsEstimator(nn.Module):
         (q,) = self._inputs(q, names=("q",))
         return self._mass_matrix(q.reshape(-1, self.dof)).reshape(*q.shape, self.dof)
 
-    def inertia(self, q) -> torch.Tensor:
+    def inertia(self, q: ArrayLike) -> torch.Tensor:
         """Deprecated alias of :meth:`mass_matrix` (the dynamics contract's name)."""
         warnings.warn(
             f"{type(self).__name__}.inertia is deprecated: use {type(self).__name__}.mass_matrix",

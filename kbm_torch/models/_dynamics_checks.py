@@ -6,10 +6,12 @@ Fit options are checked from one table per model (``name -> check``) by :func:`c
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 
+from .._typing import ArrayLike, DType
 from .._validation import as_tensor, check_finite, check_last_dim
 
 # Default bound on the memory of a fit's big float64 matrices (QR factor and work space, or kernel).
@@ -20,12 +22,12 @@ MEMORY_BUDGET = 8 * 2**30
 QR_WORK, PLS_WORK, KERNEL_WORK = 6, 3, 4
 
 
-def check_dof(dof) -> None:
+def check_dof(dof: int) -> None:
     if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
         raise ValueError(f"dof must be a positive int, got {dof!r}")
 
 
-def check_dtype(dtype) -> torch.dtype:
+def check_dtype(dtype: DType) -> torch.dtype:
     """The model dtype (default ``torch.get_default_dtype()``); refuses non-floating dtypes."""
     dtype = dtype or torch.get_default_dtype()
     if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
@@ -33,34 +35,34 @@ def check_dtype(dtype) -> torch.dtype:
     return dtype
 
 
-def check_coulomb_width(width) -> float:
+def check_coulomb_width(width: float) -> float:
     if not (isinstance(width, (int, float)) and width > 0):
         raise ValueError(f"coulomb_width must be > 0 (rad/s), got {width!r}")
     return float(width)
 
 
-def check_ridge(ridge) -> float:
+def check_ridge(ridge: float) -> float:
     if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
         raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
     return ridge
 
 
-def check_lr(lr) -> float:
+def check_lr(lr: float) -> float:
     if not (isinstance(lr, (int, float)) and 0 < lr <= 1):
         raise ValueError(f"lr must be in (0, 1], got {lr!r}")
     return lr
 
 
-def check_max_memory(max_memory) -> int:
+def check_max_memory(max_memory: float) -> float:
     if not (isinstance(max_memory, (int, float)) and not isinstance(max_memory, bool) and max_memory > 0):
         raise ValueError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     return max_memory
 
 
-def one_of(name: str, choices: tuple[str, ...]) -> Callable[[object], str]:
+def one_of(name: str, choices: tuple[str, ...]) -> Callable[[str], str]:
     """A check that ``name`` is one of ``choices``."""
 
-    def check(value):
+    def check(value: str) -> str:
         if value not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {value!r}")
         return value
@@ -68,7 +70,7 @@ def one_of(name: str, choices: tuple[str, ...]) -> Callable[[object], str]:
     return check
 
 
-def check_fit_options(table: dict[str, Callable], **options) -> dict:
+def check_fit_options(table: Mapping[str, Callable[[Any], Any]], **options: Any) -> dict[str, Any]:
     """Every option through its model's check, in the table's order; returns the checked values."""
     unknown = sorted(set(options) - set(table))
     if unknown:  # a programming error of the model, not of the caller: the signatures list the options
@@ -76,7 +78,7 @@ def check_fit_options(table: dict[str, Callable], **options) -> dict:
     return {name: check(options[name]) for name, check in table.items() if name in options}
 
 
-def joint_states(arrays, names, *, like: torch.Tensor, dof: int) -> list[torch.Tensor]:
+def joint_states(arrays: Sequence[ArrayLike], names: Sequence[str], *, like: torch.Tensor, dof: int) -> list[torch.Tensor]:
     """Validate ``(..., dof)`` joint arrays of one shape, in ``like``'s dtype and device."""
     out = []
     for x, name in zip(arrays, names):
@@ -94,7 +96,7 @@ def joint_states(arrays, names, *, like: torch.Tensor, dof: int) -> list[torch.T
 
 
 # ------------------------------------------------------------------ memory policy
-def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memory: int, alternatives: str,
+def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memory: float, alternatives: str,
                         *, at_least: bool = False) -> None:
     """Refuse a model whose weights alone exceed ``max_memory`` bytes, before allocating them.
 
@@ -120,7 +122,7 @@ def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memo
         )
 
 
-def choose_fit_method(method: str, n: int, p: int, max_memory: int) -> str:
+def choose_fit_method(method: str, n: int, p: int, max_memory: float) -> str:
     """The DBM's fit route for ``n`` samples and ``p`` parameters per torque within ``max_memory`` bytes.
 
     ``"lstsq"`` / ``"pls"`` need ``~QR_WORK`` (``PLS_WORK``) float64 ``p x p`` matrices, ``"kernel"``
@@ -161,7 +163,7 @@ def choose_fit_method(method: str, n: int, p: int, max_memory: int) -> str:
     return "kernel"
 
 
-def check_qr_memory(p: int, max_memory: int, alternatives: str) -> None:
+def check_qr_memory(p: int, max_memory: float, alternatives: str) -> None:
     """Refuse a streamed QR fit of ``p`` unknowns whose factor and work space exceed ``max_memory``."""
     needed = QR_WORK * 8 * p * p
     if needed > max_memory:

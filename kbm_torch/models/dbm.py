@@ -32,16 +32,20 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
 
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
+from .._typing import ArrayLike, Device, DType
 from .._validation import check_model_dtype, check_option
 from ..basis import check_alpha
 from ..exceptions import FitStatus
+from ..solvers import PLSInfo, SolveInfo
 from . import _dbm_regressors as reg
 from ._dynamics_base import (
     KINDS,
@@ -62,13 +66,13 @@ from ._dynamics_checks import (
     choose_fit_method,
     one_of,
 )
-from .dbm_structure import STRUCTURES, layout
+from .dbm_structure import STRUCTURES, Block, layout
 
 __all__ = ["DBM", "KernelTerm", "FIT_METHODS", "FIT_OPTIONS", "check_weight_memory", "choose_fit_method"]
 
 FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
 # fit's options, each with its check (fit and fit_staged); partial_fit's.
-FIT_OPTIONS = {
+FIT_OPTIONS: dict[str, Callable[[Any], Any]] = {
     "method": one_of("method", FIT_METHODS),
     "ridge": check_ridge,
     "e_max": lambda v: None if v is None else check_option(v, "e_max", low=0.0, what="RMS residual at which PLS-1 stops"),
@@ -77,7 +81,7 @@ FIT_OPTIONS = {
 PARTIAL_FIT_OPTIONS = {"lr": check_lr}
 
 
-def fit_options(**options) -> dict:
+def fit_options(**options: Any) -> dict[str, Any]:
     """``fit``'s options checked against :data:`FIT_OPTIONS` and each other (``e_max`` goes with ``"pls"``)."""
     opts = check_fit_options(FIT_OPTIONS, **options)
     if opts["method"] == "pls":
@@ -109,18 +113,18 @@ class KernelTerm:
     qdd: torch.Tensor
     coef: torch.Tensor
 
-    def on(self, device) -> "KernelTerm":
+    def on(self, device: torch.device | str | int) -> "KernelTerm":
         """This term with its tensors on ``device`` (itself if they are there)."""
         if self.q.device == torch.device(device):
             return self
         q, qd, qdd, coef = (t.to(device) for t in (self.q, self.qd, self.qdd, self.coef))
         return KernelTerm(self.blocks, q, qd, qdd, coef)
 
-    def state(self) -> dict:
+    def state(self) -> dict[str, Any]:
         return {"blocks": list(self.blocks), "q": self.q, "qd": self.qd, "qdd": self.qdd, "coef": self.coef}
 
     @classmethod
-    def from_state(cls, state: dict, device) -> "KernelTerm":
+    def from_state(cls, state: dict[str, Any], device: Device) -> "KernelTerm":
         coef = state["coef"] if "coef" in state else state["alpha"]  # "alpha": checkpoints before the record
         tensors = [torch.as_tensor(t).to(device=device, dtype=torch.float64) for t in
                    (state["q"], state["qd"], state["qdd"], coef)]
@@ -163,8 +167,11 @@ class DBM(DynamicsEstimator):
         True
     """
 
-    def __init__(self, dof: int, *, alpha=math.pi / 4, structure: str = "full", friction: bool = False,
-                 coulomb_width: float = 1e-2, dtype=None, device=None, max_memory: int = MEMORY_BUDGET):
+    alpha: torch.Tensor  # buffer
+
+    def __init__(self, dof: int, *, alpha: ArrayLike = math.pi / 4, structure: str = "full", friction: bool = False,
+                 coulomb_width: float = 1e-2, dtype: DType = None, device: Device = None,
+                 max_memory: float = MEMORY_BUDGET) -> None:
         super().__init__()
         check_dof(dof)
         one_of("structure", STRUCTURES)(structure)
@@ -183,7 +190,7 @@ class DBM(DynamicsEstimator):
         check_alpha(a)
         self.dof, self.structure, self.friction = dof, structure, bool(friction)
         self.coulomb_width = check_coulomb_width(coulomb_width)
-        groups: dict[tuple, list[int]] = {}
+        groups: dict[tuple[Block, ...], list[int]] = {}
         for i, blocks in enumerate(layout(dof, structure, friction=self.friction)):
             groups.setdefault(blocks, []).append(i)
         self._groups = [reg.Group(blocks, outs) for blocks, outs in groups.items()]
@@ -219,10 +226,10 @@ class DBM(DynamicsEstimator):
         """All weights of the model (every torque)."""
         return sum(g.size * len(g.outputs) for g in self._groups)
 
-    def get_extra_state(self):
+    def get_extra_state(self) -> dict[str, Any]:
         return {"kernel_terms": [[t.state() for t in terms] for terms in self.kernel_terms]}
 
-    def set_extra_state(self, state) -> None:
+    def set_extra_state(self, state: Any) -> None:
         groups = state["kernel_terms"] if "kernel_terms" in state else state["dual"]  # "dual": older checkpoints
         if len(groups) != len(self._groups):
             raise ValueError(f"the checkpoint's kernel terms are for {len(groups)} groups of torques, "
@@ -237,8 +244,8 @@ class DBM(DynamicsEstimator):
     # ------------------------------------------------------------------- fits
     @atomic
     @torch.no_grad()
-    def fit(self, q, qd, qdd, tau, *, method: str = "auto", ridge: float = 0.0, e_max: float | None = None,
-            max_memory: int = MEMORY_BUDGET) -> "DBM":
+    def fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, method: str = "auto",
+            ridge: float = 0.0, e_max: float | None = None, max_memory: float = MEMORY_BUDGET) -> "DBM":
         """Batch learning of all terms from samples of the inverse dynamics.
 
         Args:
@@ -265,8 +272,9 @@ class DBM(DynamicsEstimator):
 
     @atomic
     @torch.no_grad()
-    def fit_staged(self, static=None, no_acceleration=None, dynamic=None, *, method: str = "auto",
-                   ridge: float = 0.0, max_memory: int = MEMORY_BUDGET) -> "DBM":
+    def fit_staged(self, static: Sequence[ArrayLike] | None = None, no_acceleration: Sequence[ArrayLike] | None = None,
+                   dynamic: Sequence[ArrayLike] | None = None, *, method: str = "auto",
+                   ridge: float = 0.0, max_memory: float = MEMORY_BUDGET) -> "DBM":
         """The thesis's staged learning: gravity, then Coriolis, then inertia (ch. 3.2.2).
 
         Args:
@@ -281,7 +289,7 @@ class DBM(DynamicsEstimator):
             ``self``; ``fit_info_`` has the parts of every stage, ``n_samples`` their sum.
         """
         opts = fit_options(method=method, ridge=ridge, e_max=None, max_memory=max_memory)
-        stages = []
+        stages: list[tuple[tuple[str, ...], Sequence[ArrayLike]]] = []
         if static is not None:
             q, tau = static
             zero = torch.zeros_like(torch.as_tensor(q))
@@ -291,7 +299,8 @@ class DBM(DynamicsEstimator):
             stages.append((("coriolis", "viscous", "coulomb"), (q, qd, torch.zeros_like(torch.as_tensor(q)), tau)))
         if dynamic is not None:
             stages.append((("inertia",), dynamic))
-        parts, total = [], 0
+        parts: list[FitPart] = []
+        total = 0
         for kinds, samples in stages:
             new, n = self._fit_kinds(kinds, *samples, **opts)
             parts, total = parts + new, total + n
@@ -299,7 +308,9 @@ class DBM(DynamicsEstimator):
             self.fit_info_ = DynamicsFitInfo.of(parts, total)
         return self
 
-    def _fit_kinds(self, kinds, q, qd, qdd, tau, *, method, ridge, e_max, max_memory):
+    def _fit_kinds(self, kinds: Sequence[str], q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *,
+                   method: str, ridge: float, e_max: float | None,
+                   max_memory: float) -> tuple[list[FitPart], int]:
         """Fit the blocks of ``kinds`` of every group to ``tau`` minus the other terms; the parts and ``n``."""
         q, qd, qdd, tau = self._samples(q, qd, qdd, tau)
         n = q.shape[0]
@@ -309,7 +320,8 @@ class DBM(DynamicsEstimator):
             self.kernel_terms = [[] for _ in self._groups]
             for w in self._weight_tensors():
                 w.zero_()
-        x, parts = [t.double() for t in (q, qd, qdd)], []
+        x = [t.double() for t in (q, qd, qdd)]
+        parts: list[FitPart] = []
         for g, group in enumerate(self._groups):
             blocks = group.select(kinds)
             cols = group.columns(blocks, q.device)
@@ -320,10 +332,11 @@ class DBM(DynamicsEstimator):
             terms = [KernelTerm(tuple(b for b in t.blocks if b not in blocks), t.q, t.qd, t.qdd, t.coef)
                      for t in self.kernel_terms[g]]
             self.kernel_terms[g] = [t for t in terms if t.blocks]
+            solve: SolveInfo | PLSInfo
             if chosen == "kernel":
                 coef, solve = reg.fit_kernel(group, blocks, x, y, ridge, self.coulomb_width)
                 weights[cols] = 0
-                self.kernel_terms[g].append(KernelTerm(tuple(blocks), *(t.clone() for t in x), coef))
+                self.kernel_terms[g].append(KernelTerm(tuple(blocks), x[0].clone(), x[1].clone(), x[2].clone(), coef))
             else:
                 w, solve = reg.fit_dense(group, blocks, x, y, ridge, chosen, e_max, self.coulomb_width)
                 weights[cols] = w.to(weights)
@@ -333,7 +346,7 @@ class DBM(DynamicsEstimator):
 
     @atomic
     @torch.no_grad()
-    def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "DBM":
+    def partial_fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, lr: float = 0.5) -> "DBM":
         """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.
 
         The step is taken in the Bézier coordinates (the thesis's metric): for the Bézier regressor
@@ -369,7 +382,7 @@ class DBM(DynamicsEstimator):
         return self
 
     # ------------------------------------------------------------- prediction
-    def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
+    def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
         """Sum of the selected kinds of terms, ``(n, dof)``, in the inputs' dtype.
 
         Blocks held as weights go through their regressor rows; blocks held by a kernel term
@@ -394,7 +407,8 @@ class DBM(DynamicsEstimator):
             out[:, group.outputs] = part
         return out
 
-    def _kernel_apply(self, group, blocks, term: KernelTerm, x) -> torch.Tensor:
+    def _kernel_apply(self, group: reg.Group, blocks: Sequence[int], term: KernelTerm,
+                      x: Sequence[torch.Tensor]) -> torch.Tensor:
         """``K(x, X_term) coef_term`` over ``blocks``, float64 ``(n, torques of the group)``."""
         train = (term.q, term.qd, term.qdd)
         x = [t.double() for t in x]

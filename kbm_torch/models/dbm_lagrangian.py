@@ -29,12 +29,14 @@ with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7, which needs :meth:`Lagr
 from __future__ import annotations
 
 import math
+from collections.abc import Collection, Sequence
 
 import torch
 from torch import nn
 
 from .._chunks import chunk_rows, map_rows, row_slices
 from .._locks import atomic
+from .._typing import ArrayLike, Device, DType
 from .._validation import check_model_dtype
 from ..basis.harmonic import (
     ORDER_WIDTH,
@@ -80,7 +82,7 @@ def lagrangian_n_parameters(dof: int, *, friction: bool = False) -> int:
     return m + 3**dof - 1 + (2 * dof if friction else 0)
 
 
-def _check_torque_scale(scale):
+def _check_torque_scale(scale: ArrayLike | None) -> torch.Tensor | None:
     if scale is None:
         return None
     s = torch.as_tensor(scale, dtype=torch.float64)
@@ -94,13 +96,14 @@ FIT_OPTIONS = {"ridge": check_ridge, "torque_scale": _check_torque_scale, "max_m
 PARTIAL_FIT_OPTIONS = {"lr": check_lr}
 
 
-def kron_and_partials(f, df, orders):
+def kron_and_partials(f: torch.Tensor, df: torch.Tensor,
+                      orders: Sequence[int]) -> tuple[torch.Tensor, dict[int, torch.Tensor]]:
     """Tensor-product functions of one entry ``(n, size)`` and their partial derivatives per active joint."""
     active = [l for l, o in enumerate(orders) if o > 0]
     if not active:
         return torch.ones(f.shape[0], 1, dtype=f.dtype, device=f.device), {}
     parts = [f[:, l, : ORDER_WIDTH[orders[l]]] for l in active]
-    partial = {}
+    partial: dict[int, torch.Tensor] = {}
     for i, l in enumerate(active):
         dparts = list(parts)
         dparts[i] = df[:, l, : ORDER_WIDTH[orders[l]]]
@@ -132,8 +135,10 @@ class LagrangianDBM(DynamicsEstimator):
         410
     """
 
-    def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype=None, device=None,
-                 max_memory: int = MEMORY_BUDGET):
+    weights: nn.Parameter
+
+    def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype: DType = None,
+                 device: Device = None, max_memory: float = MEMORY_BUDGET) -> None:
         super().__init__()
         check_dof(dof)
         coulomb_width = check_coulomb_width(coulomb_width)
@@ -163,7 +168,8 @@ class LagrangianDBM(DynamicsEstimator):
         return [self.weights]
 
     # ------------------------------------------------------------- regressors
-    def _rows(self, q, qd, qdd, kinds=KINDS) -> torch.Tensor:
+    def _rows(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
+              kinds: Collection[str] = KINDS) -> torch.Tensor:
         """Regressor ``(n, dof, n_parameters)`` of the selected kinds: ``tau[n, i] = rows[n, i] @ weights``."""
         n, d = q.shape
         f, df = harmonic_features(q), harmonic_features_derivative(q)
@@ -196,8 +202,8 @@ class LagrangianDBM(DynamicsEstimator):
                 out[:, idx, lo + d + idx] = torch.tanh(qd / self.coulomb_width)
         return out
 
-    def _evaluate(self, kinds, q, qd, qdd) -> torch.Tensor:
-        return map_rows(lambda *x: self._rows(*x, kinds) @ self.weights, q, qd, qdd,
+    def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+        return map_rows(lambda a, b, c: self._rows(a, b, c, kinds) @ self.weights, q, qd, qdd,
                         per_row=self.dof * self.n_parameters, empty=q.new_zeros(0, self.dof))
 
     def _mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
@@ -213,8 +219,8 @@ class LagrangianDBM(DynamicsEstimator):
     # ------------------------------------------------------------------- fits
     @atomic
     @torch.no_grad()
-    def fit(self, q, qd, qdd, tau, *, ridge: float = 0.0, torque_scale=None,
-            max_memory: int = MEMORY_BUDGET) -> "LagrangianDBM":
+    def fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, ridge: float = 0.0,
+            torque_scale: ArrayLike | None = None, max_memory: float = MEMORY_BUDGET) -> "LagrangianDBM":
         """Least squares over all ``n * dof`` torque equations (streamed QR, float64).
 
         Args:
@@ -248,7 +254,8 @@ class LagrangianDBM(DynamicsEstimator):
 
     @atomic
     @torch.no_grad()
-    def partial_fit(self, q, qd, qdd, tau, *, lr: float = 0.5) -> "LagrangianDBM":
+    def partial_fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *,
+                    lr: float = 0.5) -> "LagrangianDBM":
         """Normalised block delta rule: per sample, ``w += lr * Phi^T (Phi Phi^T)^+ r``.
 
         ``Phi`` is the sample's ``(dof, P)`` regressor and ``r`` its torque residuals; with

@@ -98,9 +98,9 @@ def blocks_for_torque(dof: int, i: int, structure: str = "full", *, friction: bo
     inertia = [Block("inertia", (j,), mass_matrix_orders(dof, i, j)) for j in range(dof)]
     coriolis = []
     for j, k in velocity_pairs(dof):
-        orders = christoffel_orders(dof, i, j, k)
-        if orders is not None:
-            coriolis.append(Block("coriolis", (j, k), orders))
+        pair_orders = christoffel_orders(dof, i, j, k)
+        if pair_orders is not None:
+            coriolis.append(Block("coriolis", (j, k), pair_orders))
     return (gravity, *inertia, *coriolis, *extra)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -53,10 +54,17 @@ class KBMInference(nn.Module):
         True
     """
 
+    if TYPE_CHECKING:  # buffers (registered in __init__); not at runtime, where TorchScript reads annotations
+        control_points: torch.Tensor
+        matrices: torch.Tensor
+        prismatic: torch.Tensor
+        stroke_centre: torch.Tensor
+        stroke_half: torch.Tensor
+
     def __init__(
         self, control_points: torch.Tensor, matrices: torch.Tensor,
         prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
-    ):
+    ) -> None:
         super().__init__()
         dof = matrices.shape[0]
         if matrices.shape != (dof, 3, 3) or dof < 1:
@@ -193,7 +201,7 @@ def export_program(
 
 def save_onnx(
     model: KBM | KBMInference,
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     *,
     example_batch: torch.Tensor | None = None,
     opset_version: int = 17,

@@ -13,13 +13,18 @@ Both are fitted in closed form by least squares (QR-based ``torch.linalg.lstsq``
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import math
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import nn
 
 from .. import basis
+from .._typing import ArrayLike, Device, DType
 from .._chunks import map_rows
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
 from ..kinematics import PoseKinematics, check_joint_limits
@@ -85,7 +90,16 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         True
     """
 
-    def __init__(self, dof: int, *, position: bool = True, joint_limits=None, dtype=None, device=None):
+    # buffers (registered in __init__; position_coefficients only with position=True)
+    quaternion_coefficients: torch.Tensor
+    position_coefficients: torch.Tensor
+    fitted: torch.Tensor
+    joint_limits: torch.Tensor
+
+    def __init__(
+        self, dof: int, *, position: bool = True, joint_limits: ArrayLike | None = None, dtype: DType = None,
+        device: Device = None,
+    ) -> None:
         super().__init__()
         if isinstance(dof, bool) or not isinstance(dof, int) or not 1 <= dof <= _MAX_DOF:
             raise ValueError(f"dof must be an int in 1..{_MAX_DOF}, got {dof!r}")
@@ -99,21 +113,21 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
             self.register_buffer("position_coefficients", torch.zeros(3**dof, 3, dtype=dtype, device=device))
         self.register_buffer("fitted", torch.tensor(False, device=device))
         self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
-        self.fit_info_: dict | None = None
+        self.fit_info_: HalfAngleFitInfo | None = None
 
     # ----------------------------------------------------------------- structure
     @property
-    def has_orientation(self) -> bool:
+    def has_orientation(self) -> bool:  # type: ignore[override]  # read-only; PoseKinematics' attribute is True too
         """True: the model has orientation (its pose methods need ``position=True`` as well)."""
         return True
 
     def extra_repr(self) -> str:
         return f"dof={self.dof}, position={self.learns_position}"
 
-    def get_extra_state(self):
+    def get_extra_state(self) -> dict[str, Any]:
         return {"dof": self.dof, "position": self.learns_position}
 
-    def set_extra_state(self, state):
+    def set_extra_state(self, state: Any) -> None:
         if state != self.get_extra_state():
             raise ValueError(
                 f"checkpoint is for a HalfAngleKBM with {state}, this model has {self.get_extra_state()}; build a matching one"
@@ -123,7 +137,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
     def _like(self) -> torch.Tensor:
         return self.quaternion_coefficients
 
-    def _theta(self, theta) -> torch.Tensor:
+    def _theta(self, theta: ArrayLike) -> torch.Tensor:
         theta = as_tensor(theta, name="theta", like=self._like())
         check_last_dim(theta, self.dof, "theta", "joint angles in radians")
         check_finite(theta, "theta")
@@ -147,14 +161,16 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
     def _position_raw(self, flat: torch.Tensor) -> torch.Tensor:
         return basis.contract(self.position_coefficients, basis.half_angle_square_features(flat))
 
-    def _map(self, theta, fn, width: int, per_row: int) -> torch.Tensor:
+    def _map(
+        self, theta: ArrayLike, fn: Callable[[torch.Tensor], torch.Tensor], width: int, per_row: int
+    ) -> torch.Tensor:
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
         out = map_rows(fn, flat, per_row=per_row, empty=flat.new_zeros(0, width))
         return out.reshape(*theta.shape[:-1], width)
 
-    def quaternion(self, theta) -> torch.Tensor:
+    def quaternion(self, theta: ArrayLike) -> torch.Tensor:
         """Unit quaternions ``(..., dof) -> (..., 4)`` (w, x, y, z), the learned smooth function normalised.
 
         Raises:
@@ -164,11 +180,11 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         q = self._map(theta, self._quaternion_raw, 4, 2 ** (self.dof // 2) * 4 + 2**self.dof)
         return q / q.norm(dim=-1, keepdim=True)
 
-    def rotation(self, theta) -> torch.Tensor:
+    def rotation(self, theta: ArrayLike) -> torch.Tensor:
         """Rotation matrices ``(..., dof) -> (..., 3, 3)`` of :meth:`quaternion` (exactly orthonormal)."""
         return quaternion_to_matrix(self.quaternion(theta))
 
-    def position(self, theta) -> torch.Tensor:
+    def position(self, theta: ArrayLike) -> torch.Tensor:
         """End-effector positions ``(..., dof) -> (..., 3)``.
 
         Raises:
@@ -177,7 +193,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         self._require_position("position()")
         return self._map(theta, self._position_raw, 3, 3 ** (self.dof // 2) * 3 + 3**self.dof)
 
-    def pose(self, theta) -> torch.Tensor:
+    def pose(self, theta: ArrayLike) -> torch.Tensor:
         """Rigid transforms ``(..., dof) -> (..., 4, 4)``: :meth:`rotation` and :meth:`position`."""
         self._require_position("pose()")
         rot, pos = self.rotation(theta), self.position(theta)
@@ -186,14 +202,14 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         bottom[..., 0, 3] = 1
         return torch.cat((top, bottom), dim=-2)
 
-    def forward(self, theta) -> torch.Tensor:
+    def forward(self, theta: ArrayLike) -> torch.Tensor:
         """Raw outputs ``(..., dof) -> (..., 7)``: unit quaternion (w, x, y, z) then position; ``(..., 4)``
         without the position part."""
         q = self.quaternion(theta)
         return torch.cat((q, self.position(theta)), dim=-1) if self.learns_position else q
 
     # ----------------------------------------------------------------- derivatives
-    def quaternion_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+    def quaternion_and_jacobian(self, theta: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`quaternion` ``(..., 4)`` and its derivative ``d q / d theta`` ``(..., 4, dof)``
         (through the normalisation)."""
         theta = self._theta(theta)
@@ -207,7 +223,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         dq = (draw - q[..., None] * (q[..., None] * draw).sum(-2, keepdim=True)) / norm[..., None]
         return q.reshape(*theta.shape[:-1], 4), dq.reshape(*theta.shape[:-1], 4, self.dof)
 
-    def pose_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+    def pose_and_jacobian(self, theta: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`pose` ``(..., 4, 4)`` and the geometric Jacobian ``(..., 6, dof)``, rows ``(v; w)`` in the
         base frame: ``v = d position / d theta``, ``w_j = 2 vec(dq/dtheta_j q^*)`` (= ``vee(dR/dtheta_j R^T)``)."""
         self._require_position("pose_and_jacobian()")
@@ -221,7 +237,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         bottom[..., 0, 3] = 1
         return torch.cat((top, bottom), dim=-2), jac
 
-    def position_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+    def position_and_jacobian(self, theta: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`position` ``(..., 3)`` and ``d position / d theta`` ``(..., 3, dof)``."""
         self._require_position("position_and_jacobian()")
         theta = self._theta(theta)
@@ -234,12 +250,15 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         )
         return pos.reshape(*theta.shape[:-1], 3), dpos.reshape(*theta.shape[:-1], 3, self.dof)
 
-    def position_jacobian(self, theta) -> torch.Tensor:
+    def position_jacobian(self, theta: ArrayLike) -> torch.Tensor:
         """``d position / d theta``, ``(..., dof) -> (..., 3, dof)``."""
         return self.position_and_jacobian(theta)[1]
 
     # ----------------------------------------------------------------- fit
-    def _orientation_targets(self, theta, n, poses, quaternions, rotations):
+    def _orientation_targets(
+        self, theta: torch.Tensor, n: int, poses: ArrayLike | None, quaternions: ArrayLike | None,
+        rotations: ArrayLike | None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         given = [k for k, v in (("poses", poses), ("quaternions", quaternions), ("rotations", rotations)) if v is not None]
         if len(given) != 1:
             raise ValueError(
@@ -278,12 +297,12 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
 
     def fit(
         self,
-        theta,
+        theta: ArrayLike,
         *,
-        poses=None,
-        quaternions=None,
-        rotations=None,
-        positions=None,
+        poses: ArrayLike | None = None,
+        quaternions: ArrayLike | None = None,
+        rotations: ArrayLike | None = None,
+        positions: ArrayLike | None = None,
         signs: str = "auto",
         max_path: float = 0.9 * math.pi,
         min_dot: float = 0.1,
@@ -304,8 +323,8 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
                 (:func:`kbm_torch.models.quaternion_signs.consistent_quaternion_signs`).
 
         Returns:
-            ``self``; ``fit_info_`` holds the ``status`` (a :class:`~kbm_torch.exceptions.FitStatus`), the
-            sample count, sign flips, ranks and RMS residuals.
+            ``self``; ``fit_info_`` is a :class:`HalfAngleFitInfo` (``status``, sample count, sign flips,
+            ranks and RMS residuals).
 
         Raises:
             ValueError: wrong shapes, NaN/inf, non-unit quaternions, non-rotations, too few samples
@@ -348,23 +367,52 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         signed = consistent_quaternion_signs(flat64, q64, max_path=max_path, min_dot=min_dot) if signs == "auto" else q64
         phi = basis.tensor_product_rows(basis.half_angle_features(flat64))
         wq, rank_q = _lstsq(phi, signed, "quaternion")
-        info = dict(
-            status=FitStatus.SOLVED, method="lstsq", n_samples=n, signs=signs,
+        info = HalfAngleFitInfo(
+            status=FitStatus.SOLVED, n_samples=n, signs=signs,
             sign_flips=int((signed * q64).sum(-1).lt(0).sum()), rank_quaternion=rank_q,
             quaternion_rms=float((phi @ wq - signed).pow(2).mean().sqrt()),
         )
         if self.learns_position:
+            assert pos is not None  # refused above
             psi = basis.tensor_product_rows(basis.half_angle_square_features(flat64))
             wp, rank_p = _lstsq(psi, pos.double(), "position")
-            info.update(rank_position=rank_p, position_rms=float((psi @ wp - pos.double()).pow(2).mean().sqrt()))
+            info.rank_position = rank_p
+            info.position_rms = float((psi @ wp - pos.double()).pow(2).mean().sqrt())
             self.position_coefficients.copy_(wp.to(self.position_coefficients))
-        ranks = ((rank_q, phi.shape[1]), (info.get("rank_position"), 3**self.dof))
+        ranks = ((rank_q, phi.shape[1]), (info.rank_position, 3**self.dof))
         if any(rank is not None and rank < width for rank, width in ranks):
-            info["status"] = FitStatus.RANK_DEFICIENT  # the rank-deficiency warning was issued
+            info.status = FitStatus.RANK_DEFICIENT  # the rank-deficiency warning was issued
         self.quaternion_coefficients.copy_(wq.to(self.quaternion_coefficients))
         self.fitted.fill_(True)
         self.fit_info_ = info
         return self
+
+
+@dataclass
+class HalfAngleFitInfo:
+    """What :meth:`HalfAngleKBM.fit` did (one least-squares solve per part).
+
+    Attributes:
+        status: :attr:`FitStatus.SOLVED`, or ``RANK_DEFICIENT`` when a part's design was singular.
+        n_samples: number of samples.
+        signs: the sign rule used (``"auto"`` or ``"given"``).
+        sign_flips: how many quaternion targets the sign rule negated.
+        rank_quaternion: numerical rank of the ``2**dof``-column quaternion design (None off the CPU,
+            where the QR has no rank-revealing pivoting).
+        quaternion_rms: RMS residual per quaternion entry (of the sign-consistent targets).
+        rank_position, position_rms: the same for the ``3**dof``-column position part (None without one).
+        method: ``"lstsq"``.
+    """
+
+    status: FitStatus
+    n_samples: int
+    signs: str
+    sign_flips: int
+    rank_quaternion: int | None
+    quaternion_rms: float
+    rank_position: int | None = None
+    position_rms: float | None = None
+    method: str = "lstsq"
 
 
 def _check_rotations(rot: torch.Tensor) -> None:

@@ -6,7 +6,7 @@ Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with 
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable, Literal, Mapping, Sequence, overload
 
 import torch
 from torch import nn
@@ -26,25 +26,10 @@ from .._validation import (
 )
 from ..kinematics import check_joint_limits
 from ..transforms import POSITION_FEATURES, features_to_pose, features_to_pose_derivatives, twist_jacobian
-from ..solvers import (
-    BayesHyper,
-    IncrementalInfo,
-    NormalEquations,
-    StreamingQR,
-    TensorDesign,
-    box_nodes,
-    circle_maps,
-    coordinates_to_control_points,
-    linear_init,
-    min_norm_lstsq,
-    nlms_sequence,
-    refined_lstsq,
-    robust_lstsq,
-    solve_qr,
-    solve_statistics,
-    symmetry_fit_samples,
-    whitening_maps,
-)
+from ..solvers import BayesHyper, IncrementalInfo, NormalEquations, StreamingQR, TensorDesign, min_norm_lstsq, nlms_sequence, refined_lstsq, robust_lstsq, solve_qr, solve_statistics
+from ..solvers.whitening import box_nodes, circle_maps, whitening_maps
+from ..solvers.tensor_lstsq import coordinates_to_control_points, linear_init
+from ..solvers.symmetry_samples import symmetry_fit_samples
 from ..solvers.fit_options import (  # noqa: F401  (METHODS ... SOLVERS: importable here as before)
     FIT_METHODS,
     INCREMENTAL_METHODS,
@@ -64,7 +49,14 @@ from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
 from ..solvers.tensor_lstsq import REFINE_PASSES  # noqa: F401
 from ..solvers.tensor_lstsq import control_point_digits as _digits
+from .._typing import ArrayLike, Device
 from ._bayes import BayesMixin
+
+if TYPE_CHECKING:
+    from ..robots.robot import Robot
+
+# accumulated fit statistics (KBM.fit_statistics)
+Statistics = NormalEquations | StreamingQR
 
 VARIANTS = ("bezier", "spline")
 
@@ -115,6 +107,17 @@ class KBM(BayesMixin, nn.Module):
         True
     """
 
+    # buffers (registered in __init__; control_points an nn.Parameter in gradient mode)
+    prismatic: torch.Tensor
+    stroke: torch.Tensor
+    alpha: torch.Tensor
+    matrices: torch.Tensor
+    control_points: torch.Tensor
+    feature_map: torch.Tensor
+    fitted: torch.Tensor
+    joint_limits: torch.Tensor
+    robust_scale_: RunningScale
+
     def __init__(
         self,
         dof: int,
@@ -122,12 +125,12 @@ class KBM(BayesMixin, nn.Module):
         *,
         alpha: float | torch.Tensor = math.pi / 4,
         variant: str = "bezier",
-        joint_limits=None,
-        joint_types=None,
-        stroke=None,
+        joint_limits: ArrayLike | None = None,
+        joint_types: str | Sequence[str] | None = None,
+        stroke: ArrayLike | None = None,
         dtype: torch.dtype | None = None,
-        device: torch.device | str | None = None,
-    ):
+        device: Device = None,
+    ) -> None:
         super().__init__()
         if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
             raise ValueError(f"dof must be a positive int (the number of joints), got {dof!r}")
@@ -171,7 +174,7 @@ class KBM(BayesMixin, nn.Module):
         self.fit_info_ = None
 
     @classmethod
-    def for_robot(cls, robot, out_features: int = 3, **kwargs) -> "KBM":
+    def for_robot(cls, robot: Robot, out_features: int = 3, **kwargs: Any) -> "KBM":
         """An unfitted KBM of a robot's independent joints, with its joint kinds and limits.
 
         Kinds from :func:`~kbm_torch.robots.coupling.kbm_joint_types` (prismatic where a joint moves
@@ -228,13 +231,13 @@ class KBM(BayesMixin, nn.Module):
     def extra_repr(self) -> str:
         return f"dof={self.dof}, out_features={self.out_features}, variant={self.variant!r}"
 
-    def get_extra_state(self):
+    def get_extra_state(self) -> dict[str, Any]:
         state = {"dof": self.dof, "out_features": self.out_features, "variant": self.variant}
         if self.has_prismatic:  # all-revolute models keep the extra state of older checkpoints
             state["joint_types"] = list(self.joint_types)
         return state
 
-    def set_extra_state(self, state):
+    def set_extra_state(self, state: Any) -> None:
         if not isinstance(state, dict):
             raise ValueError(f"corrupt KBM checkpoint: extra state is {type(state).__name__}, expected dict")
         mine = self.get_extra_state()
@@ -248,7 +251,7 @@ class KBM(BayesMixin, nn.Module):
         if state != mine:
             raise ValueError(f"checkpoint is for a KBM with {state}, this model has {mine}; build a matching KBM")
 
-    def _check_checkpoint(self, state_dict, prefix) -> None:
+    def _check_checkpoint(self, state_dict: Mapping[str, Any], prefix: str) -> None:
         """Refuse a state dict this model cannot take whole (checked before anything is copied, so a
         refused load leaves the model as it was): no extra state (dof / outputs / variant), another
         structure, non-finite tensors, or derived buffers (``matrices``) that do not follow from the
@@ -300,7 +303,7 @@ class KBM(BayesMixin, nn.Module):
                 "from them); the file was altered or damaged, refit or use an intact checkpoint"
             )
 
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         self._check_checkpoint(state_dict, prefix)
         key = prefix + "control_points"
         if key in state_dict:
@@ -320,13 +323,13 @@ class KBM(BayesMixin, nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ----------------------------------------------------------------- validation
-    def _theta(self, theta) -> torch.Tensor:
+    def _theta(self, theta: ArrayLike) -> torch.Tensor:
         theta = as_tensor(theta, name="theta", like=self.control_points)
         check_last_dim(theta, self.dof, "theta", "joint angles in radians")
         check_finite(theta, "theta")
         return theta
 
-    def _targets(self, theta: torch.Tensor, x) -> torch.Tensor:
+    def _targets(self, theta: torch.Tensor, x: ArrayLike) -> torch.Tensor:
         x = as_tensor(x, name="x", like=self.control_points)
         check_last_dim(x, self.out_features, "x", "targets, one column per output")
         check_same_batch(theta, x, "theta", "x")
@@ -367,9 +370,26 @@ class KBM(BayesMixin, nn.Module):
                        elements=self._chunk_elements())
         return out.reshape(*theta.shape[:-1], self.out_features)
 
+    @overload
+    def predict(
+        self, theta: torch.Tensor, *, return_std: Literal[False] = False, include_noise: bool = True
+    ) -> torch.Tensor: ...
+
+    @overload
+    def predict(
+        self, theta: torch.Tensor, *, return_std: Literal[True], include_noise: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    @overload
+    def predict(
+        self, theta: torch.Tensor, *, return_std: bool, include_noise: bool = True
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]: ...
+
     @atomic
     @torch.no_grad()
-    def predict(self, theta: torch.Tensor, *, return_std: bool = False, include_noise: bool = True):
+    def predict(
+        self, theta: torch.Tensor, *, return_std: bool = False, include_noise: bool = True
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """:meth:`forward` without autograd.
 
         With ``return_std`` (after ``fit(method="bayes")``) also the predictive standard deviation
@@ -484,7 +504,7 @@ class KBM(BayesMixin, nn.Module):
     # ----------------------------------------------------------------- batch learning
     @atomic
     @torch.no_grad()
-    def set_feature_map(self, theta) -> "KBM":
+    def set_feature_map(self, theta: ArrayLike) -> "KBM":
         """Precondition the fit statistics for the distribution of ``theta``: ``feature_map`` whitens
         each joint's features (:mod:`kbm_torch.solvers.whitening`; no result changes in exact
         arithmetic, only the rounding). :meth:`fit` calls it; call it yourself before streaming
@@ -497,7 +517,7 @@ class KBM(BayesMixin, nn.Module):
 
     @atomic
     @torch.no_grad()
-    def set_feature_map_box(self, low, high, *, points: int = 1025) -> "KBM":
+    def set_feature_map_box(self, low: ArrayLike, high: ArrayLike, *, points: int = 1025) -> "KBM":
         """Precondition for joint angles uniform in the box ``[low, high]`` (deterministic: every
         process of a distributed fit gets the same map from the same box).
 
@@ -514,7 +534,9 @@ class KBM(BayesMixin, nn.Module):
         return self
 
     @atomic
-    def fit_statistics(self, theta, x, stats=None, *, solver: str | None = None):
+    def fit_statistics(
+        self, theta: ArrayLike, x: ArrayLike, stats: Statistics | None = None, *, solver: str | None = None
+    ) -> Statistics:
         """Accumulate the sufficient statistics of ``(theta, x)`` for :meth:`fit_from_statistics`.
 
         Two kinds, both float64 on the model's device, streamed in bounded chunks and mergeable:
@@ -543,7 +565,7 @@ class KBM(BayesMixin, nn.Module):
         theta = self._theta(theta)
         return self._accumulate(theta, self._targets(theta, x), stats)
 
-    def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats):
+    def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats: Statistics | None) -> Statistics:
         if stats is None:
             stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
         elif (stats.n_features, stats.n_outputs) != (self.n_parameters, self.out_features):
@@ -552,7 +574,7 @@ class KBM(BayesMixin, nn.Module):
                 f"({self.n_parameters}, {self.out_features})"
             )
         qr = isinstance(stats, StreamingQR)
-        dtype = stats.dtype if qr else stats.gram.dtype
+        dtype = stats.dtype if isinstance(stats, StreamingQR) else stats.gram.dtype
         # features: circle coordinates for a QR factor (exact LLMS), feature_map for the normal equations
         wmap = circle_maps(self.dof, device=self.feature_map.device) if qr else self.feature_map
         return self._design(theta, x, dtype).accumulate(wmap.to(device=theta.device, dtype=dtype), stats)
@@ -560,14 +582,14 @@ class KBM(BayesMixin, nn.Module):
     @atomic
     def fit_from_statistics(
         self,
-        stats,
+        stats: Statistics,
         *,
         method: str = "lstsq",
         ridge: float = 0.0,
         ridge_space: str = "trig",
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
-        prior_mean=None,
+        prior_mean: KBM | ArrayLike | None = None,
     ) -> "KBM":
         """Set the control points from accumulated statistics (see :meth:`fit` for the options).
 
@@ -605,7 +627,7 @@ class KBM(BayesMixin, nn.Module):
             feature_map=self.feature_map, stacklevel=3))
 
     @torch.no_grad()  # also when the control points are a Parameter (gradient mode)
-    def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info) -> "KBM":
+    def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info: Any) -> "KBM":
         """Set the control points from coefficients ``v (P, out)`` of the features
         ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
         ``C = kron(A_j^-T U_j^T) v``."""
@@ -626,15 +648,15 @@ class KBM(BayesMixin, nn.Module):
     @atomic
     def fit(
         self,
-        theta,
-        x,
+        theta: ArrayLike,
+        x: ArrayLike,
         *,
         method: str = "lstsq",
         ridge: float = 0.0,
         ridge_space: str = "trig",
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
-        prior_mean=None,
+        prior_mean: KBM | ArrayLike | None = None,
         symmetry_weight: float | None = None,
         init: str | None = None,
         max_iter: int | None = None,
@@ -660,7 +682,7 @@ class KBM(BayesMixin, nn.Module):
           ``predict(..., return_std=True)`` gives the predictive spread.
         - ``"symmetry"`` (position models of the Bézier variant, dof <= 7): the mean squared error plus
           the residuals of the isosceles triangles of the control net, by Levenberg-Marquardt
-          (:func:`~kbm_torch.solvers.symmetry_fit_samples`).
+          (:func:`~kbm_torch.solvers.symmetry_samples.symmetry_fit_samples`).
 
         Args:
             theta: ``(..., dof)`` joint angles (radians).
@@ -712,11 +734,12 @@ class KBM(BayesMixin, nn.Module):
             self._clear_posterior()
             return self._set_from_coordinates(*solved)
         stats = self._accumulate(theta, x, None)
+        assert isinstance(stats, NormalEquations)  # a new accumulator: the normal equations
         if route == "refined":  # exact LLMS; singular normal equations: the minimum-norm route below
-            solved = refined_lstsq(self._design(theta, x, torch.float64), stats, self.feature_map)
-            if solved is not None:
+            refined = refined_lstsq(self._design(theta, x, torch.float64), stats, self.feature_map)
+            if refined is not None:
                 self._clear_posterior()
-                return self._set_from_coordinates(*solved)
+                return self._set_from_coordinates(*refined)
         return self.fit_from_statistics(
             stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
         )
@@ -725,7 +748,7 @@ class KBM(BayesMixin, nn.Module):
     def _fit_symmetry(
         self, theta: torch.Tensor, x: torch.Tensor, *, symmetry_weight: float, init: str, max_iter: int, tol: float
     ) -> "KBM":
-        """Symmetry-constrained fit (thesis ch. 4.4; :func:`~kbm_torch.solvers.symmetry_fit_samples`:
+        """Symmetry-constrained fit (thesis ch. 4.4; :func:`~kbm_torch.solvers.symmetry_samples.symmetry_fit_samples`:
         normalised as eq. 4.20/4.21, transformed back exactly)."""
         check_symmetry_model(self.variant, self.out_features, self.dof, prismatic=self.has_prismatic,
                              max_dof=SYMMETRY_MAX_DOF)
@@ -752,7 +775,8 @@ class KBM(BayesMixin, nn.Module):
     @atomic
     @torch.no_grad()
     def partial_fit(
-        self, theta, x, *, lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0,
+        self, theta: ArrayLike, x: ArrayLike, *, lr: float = 1.0, passes: int = 1, method: str = "nlms",
+        forgetting: float = 1.0,
         loss: str = "squared", loss_scale: float | None = None,
     ) -> "KBM":
         """Delta rule / NLMS (thesis eq. 4.9), one update per sample, in the given order.
@@ -811,7 +835,7 @@ class KBM(BayesMixin, nn.Module):
     # ----------------------------------------------------------------- initialisation
     @atomic
     @torch.no_grad()
-    def init_linear(self, theta, x) -> "KBM":
+    def init_linear(self, theta: ArrayLike, x: ArrayLike) -> "KBM":
         """Linear initialisation (thesis Alg. 8, corrected): fit ``x ~ L (theta, 1)`` on small-angle
         data and place control point ``i`` at ``L (rho_i, 1)``, where ``rho_i[j]`` makes the net
         reproduce ``sin(theta_j)`` (``+-sin(alpha)``, 0 for the Bézier variant). The model then equals
@@ -832,7 +856,7 @@ class KBM(BayesMixin, nn.Module):
 
     @atomic
     @torch.no_grad()
-    def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta=None) -> "KBM":
+    def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta: ArrayLike | None = None) -> "KBM":
         """Fit a prior model exactly, e.g. a robot's nominal forward kinematics.
 
         Args:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 from lxml import etree
 
+from .._typing import UrdfSource
 from ._geometry import origin_to_matrix
 from ._urdf_xml import UrdfJoint, UrdfModel, parse_root, xml_parser
 
@@ -58,7 +59,7 @@ class SerialPath:
     end_link: str
 
 
-def read_urdf_source(urdf) -> tuple[str, bytes]:
+def read_urdf_source(urdf: UrdfSource) -> tuple[str, bytes]:
     """Turn a path, bytes or XML string into ``(text, xml_bytes)``.
 
     ``text`` is the document as given (for Pinocchio and friends); ``xml_bytes`` is what lxml-based
@@ -227,8 +228,8 @@ def serial_path(model: UrdfModel, end_link: str, root_link: str | None = None) -
         raise ValueError(f"no movable joint between {root_link!r} and {end_link!r}; check the link names")
     names = list(sources)
     coupling = torch.zeros(len(path_names), len(names), dtype=torch.float64)
-    for i, (source, mult, _) in enumerate(rows):
-        coupling[i, names.index(source)] = mult
+    for i, (source_name, mult, _) in enumerate(rows):
+        coupling[i, names.index(source_name)] = mult
     return SerialPath(
         joint_names=names,
         joint_types=[_MOVABLE[sources[n].type] for n in names],

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import NoReturn
 
 from lxml import etree
 
@@ -92,11 +93,11 @@ class UrdfModel:
         return [link for link in self.links if not self.child_joints[link]]
 
 
-def _fail(message: str):
+def _fail(message: str) -> NoReturn:
     raise ValueError(_PREFIX + message)
 
 
-def _numbers(element, attr: str, n: int, default: tuple, where: str) -> tuple:
+def _numbers(element: etree._Element | None, attr: str, n: int, default: tuple, where: str) -> tuple:
     text = None if element is None else element.get(attr)
     if text is None:
         return default
@@ -112,7 +113,7 @@ def _numbers(element, attr: str, n: int, default: tuple, where: str) -> tuple:
     return values
 
 
-def _joint(el) -> UrdfJoint:
+def _joint(el: etree._Element) -> UrdfJoint:
     name = el.get("name")
     if not name:
         _fail(f"a <joint> (line {el.sourceline}) has no name attribute; every joint needs a unique name")
@@ -151,7 +152,7 @@ def _joint(el) -> UrdfJoint:
     return UrdfJoint(name, kind, ends["parent"], ends["child"], xyz, rpy, axis, limit, mimic)
 
 
-def parse_root(root) -> UrdfModel:
+def parse_root(root: etree._Element) -> UrdfModel:
     """Build a :class:`UrdfModel` from the ``<robot>`` element of a parsed document.
 
     Raises:
@@ -196,10 +197,11 @@ def parse_root(root) -> UrdfModel:
     return UrdfModel(root.get("name", ""), links, joints, parent_joint, child_joints, roots)
 
 
-def _check_acyclic(links, joints, parent_joint) -> None:
+def _check_acyclic(links: list[str], joints: dict[str, UrdfJoint], parent_joint: dict[str, str]) -> None:
     done: set[str] = set()
     for start in links:
-        trail, link = [], start
+        trail: list[str] = []
+        link = start
         while link in parent_joint and link not in done:
             if link in trail:
                 loop = trail[trail.index(link):] + [link]
@@ -210,7 +212,7 @@ def _check_acyclic(links, joints, parent_joint) -> None:
         done.update(trail)
 
 
-def stripped_document(root) -> bytes:
+def stripped_document(root: etree._Element) -> bytes:
     """A copy of the URDF with only ``<link>`` (with its ``<inertial>``) and ``<joint>`` (parent, child,
     origin, axis, limit, mimic), for parsers such as pytorch-kinematics' urdf_parser_py that refuse
     unrelated elements (``<transmission>``, ``<texture>`` without ``filename``, ...)."""

@@ -17,8 +17,12 @@ it exactly; one that drives revolute and prismatic path joints enters as ``q cos
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 
 def trig_orders(path_joint_types: Sequence[str], coupling: torch.Tensor) -> list[int | None]:
@@ -49,7 +53,7 @@ def trig_orders(path_joint_types: Sequence[str], coupling: torch.Tensor) -> list
     return out
 
 
-def kbm_joint_types(robot) -> list[str]:
+def kbm_joint_types(robot: Robot) -> list[str]:
     """The KBM joint kind of each independent joint: ``"prismatic"`` where it drives prismatic path
     joints only (it enters the pose affinely), else ``"revolute"``.
 
@@ -67,7 +71,7 @@ def kbm_joint_types(robot) -> list[str]:
     return out
 
 
-def check_kbm_representable(robot, *, joint_types=None) -> None:
+def check_kbm_representable(robot: Robot, *, joint_types: Sequence[str] | None = None) -> None:
     """Raise unless a KBM with ``joint_types`` (order 1 per revolute joint, affine per prismatic joint)
     can represent ``robot``'s kinematics exactly.
 

@@ -5,6 +5,7 @@ import math
 
 import torch
 
+from .._typing import ArrayLike, Device, DType
 from .robot import Robot
 
 _DH_NAMES = ("a", "alpha", "d", "offset")
@@ -41,7 +42,9 @@ def _fmt(values) -> str:
     return " ".join(repr(float(v) + 0.0) for v in values)
 
 
-def dh_to_urdf(a, alpha, d, offset=None, *, name: str = "dh_arm") -> str:
+def dh_to_urdf(
+    a: ArrayLike, alpha: ArrayLike, d: ArrayLike, offset: ArrayLike | None = None, *, name: str = "dh_arm"
+) -> str:
     """URDF text of a standard-DH arm, ``T_i = Rz(theta_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
 
     Links ``base_link, link_1 .. link_n, ee_link``. Revolute joint ``joint_i`` (axis z, limits
@@ -91,7 +94,10 @@ def dh_to_urdf(a, alpha, d, offset=None, *, name: str = "dh_arm") -> str:
     return "\n".join(lines) + "\n"
 
 
-def from_dh(a, alpha, d, offset=None, *, dtype=None, device=None, name: str = "dh_arm") -> Robot:
+def from_dh(
+    a: ArrayLike, alpha: ArrayLike, d: ArrayLike, offset: ArrayLike | None = None, *, dtype: DType = None,
+    device: Device = None, name: str = "dh_arm",
+) -> Robot:
     """A :class:`Robot` from standard DH parameters (see :func:`dh_to_urdf`).
 
     The parameters are kept on the robot as ``robot.dh``, a dict of ``(dof,)`` tensors with keys
@@ -117,7 +123,9 @@ def from_dh(a, alpha, d, offset=None, *, dtype=None, device=None, name: str = "d
     return robot.to()
 
 
-def thesis_arm(dof: int = 6, link: float = 0.2, tool: float = 0.0, *, dtype=None, device=None) -> Robot:
+def thesis_arm(
+    dof: int = 6, link: float = 0.2, tool: float = 0.0, *, dtype: DType = None, device: Device = None
+) -> Robot:
     """The simulated arm of thesis ch. 6.1, eq. 6.1: ``a_i = link, d_i = 0, alpha_i = 90 deg``.
 
     ``tool`` lengthens the last link (eq. 6.6: ``a_n = link + tool``; ``tool=0.2`` is the 400 mm

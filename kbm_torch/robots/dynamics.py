@@ -19,17 +19,19 @@ Pinocchio is an optional extra: ``pip install "kbm_torch[dynamics]"``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
 
+from .._typing import ArrayLike, Device, DType
 from .._validation import as_tensor, check_finite, check_last_dim, check_real, check_same_batch
 from .robot import Robot
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
 
 
-def _pinocchio():
+def _pinocchio() -> Any:
     try:
         import pinocchio
     except ImportError as err:
@@ -43,7 +45,7 @@ def _pinocchio():
 class _PinModel:
     """The reduced float64 Pinocchio model of one Robot, its Data, and the q -> Pinocchio-config map."""
 
-    def __init__(self, robot: Robot):
+    def __init__(self, robot: Robot) -> None:
         pin = _pinocchio()
         try:
             full = pin.buildModelFromXML(robot.urdf)
@@ -99,12 +101,12 @@ class _PinModel:
                 out[i], out[i + 1] = math.cos(q[j]), math.sin(q[j])
         return out
 
-    def set_gravity(self, g) -> None:
+    def set_gravity(self, g: ArrayLike) -> None:
         pin = _pinocchio()
         self.model.gravity = pin.Motion(np.asarray(g, dtype=np.float64), np.zeros(3))
 
 
-def pinocchio_model(robot: Robot):
+def pinocchio_model(robot: Robot) -> Any:
     """The cached reduced Pinocchio model of ``robot`` (built on first use; joints off the path locked at 0).
 
     Args:
@@ -116,7 +118,7 @@ def pinocchio_model(robot: Robot):
     return _cached(robot).model
 
 
-def _check_robot(robot) -> None:
+def _check_robot(robot: object) -> None:
     if not isinstance(robot, Robot):
         raise TypeError(f"expected a kbm_torch.robots.Robot, got {type(robot).__name__}")
 
@@ -140,20 +142,23 @@ def _cached(robot: Robot) -> _PinModel:
     return cache
 
 
-def _gravity(robot: Robot, gravity) -> tuple[float, float, float]:
+def _gravity(robot: Robot, gravity: ArrayLike | None) -> tuple[float, float, float]:
     g = getattr(robot, "gravity_vector", None) if gravity is None else gravity
     if g is None:
         return DEFAULT_GRAVITY
-    g = torch.as_tensor(g, dtype=torch.float64).detach().cpu()
-    if g.shape != (3,) or not bool(torch.isfinite(g).all()):
-        raise ValueError(f"expected gravity as 3 finite numbers (m/s^2, URDF root frame), got {g.tolist()}")
-    return tuple(float(v) for v in g)
+    t = torch.as_tensor(g, dtype=torch.float64).detach().cpu()
+    if t.shape != (3,) or not bool(torch.isfinite(t).all()):
+        raise ValueError(f"expected gravity as 3 finite numbers (m/s^2, URDF root frame), got {t.tolist()}")
+    x, y, z = (float(v) for v in t)
+    return x, y, z
 
 
-def _inputs(robot: Robot, **arrays) -> tuple[list[np.ndarray], torch.Size, torch.Tensor]:
+def _inputs(robot: Robot, **arrays: ArrayLike) -> tuple[list[np.ndarray], torch.Size, torch.Tensor]:
     """Validate ``(..., dof)`` inputs of one dtype/device and one batch shape; return them flattened."""
     _check_robot(robot)
-    out, first, first_name = [], None, None
+    out: list[torch.Tensor] = []
+    first: torch.Tensor | None = None
+    first_name = ""
     for name, x in arrays.items():
         check_real(x, name)  # before the cast below, which would drop an imaginary part
         if isinstance(x, torch.Tensor) and not x.is_floating_point():
@@ -167,6 +172,7 @@ def _inputs(robot: Robot, **arrays) -> tuple[list[np.ndarray], torch.Size, torch
         check_last_dim(x, robot.dof, name, _WHAT[name])
         check_finite(x, name)
         out.append(x)
+    assert first is not None, "no arrays given"
     batch = first.shape[:-1]
     return [x.detach().reshape(-1, robot.dof).cpu().to(torch.float64).numpy() for x in out], batch, first
 
@@ -182,7 +188,8 @@ def _result(values: np.ndarray, batch: torch.Size, like: torch.Tensor, tail: tup
     return torch.from_numpy(values).reshape(*batch, *tail).to(dtype=like.dtype, device=like.device)
 
 
-def inverse_dynamics(robot: Robot, q, qd, qdd, *, gravity=None) -> torch.Tensor:
+def inverse_dynamics(robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *,
+                     gravity: ArrayLike | None = None) -> torch.Tensor:
     """Joint torques of the rigid-body model, ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (Pinocchio RNEA).
 
     Args:
@@ -209,7 +216,7 @@ def inverse_dynamics(robot: Robot, q, qd, qdd, *, gravity=None) -> torch.Tensor:
     return _result(out, batch, like, (robot.dof,))
 
 
-def mass_matrix(robot: Robot, q) -> torch.Tensor:
+def mass_matrix(robot: Robot, q: ArrayLike) -> torch.Tensor:
     """Joint-space inertia matrix ``M(q)`` (Pinocchio CRBA), full and symmetric.
 
     Args:
@@ -232,7 +239,7 @@ def mass_matrix(robot: Robot, q) -> torch.Tensor:
     return _result(out, batch, like, (n, n))
 
 
-def gravity(robot: Robot, q, *, gravity=None) -> torch.Tensor:
+def gravity(robot: Robot, q: ArrayLike, *, gravity: ArrayLike | None = None) -> torch.Tensor:
     """Gravity torques ``g(q)`` (the torques that hold the arm still at ``q``).
 
     Args:
@@ -253,7 +260,7 @@ def gravity(robot: Robot, q, *, gravity=None) -> torch.Tensor:
     return _result(out, batch, like, (robot.dof,))
 
 
-def coriolis(robot: Robot, q, qd) -> torch.Tensor:
+def coriolis(robot: Robot, q: ArrayLike, qd: ArrayLike) -> torch.Tensor:
     """Coriolis and centripetal torques, the vector ``C(q, qd) qd`` (RNEA with ``qdd = 0`` and no gravity).
 
     Args:
@@ -274,7 +281,7 @@ def coriolis(robot: Robot, q, qd) -> torch.Tensor:
     return _result(out, batch, like, (robot.dof,))
 
 
-def friction_torque(robot: Robot, qd) -> torch.Tensor:
+def friction_torque(robot: Robot, qd: ArrayLike) -> torch.Tensor:
     """Friction torques of the rigid-body model: none (URDF ``<dynamics>`` friction is not modelled).
 
     The :class:`~kbm_torch.dynamics.DynamicsModel` contract's fourth term, so that
@@ -292,7 +299,8 @@ def friction_torque(robot: Robot, qd) -> torch.Tensor:
     return _result(np.zeros_like(qd64), batch, like, (robot.dof,))
 
 
-def torque_regressor(robot: Robot, q, qd, qdd, *, gravity=None) -> torch.Tensor:
+def torque_regressor(robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *,
+                     gravity: ArrayLike | None = None) -> torch.Tensor:
     """Joint torque regressor ``Y(q, qd, qdd)``, linear in the inertial parameters: ``Y @ params == tau``.
 
     Columns are 10 per body (one body per joint of the reduced model, root to tip), in Pinocchio's
@@ -318,7 +326,7 @@ def torque_regressor(robot: Robot, q, qd, qdd, *, gravity=None) -> torch.Tensor:
     return _result(out, batch, like, (robot.dof, p))
 
 
-def inertial_parameters(robot: Robot, *, dtype=None, device=None) -> torch.Tensor:
+def inertial_parameters(robot: Robot, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
     """The robot's inertial parameters, the vector that :func:`torque_regressor` multiplies.
 
     Args:

@@ -6,6 +6,7 @@ import pathlib
 import site
 import sysconfig
 
+from .._typing import Device, DType
 from .robot import Robot
 from .urdf import from_urdf
 
@@ -24,7 +25,7 @@ def example_robot_data_path(relative: str) -> pathlib.Path:
     rel = _ERD_PREFIX / relative
     candidates = []
     try:
-        candidates.append(pathlib.Path(importlib.metadata.distribution("example-robot-data").locate_file(rel)))
+        candidates.append(pathlib.Path(str(importlib.metadata.distribution("example-robot-data").locate_file(rel))))
     except importlib.metadata.PackageNotFoundError:
         pass
     bases = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
@@ -38,7 +39,7 @@ def example_robot_data_path(relative: str) -> pathlib.Path:
     )
 
 
-def panda(*, end_link: str = "panda_link8", dtype=None, device=None) -> Robot:
+def panda(*, end_link: str = "panda_link8", dtype: DType = None, device: Device = None) -> Robot:
     """Franka Emika Panda (7 revolute joints, ``panda_link0`` -> ``end_link``) from example-robot-data."""
     path = example_robot_data_path("panda_description/urdf/panda.urdf")
     return from_urdf(path, end_link, "panda_link0", dtype=dtype, device=device)
@@ -69,7 +70,9 @@ def icub_urdf_bytes() -> bytes:
     return etree.tostring(root, xml_declaration=True, encoding="utf-8")
 
 
-def icub_arm(side: str = "left", *, torso: bool = True, end_link: str | None = None, dtype=None, device=None) -> Robot:
+def icub_arm(
+    side: str = "left", *, torso: bool = True, end_link: str | None = None, dtype: DType = None, device: Device = None
+) -> Robot:
     """The iCub humanoid's torso + arm (10 revolute joints) from example-robot-data's URDF.
 
     Root link ``base_link`` (the URDF root, at the pelvis) with ``torso=True``, else ``chest``;

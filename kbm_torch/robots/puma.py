@@ -3,9 +3,12 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 
+from .._typing import ArrayLike, Device, DType
 from .dh import _fmt, _origin
 from .robot import Robot
 
@@ -13,7 +16,7 @@ TOOL_GYRATION_RADIUS = 1e-3  # m: the tool point mass gets inertia tool_mass * r
 
 
 @functools.lru_cache(maxsize=1)
-def _rtb_puma() -> tuple[tuple[dict, ...], tuple[float, float, float]]:
+def _rtb_puma() -> tuple[tuple[dict[str, Any], ...], tuple[float, float, float]]:
     """Per-link DH and rigid-body parameters of ``rtb.models.DH.Puma560()`` and its gravity (read once)."""
     try:
         import roboticstoolbox as rtb
@@ -34,6 +37,7 @@ def _rtb_puma() -> tuple[tuple[dict, ...], tuple[float, float, float]]:
     for link in puma.links:
         if link.sigma != 0:
             raise RuntimeError("expected 6 revolute joints in roboticstoolbox's Puma560")
+        assert link.qlim is not None  # rtb's Puma560 gives every joint its limits
         links.append(
             dict(
                 a=float(link.a), alpha=float(link.alpha), d=float(link.d), offset=float(link.offset),
@@ -41,10 +45,11 @@ def _rtb_puma() -> tuple[tuple[dict, ...], tuple[float, float, float]]:
                 r=tuple(float(v) for v in link.r), I=tuple(tuple(float(v) for v in row) for row in link.I),
             )
         )
-    return tuple(links), tuple(float(v) for v in puma.gravity)
+    gx, gy, gz = (float(v) for v in puma.gravity)
+    return tuple(links), (gx, gy, gz)
 
 
-def _inertial(mass: float, xyz, rpy, inertia) -> str:
+def _inertial(mass: float, xyz: Sequence[float], rpy: Sequence[float], inertia: Sequence[Sequence[float]]) -> str:
     (ixx, ixy, ixz), (_, iyy, iyz), (_, _, izz) = inertia
     return (
         f'    <inertial>\n      <origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>\n      <mass value="{_fmt([mass])}"/>\n'
@@ -53,11 +58,11 @@ def _inertial(mass: float, xyz, rpy, inertia) -> str:
     )
 
 
-def _dh(p: dict) -> tuple[float, float, float, float]:
+def _dh(p: dict[str, Any]) -> tuple[float, float, float, float]:
     return p["a"], p["alpha"], p["d"], p["offset"]
 
 
-def _link_inertial(p: dict) -> str:
+def _link_inertial(p: dict[str, Any]) -> str:
     # rtb gives COM r and inertia I (about the COM) in DH frame i = (URDF frame of link_i) @ F_i with
     # F_i = Rz(offset) Tz(d) Tx(a) Rx(alpha): so the inertial origin is F_i r with rpy (alpha, 0, offset).
     co, so = math.cos(p["offset"]), math.sin(p["offset"])
@@ -69,7 +74,7 @@ def _link_inertial(p: dict) -> str:
     return _inertial(p["m"], xyz, (p["alpha"], 0.0, p["offset"]), p["I"])
 
 
-def _check_args(dof, tool_mass, tool_offset) -> tuple[int, float, tuple[float, float, float]]:
+def _check_args(dof: int, tool_mass: float, tool_offset: ArrayLike) -> tuple[int, float, tuple[float, float, float]]:
     if isinstance(dof, bool) or not isinstance(dof, int) or not 1 <= dof <= 6:
         raise ValueError(f"expected dof as an int in 1..6 (the PUMA-560 has 6 joints), got {dof!r}")
     mass = float(tool_mass)
@@ -81,7 +86,7 @@ def _check_args(dof, tool_mass, tool_offset) -> tuple[int, float, tuple[float, f
     return dof, mass, offset
 
 
-def puma560_urdf(dof: int = 4, tool_mass: float = 0.0, tool_offset=(0.0, 0.0, 0.0)) -> str:
+def puma560_urdf(dof: int = 4, tool_mass: float = 0.0, tool_offset: ArrayLike = (0.0, 0.0, 0.0)) -> str:
     """URDF text of the PUMA-560 with joints ``1..dof`` revolute and the others fixed at 0 (cached per process).
 
     Links ``base_link, link_1 .. link_6, flange`` (and ``tool`` when ``tool_mass > 0``). Link ``i``
@@ -129,7 +134,8 @@ def _puma560_urdf(dof: int, tool_mass: float, tool_offset: tuple[float, float, f
     return "\n".join(lines) + "\n"
 
 
-def puma560(dof: int = 4, *, tool_mass: float = 0.0, tool_offset=(0.0, 0.0, 0.0), dtype=None, device=None) -> Robot:
+def puma560(dof: int = 4, *, tool_mass: float = 0.0, tool_offset: ArrayLike = (0.0, 0.0, 0.0), dtype: DType = None,
+            device: Device = None) -> Robot:
     """The PUMA-560 of thesis ch. 6.2 with rigid-body dynamics (roboticstoolbox-python's ``Puma560()``).
 
     Standard DH parameters, masses, centres of mass and link inertias are rtb's; friction, motor

@@ -5,9 +5,11 @@ from __future__ import annotations
 import contextlib
 import io
 import warnings
+from typing import Any
 
 import torch
 
+from .._typing import ArrayLike, Device, DType, UrdfSource
 from .._validation import as_tensor, check_finite, check_last_dim, check_real
 from ..kinematics import PoseKinematics
 from ._geometry import rodrigues, skew
@@ -64,7 +66,14 @@ class Robot(PoseKinematics):
         torch.Size([3])
     """
 
-    def __init__(self, urdf, end_link: str, root_link: str | None = None, *, dtype=None, device=None):
+    # optional, set from outside (read with getattr defaults): the gravity of robots that carry one
+    # (puma560) and the Pinocchio model cached by kbm_torch.robots.dynamics
+    gravity_vector: ArrayLike
+    _pin_model: Any
+
+    def __init__(
+        self, urdf: UrdfSource, end_link: str, root_link: str | None = None, *, dtype: DType = None, device: Device = None
+    ) -> None:
         self.urdf, self._xml_bytes = read_urdf_source(urdf)
         path = serial_path(parse_urdf(self._xml_bytes), end_link, root_link)
         self.root_link, self.end_link = path.root_link, path.end_link
@@ -83,7 +92,7 @@ class Robot(PoseKinematics):
         self._axes64 = path.axes  # (n_path, 3)
         self._limits64 = path.limits  # (dof, 2)
         self._is_revolute = torch.tensor([t == "revolute" for t in self.path_joint_types])
-        self._chain = None
+        self._chain: Any = None  # pytorch-kinematics SerialChain, built on first use
         self.dh: dict[str, torch.Tensor] | None = None
         self._dh64: dict[str, torch.Tensor] | None = None
         self.dtype = torch.get_default_dtype()
@@ -91,7 +100,7 @@ class Robot(PoseKinematics):
         self.to(dtype=dtype or self.dtype, device=device or self.device)
 
     # ------------------------------------------------------------------ state
-    def to(self, dtype=None, device=None) -> "Robot":
+    def to(self, dtype: DType = None, device: Device = None) -> "Robot":
         """Move the kinematics (and ``chain``, if built) to ``dtype``/``device``; returns self."""
         if dtype is not None:
             if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
@@ -99,7 +108,7 @@ class Robot(PoseKinematics):
             self.dtype = dtype
         if device is not None:
             self.device = torch.device(device)
-        kw = dict(dtype=self.dtype, device=self.device)
+        kw: dict[str, Any] = dict(dtype=self.dtype, device=self.device)
         self._fixed = self._fixed64.to(**kw)  # (n_path + 1, 4, 4)
         self._axes = self._axes64.to(**kw)  # (n_path, 3)
         self._k = skew(self._axes64).to(**kw)  # (n_path, 3, 3)
@@ -115,7 +124,7 @@ class Robot(PoseKinematics):
         return self
 
     @property
-    def chain(self):
+    def chain(self) -> Any:
         """The pytorch-kinematics ``SerialChain`` of the same path, in this robot's dtype/device.
 
         Its origins were rounded to float32 by pytorch-kinematics: use it as a structural
@@ -139,7 +148,7 @@ class Robot(PoseKinematics):
         )
 
     # ------------------------------------------------------------- kinematics
-    def _check_theta(self, theta) -> torch.Tensor:
+    def _check_theta(self, theta: ArrayLike) -> torch.Tensor:
         check_real(theta, "theta")  # before the cast below, which would drop an imaginary part
         if isinstance(theta, torch.Tensor) and not theta.is_floating_point():
             theta = theta.to(self.dtype)
@@ -176,12 +185,12 @@ class Robot(PoseKinematics):
             t = t @ motion[:, j] @ self._fixed[j + 1]
         return torch.stack(frames, dim=1), t
 
-    def _flat(self, theta):
+    def _flat(self, theta: ArrayLike) -> tuple[torch.Tensor, torch.Size]:
         theta = self._check_theta(theta)
         batch = theta.shape[:-1]
         return theta.reshape(-1, self.dof), batch
 
-    def pose(self, theta) -> torch.Tensor:
+    def pose(self, theta: ArrayLike) -> torch.Tensor:
         """End-effector pose in the root frame.
 
         Args:
@@ -193,11 +202,11 @@ class Robot(PoseKinematics):
         q, batch = self._flat(theta)
         return self._frames(q)[1].reshape(*batch, 4, 4)
 
-    def fk(self, theta) -> torch.Tensor:
+    def fk(self, theta: ArrayLike) -> torch.Tensor:
         """Alias of :meth:`pose` (pytorch-kinematics' name), ``(..., dof) -> (..., 4, 4)``."""
         return self.pose(theta)
 
-    def pose_and_jacobian(self, theta) -> tuple[torch.Tensor, torch.Tensor]:
+    def pose_and_jacobian(self, theta: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
         """Pose ``(..., 4, 4)`` and geometric Jacobian ``(..., 6, dof)`` in the root frame, from one pass.
 
         Jacobian rows are ``(v; w)`` (pytorch-kinematics' convention): revolute joint j with world
@@ -221,7 +230,7 @@ class Robot(PoseKinematics):
             jac = jac @ self._coupling_t.T  # (B, 6, dof): chain rule through p = C q + c
         return pose.reshape(*batch, 4, 4), jac.reshape(*batch, 6, self.dof)
 
-    def jacobian(self, theta) -> torch.Tensor:
+    def jacobian(self, theta: torch.Tensor) -> torch.Tensor:  # as PoseKinematics.pose_jacobian
         """Deprecated: the geometric Jacobian, now :meth:`pose_jacobian` (``jacobian`` means the raw
         output Jacobian on learned models)."""
         warnings.warn(
@@ -234,7 +243,9 @@ class Robot(PoseKinematics):
 
     # --------------------------------------------------------------- dynamics
     # Thin wrappers over kbm_torch.robots.dynamics (Pinocchio, imported only when called).
-    def inverse_dynamics(self, q, qd, qdd, *, gravity=None) -> torch.Tensor:
+    def inverse_dynamics(
+        self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *, gravity: ArrayLike | None = None
+    ) -> torch.Tensor:
         """Rigid-body joint torques ``M(q) qdd + C(q, qd) qd + g(q)`` (Pinocchio RNEA).
 
         See :func:`kbm_torch.robots.dynamics.inverse_dynamics`.
@@ -250,7 +261,7 @@ class Robot(PoseKinematics):
 
         return inverse_dynamics(self, q, qd, qdd, gravity=gravity)
 
-    def predict(self, q, qd, qdd) -> torch.Tensor:
+    def predict(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> torch.Tensor:
         """The :class:`~kbm_torch.dynamics.DynamicsModel` name of :meth:`inverse_dynamics` (default gravity).
 
         Args:
@@ -261,31 +272,33 @@ class Robot(PoseKinematics):
         """
         return self.inverse_dynamics(q, qd, qdd)
 
-    def friction_torque(self, qd) -> torch.Tensor:
+    def friction_torque(self, qd: ArrayLike) -> torch.Tensor:
         """Friction torques of the rigid-body model: zeros ``(..., dof)``; see :func:`.dynamics.friction_torque`."""
         from .dynamics import friction_torque
 
         return friction_torque(self, qd)
 
-    def mass_matrix(self, q) -> torch.Tensor:
+    def mass_matrix(self, q: ArrayLike) -> torch.Tensor:
         """Joint-space inertia ``M(q)``, ``(..., dof)`` -> ``(..., dof, dof)``: see :func:`.dynamics.mass_matrix`."""
         from .dynamics import mass_matrix
 
         return mass_matrix(self, q)
 
-    def gravity(self, q, *, gravity=None) -> torch.Tensor:
+    def gravity(self, q: ArrayLike, *, gravity: ArrayLike | None = None) -> torch.Tensor:
         """Gravity torques ``g(q)``, ``(..., dof)`` -> ``(..., dof)``: see :func:`.dynamics.gravity`."""
         from .dynamics import gravity as gravity_torques
 
         return gravity_torques(self, q, gravity=gravity)
 
-    def coriolis(self, q, qd) -> torch.Tensor:
+    def coriolis(self, q: ArrayLike, qd: ArrayLike) -> torch.Tensor:
         """Coriolis/centripetal torques ``C(q, qd) qd``, ``(..., dof)``: see :func:`.dynamics.coriolis`."""
         from .dynamics import coriolis
 
         return coriolis(self, q, qd)
 
-    def torque_regressor(self, q, qd, qdd, *, gravity=None) -> torch.Tensor:
+    def torque_regressor(
+        self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *, gravity: ArrayLike | None = None
+    ) -> torch.Tensor:
         """Joint torque regressor ``(..., dof, 10 * dof)``: see :func:`.dynamics.torque_regressor`.
 
         ``torque_regressor(q, qd, qdd) @ inertial_parameters(robot) == inverse_dynamics(q, qd, qdd)``.

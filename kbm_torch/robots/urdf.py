@@ -1,10 +1,13 @@
 """Build a :class:`Robot` from a URDF file, bytes or XML string."""
 from __future__ import annotations
 
+from .._typing import Device, DType, UrdfSource
 from .robot import Robot
 
 
-def from_urdf(urdf, end_link: str, root_link: str | None = None, *, dtype=None, device=None) -> Robot:
+def from_urdf(
+    urdf: UrdfSource, end_link: str, root_link: str | None = None, *, dtype: DType = None, device: Device = None
+) -> Robot:
     """Load the serial chain ``root_link -> end_link`` of a URDF (mimic joints become coupled joints,
     see :class:`Robot`).
 

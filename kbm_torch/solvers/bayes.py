@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -37,10 +38,10 @@ class BayesHyper:
     scale: torch.Tensor
     noise: torch.Tensor
 
-    def to(self, *args, **kwargs) -> "BayesHyper":
+    def to(self, *args: Any, **kwargs: Any) -> "BayesHyper":
         return BayesHyper(self.ratio.to(*args, **kwargs), self.scale.to(*args, **kwargs), self.noise.to(*args, **kwargs))
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {"ratio": self.ratio.tolist(), "scale": self.scale.tolist(), "noise": self.noise.tolist()}
 
 
@@ -258,7 +259,7 @@ def optimise_evidence(
         params, lr=1.0, max_iter=max_iter, tolerance_change=tolerance, tolerance_grad=1e-5, line_search_fn="strong_wolfe"
     )
     history: list[float] = []
-    best = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
+    best: dict[str, Any] = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
 
     def closure():
         opt.zero_grad()

@@ -9,12 +9,18 @@ design: they walk it in chunks of bounded size (:mod:`kbm_torch._chunks`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator, TypeVar
 
 import torch
 
 from .._chunks import CHUNK_ELEMENTS, chunk_rows, row_slices
 from ..basis.tensor import tensor_product_rows
+
+if TYPE_CHECKING:
+    from .normal_equations import NormalEquations
+    from .streaming_qr import StreamingQR
+
+_Stats = TypeVar("_Stats", bound="NormalEquations | StreamingQR")
 
 # (theta (m, dof), maps (dof, k, k)) -> per-joint basis values (m, dof, k)
 JointBasis = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -67,7 +73,7 @@ class TensorDesign:
             return one_chunk
         return lambda: self.chunks(maps)
 
-    def accumulate(self, maps: torch.Tensor, stats):
+    def accumulate(self, maps: torch.Tensor, stats: _Stats) -> _Stats:
         """Add every row to ``stats`` (:class:`~kbm_torch.solvers.NormalEquations` or
         :class:`~kbm_torch.solvers.StreamingQR`); returns ``stats``."""
         for rows, x in self.chunks(maps):

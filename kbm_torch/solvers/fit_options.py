@@ -8,10 +8,15 @@ their own small table (:data:`INCREMENTAL_OPTIONS`, :func:`check_incremental_opt
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from .._validation import check_option
 from .robust import DEFAULT_MAX_ITER as ROBUST_MAX_ITER
 from .robust import DEFAULT_TOL as ROBUST_TOL
 from .robust import check_robust_options
+
+if TYPE_CHECKING:
+    from .bayes import BayesHyper
 
 METHODS = ("lstsq", "pls", "bayes")  # from statistics (fit_from_statistics)
 FIT_METHODS = METHODS + ("symmetry",)  # symmetry needs the samples (normalisation), not only statistics
@@ -53,7 +58,7 @@ def route_of(method: str, loss: str = "squared") -> str:
     return "robust" if method == "lstsq" and loss != "squared" else method
 
 
-def check_fit_options(method: str, **options) -> dict:
+def check_fit_options(method: str, **options: Any) -> dict[str, Any]:
     """Validate the options of :meth:`KBM.fit` (all keywords of :data:`FIT_OPTIONS`); returns them
     with the defaults of the route filled in (``None`` entries replaced).
 
@@ -86,7 +91,9 @@ def check_fit_options(method: str, **options) -> dict:
     return opts
 
 
-def check_statistics_options(method, ridge, ridge_space, e_max, hyper, prior_mean) -> None:
+def check_statistics_options(
+    method: str, ridge: float, ridge_space: str, e_max: float | None, hyper: BayesHyper | None, prior_mean: object
+) -> None:
     """Validate the options of a solve of the statistics (:meth:`KBM.fit_from_statistics`)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -133,7 +140,9 @@ def check_symmetry_init(init: str, n: int, dof: int) -> None:
         raise ValueError(f"init='linear' needs at least dof + 1 = {dof + 1} samples, got {n}")
 
 
-def check_incremental_options(method: str, *, loss: str, loss_scale, lr, passes) -> tuple[float, int]:
+def check_incremental_options(
+    method: str, *, loss: str, loss_scale: float | None, lr: float, passes: int
+) -> tuple[float, int]:
     """Validate the options of :meth:`KBM.partial_fit`; returns ``(lr, passes)`` (NLMS's).
 
     ``forgetting`` is checked by the RLS update, which needs the posterior first.

@@ -7,6 +7,7 @@ after the update.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -36,7 +37,7 @@ class IncrementalInfo:
     previous: object = None
     status: FitStatus = FitStatus.INCREMENTAL
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> Any:
         if name.startswith("__") or name == "previous" or "previous" not in self.__dict__:
             raise AttributeError(name)
         previous = self.__dict__["previous"]
@@ -45,7 +46,7 @@ class IncrementalInfo:
         return getattr(previous, name)
 
     @classmethod
-    def after(cls, info, method: str, n_samples: int, passes: int = 1, loss: str = "squared") -> "IncrementalInfo":
+    def after(cls, info: object, method: str, n_samples: int, passes: int = 1, loss: str = "squared") -> "IncrementalInfo":
         """The record after updates on ``n_samples`` samples, given the current ``fit_info_`` ``info``."""
         if isinstance(info, cls):
             return cls(method, info.n_samples + n_samples, passes, loss, info.previous)

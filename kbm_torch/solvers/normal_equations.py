@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .._typing import Device, DType
 from ..basis.tensor import kron_apply
 from ..exceptions import FitStatus, RankDeficientWarning, UnderdeterminedWarning
 
@@ -63,7 +64,7 @@ class NormalEquations:
         >>> w, info = ne.solve()
     """
 
-    def __init__(self, n_features: int, n_outputs: int, *, dtype=torch.float64, device=None):
+    def __init__(self, n_features: int, n_outputs: int, *, dtype: DType = torch.float64, device: Device = None) -> None:
         self.gram = torch.zeros(n_features, n_features, dtype=dtype, device=device)
         self.moment = torch.zeros(n_features, n_outputs, dtype=dtype, device=device)
         self.sq = torch.zeros(n_outputs, dtype=dtype, device=device)
@@ -138,7 +139,7 @@ class NormalEquations:
         return (self.sq - 2 * (w * self.moment).sum(0) + (w * (self.gram @ w)).sum(0)).clamp_min(0)
 
     def solve(self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True,
-              stacklevel: int = 2):
+              stacklevel: int = 2) -> tuple[torch.Tensor, SolveInfo]:
         """Solve ``(F^T F + penalty) W = F^T X``.
 
         Cholesky when the system is well posed; otherwise (fewer samples than unknowns without a
@@ -160,6 +161,7 @@ class NormalEquations:
         has_penalty = penalty is not None and not (isinstance(penalty, (int, float)) and penalty == 0)
         a = self.gram
         if has_penalty:  # copy only when the matrix changes (P x P temporaries dominate the memory)
+            assert penalty is not None  # has_penalty
             if isinstance(penalty, torch.Tensor) and penalty.ndim == 2:
                 a = a + penalty.to(a)
             else:

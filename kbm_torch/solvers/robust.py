@@ -34,10 +34,11 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import torch
 
+from .._typing import Device
 from ..exceptions import ConvergenceWarning, FitStatus
 from .normal_equations import NormalEquations
 
@@ -87,7 +88,7 @@ class RobustInfo:
             self.status = FitStatus.CONVERGED if self.converged else FitStatus.MAX_ITERATIONS
 
 
-def check_robust_options(loss: str, loss_scale=None, max_iter: int | None = None, tol: float | None = None) -> None:
+def check_robust_options(loss: str, loss_scale: float | None = None, max_iter: int | None = None, tol: float | None = None) -> None:
     """Raise a ``ValueError`` for an unknown loss, a non-finite / non-positive scale or bad limits."""
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
@@ -156,8 +157,8 @@ def irls(
     tol: float = DEFAULT_TOL,
     start: torch.Tensor | None = None,
     solve: Callable[[NormalEquations], torch.Tensor] = _default_solve,
-    dtype=torch.float64,
-    device=None,
+    dtype: torch.dtype = torch.float64,
+    device: Device = None,
     stacklevel: int = 2,
 ) -> tuple[torch.Tensor, RobustInfo]:
     """Robust linear fit ``X ~ F W`` by IRLS on streamed, weighted normal equations.
@@ -269,7 +270,9 @@ class RunningScale:
         warmup: number of first samples whose exact median initialises ``m``.
     """
 
-    def __init__(self, loss: str = "huber", loss_scale: float | None = None, *, rate: float = 0.01, warmup: int = 20):
+    def __init__(
+        self, loss: str = "huber", loss_scale: float | None = None, *, rate: float = 0.01, warmup: int = 20
+    ) -> None:
         check_robust_options(loss, loss_scale)
         if loss == "squared":
             raise ValueError("RunningScale needs loss='huber' or 'tukey'")
@@ -308,10 +311,11 @@ class RunningScale:
             ordered = sorted(self._first)
             self.median = ordered[(len(ordered) - 1) // 2]
             return
+        assert self.median is not None  # set during the warmup
         m = self.median if self.median > 0 else max(norm, torch.finfo(torch.float64).tiny)
         self.median = m * math.exp(self.rate if norm > m else -self.rate)
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         return dict(loss=self.loss, fixed=self.fixed, rate=self.rate, warmup=self.warmup, median=self.median,
                     count=self.count, first=list(self._first))
 

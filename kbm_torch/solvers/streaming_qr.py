@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 
+from .._typing import Device, DType
 from .normal_equations import SolveInfo, default_rtol, warn_rank_deficient_design, warn_underdetermined
 
 
@@ -43,8 +44,8 @@ class StreamingQR:
         True
     """
 
-    def __init__(self, n_features: int, n_outputs: int, *, dtype=torch.float64, device=None,
-                 block_rows: int | None = None):
+    def __init__(self, n_features: int, n_outputs: int, *, dtype: DType = torch.float64, device: Device = None,
+                 block_rows: int | None = None) -> None:
         self._p = int(n_features)
         self._out = int(n_outputs)
         width = self._p + self._out
@@ -144,7 +145,9 @@ class StreamingQR:
         return self
 
     # ------------------------------------------------------------------ solve
-    def solve(self, penalty=None, *, rtol: float | None = None, warn: bool = True):
+    def solve(
+        self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True
+    ) -> tuple[torch.Tensor, SolveInfo]:
         """Minimise ``||F W - X||^2 + ||L W||^2``.
 
         Back substitution when ``R`` is well conditioned; otherwise (fewer samples than unknowns
@@ -204,7 +207,7 @@ def pinv_svd_apply(r: torch.Tensor, b: torch.Tensor, rtol: float) -> tuple[torch
     return vh.T @ (inv[:, None] * (u.T @ b)), int(keep.sum())
 
 
-def penalty_rows(penalty, p: int, like: torch.Tensor) -> torch.Tensor | None:
+def penalty_rows(penalty: torch.Tensor | float | None, p: int, like: torch.Tensor) -> torch.Tensor | None:
     """Rows ``L`` with ``L^T L`` = the penalty of :meth:`StreamingQR.solve` (None for no penalty)."""
     if penalty is None:
         return None

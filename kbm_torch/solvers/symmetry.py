@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .._typing import Device
 from ..basis.tensor import kron_apply
 from ..exceptions import ConvergenceWarning, FitStatus
 from .normal_equations import NormalEquations
@@ -82,7 +83,7 @@ class SymmetryInfo:
 
 
 # ---------------------------------------------------------------------- triangles
-def net_triangles(dof: int, *, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def net_triangles(dof: int, *, device: Device = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All ``dof * 3**(dof-1)`` triangles of the control net and which of them are isosceles.
 
     Args:
@@ -105,7 +106,7 @@ def net_triangles(dof: int, *, device=None) -> tuple[torch.Tensor, torch.Tensor,
     return torch.cat(points), torch.cat(joints), torch.cat(iso)
 
 
-def isosceles_triangles(dof: int, *, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+def isosceles_triangles(dof: int, *, device: Device = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``3**dof - 2**dof`` isosceles triangles: ``points (m, 3)`` and ``joint (m,)`` (see :func:`net_triangles`)."""
     points, joints, iso = net_triangles(dof, device=device)
     return points[iso], joints[iso]
@@ -306,6 +307,7 @@ def symmetry_fit(
             if mu is None:
                 mu = _TAU * float(diag.max())
             rebuild = False
+        assert mu is not None  # set at the first rebuild
         iterations += 1
         hess.diagonal().copy_(diag + mu)
         chol, bad = torch.linalg.cholesky_ex(hess)
@@ -364,7 +366,7 @@ def symmetry_fit(
     return c, info
 
 
-def check_symmetry_options(symmetry_weight, max_iter, tol) -> None:
+def check_symmetry_options(symmetry_weight: float, max_iter: int, tol: float) -> None:
     """Raise unless nu, max_iter and tol are valid (shared with :meth:`KBM.fit`)."""
     if isinstance(symmetry_weight, bool) or not isinstance(symmetry_weight, (int, float)):
         raise TypeError(f"symmetry_weight must be a number >= 0, got {symmetry_weight!r}")

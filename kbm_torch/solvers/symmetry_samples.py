@@ -13,7 +13,7 @@ give the targets' units. The residual guard is ``1e-6 s**2`` (``DEFAULT_GUARD``)
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from typing import Any, Callable
 
 import torch
 
@@ -79,16 +79,17 @@ def symmetry_fit_samples(
     design = TensorDesign(t_n, y_n, joint_basis, p, elements)
     stats = design.accumulate(wmap, NormalEquations(p, 3, dtype=torch.float64, device=t.device))
     if init == "lstsq":
-        options = dict(method="lstsq", ridge_space="trig", e_max=None, matrices=matrices, feature_map=wmap)
+        options: dict[str, Any] = dict(method="lstsq", ridge_space="trig", e_max=None, matrices=matrices, feature_map=wmap)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", (UnderdeterminedWarning, RankDeficientWarning))
-            v, coords, info = solve_statistics(stats, ridge=0.0, **options)
-        if info.method != "cholesky":  # singular: a tiny ridge defines the start
-            v, coords, info = solve_statistics(stats, ridge=START_RIDGE, **options)
+            v, coords, start_info = solve_statistics(stats, ridge=0.0, **options)
+        if start_info.method != "cholesky":  # singular: a tiny ridge defines the start
+            v, coords, start_info = solve_statistics(stats, ridge=START_RIDGE, **options)
         start = coordinates_to_control_points(v, coords, matrices)
     elif init == "linear":
         start = linear_init(t_n, y_n, rho)
     else:
+        assert current is not None  # init="current" comes with the current control points
         start = (shift_control_points(current.double(), matrices, shift) - centre) / scale
     bezier = kron_transformed(stats, matrices @ torch.linalg.inv(wmap))  # Bézier basis rows
     cp, info = symmetry_fit(bezier, torch.tan(alpha) ** 2, start, symmetry_weight=symmetry_weight,

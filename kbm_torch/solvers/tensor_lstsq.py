@@ -19,6 +19,7 @@ import math
 
 import torch
 
+from .._typing import Device
 from ..basis.tensor import kron_apply, tensor_product_rows
 from .design import TensorDesign
 from .kernel import solve_kernel
@@ -30,8 +31,8 @@ from .normal_equations import (
     warn_rank_deficient_design,
     warn_underdetermined,
 )
-from .pls import pls1
-from .robust import irls
+from .pls import PLSInfo, pls1
+from .robust import RobustInfo, irls
 from .streaming_qr import StreamingQR, pinv_svd_apply
 from .whitening import circle_maps
 
@@ -50,7 +51,9 @@ def coordinates_to_control_points(v: torch.Tensor, coords: torch.Tensor, matrice
     return kron_apply(to_control_points(matrices, coords.to(v)), v)
 
 
-def lstsq_coordinates(method: str, ridge: float, ridge_space: str, matrices: torch.Tensor, feature_map: torch.Tensor):
+def lstsq_coordinates(
+    method: str, ridge: float, ridge_space: str, matrices: torch.Tensor, feature_map: torch.Tensor
+) -> torch.Tensor:
     """The coordinates a solve of the statistics works in: the preconditioned ``feature_map`` for
     plain LLMS, those the penalty acts on for ridge (trig: ``U = I``; control points: ``U = A``),
     the Bézier basis for PLS-1 (defined there)."""
@@ -64,7 +67,7 @@ def lstsq_coordinates(method: str, ridge: float, ridge_space: str, matrices: tor
 def solve_statistics(
     stats: NormalEquations, *, method: str, ridge: float, ridge_space: str, e_max: float | None,
     matrices: torch.Tensor, feature_map: torch.Tensor, stacklevel: int = 2,
-):
+) -> tuple[torch.Tensor, torch.Tensor, SolveInfo | PLSInfo]:
     """LLMS / ridge / PLS-1 from normal equations of the ``feature_map`` features.
 
     Args:
@@ -84,6 +87,7 @@ def solve_statistics(
     coords = lstsq_coordinates(method, ridge, ridge_space, bez, wmap)
     if coords is not wmap:
         stats = kron_transformed(stats, coords @ torch.linalg.inv(wmap))
+    info: SolveInfo | PLSInfo
     if method == "lstsq":
         v, info = stats.solve(ridge * stats.count if ridge > 0 else None, stacklevel=stacklevel + 1)
     else:
@@ -94,7 +98,7 @@ def solve_statistics(
 def solve_qr(
     stats: StreamingQR, *, ridge: float, ridge_space: str, matrices: torch.Tensor, feature_map: torch.Tensor,
     stacklevel: int = 2,
-):
+) -> tuple[torch.Tensor, torch.Tensor, SolveInfo]:
     """LLMS / ridge from a QR factor of the circle-coordinate features (``KBM.fit_statistics(solver="qr")``).
 
     Ridge adds the rows ``sqrt(ridge n) L`` to the factor, with ``L v`` the trigonometric
@@ -139,7 +143,7 @@ def solve_qr(
     return v, circle, stats._info("svd", rank, v)
 
 
-def is_singular(stats: NormalEquations):
+def is_singular(stats: NormalEquations) -> torch.Tensor | None:
     """Cholesky factor of ``stats.gram``, or None where :meth:`NormalEquations.solve` would take the
     minimum-norm route (a pivot below ``default_rtol(P)`` of the largest diagonal entry)."""
     gram = stats.gram
@@ -150,7 +154,9 @@ def is_singular(stats: NormalEquations):
 
 
 @torch.no_grad()
-def refined_lstsq(design: TensorDesign, stats: NormalEquations, feature_map: torch.Tensor, *, passes: int = REFINE_PASSES):
+def refined_lstsq(
+    design: TensorDesign, stats: NormalEquations, feature_map: torch.Tensor, *, passes: int = REFINE_PASSES
+) -> tuple[torch.Tensor, torch.Tensor, SolveInfo] | None:
     """Exact LLMS for ``n >= P`` samples: the preconditioned normal equations, then iterative
     refinement of the solution in the circle coordinates with residuals from the samples.
 
@@ -203,7 +209,9 @@ def refined_lstsq(design: TensorDesign, stats: NormalEquations, feature_map: tor
 
 
 @torch.no_grad()
-def min_norm_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, stacklevel: int = 2):
+def min_norm_lstsq(
+    design: TensorDesign, feature_map: torch.Tensor, *, stacklevel: int = 2
+) -> tuple[torch.Tensor, torch.Tensor, SolveInfo]:
     """Minimum-norm LLMS for ``n < P`` samples through the ``(n, n)`` kernel ``U U^T``
     (:func:`~kbm_torch.solvers.kernel.solve_kernel` without ridge, with its underdetermined warning).
 
@@ -230,8 +238,8 @@ def min_norm_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, stackleve
 
 
 @torch.no_grad()
-def robust_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, loss: str, loss_scale, max_iter: int, tol: float,
-                 stacklevel: int = 2):
+def robust_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, loss: str, loss_scale: float | None, max_iter: int,
+                 tol: float, stacklevel: int = 2) -> tuple[torch.Tensor, torch.Tensor, RobustInfo]:
     """Huber / Tukey IRLS (:func:`kbm_torch.solvers.robust.irls`) on the ``feature_map`` features,
     their rows streamed in chunks every pass (built once when the samples fit in one chunk).
 
@@ -245,7 +253,7 @@ def robust_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, loss: str, 
     return v, wmap, info
 
 
-def control_point_digits(dof: int, device=None) -> torch.Tensor:
+def control_point_digits(dof: int, device: Device = None) -> torch.Tensor:
     """Base-3 digits of every control point index, ``(3**dof, dof)``; column j is joint j."""
     idx = torch.arange(3**dof, device=device)
     return torch.stack([(idx // 3**j) % 3 for j in range(dof)], dim=1)

@@ -15,6 +15,7 @@ from typing import Callable
 import torch
 
 from .._chunks import CHUNK_ELEMENTS, row_slices
+from .._typing import ArrayLike, Device
 
 # Relative jitter on the second moments: a joint that does not move still gets a finite map.
 WHITENING_JITTER = 1e-10
@@ -41,6 +42,7 @@ def whitening_maps(
         t = joint_features(theta[part].double())  # (m, dof, k)
         moments = torch.einsum("njk,njl->jkl", t, t)
         second = moments if second is None else second + moments
+    assert second is not None  # n >= 1: at least one chunk
     second = second / n
     jitter = WHITENING_JITTER * second.diagonal(dim1=-2, dim2=-1).sum(-1)
     eye = torch.eye(second.shape[-1], dtype=second.dtype, device=second.device)
@@ -48,13 +50,13 @@ def whitening_maps(
     return torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
 
 
-def circle_maps(dof: int, *, device=None) -> torch.Tensor:
+def circle_maps(dof: int, *, device: Device = None) -> torch.Tensor:
     """``(dof, 3, 3)`` float64 maps ``diag(1, sqrt2, sqrt2)`` (see the module docstring)."""
     d = torch.tensor([1.0, math.sqrt(2.0), math.sqrt(2.0)], dtype=torch.float64, device=device)
     return torch.diag(d).expand(dof, 3, 3)
 
 
-def box_nodes(low, high, dof: int, points: int) -> torch.Tensor:
+def box_nodes(low: ArrayLike, high: ArrayLike, dof: int, points: int) -> torch.Tensor:
     """Midpoint-rule nodes ``(points, dof)`` float64 of each joint's marginal in the box ``[low, high]``.
 
     Args:

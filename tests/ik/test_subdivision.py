@@ -7,15 +7,8 @@ import torch
 from kbm_torch import KBM, NotFittedError
 from kbm_torch.basis.subdivision import subdivide_control_points
 from kbm_torch.decomposition import ComposedKBM
-from kbm_torch.ik import (
-    IncompleteSubdivisionWarning,
-    SubdivisionResult,
-    net_excludes_ball,
-    part_position_net,
-    position_net,
-    subdivision_ik,
-    subdivision_ik_part,
-)
+from kbm_torch.ik import IncompleteSubdivisionWarning, SubdivisionResult, subdivision_ik, subdivision_ik_part
+from kbm_torch.ik.nets import net_excludes_ball, part_position_net, position_net
 from kbm_torch.ik._refine import _merge
 from kbm_torch.robots import from_dh, thesis_arm
 

@@ -61,7 +61,7 @@ def test_quaternion_exact_from_2_pow_dof_grid_samples_with_random_signs(robot):
     assert theta.shape == (2**robot.dof, robot.dof)
     q_data = _random_signs(matrix_to_quaternion(robot.pose(theta)[..., :3, :3]))
     model = HalfAngleKBM(robot.dof, position=False, dtype=F64).fit(theta, quaternions=q_data)
-    assert model.fit_info_["sign_flips"] > 0 and model.fit_info_["rank_quaternion"] == 2**robot.dof
+    assert model.fit_info_.sign_flips > 0 and model.fit_info_.rank_quaternion == 2**robot.dof
     test = _uniform(2000, robot.dof, math.pi)
     assert float((model.rotation(test) - robot.pose(test)[..., :3, :3]).abs().max()) < EXACT
     far = _uniform(2000, robot.dof, 2 * math.pi, seed=1)  # the quaternion up to sign, beyond one turn
@@ -100,7 +100,7 @@ def test_scattered_samples_use_the_close_rule(robot):
 
 def test_pose_exact_over_the_full_circle_and_se3(posed):
     robot, model = posed
-    assert model.fit_info_["n_samples"] == 3**robot.dof
+    assert model.fit_info_.n_samples == 3**robot.dof
     test = _uniform(2000, robot.dof, math.pi, seed=5)
     pose = model.pose(test)
     assert pose.shape == (2000, 4, 4)

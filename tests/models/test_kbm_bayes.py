@@ -110,7 +110,7 @@ def test_rls_forgetting_equals_weighted_batch(small):
     # minimiser of sum_i lam^(n-1-i) (x_i - t_i w)^2 / noise^2 + w^T (s S)^-1 w: the data are
     # forgotten, the prior is not (stabilised forgetting, the anti-windup of solvers/rls.py)
     from kbm_torch import basis
-    from kbm_torch.solvers import prior_shape
+    from kbm_torch.solvers.bayes import prior_shape
 
     rows = basis.tensor_product_rows(basis.trig_features(theta))
     n = theta.shape[0]

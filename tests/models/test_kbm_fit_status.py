@@ -128,7 +128,7 @@ def test_half_angle_fit_info_has_a_status():
     arm = thesis_arm(2, dtype=F64)
     theta = half_angle_grid(2, points=3).to(F64)
     m = HalfAngleKBM(2, dtype=F64).fit(theta, poses=arm.pose(theta))
-    assert m.fit_info_["status"] is FitStatus.SOLVED
+    assert m.fit_info_.status is FitStatus.SOLVED
 
 
 def test_every_record_has_method_and_status(data):

@@ -8,7 +8,8 @@ import torch
 from kbm_torch import KBM
 from kbm_torch.data import joint_noise, sample_extra, sample_intra
 from kbm_torch.robots import from_dh, thesis_arm
-from kbm_torch.solvers import SymmetryInfo, net_triangles, triangle_residuals
+from kbm_torch.solvers import SymmetryInfo
+from kbm_torch.solvers.symmetry import net_triangles, triangle_residuals
 
 F64 = torch.float64
 DELTA = math.radians(45)

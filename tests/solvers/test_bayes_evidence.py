@@ -8,7 +8,8 @@ import torch
 
 from kbm_torch import basis
 from kbm_torch.robots import thesis_arm
-from kbm_torch.solvers import BayesHyper, NormalEquations, evidence_reference, log_evidence, prior_shape
+from kbm_torch.solvers import BayesHyper, NormalEquations, log_evidence
+from kbm_torch.solvers.bayes import evidence_reference, prior_shape
 
 F64 = torch.float64
 

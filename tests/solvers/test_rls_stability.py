@@ -11,7 +11,8 @@ import torch
 
 from kbm_torch import KBM, basis
 from kbm_torch.robots import thesis_arm
-from kbm_torch.solvers import BayesHyper, prior_shape, rls_sequence
+from kbm_torch.solvers import BayesHyper, rls_sequence
+from kbm_torch.solvers.bayes import prior_shape
 
 F64 = torch.float64
 

@@ -7,17 +7,8 @@ import torch
 from kbm_torch import KBM, basis
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import from_dh, thesis_arm
-from kbm_torch.solvers import (
-    NormalEquations,
-    SymmetryInfo,
-    isosceles_triangles,
-    net_triangles,
-    shift_control_points,
-    symmetry_fit,
-    symmetry_objective,
-    triangle_residual_jacobian,
-    triangle_residuals,
-)
+from kbm_torch.solvers import NormalEquations, SymmetryInfo, symmetry_fit, symmetry_objective
+from kbm_torch.solvers.symmetry import isosceles_triangles, net_triangles, shift_control_points, triangle_residual_jacobian, triangle_residuals
 
 F64 = torch.float64
 

@@ -10,19 +10,9 @@ import torch
 from kbm_torch import basis
 from kbm_torch.exceptions import FitStatus, UnderdeterminedWarning
 from kbm_torch.robots import thesis_arm
-from kbm_torch.solvers import (
-    NormalEquations,
-    StreamingQR,
-    TensorDesign,
-    circle_maps,
-    coordinates_to_control_points,
-    linear_init,
-    min_norm_lstsq,
-    refined_lstsq,
-    solve_qr,
-    solve_statistics,
-    whitening_maps,
-)
+from kbm_torch.solvers import NormalEquations, StreamingQR, TensorDesign, min_norm_lstsq, refined_lstsq, solve_qr, solve_statistics
+from kbm_torch.solvers.whitening import circle_maps, whitening_maps
+from kbm_torch.solvers.tensor_lstsq import coordinates_to_control_points, linear_init
 
 F64 = torch.float64
 
