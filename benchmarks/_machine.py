@@ -1,4 +1,5 @@
 """Machine facts shared by the benchmark scripts."""
+
 import platform
 
 

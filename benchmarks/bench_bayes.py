@@ -20,6 +20,7 @@ Theta_intra(45 deg) and Theta_extra(45 deg), eq. 6.2 / 6.5):
 
 Writes ``<out>.json``, ``<out>.md`` (tables) and ``<out>.png``; prints progress and the tables.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -134,9 +135,15 @@ def grid_experiment(sizes, noises, with_gp, gp_max, log):
                     row["log_evidence"] = float(model.fit_info_.log_evidence.sum())
                     row["hyper"] = model.fit_info_.hyper.as_dict()
                 rows.append(row)
-                log(f"  noise {noise_deg} deg, m={m:5d}, {name:24s} fit {fit_s:7.2f} s  "
+                log(
+                    f"  noise {noise_deg} deg, m={m:5d}, {name:24s} fit {fit_s:7.2f} s  "
                     f"intra {row['err_intra_mm']:9.3g} mm  extra {row['err_extra_mm']:9.3g} mm"
-                    + (f"  cov95 {row['coverage95_intra']:.3f}/{row['coverage95_extra']:.3f}" if "coverage95_intra" in row else ""))
+                    + (
+                        f"  cov95 {row['coverage95_intra']:.3f}/{row['coverage95_extra']:.3f}"
+                        if "coverage95_intra" in row
+                        else ""
+                    )
+                )
     return rows
 
 
@@ -147,7 +154,9 @@ def rls_latency(dofs, calls):
         g = torch.Generator().manual_seed(dof)
         theta = sample_intra(calls + 10, dof, DELTA, generator=g, dtype=F64)
         x = arm.position(theta)
-        hyper = BayesHyper(torch.ones(dof, dtype=F64), torch.full((3,), 0.01, dtype=F64), torch.full((3,), 0.01, dtype=F64))
+        hyper = BayesHyper(
+            torch.ones(dof, dtype=F64), torch.full((3,), 0.01, dtype=F64), torch.full((3,), 0.01, dtype=F64)
+        )
         model = KBM(dof, 3, dtype=F64).set_prior(hyper)
         for i in range(5):  # warm-up
             model.partial_fit(theta[i], x[i], method="rls")
@@ -157,7 +166,9 @@ def rls_latency(dofs, calls):
             model.partial_fit(theta[i], x[i], method="rls")
             times.append(time.perf_counter() - t0)
         times = np.array(times) * 1e6
-        out.append({"dof": dof, "P": 3**dof, "median_us": float(np.median(times)), "p99_us": float(np.percentile(times, 99))})
+        out.append(
+            {"dof": dof, "P": 3**dof, "median_us": float(np.median(times)), "p99_us": float(np.percentile(times, 99))}
+        )
     return out
 
 
@@ -169,7 +180,11 @@ def active_vs_uniform(batch, rounds, log):
     g = torch.Generator().manual_seed(7)
     low, high = torch.full((DOF,), -width, dtype=F64), torch.full((DOF,), width, dtype=F64)
     pilot = sample_uniform(3**DOF, low, high, generator=g, dtype=F64)
-    hyper = KBM(DOF, 3, dtype=F64).fit(pilot, arm.position(joint_noise(pilot, sigma, generator=g)), method="bayes").fit_info_.hyper
+    hyper = (
+        KBM(DOF, 3, dtype=F64)
+        .fit(pilot, arm.position(joint_noise(pilot, sigma, generator=g)), method="bayes")
+        .fit_info_.hyper
+    )
     test = sample_uniform(3000, low, high, generator=g, dtype=F64)
     truth = arm.position(test)
     curves = {}
@@ -186,7 +201,11 @@ def active_vs_uniform(batch, rounds, log):
             seen += batch
             curve.append((seen, mean_mm(model.predict(test), truth)))
         curves[strategy] = curve
-        log(f"  {strategy:8s}: " + ", ".join(f"{n}: {e:.1f}" for n, e in curve[:: max(1, rounds // 6)]) + " (samples: mm)")
+        log(
+            f"  {strategy:8s}: "
+            + ", ".join(f"{n}: {e:.1f}" for n, e in curve[:: max(1, rounds // 6)])
+            + " (samples: mm)"
+        )
     return {"box_deg": 60, "noise_deg": 1, "batch": batch, "hyper": hyper.as_dict(), "curves": curves}
 
 
@@ -199,27 +218,50 @@ def samples_to_reach(curve, target):
 
 def tables(res) -> str:
     lines = ["## 1. Bayesian KBM vs GP (6R arm, Theta_intra(45 deg) training box)", ""]
-    lines.append("| noise [deg] | samples | learner | fit [s] | predict 4000 [s] | interp [mm] | extrap [mm] | 95% coverage in / out |")
+    lines.append(
+        "| noise [deg] | samples | learner | fit [s] | predict 4000 [s] | interp [mm] | extrap [mm] | 95% coverage in / out |"
+    )
     lines.append("|---|---|---|---|---|---|---|---|")
     for r in res["grid"]:
         cov = f"{r['coverage95_intra']:.3f} / {r['coverage95_extra']:.3f}" if "coverage95_intra" in r else ""
         name = r["learner"] + (f" (lambda={r['ridge']:g})" if "ridge" in r else "")
-        lines.append(f"| {r['noise_deg']} | {r['samples']} | {name} | {r['fit_s']:.2f} | {r['predict_s_4000']:.3f} | "
-                     f"{r['err_intra_mm']:.3g} | {r['err_extra_mm']:.3g} | {cov} |")
-    lines += ["", "### Evidence-chosen hyperparameters of the Bayesian KBM (largest training set)", "",
-              "| noise [deg] | samples | log evidence | noise std per output [mm] | ratios r_j (joint 1..6) |", "|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['noise_deg']} | {r['samples']} | {name} | {r['fit_s']:.2f} | {r['predict_s_4000']:.3f} | "
+            f"{r['err_intra_mm']:.3g} | {r['err_extra_mm']:.3g} | {cov} |"
+        )
+    lines += [
+        "",
+        "### Evidence-chosen hyperparameters of the Bayesian KBM (largest training set)",
+        "",
+        "| noise [deg] | samples | log evidence | noise std per output [mm] | ratios r_j (joint 1..6) |",
+        "|---|---|---|---|---|",
+    ]
     m_max = max(r["samples"] for r in res["grid"])
     for r in res["grid"]:
         if r["learner"] == "KBM bayes" and r["samples"] == m_max:
             h = r["hyper"]
-            lines.append(f"| {r['noise_deg']} | {r['samples']} | {r['log_evidence']:.1f} | "
-                         + ", ".join(f"{1000 * v:.3g}" for v in h["noise"]) + " | "
-                         + ", ".join(f"{v:.3g}" for v in h["ratio"]) + " |")
-    lines += ["", "## 2. RLS update latency (one sample, 3 outputs)", "", "| dof | P | median [us] | p99 [us] |", "|---|---|---|---|"]
+            lines.append(
+                f"| {r['noise_deg']} | {r['samples']} | {r['log_evidence']:.1f} | "
+                + ", ".join(f"{1000 * v:.3g}" for v in h["noise"])
+                + " | "
+                + ", ".join(f"{v:.3g}" for v in h["ratio"])
+                + " |"
+            )
+    lines += [
+        "",
+        "## 2. RLS update latency (one sample, 3 outputs)",
+        "",
+        "| dof | P | median [us] | p99 [us] |",
+        "|---|---|---|---|",
+    ]
     for r in res["rls"]:
         lines.append(f"| {r['dof']} | {r['P']} | {r['median_us']:.0f} | {r['p99_us']:.0f} |")
     a = res["active"]
-    lines += ["", f"## 3. Active exploration vs uniform sampling (box +-{a['box_deg']} deg, noise {a['noise_deg']} deg, batches of {a['batch']})", ""]
+    lines += [
+        "",
+        f"## 3. Active exploration vs uniform sampling (box +-{a['box_deg']} deg, noise {a['noise_deg']} deg, batches of {a['batch']})",
+        "",
+    ]
     targets = (100.0, 50.0, 20.0, 10.0, 5.0, 2.0)
     lines.append("| target [mm] | samples, uniform | samples, active |")
     lines.append("|---|---|---|")
@@ -227,7 +269,9 @@ def tables(res) -> str:
         u, v = (samples_to_reach(a["curves"][k], t) for k in ("uniform", "active"))
         lines.append(f"| {t:g} | {u or 'not reached'} | {v or 'not reached'} |")
     n_last = a["curves"]["uniform"][-1][0]
-    lines.append(f"| error after {n_last} samples [mm] | {a['curves']['uniform'][-1][1]:.1f} | {a['curves']['active'][-1][1]:.1f} |")
+    lines.append(
+        f"| error after {n_last} samples [mm] | {a['curves']['uniform'][-1][1]:.1f} | {a['curves']['active'][-1][1]:.1f} |"
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -250,17 +294,33 @@ def plot(res, path):
         axes[0].plot(ms, [r["err_extra_mm"] for r in rs], "--s", color=c, label=f"{name} (extrap)")
         m_max = max(r["samples"] for r in grid if r["learner"] == name)
         rn = [r for r in grid if r["learner"] == name and r["samples"] == m_max]
-        axes[1].plot([r["noise_deg"] for r in rn], [r["err_extra_mm"] for r in rn], "--s", color=c, label=f"{name}, m={m_max}")
+        axes[1].plot(
+            [r["noise_deg"] for r in rn], [r["err_extra_mm"] for r in rn], "--s", color=c, label=f"{name}, m={m_max}"
+        )
         axes[1].plot([r["noise_deg"] for r in rn], [r["err_intra_mm"] for r in rn], "-o", color=c)
-    axes[0].set(xscale="log", yscale="log", xlabel="training samples", ylabel="mean position error [mm]",
-                title=f"joint noise {noise_show} deg (solid: inside, dashed: outside the box)")
-    axes[1].set(yscale="log", xlabel="joint noise [deg]", ylabel="mean position error [mm]", title="largest sample count per learner")
+    axes[0].set(
+        xscale="log",
+        yscale="log",
+        xlabel="training samples",
+        ylabel="mean position error [mm]",
+        title=f"joint noise {noise_show} deg (solid: inside, dashed: outside the box)",
+    )
+    axes[1].set(
+        yscale="log",
+        xlabel="joint noise [deg]",
+        ylabel="mean position error [mm]",
+        title="largest sample count per learner",
+    )
     axes[0].legend(fontsize=6)
     axes[1].legend(fontsize=6)
     for strategy, curve in res["active"]["curves"].items():
         axes[2].plot([n for n, _ in curve], [e for _, e in curve], "-o", ms=3, label=strategy)
-    axes[2].set(yscale="log", xlabel="samples observed", ylabel="mean position error [mm]",
-                title="Bayesian KBM: active exploration vs uniform")
+    axes[2].set(
+        yscale="log",
+        xlabel="samples observed",
+        ylabel="mean position error [mm]",
+        title="Bayesian KBM: active exploration vs uniform",
+    )
     axes[2].legend()
     for ax in axes:
         ax.grid(alpha=0.3, which="both")
@@ -299,8 +359,12 @@ def main(argv=None):
             print("scikit-learn not installed: GP skipped (pip install scikit-learn)")
             with_gp = False
     res = {
-        "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": torch.get_num_threads(),
-                    "cpu": platform.processor() or platform.machine()},
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "cpu": platform.processor() or platform.machine(),
+        },
         "setup": {"dof": DOF, "train_box_deg": 45, "sizes": sizes, "noises_deg": noises, "quick": args.quick},
     }
     log("1. samples x noise grid")
@@ -322,8 +386,10 @@ def _write_report(res, base):
     text = tables(res)
     quick = " --quick" if res["setup"].get("quick") else ""
     with open(base + ".md", "w") as f:
-        f.write(f"# Bayesian KBM benchmark\n\nGenerated by `python benchmarks/bench_bayes.py{quick}` "
-                f"({res.get('total_s', 0):.0f} s; {res['machine']}); numbers from {os.path.basename(base)}.json.\n\n" + text)
+        f.write(
+            f"# Bayesian KBM benchmark\n\nGenerated by `python benchmarks/bench_bayes.py{quick}` "
+            f"({res.get('total_s', 0):.0f} s; {res['machine']}); numbers from {os.path.basename(base)}.json.\n\n" + text
+        )
     print("\n" + text)
     try:
         plot(res, base + ".png")

@@ -47,6 +47,7 @@ Sections (``P = 3**dof`` control points, robot ``kbm_torch.robots.thesis_arm(dof
    basis grows (chunking bounds it; an unchunked fit would grow ~1:1). The 3P row is information
    (for dof <= 6 its basis fits in one chunk and is materialised whole).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,13 +64,13 @@ import time
 from pathlib import Path
 
 import torch
+from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 import kbm_torch
 from kbm_torch import KBM, basis
 from kbm_torch.data import sample_intra
 from kbm_torch.models import kbm as kbm_module
 from kbm_torch.robots import thesis_arm
-from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "benchmarks" / "results" / "bench_core.json"
@@ -140,7 +141,11 @@ def git_state() -> dict:
             return ""
 
     dirty = run("status", "--porcelain", "--", "kbm_torch")
-    return {"commit": run("rev-parse", "--short", "HEAD"), "package_dirty": bool(dirty), "dirty_files": dirty.splitlines()}
+    return {
+        "commit": run("rev-parse", "--short", "HEAD"),
+        "package_dirty": bool(dirty),
+        "dirty_files": dirty.splitlines(),
+    }
 
 
 def position_in_chunks(arm, theta: torch.Tensor, rows: int = 8192) -> torch.Tensor:
@@ -176,15 +181,40 @@ def bench_predict(dofs, dtype, n, repeats):
         r_pk, r_own = t["kbm"] / t["pk"], t["kbm"] / t["own"]
         ok = r_pk < PREDICT_RATIO_TARGET
         out.append(
-            dict(dof=dof, n=n, repeats=repeats, kbm_s=t["kbm"], pk_s=t["pk"], own_fk_s=t["own"],
-                 kbm_samples_per_s=n / t["kbm"], pk_samples_per_s=n / t["pk"], own_fk_samples_per_s=n / t["own"],
-                 ratio_kbm_pk=r_pk, ratio_kbm_own_fk=r_own, max_abs_err_kbm_vs_own_fk_m=err_kbm,
-                 max_abs_err_pk_vs_own_fk_m=err_pk, spread_s=spread, target=f"ratio_kbm_pk < {PREDICT_RATIO_TARGET}",
-                 status=status(ok))
+            dict(
+                dof=dof,
+                n=n,
+                repeats=repeats,
+                kbm_s=t["kbm"],
+                pk_s=t["pk"],
+                own_fk_s=t["own"],
+                kbm_samples_per_s=n / t["kbm"],
+                pk_samples_per_s=n / t["pk"],
+                own_fk_samples_per_s=n / t["own"],
+                ratio_kbm_pk=r_pk,
+                ratio_kbm_own_fk=r_own,
+                max_abs_err_kbm_vs_own_fk_m=err_kbm,
+                max_abs_err_pk_vs_own_fk_m=err_pk,
+                spread_s=spread,
+                target=f"ratio_kbm_pk < {PREDICT_RATIO_TARGET}",
+                status=status(ok),
+            )
         )
-        rows.append([dof, n, f"{t['kbm'] * 1e3:.3f}", f"{t['pk'] * 1e3:.3f}", f"{t['own'] * 1e3:.3f}",
-                     f"{n / t['kbm'] / 1e6:.2f}", f"{n / t['pk'] / 1e6:.2f}", f"{r_pk:.3f}", f"{r_own:.3f}",
-                     f"{err_kbm:.1e}", status(ok)])
+        rows.append(
+            [
+                dof,
+                n,
+                f"{t['kbm'] * 1e3:.3f}",
+                f"{t['pk'] * 1e3:.3f}",
+                f"{t['own'] * 1e3:.3f}",
+                f"{n / t['kbm'] / 1e6:.2f}",
+                f"{n / t['pk'] / 1e6:.2f}",
+                f"{r_pk:.3f}",
+                f"{r_own:.3f}",
+                f"{err_kbm:.1e}",
+                status(ok),
+            ]
+        )
     table(
         "1. predict throughput: KBM.predict vs pytorch-kinematics forward_kinematics (same arm, same theta)",
         f"kbm/pk < {PREDICT_RATIO_TARGET:g}   (kbm/own: vs kbm_torch's Robot.position, information)",
@@ -219,8 +249,9 @@ def bench_fit(dofs, dtype, repeats_for):
             old.set_feature_map(theta)
             old.fit_from_statistics(old.fit_statistics(theta, x, solver="normal"))
 
-        t = time_interleaved({"fit": lambda: model.fit(theta, x), "floor": lambda: b.T @ b, "normal": normal_route},
-                             reps, spread=spread)
+        t = time_interleaved(
+            {"fit": lambda: model.fit(theta, x), "floor": lambda: b.T @ b, "normal": normal_route}, reps, spread=spread
+        )
         t_new = median([time_call(lambda: KBM(dof, 3, dtype=dtype)) for _ in range(max(5, reps))])
         # Breakdown of the same fit, for information.
         parts = {"feature_map": [], "statistics": [], "solve": []}
@@ -238,24 +269,71 @@ def bench_fit(dofs, dtype, repeats_for):
         exact_ok = exact_ratio <= EXACT_FIT_RATIO_TARGET
         gflops = 2 * m * p * p / t["floor"] / 1e9
         out.append(
-            dict(dof=dof, m=m, n_parameters=p, repeats=reps, fit_s=t["fit"], floor_btb_s=t["floor"], ratio=ratio,
-                 floor_gflops=gflops, breakdown_s=parts, construct_kbm_s=t_new, spread_s=spread, solve_method=method,
-                 rms_residual_m=model.fit_info_.rms_residual.tolist(),
-                 target=f"ratio <= {FIT_RATIO_TARGET}", status=status(ok), normal_route_s=t["normal"],
-                 exact_over_normal=exact_ratio, exact_target=f"fit / normal route <= {EXACT_FIT_RATIO_TARGET}",
-                 exact_status=status(exact_ok))
+            dict(
+                dof=dof,
+                m=m,
+                n_parameters=p,
+                repeats=reps,
+                fit_s=t["fit"],
+                floor_btb_s=t["floor"],
+                ratio=ratio,
+                floor_gflops=gflops,
+                breakdown_s=parts,
+                construct_kbm_s=t_new,
+                spread_s=spread,
+                solve_method=method,
+                rms_residual_m=model.fit_info_.rms_residual.tolist(),
+                target=f"ratio <= {FIT_RATIO_TARGET}",
+                status=status(ok),
+                normal_route_s=t["normal"],
+                exact_over_normal=exact_ratio,
+                exact_target=f"fit / normal route <= {EXACT_FIT_RATIO_TARGET}",
+                exact_status=status(exact_ok),
+            )
         )
-        rows.append([dof, m, p, f"{t['fit'] * 1e3:.2f}", f"{t['floor'] * 1e3:.2f}", f"{ratio:.2f}",
-                     f"{parts['feature_map'] * 1e3:.2f}", f"{parts['statistics'] * 1e3:.2f}",
-                     f"{parts['solve'] * 1e3:.2f}", f"{t_new * 1e6:.0f}", f"{gflops:.0f}", method, status(ok),
-                     f"{t['normal'] * 1e3:.2f}", f"{exact_ratio:.2f}", status(exact_ok)])
+        rows.append(
+            [
+                dof,
+                m,
+                p,
+                f"{t['fit'] * 1e3:.2f}",
+                f"{t['floor'] * 1e3:.2f}",
+                f"{ratio:.2f}",
+                f"{parts['feature_map'] * 1e3:.2f}",
+                f"{parts['statistics'] * 1e3:.2f}",
+                f"{parts['solve'] * 1e3:.2f}",
+                f"{t_new * 1e6:.0f}",
+                f"{gflops:.0f}",
+                method,
+                status(ok),
+                f"{t['normal'] * 1e3:.2f}",
+                f"{exact_ratio:.2f}",
+                status(exact_ok),
+            ]
+        )
     table(
         "2. fit time: KBM(dof, 3).fit(theta, x) on m = 3 * 3**dof samples vs ONE float64 B.T @ B (m, 3**dof)",
         f"fit / B^T B <= {FIT_RATIO_TARGET:g}   (information: breakdown of fit() into feature map / accumulation / "
         "solve, time to build a KBM, GEMM rate of the floor); exact fit (refinement) / the plain normal-equation "
         f"route timed in the same loop <= {EXACT_FIT_RATIO_TARGET:g}",
-        ["dof", "m", "P", "fit ms", "BtB ms", "ratio", "fmap ms", "accum ms", "solve ms", "KBM() us", "BtB GF/s",
-         "solver", "status", "normal ms", "fit/normal", "status"],
+        [
+            "dof",
+            "m",
+            "P",
+            "fit ms",
+            "BtB ms",
+            "ratio",
+            "fmap ms",
+            "accum ms",
+            "solve ms",
+            "KBM() us",
+            "BtB GF/s",
+            "solver",
+            "status",
+            "normal ms",
+            "fit/normal",
+            "status",
+        ],
         rows,
     )
     return out
@@ -280,9 +358,19 @@ def bench_nlms(dofs, dtype, calls, batch, batch_repeats):
         per_us = tbatch / batch * 1e6
         ok = med_us < NLMS_TARGET_US
         out.append(
-            dict(dof=dof, n_parameters=3**dof, calls=calls, single_median_us=med_us, single_p99_us=p99_us,
-                 batch=batch, batch_repeats=batch_repeats, batch_s=tbatch, batch_per_sample_us=per_us,
-                 target=f"single_median_us < {NLMS_TARGET_US:g}", status=status(ok))
+            dict(
+                dof=dof,
+                n_parameters=3**dof,
+                calls=calls,
+                single_median_us=med_us,
+                single_p99_us=p99_us,
+                batch=batch,
+                batch_repeats=batch_repeats,
+                batch_s=tbatch,
+                batch_per_sample_us=per_us,
+                target=f"single_median_us < {NLMS_TARGET_US:g}",
+                status=status(ok),
+            )
         )
         rows.append([dof, 3**dof, calls, f"{med_us:.1f}", f"{p99_us:.1f}", batch, f"{per_us:.1f}", status(ok)])
     table(
@@ -366,15 +454,29 @@ def memory_child(spec: dict) -> dict:
     model.fit(theta, x)
     secs = time.perf_counter() - t0
     peak1, _ = _peak_bytes()
-    return dict(rss_before=rss0, peak_before=peak0, peak_after=peak1, peak_source=source, peak_delta=peak1 - rss0,
-                hwm_reset=reset, malloc_trim=trimmed, masked=(not reset and peak1 <= peak0), ru_maxrss_after=_maxrss_bytes(),
-                fit_s=secs, solver=model.fit_info_.method)
+    return dict(
+        rss_before=rss0,
+        peak_before=peak0,
+        peak_after=peak1,
+        peak_source=source,
+        peak_delta=peak1 - rss0,
+        hwm_reset=reset,
+        malloc_trim=trimmed,
+        masked=(not reset and peak1 <= peak0),
+        ru_maxrss_after=_maxrss_bytes(),
+        fit_s=secs,
+        solver=model.fit_info_.method,
+    )
 
 
 def run_memory_child(dof, m, dtype_name) -> dict:
     spec = json.dumps({"dof": dof, "m": m, "dtype": dtype_name})
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--_memory-child", spec],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--_memory-child", spec],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"memory child dof={dof} m={m} failed:\n{proc.stderr[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -396,30 +498,70 @@ def bench_memory(dofs, dtype_name, chunk_multiples):
         p, crows = 3**dof, chunk_rows(dof)
         gram, full, chunk = p * p * 8, m * p * 8, min(m, crows) * p * 8
         peak = r["peak_delta"]
-        rec = dict(dof=dof, label=label, m=m, n_parameters=p, full_basis_bytes=full, gram_bytes=gram,
-                   chunk_rows=crows, chunk_bytes=chunk, peak_delta_bytes=peak, peak_over_full_basis=peak / full,
-                   peak_over_gram=peak / gram, peak_over_gram_plus_chunk=peak / (gram + chunk), child=r)
+        rec = dict(
+            dof=dof,
+            label=label,
+            m=m,
+            n_parameters=p,
+            full_basis_bytes=full,
+            gram_bytes=gram,
+            chunk_rows=crows,
+            chunk_bytes=chunk,
+            peak_delta_bytes=peak,
+            peak_over_full_basis=peak / full,
+            peak_over_gram=peak / gram,
+            peak_over_gram_plus_chunk=peak / (gram + chunk),
+            child=r,
+        )
         growth, st = "", "info"
         prev = by_dof.get(dof)
         if label != "3P" and prev is not None and prev["label"] != "3P":
             g = (peak - prev["peak_delta_bytes"]) / (full - prev["full_basis_bytes"])
             ok = g < MEMORY_GROWTH_TARGET
-            rec.update(growth_vs_basis=g, growth_from_m=prev["m"], target=f"growth_vs_basis < {MEMORY_GROWTH_TARGET}",
-                       status=status(ok))
+            rec.update(
+                growth_vs_basis=g,
+                growth_from_m=prev["m"],
+                target=f"growth_vs_basis < {MEMORY_GROWTH_TARGET}",
+                status=status(ok),
+            )
             growth, st = f"{g:.3f}", status(ok)
         if r.get("masked"):
             st += " (masked)"
         by_dof[dof] = rec
         out.append(rec)
-        rows.append([dof, label, m, f"{full / MIB:.1f}", f"{gram / MIB:.1f}", f"{chunk / MIB:.1f}", f"{peak / MIB:.1f}",
-                     f"{peak / full:.2f}", f"{peak / (gram + chunk):.2f}", growth, st])
+        rows.append(
+            [
+                dof,
+                label,
+                m,
+                f"{full / MIB:.1f}",
+                f"{gram / MIB:.1f}",
+                f"{chunk / MIB:.1f}",
+                f"{peak / MIB:.1f}",
+                f"{peak / full:.2f}",
+                f"{peak / (gram + chunk):.2f}",
+                growth,
+                st,
+            ]
+        )
     table(
         "4. peak memory of fit() (fresh subprocess per row; growth of the peak RSS during the call)",
         f"between the two multi-chunk sizes, d(peak) / d(full basis) < {MEMORY_GROWTH_TARGET:g} (a fit whose memory "
         f"grew with the basis would give ~1); chunk = at most CHUNK_ELEMENTS = {kbm_module.CHUNK_ELEMENTS} "
         "float64 basis entries; other rows: information",
-        ["dof", "size", "m", "basis MiB", "Gram MiB", "chunk MiB", "peak MiB", "peak/basis", "peak/(G+chunk)",
-         "growth", "status"],
+        [
+            "dof",
+            "size",
+            "m",
+            "basis MiB",
+            "Gram MiB",
+            "chunk MiB",
+            "peak MiB",
+            "peak/basis",
+            "peak/(G+chunk)",
+            "growth",
+            "status",
+        ],
         rows,
     )
     return out
@@ -441,25 +583,55 @@ def main(argv=None) -> int:
 
     dtype = getattr(torch, args.dtype)
     if args.quick:
-        cfg = dict(n=2000, predict_repeats=5, fit_repeats=lambda d: 2 if d >= 7 else 5, nlms_calls=50,
-                   nlms_batch=200, nlms_batch_repeats=3, memory_chunks=(1, 3))
+        cfg = dict(
+            n=2000,
+            predict_repeats=5,
+            fit_repeats=lambda d: 2 if d >= 7 else 5,
+            nlms_calls=50,
+            nlms_batch=200,
+            nlms_batch_repeats=3,
+            memory_chunks=(1, 3),
+        )
     else:
-        cfg = dict(n=10_000, predict_repeats=21, fit_repeats=lambda d: 7 if d >= 7 else 21, nlms_calls=200,
-                   nlms_batch=1000, nlms_batch_repeats=5, memory_chunks=(2, 6))
+        cfg = dict(
+            n=10_000,
+            predict_repeats=21,
+            fit_repeats=lambda d: 7 if d >= 7 else 21,
+            nlms_calls=200,
+            nlms_batch=1000,
+            nlms_batch_repeats=5,
+            memory_chunks=(2, 6),
+        )
 
     git = git_state()
-    env = dict(python=platform.python_version(), torch=torch.__version__, kbm_torch=kbm_torch.__version__,
-               pytorch_kinematics=_pk_version(), cpu=cpu_name(), cores=os.cpu_count(),
-               torch_num_threads=torch.get_num_threads(), torch_num_interop_threads=torch.get_num_interop_threads(),
-               dtype=args.dtype, quick=args.quick, dofs=args.dofs, git=git,
-               chunk_elements=kbm_module.CHUNK_ELEMENTS)
+    env = dict(
+        python=platform.python_version(),
+        torch=torch.__version__,
+        kbm_torch=kbm_torch.__version__,
+        pytorch_kinematics=_pk_version(),
+        cpu=cpu_name(),
+        cores=os.cpu_count(),
+        torch_num_threads=torch.get_num_threads(),
+        torch_num_interop_threads=torch.get_num_interop_threads(),
+        dtype=args.dtype,
+        quick=args.quick,
+        dofs=args.dofs,
+        git=git,
+        chunk_elements=kbm_module.CHUNK_ELEMENTS,
+    )
     print("kbm_torch core benchmark")
-    print(f"  python {env['python']}, torch {env['torch']}, pytorch-kinematics {env['pytorch_kinematics']}, "
-          f"kbm_torch {env['kbm_torch']} (git {git['commit']}{', package has uncommitted changes' if git['package_dirty'] else ''})")
-    print(f"  cpu: {env['cpu']}, {env['cores']} cores; torch.get_num_threads() = {env['torch_num_threads']} "
-          f"(default, not set), interop threads = {env['torch_num_interop_threads']}")
-    print(f"  dtype {args.dtype}, dofs {args.dofs}, {'--quick' if args.quick else 'default sizes'}; "
-          "times are medians over repeats after warm-up (time.perf_counter)")
+    print(
+        f"  python {env['python']}, torch {env['torch']}, pytorch-kinematics {env['pytorch_kinematics']}, "
+        f"kbm_torch {env['kbm_torch']} (git {git['commit']}{', package has uncommitted changes' if git['package_dirty'] else ''})"
+    )
+    print(
+        f"  cpu: {env['cpu']}, {env['cores']} cores; torch.get_num_threads() = {env['torch_num_threads']} "
+        f"(default, not set), interop threads = {env['torch_num_interop_threads']}"
+    )
+    print(
+        f"  dtype {args.dtype}, dofs {args.dofs}, {'--quick' if args.quick else 'default sizes'}; "
+        "times are medians over repeats after warm-up (time.perf_counter)"
+    )
 
     t_start = time.perf_counter()
     results = dict(environment=env)
@@ -470,8 +642,13 @@ def main(argv=None) -> int:
     total = time.perf_counter() - t_start
     results["total_s"] = total
 
-    flags = [r[k] for sec in ("predict", "fit", "nlms", "memory") for r in results[sec] for k in ("status", "exact_status")
-             if k in r]
+    flags = [
+        r[k]
+        for sec in ("predict", "fit", "nlms", "memory")
+        for r in results[sec]
+        for k in ("status", "exact_status")
+        if k in r
+    ]
     print(f"\nsummary: {flags.count('PASS')} PASS, {flags.count('MISS')} MISS; total {total:.1f} s")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=2) + "\n")

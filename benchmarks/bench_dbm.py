@@ -27,6 +27,7 @@ those ranges ("in") and inside twice them ("2x"), relative to the largest torque
    (``P x P`` factor or ``n x n`` kernel) and, where it fits the run's budget, the measured time,
    peak memory and error.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -106,7 +107,7 @@ def section_solver():
         t0 = time.perf_counter()
         stats = cls(p, dof)
         for s in range(0, rows.shape[0], p):
-            stats.update(rows[s:s + p], tau[s:s + p])
+            stats.update(rows[s : s + p], tau[s : s + p])
         import warnings
 
         with warnings.catch_warnings():
@@ -116,8 +117,10 @@ def section_solver():
         model._weights(0).copy_(w)
         model.fitted.fill_(True)
         out[name] = {"seconds": seconds, "solve": info.method, "rank": info.rank, **errors(model, rob, dof)}
-        print(f"  {name:17s} {info.method:9s} rank {info.rank:5d}  {seconds:6.2f} s   "
-              f"error in {out[name]['in']:.1e}  2x {out[name]['2x']:.1e}")
+        print(
+            f"  {name:17s} {info.method:9s} rank {info.rank:5d}  {seconds:6.2f} s   "
+            f"error in {out[name]['in']:.1e}  2x {out[name]['2x']:.1e}"
+        )
     ratio = out["normal_equations"]["in"] / max(out["streaming_qr"]["in"], 1e-300)
     tratio = out["streaming_qr"]["seconds"] / out["normal_equations"]["seconds"]
     verdict = "ok" if ratio >= 1000 else "MISS"
@@ -141,9 +144,17 @@ def section_structures():
         seconds = time.perf_counter() - t0
         total = getattr(model, "n_parameters_total", p)
         err = errors(model, rob, dof)
-        out[structure] = {"n_parameters": p, "n_parameters_all_torques": total, "n_samples": n, "seconds": seconds, **err}
-        print(f"  {structure:10s} P {p:5d} (all torques {total:5d})  samples {n:5d}  {seconds:6.2f} s  "
-              f"error in {err['in']:.1e}  2x {err['2x']:.1e}")
+        out[structure] = {
+            "n_parameters": p,
+            "n_parameters_all_torques": total,
+            "n_samples": n,
+            "seconds": seconds,
+            **err,
+        }
+        print(
+            f"  {structure:10s} P {p:5d} (all torques {total:5d})  samples {n:5d}  {seconds:6.2f} s  "
+            f"error in {err['in']:.1e}  2x {err['2x']:.1e}"
+        )
     out["verdict"] = "ok" if all(v["in"] < 1e-9 for v in out.values() if isinstance(v, dict)) else "MISS"
     print(f"  all exact inside the ranges: {out['verdict']}")
     return out
@@ -186,8 +197,14 @@ def section_feasibility(cases, budget):
         model = make_model(structure, dof)
         p = model.n_parameters
         big = 8 * (p * p if method == "qr" else n * n)
-        row = {"dof": dof, "structure": structure, "method": method, "n_parameters": p, "n_samples": n,
-               "matrix_bytes": big}
+        row = {
+            "dof": dof,
+            "structure": structure,
+            "method": method,
+            "n_parameters": p,
+            "n_samples": n,
+            "matrix_bytes": big,
+        }
         if big > budget:
             row["status"] = f"skipped: needs {big / 2**30:.1f} GiB > budget {budget / 2**30:.0f} GiB"
         else:
@@ -199,8 +216,14 @@ def section_feasibility(cases, budget):
                 row.update(json.loads(run.stdout.strip().splitlines()[-1]))
                 row["status"] = "ran"
         out.append(row)
-        extra = (f"{row['seconds']:7.1f} s  peak {row['peak_bytes'] / 2**30:5.2f} GiB  error in {row['in']:.1e}"
-                 f"  2x {row['2x']:.1e}") if row["status"] == "ran" else row["status"]
+        extra = (
+            (
+                f"{row['seconds']:7.1f} s  peak {row['peak_bytes'] / 2**30:5.2f} GiB  error in {row['in']:.1e}"
+                f"  2x {row['2x']:.1e}"
+            )
+            if row["status"] == "ran"
+            else row["status"]
+        )
         print(f"  dof {dof} {structure:10s} {method:6s} P {p:7d} n {n:6d} matrix {big / 2**30:6.2f} GiB  {extra}")
     return out
 
@@ -229,32 +252,54 @@ def feasibility_cases(quick: bool, big: bool):
 
 
 def write_markdown(path, record):
-    lines = ["# Dynamic Bézier Maps: solver, structures, feasibility", "",
-             f"`python benchmarks/bench_dbm.py{' --quick' if record['quick'] else ''}` on {record['cpu']}, "
-             f"torch {record['torch']}, {record['threads']} threads, {record['date']}.", "",
-             "## Solver (thesis DBM, PUMA-560 dof 4, 3 P samples)", "",
-             "| solver | solve | seconds | max rel. error in | 2x |", "|---|---|---|---|---|"]
+    lines = [
+        "# Dynamic Bézier Maps: solver, structures, feasibility",
+        "",
+        f"`python benchmarks/bench_dbm.py{' --quick' if record['quick'] else ''}` on {record['cpu']}, "
+        f"torch {record['torch']}, {record['threads']} threads, {record['date']}.",
+        "",
+        "## Solver (thesis DBM, PUMA-560 dof 4, 3 P samples)",
+        "",
+        "| solver | solve | seconds | max rel. error in | 2x |",
+        "|---|---|---|---|---|",
+    ]
     for name in ("normal_equations", "streaming_qr"):
         r = record["solver"][name]
         lines.append(f"| {name} | {r['solve']} | {r['seconds']:.2f} | {r['in']:.1e} | {r['2x']:.1e} |")
-    lines += ["", f"error ratio NE / QR = {record['solver']['error_ratio']:.1e} ({record['solver']['verdict']}); "
-              f"time ratio QR / NE = {record['solver']['time_ratio']:.2f}", "",
-              "## Structures (dof 4)", "", "| structure | parameters | all torques | samples | seconds | error in | 2x |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        f"error ratio NE / QR = {record['solver']['error_ratio']:.1e} ({record['solver']['verdict']}); "
+        f"time ratio QR / NE = {record['solver']['time_ratio']:.2f}",
+        "",
+        "## Structures (dof 4)",
+        "",
+        "| structure | parameters | all torques | samples | seconds | error in | 2x |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name in ("full", "serial", "lagrangian"):
         r = record["structures"][name]
-        lines.append(f"| {name} | {r['n_parameters']} | {r['n_parameters_all_torques']} | {r['n_samples']} | "
-                     f"{r['seconds']:.2f} | {r['in']:.1e} | {r['2x']:.1e} |")
-    lines += ["", "## Feasibility", "", f"Budget for the one big matrix: {record['budget'] / 2**30:.0f} GiB.", "",
-              "| dof | structure | method | parameters | samples | matrix GiB | seconds | peak GiB | error in | 2x |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {name} | {r['n_parameters']} | {r['n_parameters_all_torques']} | {r['n_samples']} | "
+            f"{r['seconds']:.2f} | {r['in']:.1e} | {r['2x']:.1e} |"
+        )
+    lines += [
+        "",
+        "## Feasibility",
+        "",
+        f"Budget for the one big matrix: {record['budget'] / 2**30:.0f} GiB.",
+        "",
+        "| dof | structure | method | parameters | samples | matrix GiB | seconds | peak GiB | error in | 2x |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in record["feasibility"]:
         if r["status"] == "ran":
             tail = f"{r['seconds']:.1f} | {r['peak_bytes'] / 2**30:.2f} | {r['in']:.1e} | {r['2x']:.1e}"
         else:
             tail = f"{r['status']} | | | "
-        lines.append(f"| {r['dof']} | {r['structure']} | {r['method']} | {r['n_parameters']} | {r['n_samples']} | "
-                     f"{r['matrix_bytes'] / 2**30:.2f} | {tail} |")
+        lines.append(
+            f"| {r['dof']} | {r['structure']} | {r['method']} | {r['n_parameters']} | {r['n_samples']} | "
+            f"{r['matrix_bytes'] / 2**30:.2f} | {tail} |"
+        )
     open(path, "w").write("\n".join(lines) + "\n")
 
 
@@ -269,8 +314,14 @@ def main(argv=None):
     if args.child:
         return child(json.loads(args.child))
     print(f"bench_dbm on {cpu_name()}, torch {torch.__version__}, {torch.get_num_threads()} threads")
-    record = {"quick": args.quick, "cpu": cpu_name(), "torch": torch.__version__, "threads": torch.get_num_threads(),
-              "date": time.strftime("%Y-%m-%d"), "budget": int(args.budget_gib * 2**30)}
+    record = {
+        "quick": args.quick,
+        "cpu": cpu_name(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "date": time.strftime("%Y-%m-%d"),
+        "budget": int(args.budget_gib * 2**30),
+    }
     print("1. solver: normal equations vs streamed QR")
     record["solver"] = section_solver()
     print("2. structures at dof 4")

@@ -36,6 +36,7 @@ Targets (issue): ``solve_ik`` on the Panda ``Robot`` >= 99 % success and faster 
 ``PseudoInverseIK`` in the same run; on the exactly learned models the same success rate (on the true
 robot) as on the ``Robot``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,12 +77,30 @@ LIMIT_SLACK = 1e-6  # rad; pytorch-kinematics' limits are the URDF's rounded to 
 
 def settings(quick: bool) -> dict:
     if quick:
-        return dict(n_targets=50, restarts=2, extra_restarts=[], max_iter=100, repeats=1,
-                    kbm_samples=3**7 + 500, kbm_samples_noisy=2 * 3**7,
-                    composed_per_part=(2 * 3**4, 2 * 3**3), composed_per_part_noisy=(10 * 3**4, 10 * 3**3), n_heldout=500)
-    return dict(n_targets=1000, restarts=8, extra_restarts=[1], max_iter=100, repeats=3,
-                kbm_samples=2 * 3**7, kbm_samples_noisy=10 * 3**7,
-                composed_per_part=(2 * 3**4, 2 * 3**3), composed_per_part_noisy=(10 * 3**4, 10 * 3**3), n_heldout=2000)
+        return dict(
+            n_targets=50,
+            restarts=2,
+            extra_restarts=[],
+            max_iter=100,
+            repeats=1,
+            kbm_samples=3**7 + 500,
+            kbm_samples_noisy=2 * 3**7,
+            composed_per_part=(2 * 3**4, 2 * 3**3),
+            composed_per_part_noisy=(10 * 3**4, 10 * 3**3),
+            n_heldout=500,
+        )
+    return dict(
+        n_targets=1000,
+        restarts=8,
+        extra_restarts=[1],
+        max_iter=100,
+        repeats=3,
+        kbm_samples=2 * 3**7,
+        kbm_samples_noisy=10 * 3**7,
+        composed_per_part=(2 * 3**4, 2 * 3**3),
+        composed_per_part_noisy=(10 * 3**4, 10 * 3**3),
+        n_heldout=2000,
+    )
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -135,8 +154,13 @@ class OursRun:
     def __call__(self, instrument: bool = False):
         loops = []
         sol = solve_ik(
-            self.model, self.targets, seeds=self.starts, restarts=0, max_iter=self.max_iter,
-            position_tolerance=SOLVER_POSITION_TOL, rotation_tolerance=SOLVER_ROTATION_TOL,
+            self.model,
+            self.targets,
+            seeds=self.starts,
+            restarts=0,
+            max_iter=self.max_iter,
+            position_tolerance=SOLVER_POSITION_TOL,
+            rotation_tolerance=SOLVER_ROTATION_TOL,
             callback=(lambda it, n: loops.append(it)) if instrument else None,
         )
         out = dict(theta=sol.theta, converged=sol.converged, iterations=sol.iterations)
@@ -153,9 +177,16 @@ class PKRun:
 
         self.pk, self.name, self.kind = pk, name, "pytorch-kinematics"
         self.targets, self.r = targets, starts.shape[1]
-        self.options = dict(max_iterations=max_iter, num_retries=self.r, joint_limits=lim,
-                            early_stopping_any_converged=True, pos_tolerance=SOLVER_POSITION_TOL,
-                            rot_tolerance=SOLVER_ROTATION_TOL, lr=1.0, **options)
+        self.options = dict(
+            max_iterations=max_iter,
+            num_retries=self.r,
+            joint_limits=lim,
+            early_stopping_any_converged=True,
+            pos_tolerance=SOLVER_POSITION_TOL,
+            rot_tolerance=SOLVER_ROTATION_TOL,
+            lr=1.0,
+            **options,
+        )
         self.solver = pk.PseudoInverseIK(chain, **self.options)
         # the same starts as solve_ik: (N, R, dof); solve() flattens an initial_config of N * R * dof
         # values (the constructor's own draw, (R, dof) shared by all targets, is replaced)
@@ -223,8 +254,16 @@ def fit_models(robot, cfg, gen, log) -> list[dict]:
         model = KBM(7, 12, joint_limits=lim, dtype=dtype, device=device).fit(told, features)
         _sync(device)
         fit_s = time.perf_counter() - t0
-        models.append(dict(name=f"KBM(7, 12) {'2 deg noise' if noisy else 'exact'}", model=model, noisy=noisy,
-                           n_samples=int(told.shape[0]), fit_s=fit_s, kind="KBM"))
+        models.append(
+            dict(
+                name=f"KBM(7, 12) {'2 deg noise' if noisy else 'exact'}",
+                model=model,
+                noisy=noisy,
+                n_samples=int(told.shape[0]),
+                fit_s=fit_s,
+                kind="KBM",
+            )
+        )
         log(f"  fitted {models[-1]['name']}: {models[-1]['n_samples']} samples, {fit_s:.2f} s")
 
     # -- ComposedKBM(7, (4, 3)), independent learning: each part's joints uniform in the limits, the other
@@ -233,7 +272,9 @@ def fit_models(robot, cfg, gen, log) -> list[dict]:
         model = ComposedKBM(7, (4, 3), joint_limits=lim, dtype=dtype, device=device)
         per_part = cfg["composed_per_part_noisy" if noisy else "composed_per_part"]
         cpu_sets = exploration_sets(robot, (4, 3), per_part, generator=gen, device="cpu")
-        sets = ExplorationSets(cpu_sets.splits, cpu_sets.reference.to(device), tuple(t.to(device) for t in cpu_sets.parts))
+        sets = ExplorationSets(
+            cpu_sets.splits, cpu_sets.reference.to(device), tuple(t.to(device) for t in cpu_sets.parts)
+        )
         told = sets.theta  # the commanded (told) configurations of the exploration design ...
         true_theta = told
         if noisy:  # ... and, with noise, where the joints really were
@@ -244,8 +285,16 @@ def fit_models(robot, cfg, gen, log) -> list[dict]:
         model.fit_independent(sets, poses)
         _sync(device)
         fit_s = time.perf_counter() - t0
-        models.append(dict(name=f"ComposedKBM(7, (4, 3)) {'2 deg noise' if noisy else 'exact'}", model=model,
-                           noisy=noisy, n_samples=int(sets.n_samples), fit_s=fit_s, kind="ComposedKBM"))
+        models.append(
+            dict(
+                name=f"ComposedKBM(7, (4, 3)) {'2 deg noise' if noisy else 'exact'}",
+                model=model,
+                noisy=noisy,
+                n_samples=int(sets.n_samples),
+                fit_s=fit_s,
+                kind="ComposedKBM",
+            )
+        )
         log(f"  fitted {models[-1]['name']}: {sets.n_samples} samples, {fit_s:.3f} s")
     return models
 
@@ -266,9 +315,15 @@ def environment(device: torch.device) -> dict:
         pk_version = "unknown"
     lm_path = Path(kbm_torch.__file__).parent / "ik" / "lm.py"
     env = dict(
-        python=platform.python_version(), torch=torch.__version__, pytorch_kinematics=pk_version,
-        kbm_torch=kbm_torch.__version__, cpu=cpu_name(), cores=os.cpu_count(), torch_num_threads=torch.get_num_threads(),
-        device=str(device), git_commit=git("rev-parse", "--short", "HEAD"),
+        python=platform.python_version(),
+        torch=torch.__version__,
+        pytorch_kinematics=pk_version,
+        kbm_torch=kbm_torch.__version__,
+        cpu=cpu_name(),
+        cores=os.cpu_count(),
+        torch_num_threads=torch.get_num_threads(),
+        device=str(device),
+        git_commit=git("rev-parse", "--short", "HEAD"),
         package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
         lm_py_sha256=hashlib.sha256(lm_path.read_bytes()).hexdigest()[:16] if lm_path.is_file() else None,
     )
@@ -302,8 +357,10 @@ def run(cfg: dict, device: torch.device, seed: int, log) -> dict:
     for m in models:
         m["heldout_error"] = model_error(m["model"], robot, heldout)
         e = m["heldout_error"]
-        log(f"  {m['name']}: held-out error median {e['position_mm']['median']:.3g} mm / "
-            f"{e['rotation_deg']['median']:.3g} deg, max {e['position_mm']['max']:.3g} mm / {e['rotation_deg']['max']:.3g} deg")
+        log(
+            f"  {m['name']}: held-out error median {e['position_mm']['median']:.3g} mm / "
+            f"{e['rotation_deg']['median']:.3g} deg, max {e['position_mm']['max']:.3g} mm / {e['rotation_deg']['max']:.3g} deg"
+        )
 
     chain = robot.chain  # float64, same device as the robot
     configs = []
@@ -311,12 +368,26 @@ def run(cfg: dict, device: torch.device, seed: int, log) -> dict:
         starts = starts_all[:, :r].contiguous()
         configs.append((r, PKRun("PseudoInverseIK", chain, lim, targets, starts, cfg["max_iter"])))
         if r == r_main:
-            configs.append((r, PKRun("PseudoInverseIK clamp_to_limits", chain, lim, targets, starts, cfg["max_iter"],
-                                     clamp_to_limits=True)))
+            configs.append(
+                (
+                    r,
+                    PKRun(
+                        "PseudoInverseIK clamp_to_limits",
+                        chain,
+                        lim,
+                        targets,
+                        starts,
+                        cfg["max_iter"],
+                        clamp_to_limits=True,
+                    ),
+                )
+            )
         configs.append((r, OursRun("solve_ik Robot", robot, "Robot", targets, starts, cfg["max_iter"])))
         for m in models:
             if r == r_main or not m["noisy"]:
-                configs.append((r, OursRun(f"solve_ik {m['name']}", m["model"], m["kind"], targets, starts, cfg["max_iter"])))
+                configs.append(
+                    (r, OursRun(f"solve_ik {m['name']}", m["model"], m["kind"], targets, starts, cfg["max_iter"]))
+                )
 
     results = {}
     log(f"warm-up (also counts iterations per target): {len(configs)} solver configurations")
@@ -346,19 +417,33 @@ def run(cfg: dict, device: torch.device, seed: int, log) -> dict:
             # deterministic: same starts, same answer (checked, so the warm-up's numbers are the timed runs')
             rec = results[(r, solver.name)]
             rec["deterministic"] = rec.get("deterministic", True) and bool(
-                torch.allclose(out["theta"], rec["_theta"], atol=1e-9, rtol=0))
+                torch.allclose(out["theta"], rec["_theta"], atol=1e-9, rtol=0)
+            )
     rows = []
     for key, rec in results.items():
         t = times[key]
         rec.pop("_theta")
-        rec["time_s"] = dict(median=statistics.median(t) if t else rec["warmup_s"], min=min(t) if t else None,
-                             max=max(t) if t else None, all=t)
+        rec["time_s"] = dict(
+            median=statistics.median(t) if t else rec["warmup_s"],
+            min=min(t) if t else None,
+            max=max(t) if t else None,
+            all=t,
+        )
         rows.append(rec)
     for rec in rows:
         base = results[(rec["restarts"], "PseudoInverseIK")]
         rec["time_ratio_vs_pk"] = rec["time_s"]["median"] / base["time_s"]["median"]
-    model_rows = [dict(name=m["name"], kind=m["kind"], noisy=m["noisy"], n_samples=m["n_samples"], fit_s=m["fit_s"],
-                       heldout_error=m["heldout_error"]) for m in models]
+    model_rows = [
+        dict(
+            name=m["name"],
+            kind=m["kind"],
+            noisy=m["noisy"],
+            n_samples=m["n_samples"],
+            fit_s=m["fit_s"],
+            heldout_error=m["heldout_error"],
+        )
+        for m in models
+    ]
     return dict(rows=rows, models=model_rows)
 
 
@@ -367,28 +452,36 @@ def checks(record: dict) -> list[dict]:
     by = {(x["restarts"], x["solver"]): x for x in record["rows"]}
     robot, pk_row = by[(r, "solve_ik Robot")], by[(r, "PseudoInverseIK")]
     out = [
-        dict(target=f"solve_ik on the Panda Robot: success on the true robot >= {ROBOT_SUCCESS_TARGET:.0%} (R = {r})",
-             measured=f"{robot['success_true']:.1%} ({robot['n_success_true']}/{record['settings']['n_targets']})",
-             ok=robot["success_true"] >= ROBOT_SUCCESS_TARGET),
-        dict(target=f"solve_ik on the Panda Robot faster per batch than PseudoInverseIK (R = {r}, same run)",
-             measured=f"{robot['time_s']['median']:.3g} s vs {pk_row['time_s']['median']:.3g} s, ratio {robot['time_ratio_vs_pk']:.2f}",
-             ok=robot["time_ratio_vs_pk"] < 1.0),
+        dict(
+            target=f"solve_ik on the Panda Robot: success on the true robot >= {ROBOT_SUCCESS_TARGET:.0%} (R = {r})",
+            measured=f"{robot['success_true']:.1%} ({robot['n_success_true']}/{record['settings']['n_targets']})",
+            ok=robot["success_true"] >= ROBOT_SUCCESS_TARGET,
+        ),
+        dict(
+            target=f"solve_ik on the Panda Robot faster per batch than PseudoInverseIK (R = {r}, same run)",
+            measured=f"{robot['time_s']['median']:.3g} s vs {pk_row['time_s']['median']:.3g} s, ratio {robot['time_ratio_vs_pk']:.2f}",
+            ok=robot["time_ratio_vs_pk"] < 1.0,
+        ),
     ]
     for m in record["models"]:
         if m["noisy"]:
             continue
         row = by[(r, f"solve_ik {m['name']}")]
         n = record["settings"]["n_targets"]
-        out.append(dict(
-            target=f"solve_ik on {m['name']}: success on the true robot >= {ROBOT_SUCCESS_TARGET:.0%} (R = {r})",
-            measured=f"{row['success_true']:.1%} ({row['n_success_true']}/{n})",
-            ok=row["success_true"] >= ROBOT_SUCCESS_TARGET,
-        ))
-        out.append(dict(
-            target=f"solve_ik on {m['name']}: the same success on the true robot as solve_ik on the Robot (R = {r})",
-            measured=f"{row['n_success_true']}/{n} vs Robot {robot['n_success_true']}/{n}",
-            ok=row["n_success_true"] == robot["n_success_true"],
-        ))
+        out.append(
+            dict(
+                target=f"solve_ik on {m['name']}: success on the true robot >= {ROBOT_SUCCESS_TARGET:.0%} (R = {r})",
+                measured=f"{row['success_true']:.1%} ({row['n_success_true']}/{n})",
+                ok=row["success_true"] >= ROBOT_SUCCESS_TARGET,
+            )
+        )
+        out.append(
+            dict(
+                target=f"solve_ik on {m['name']}: the same success on the true robot as solve_ik on the Robot (R = {r})",
+                measured=f"{row['n_success_true']}/{n} vs Robot {robot['n_success_true']}/{n}",
+                ok=row["n_success_true"] == robot["n_success_true"],
+            )
+        )
     return out
 
 
@@ -399,9 +492,12 @@ def _fmt_q(q: dict, digits=3) -> str:
 
 def markdown(record: dict) -> str:
     cfg, env = record["settings"], record["environment"]
-    cmd = "python benchmarks/bench_ik.py" + (" --quick" if record["quick"] else "") + (
-        f" --device {env['device']}" if env["device"] != "cpu" else "") + (
-        f" --threads {env['threads_set']}" if env.get("threads_set") is not None else "")
+    cmd = (
+        "python benchmarks/bench_ik.py"
+        + (" --quick" if record["quick"] else "")
+        + (f" --device {env['device']}" if env["device"] != "cpu" else "")
+        + (f" --threads {env['threads_set']}" if env.get("threads_set") is not None else "")
+    )
     lines = [
         "# Inverse kinematics on the Franka Panda: solve_ik vs pytorch-kinematics PseudoInverseIK",
         "",
@@ -413,11 +509,20 @@ def markdown(record: dict) -> str:
         "on the TRUE robot (`kbm_torch.robots.panda()`, float64), whatever the solver reports. Everything in float64.",
         "",
         f"Machine: {env['cpu']}, {env['cores']} cores, torch threads {env['torch_num_threads']} "
-        + ("(torch's default)" if env.get("threads_set") is None else f"(set by --threads; default {env['threads_default']})")
+        + (
+            "(torch's default)"
+            if env.get("threads_set") is None
+            else f"(set by --threads; default {env['threads_default']})"
+        )
         + f", device `{env['device']}`"
-        + (f" ({env['gpu']})" if env.get("gpu") else "") + f"; python {env['python']}, torch {env['torch']}, "
+        + (f" ({env['gpu']})" if env.get("gpu") else "")
+        + f"; python {env['python']}, torch {env['torch']}, "
         f"pytorch-kinematics {env['pytorch_kinematics']}, kbm_torch {env['kbm_torch']} (git {env['git_commit']}"
-        + (f", {len(env['package_dirty_files'])} uncommitted package files, lm.py sha256 {env['lm_py_sha256']}" if env["package_dirty_files"] else "")
+        + (
+            f", {len(env['package_dirty_files'])} uncommitted package files, lm.py sha256 {env['lm_py_sha256']}"
+            if env["package_dirty_files"]
+            else ""
+        )
         + f"). Load average at start / end: {record['loadavg_start']} / {record['loadavg_end']}. "
         "The machine is shared with other jobs: absolute times vary from run to run (by 2x or more); compare only the "
         "ratios, which come from the same run with the timed rounds interleaved across solvers.",
@@ -475,7 +580,7 @@ def markdown(record: dict) -> str:
         "- PseudoInverseIK (pytorch-kinematics "
         f"{env['pytorch_kinematics']}) runs on `robot.chain` (float64; its URDF origins are rounded to float32, about "
         "2e-8 m, far below the 1 mm criterion) with `early_stopping_any_converged=True`, `lr=1.0` and its other defaults "
-        "(`lm_damping=0.1`, `early_stopping_no_improvement=\"any\"` with patience 2, `enforce_joint_limits=True`: after the "
+        '(`lm_damping=0.1`, `early_stopping_no_improvement="any"` with patience 2, `enforce_joint_limits=True`: after the '
         "loop the retries are wrapped by 2 pi, clamped into the limits and refined for 10 clamped iterations, then judged "
         "again). It iterates without limits, so its own convergence before the clamping does not count. The "
         "`clamp_to_limits` row clamps after every step instead (projected steps, like solve_ik); it is information, the "
@@ -499,9 +604,20 @@ def markdown(record: dict) -> str:
 
 def print_table(record: dict) -> None:
     header = ["solver", "R", "success", "own", "iters", "time s", "x PK", "pos mm med/p95", "rot deg med/p95"]
-    rows = [[x["solver"], x["restarts"], f"{x['success_true']:.1%}", f"{x['converged_own']:.1%}",
-             f"{x['median_iterations']:.0f}", f"{x['time_s']['median']:.3g}", f"{x['time_ratio_vs_pk']:.2f}",
-             _fmt_q(x["true_position_mm"]), _fmt_q(x["true_rotation_deg"])] for x in record["rows"]]
+    rows = [
+        [
+            x["solver"],
+            x["restarts"],
+            f"{x['success_true']:.1%}",
+            f"{x['converged_own']:.1%}",
+            f"{x['median_iterations']:.0f}",
+            f"{x['time_s']['median']:.3g}",
+            f"{x['time_ratio_vs_pk']:.2f}",
+            _fmt_q(x["true_position_mm"]),
+            _fmt_q(x["true_rotation_deg"]),
+        ]
+        for x in record["rows"]
+    ]
     widths = [max(len(h), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
     print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
     print("-" * (sum(widths) + 2 * len(widths)))
@@ -515,13 +631,21 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="50 targets, R = 2, small fits, one timed call (smoke run)")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-    p.add_argument("--out", default=None, help="output prefix: writes PREFIX.json and PREFIX.md "
-                                               "(default benchmarks/results/ik, or ik_quick with --quick)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output prefix: writes PREFIX.json and PREFIX.md "
+        "(default benchmarks/results/ik, or ik_quick with --quick)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--repeats", type=int, default=None, help="timed calls per solver after the warm-up")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch.set_num_threads (default: leave torch's default; on a machine shared with other jobs "
-                        "1 thread avoids OpenMP waits in the batched small solves, see benchmarks/README.md)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch.set_num_threads (default: leave torch's default; on a machine shared with other jobs "
+        "1 thread avoids OpenMP waits in the batched small solves, see benchmarks/README.md)",
+    )
     args = p.parse_args(argv)
     threads_default = torch.get_num_threads()
     if args.threads is not None:
@@ -538,15 +662,24 @@ def main(argv=None) -> dict:
     env = environment(device)
     env["threads_set"] = args.threads
     env["threads_default"] = threads_default
-    log(f"kbm_torch IK benchmark ({'--quick' if args.quick else 'full'}): {cfg['n_targets']} targets, R = {cfg['restarts']} "
+    log(
+        f"kbm_torch IK benchmark ({'--quick' if args.quick else 'full'}): {cfg['n_targets']} targets, R = {cfg['restarts']} "
         f"(+ {cfg['extra_restarts']}), max_iter {cfg['max_iter']}, device {device}; {env['cpu']}, "
-        f"{env['torch_num_threads']} threads, load {_loadavg()}")
+        f"{env['torch_num_threads']} threads, load {_loadavg()}"
+    )
     load_start = _loadavg()
     start = time.perf_counter()
     res = run(cfg, device, args.seed, log)
-    record = dict(quick=args.quick, seed=args.seed, settings=cfg, environment=env, loadavg_start=load_start,
-                  success_criterion=dict(position_m=SUCCESS_POSITION_M, rotation_deg=SUCCESS_ROTATION_DEG),
-                  solver_tolerances=dict(position_m=SOLVER_POSITION_TOL, rotation_rad=SOLVER_ROTATION_TOL), **res)
+    record = dict(
+        quick=args.quick,
+        seed=args.seed,
+        settings=cfg,
+        environment=env,
+        loadavg_start=load_start,
+        success_criterion=dict(position_m=SUCCESS_POSITION_M, rotation_deg=SUCCESS_ROTATION_DEG),
+        solver_tolerances=dict(position_m=SOLVER_POSITION_TOL, rotation_rad=SOLVER_ROTATION_TOL),
+        **res,
+    )
     record["checks"] = checks(record)
     record["total_s"] = time.perf_counter() - start
     record["loadavg_end"] = _loadavg()

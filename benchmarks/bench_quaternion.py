@@ -25,6 +25,7 @@ quaternion is multilinear in ``(cos(theta_j/2), sin(theta_j/2))`` and flips sign
 - errors: quaternion error ``min(|q - q_true|, |q + q_true|)`` (max and mean) and the rotation angle
   between the predicted and the true rotation in degrees (max and mean).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,9 +44,14 @@ import torch
 import kbm_torch
 from kbm_torch import KBM, HalfAngleKBM
 from kbm_torch.models import consistent_quaternion_signs
-from kbm_torch.transforms import project_to_so3
 from kbm_torch.robots import panda, thesis_arm
-from kbm_torch.transforms import matrix_to_quaternion, pose_error, quaternion_distance, quaternion_to_matrix
+from kbm_torch.transforms import (
+    matrix_to_quaternion,
+    pose_error,
+    project_to_so3,
+    quaternion_distance,
+    quaternion_to_matrix,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import cpu_name  # noqa: E402
@@ -80,8 +86,12 @@ def errors(q_pred: torch.Tensor, rot_pred: torch.Tensor, rot_true: torch.Tensor)
     a, b = eye.clone(), eye
     a[..., :3, :3], b[..., :3, :3] = rot_pred, rot_true
     ang = torch.rad2deg(pose_error(a, b)[1])
-    return dict(quaternion_max=float(qe.max()), quaternion_mean=float(qe.mean()),
-                rotation_deg_max=float(ang.max()), rotation_deg_mean=float(ang.mean()))
+    return dict(
+        quaternion_max=float(qe.max()),
+        quaternion_mean=float(qe.mean()),
+        rotation_deg_max=float(ang.max()),
+        rotation_deg_mean=float(ang.mean()),
+    )
 
 
 def _timed(fn):
@@ -105,8 +115,10 @@ def run_robot(name: str, cfg: dict, gen: torch.Generator, log) -> dict:
     log(f"{name}: fits KBM(4) {kbm_q_s:.2f} s, KBM(9) {kbm_r_s:.2f} s, HalfAngleKBM {half_s:.2f} s")
     with torch.no_grad():
         q_fit = kbm_q.predict(theta)
-    train_rms = dict(kbm_quaternion=float((q_fit - q_signed).pow(2).sum(-1).mean().sqrt()),
-                     half_angle_quaternion=half.fit_info_.quaternion_rms * 2)  # per-entry RMS x sqrt(4)
+    train_rms = dict(
+        kbm_quaternion=float((q_fit - q_signed).pow(2).sum(-1).mean().sqrt()),
+        half_angle_quaternion=half.fit_info_.quaternion_rms * 2,
+    )  # per-entry RMS x sqrt(4)
     tests = {}
     for label, deg in (("interpolation", cfg["train_deg"]), ("full_circle", 180.0), ("two_turns", 360.0)):
         t = uniform(cfg["n_test"], dof, deg, gen)
@@ -124,11 +136,21 @@ def run_robot(name: str, cfg: dict, gen: torch.Generator, log) -> dict:
             half_angle=dict(errors(qh, quaternion_to_matrix(qh), rot_true), position_m_max=float(ph_err.max())),
         )
     return dict(
-        robot=name, dof=dof, n_train=n, train_deg=cfg["train_deg"], n_test=cfg["n_test"],
+        robot=name,
+        dof=dof,
+        n_train=n,
+        train_deg=cfg["train_deg"],
+        n_test=cfg["n_test"],
         fit_s=dict(signs=sign_s, kbm_quaternion=kbm_q_s, kbm_rotation_entries=kbm_r_s, half_angle=half_s),
-        parameters=dict(kbm_quaternion=4 * 3**dof, kbm_rotation_entries=9 * 3**dof, half_angle_quaternion=4 * 2**dof,
-                        half_angle_position=3 * 3**dof),
-        half_angle_fit_info=dataclasses.asdict(half.fit_info_), train_rms=train_rms, tests=tests,
+        parameters=dict(
+            kbm_quaternion=4 * 3**dof,
+            kbm_rotation_entries=9 * 3**dof,
+            half_angle_quaternion=4 * 2**dof,
+            half_angle_position=3 * 3**dof,
+        ),
+        half_angle_fit_info=dataclasses.asdict(half.fit_info_),
+        train_rms=train_rms,
+        tests=tests,
     )
 
 
@@ -137,11 +159,22 @@ def checks(record: dict) -> list[dict]:
     for r in record["robots"]:
         full = r["tests"]["full_circle"]
         worst_half = max(r["tests"][k]["half_angle"]["quaternion_max"] for k in r["tests"])
-        out.append(dict(target=f"{r['robot']}: HalfAngleKBM quaternion exact (< {EXACT:g}) on every test set",
-                        measured=f"max {worst_half:.3g}", ok=worst_half < EXACT))
+        out.append(
+            dict(
+                target=f"{r['robot']}: HalfAngleKBM quaternion exact (< {EXACT:g}) on every test set",
+                measured=f"max {worst_half:.3g}",
+                ok=worst_half < EXACT,
+            )
+        )
         kq = full["kbm_quaternion"]["quaternion_max"]
-        out.append(dict(target=f"{r['robot']}: the thesis claim fails: KBM(dof, 4) quaternion error > {KBM_INEXACT:g} "
-                               "over the full circle", measured=f"max {kq:.3g}", ok=kq > KBM_INEXACT))
+        out.append(
+            dict(
+                target=f"{r['robot']}: the thesis claim fails: KBM(dof, 4) quaternion error > {KBM_INEXACT:g} "
+                "over the full circle",
+                measured=f"max {kq:.3g}",
+                ok=kq > KBM_INEXACT,
+            )
+        )
     return out
 
 
@@ -152,16 +185,25 @@ def environment() -> dict:
         except Exception:  # noqa: BLE001 - informational only
             return ""
 
-    return dict(python=platform.python_version(), torch=torch.__version__, kbm_torch=kbm_torch.__version__,
-                cpu=cpu_name(), cores=os.cpu_count(), torch_num_threads=torch.get_num_threads(),
-                git_commit=git("rev-parse", "--short", "HEAD"),
-                package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines())
+    return dict(
+        python=platform.python_version(),
+        torch=torch.__version__,
+        kbm_torch=kbm_torch.__version__,
+        cpu=cpu_name(),
+        cores=os.cpu_count(),
+        torch_num_threads=torch.get_num_threads(),
+        git_commit=git("rev-parse", "--short", "HEAD"),
+        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
+    )
 
 
 def markdown(record: dict) -> str:
     env, cfg = record["environment"], record["settings"]
-    cmd = "python benchmarks/bench_quaternion.py" + (" --quick" if record["quick"] else "") + (
-        f" --threads {record['threads_set']}" if record.get("threads_set") is not None else "")
+    cmd = (
+        "python benchmarks/bench_quaternion.py"
+        + (" --quick" if record["quick"] else "")
+        + (f" --threads {record['threads_set']}" if record.get("threads_set") is not None else "")
+    )
     lines = [
         "# Exact quaternions: KBM(dof, 4) vs HalfAngleKBM",
         "",
@@ -175,31 +217,49 @@ def markdown(record: dict) -> str:
         "",
         f"Machine: {env['cpu']}, {env['cores']} cores, torch threads {env['torch_num_threads']}; python {env['python']}, "
         f"torch {env['torch']}, kbm_torch {env['kbm_torch']} (git {env['git_commit']}"
-        + (f", {len(env['package_dirty_files'])} uncommitted package files" if env["package_dirty_files"] else "") + ").",
+        + (f", {len(env['package_dirty_files'])} uncommitted package files" if env["package_dirty_files"] else "")
+        + ").",
         "",
         "| robot | samples | test range | model | quaternion err max | mean | rotation err deg max | mean |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    names = (("kbm_quaternion", "KBM(dof, 4) on quaternions"), ("kbm_rotation_entries", "KBM(dof, 9) on R entries"),
-             ("half_angle", "HalfAngleKBM"))
+    names = (
+        ("kbm_quaternion", "KBM(dof, 4) on quaternions"),
+        ("kbm_rotation_entries", "KBM(dof, 9) on R entries"),
+        ("half_angle", "HalfAngleKBM"),
+    )
     for r in record["robots"]:
-        for label, t in r["tests"].items():
+        for t in r["tests"].values():
             for key, title in names:
                 e = t[key]
-                lines.append(f"| {r['robot']} | {r['n_train']} | +-{t['range_deg']:g} deg | {title} | "
-                             f"{e['quaternion_max']:.3g} | {e['quaternion_mean']:.3g} | {e['rotation_deg_max']:.3g} | "
-                             f"{e['rotation_deg_mean']:.3g} |")
-    lines += ["", "## Fit time (s) and coefficients", "",
-              "| robot | signs | KBM(dof, 4) | KBM(dof, 9) | HalfAngleKBM (incl. signs, + position) | coefficients KBM(dof, 4) / HalfAngleKBM quaternion |",
-              "| --- | --- | --- | --- | --- | --- |"]
+                lines.append(
+                    f"| {r['robot']} | {r['n_train']} | +-{t['range_deg']:g} deg | {title} | "
+                    f"{e['quaternion_max']:.3g} | {e['quaternion_mean']:.3g} | {e['rotation_deg_max']:.3g} | "
+                    f"{e['rotation_deg_mean']:.3g} |"
+                )
+    lines += [
+        "",
+        "## Fit time (s) and coefficients",
+        "",
+        "| robot | signs | KBM(dof, 4) | KBM(dof, 9) | HalfAngleKBM (incl. signs, + position) | coefficients KBM(dof, 4) / HalfAngleKBM quaternion |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for r in record["robots"]:
         f, p = r["fit_s"], r["parameters"]
-        lines.append(f"| {r['robot']} | {f['signs']:.3g} | {f['kbm_quaternion']:.3g} | {f['kbm_rotation_entries']:.3g} | "
-                     f"{f['half_angle']:.3g} | {p['kbm_quaternion']} / {p['half_angle_quaternion']} |")
-    lines += ["", "Training residual (RMS of |q_fit - q|, consistently signed training quaternions): "
-              + "; ".join(f"{r['robot']}: KBM(dof, 4) {r['train_rms']['kbm_quaternion']:.3g}, HalfAngleKBM "
-                          f"{r['train_rms']['half_angle_quaternion']:.3g}" for r in record["robots"])
-              + ". The KBM's error is no failure of the solver: the quaternion is not in its function space."]
+        lines.append(
+            f"| {r['robot']} | {f['signs']:.3g} | {f['kbm_quaternion']:.3g} | {f['kbm_rotation_entries']:.3g} | "
+            f"{f['half_angle']:.3g} | {p['kbm_quaternion']} / {p['half_angle_quaternion']} |"
+        )
+    lines += [
+        "",
+        "Training residual (RMS of |q_fit - q|, consistently signed training quaternions): "
+        + "; ".join(
+            f"{r['robot']}: KBM(dof, 4) {r['train_rms']['kbm_quaternion']:.3g}, HalfAngleKBM "
+            f"{r['train_rms']['half_angle_quaternion']:.3g}"
+            for r in record["robots"]
+        )
+        + ". The KBM's error is no failure of the solver: the quaternion is not in its function space.",
+    ]
     lines += ["", "## Targets", ""]
     lines += [f"- **{'OK' if c['ok'] else 'MISS'}** {c['target']}: {c['measured']}" for c in record["checks"]]
     return "\n".join(lines) + "\n"
@@ -208,8 +268,12 @@ def markdown(record: dict) -> str:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="thesis arm 4R and 6R, 1.5 x 3^dof samples (smoke run)")
-    p.add_argument("--out", default=None, help="output prefix: PREFIX.json and PREFIX.md "
-                                               "(default benchmarks/results/quaternion, or quaternion_quick with --quick)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output prefix: PREFIX.json and PREFIX.md "
+        "(default benchmarks/results/quaternion, or quaternion_quick with --quick)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's default)")
     args = p.parse_args(argv)
@@ -221,9 +285,15 @@ def main(argv=None) -> dict:
     log = lambda s: print(s, flush=True)  # noqa: E731
     gen = torch.Generator().manual_seed(args.seed)
     start = time.perf_counter()
-    record = dict(quick=args.quick, seed=args.seed, settings=cfg, threads_set=args.threads, environment=environment(),
-                  thresholds=dict(exact=EXACT, kbm_inexact=KBM_INEXACT),
-                  robots=[run_robot(name, cfg, gen, log) for name in cfg["robots"]])
+    record = dict(
+        quick=args.quick,
+        seed=args.seed,
+        settings=cfg,
+        threads_set=args.threads,
+        environment=environment(),
+        thresholds=dict(exact=EXACT, kbm_inexact=KBM_INEXACT),
+        robots=[run_robot(name, cfg, gen, log) for name in cfg["robots"]],
+    )
     record["checks"] = checks(record)
     record["total_s"] = time.perf_counter() - start
     json_path, md_path = out.with_name(out.name + ".json"), out.with_name(out.name + ".md")

@@ -44,6 +44,7 @@ and run only.
     python benchmarks/bench_real_dynamics.py [--quick] [--sets sarcos ur10 kuka baxter] [--out PREFIX]
     python benchmarks/bench_real_dynamics.py --merge A.json B.json --out PREFIX   # one table from runs of some sets each
 """
+
 from __future__ import annotations
 
 import argparse
@@ -70,26 +71,64 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_ROOT = REPO.parent / "shared" / "data" / "external"
 URDFS = {  # set -> list of (label, urdf path in example-robot-data, end link, root link)
     "ur10": [("UR10", "ur_description/urdf/ur10_robot.urdf", "wrist_3_link", "base_link")],
-    "baxter": [("Baxter left arm", "baxter_description/urdf/baxter.urdf", "left_gripper", "base"),
-               ("Baxter right arm", "baxter_description/urdf/baxter.urdf", "right_gripper", "base")],
+    "baxter": [
+        ("Baxter left arm", "baxter_description/urdf/baxter.urdf", "left_gripper", "base"),
+        ("Baxter right arm", "baxter_description/urdf/baxter.urdf", "right_gripper", "base"),
+    ],
 }
-NO_URDF = {"sarcos": "no URDF of the SARCOS arm is available here",
-           "kuka": "no URDF of the KUKA LWR (the data's robot) is available here"}
+NO_URDF = {
+    "sarcos": "no URDF of the SARCOS arm is available here",
+    "kuka": "no URDF of the KUKA LWR (the data's robot) is available here",
+}
 
 
 def settings(quick: bool) -> dict:
     if quick:
-        return dict(dbm_n=150, dbm_val_n=150, ridges=[1e-1, 1.0], friction_ridges=[1e-1, 1.0], full_ridges=[1e-1, 1.0], full_n=200, mlp_seconds=1.0,
-                    mlp_epochs=10, gp_n=150, gp_hyper=100, gp_iter=5, id_n=1000, test_max=120, val_max=60, gap=20,
-                    lagrangian_sets=[], lagrangian_n=0, lagrangian_ridges=[])
+        return dict(
+            dbm_n=150,
+            dbm_val_n=150,
+            ridges=[1e-1, 1.0],
+            friction_ridges=[1e-1, 1.0],
+            full_ridges=[1e-1, 1.0],
+            full_n=200,
+            mlp_seconds=1.0,
+            mlp_epochs=10,
+            gp_n=150,
+            gp_hyper=100,
+            gp_iter=5,
+            id_n=1000,
+            test_max=120,
+            val_max=60,
+            gap=20,
+            lagrangian_sets=[],
+            lagrangian_n=0,
+            lagrangian_ridges=[],
+        )
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
     # the friction rows' grids span 1e-3 to 1e4 (first runs picked both ends of narrower grids: 0.1 on SARCOS, 100 on UR10 and
     # KUKA); the full kernel is cheap (6,000 rows: ~15 s a fit, 1.2 GB), the Lagrangian is a QR of 9,959 columns (minutes a
     # fit): 1,000 rows, 3 ridges
     wide = [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4]
-    return dict(dbm_n=2000, dbm_val_n=600, ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0], friction_ridges=wide, full_ridges=wide,
-                full_n=6000, mlp_seconds=120.0, mlp_epochs=2000, gp_n=1500, gp_hyper=400, gp_iter=50, id_n=None, test_max=1500,
-                val_max=300, gap=50, lagrangian_sets=["ur10"], lagrangian_n=1000, lagrangian_ridges=[1e-4, 1e-2, 1.0])
+    return dict(
+        dbm_n=2000,
+        dbm_val_n=600,
+        ridges=[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0],
+        friction_ridges=wide,
+        full_ridges=wide,
+        full_n=6000,
+        mlp_seconds=120.0,
+        mlp_epochs=2000,
+        gp_n=1500,
+        gp_hyper=400,
+        gp_iter=50,
+        id_n=None,
+        test_max=1500,
+        val_max=300,
+        gap=50,
+        lagrangian_sets=["ur10"],
+        lagrangian_n=1000,
+        lagrangian_ridges=[1e-4, 1e-2, 1.0],
+    )
 
 
 def _cap(idx: torch.Tensor, m, gen) -> torch.Tensor:
@@ -125,8 +164,16 @@ class Scaler:
 
 def _row(model, d, test, pred, seconds_fit, seconds_pred, n_train, **extra):
     e = nmse(pred.to(F64), d.tau[test])
-    return dict(model=model, n_train=int(n_train), n_test=int(test.numel()), nmse=e.tolist(), mean_nmse=float(e.mean()),
-                fit_seconds=seconds_fit, predict_seconds=seconds_pred, **extra)
+    return dict(
+        model=model,
+        n_train=int(n_train),
+        n_test=int(test.numel()),
+        nmse=e.tolist(),
+        mean_nmse=float(e.mean()),
+        fit_seconds=seconds_fit,
+        predict_seconds=seconds_pred,
+        **extra,
+    )
 
 
 class RawScaler(Scaler):
@@ -177,8 +224,20 @@ def _dbm_variant(d, train, val, test, cfg, gen, log, *, label, make, ridges, n_s
     t0 = time.perf_counter()
     pred = sc.back(m.predict(*sc.inputs(d, test)))
     pred_s = time.perf_counter() - t0
-    return _row(label, d, test, pred, fit_s, pred_s, rows.numel(), ridge=best, validation_mean_nmse=scores,
-                ridge_selection_seconds=select_seconds, n_select=int(fit_rows.numel()), n_parameters=m.n_parameters)
+    return _row(
+        label,
+        d,
+        test,
+        pred,
+        fit_s,
+        pred_s,
+        rows.numel(),
+        ridge=best,
+        validation_mean_nmse=scores,
+        ridge_selection_seconds=select_seconds,
+        n_select=int(fit_rows.numel()),
+        n_parameters=m.n_parameters,
+    )
 
 
 MEMORY = 6 * 2**30  # the 6,000-row full kernel needs ~1.2 GB; the bound only guards against oversized settings
@@ -187,44 +246,107 @@ MEMORY = 6 * 2**30  # the 6,000-row full kernel needs ~1.2 GB; the bound only gu
 def _kernel_dbm(d, structure, friction):
     def make(ridge, rows, sc):
         return DBM(d.dof, structure=structure, friction=friction, dtype=F64).fit(
-            *sc.inputs(d, rows), sc.target(d, rows), method="kernel", ridge=ridge, max_memory=MEMORY)
+            *sc.inputs(d, rows), sc.target(d, rows), method="kernel", ridge=ridge, max_memory=MEMORY
+        )
+
     return make
 
 
 def run_dbm(d, train, val, test, cfg, gen, log):
-    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM (serial, kernel ridge)", make=_kernel_dbm(d, "serial", False),
-                        ridges=cfg["ridges"], n_select=cfg["dbm_val_n"], n_fit=cfg["dbm_n"])
+    return _dbm_variant(
+        d,
+        train,
+        val,
+        test,
+        cfg,
+        gen,
+        log,
+        label="DBM (serial, kernel ridge)",
+        make=_kernel_dbm(d, "serial", False),
+        ridges=cfg["ridges"],
+        n_select=cfg["dbm_val_n"],
+        n_fit=cfg["dbm_n"],
+    )
 
 
 def run_dbm_serial_friction(d, train, val, test, cfg, gen, log):
-    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM serial + friction (kernel)",
-                        make=_kernel_dbm(d, "serial", True), ridges=cfg["friction_ridges"], n_select=cfg["dbm_val_n"],
-                        n_fit=cfg["dbm_n"])
+    return _dbm_variant(
+        d,
+        train,
+        val,
+        test,
+        cfg,
+        gen,
+        log,
+        label="DBM serial + friction (kernel)",
+        make=_kernel_dbm(d, "serial", True),
+        ridges=cfg["friction_ridges"],
+        n_select=cfg["dbm_val_n"],
+        n_fit=cfg["dbm_n"],
+    )
 
 
 def run_dbm_full_friction(d, train, val, test, cfg, gen, log):
-    return _dbm_variant(d, train, val, test, cfg, gen, log, label="DBM full + friction (kernel)", make=_kernel_dbm(d, "full", True),
-                        ridges=cfg["full_ridges"], n_select=cfg["full_n"], n_fit=cfg["full_n"])
+    return _dbm_variant(
+        d,
+        train,
+        val,
+        test,
+        cfg,
+        gen,
+        log,
+        label="DBM full + friction (kernel)",
+        make=_kernel_dbm(d, "full", True),
+        ridges=cfg["full_ridges"],
+        n_select=cfg["full_n"],
+        n_fit=cfg["full_n"],
+    )
 
 
 def run_lagrangian(d, train, val, test, cfg, gen, log):
     """``LagrangianDBM(dof, friction=True)`` on raw samples with ``torque_scale`` = the torques' training std per joint."""
+
     def make(ridge, rows, sc):
-        return LagrangianDBM(d.dof, friction=True, dtype=F64).fit(*sc.inputs(d, rows), sc.target(d, rows), ridge=ridge,
-                                                                  torque_scale=sc.t_std)
-    return _dbm_variant(d, train, val, test, cfg, gen, log, label="LagrangianDBM + friction", make=make,
-                        ridges=cfg["lagrangian_ridges"], n_select=cfg["lagrangian_n"], n_fit=cfg["lagrangian_n"],
-                        scaler=RawScaler)
+        return LagrangianDBM(d.dof, friction=True, dtype=F64).fit(
+            *sc.inputs(d, rows), sc.target(d, rows), ridge=ridge, torque_scale=sc.t_std
+        )
+
+    return _dbm_variant(
+        d,
+        train,
+        val,
+        test,
+        cfg,
+        gen,
+        log,
+        label="LagrangianDBM + friction",
+        make=make,
+        ridges=cfg["lagrangian_ridges"],
+        n_select=cfg["lagrangian_n"],
+        n_fit=cfg["lagrangian_n"],
+        scaler=RawScaler,
+    )
 
 
 def run_mlp(d, train, val, test, cfg, gen, log):
     x = lambda r: torch.cat([d.q[r], d.qd[r], d.qdd[r]], 1)
-    mlp = MLPRegressor(hidden=128, max_epochs=cfg["mlp_epochs"], patience=30, batch_size=256, time_limit=cfg["mlp_seconds"], seed=0)
+    mlp = MLPRegressor(
+        hidden=128, max_epochs=cfg["mlp_epochs"], patience=30, batch_size=256, time_limit=cfg["mlp_seconds"], seed=0
+    )
     mlp.fit(x(train), d.tau[train])
     t0 = time.perf_counter()
     pred = mlp.predict(x(test))
-    return _row("MLP (2x128, early stopping)", d, test, pred, mlp.fit_seconds_, time.perf_counter() - t0, train.numel(),
-                epochs=mlp.epochs_run, time_limited=bool(mlp.epochs_run < cfg["mlp_epochs"] and mlp.fit_seconds_ >= cfg["mlp_seconds"]))
+    return _row(
+        "MLP (2x128, early stopping)",
+        d,
+        test,
+        pred,
+        mlp.fit_seconds_,
+        time.perf_counter() - t0,
+        train.numel(),
+        epochs=mlp.epochs_run,
+        time_limited=bool(mlp.epochs_run < cfg["mlp_epochs"] and mlp.fit_seconds_ >= cfg["mlp_seconds"]),
+    )
 
 
 def run_mean(d, train, val, test, cfg, gen, log):
@@ -241,8 +363,16 @@ def run_gp(d, train, val, test, cfg, gen, log):
     gp.fit(x(train), d.tau[train])
     t0 = time.perf_counter()
     pred = gp.predict(x(test))
-    return _row("GP (GPyTorch exact, ARD RBF)", d, test, pred, gp.fit_seconds_, time.perf_counter() - t0, gp.n_train_,
-                n_hyper=gp.params_["n_hyper"])
+    return _row(
+        "GP (GPyTorch exact, ARD RBF)",
+        d,
+        test,
+        pred,
+        gp.fit_seconds_,
+        time.perf_counter() - t0,
+        gp.n_train_,
+        n_hyper=gp.params_["n_hyper"],
+    )
 
 
 def run_rigid_body(d, train, val, test, cfg, gen, log):
@@ -268,11 +398,22 @@ def run_rigid_body(d, train, val, test, cfg, gen, log):
         coef = []
         for j in range(d.dof):
             a = torch.stack([nom_tr[:, j], torch.ones_like(nom_tr[:, j])], 1)
-            coef.append(torch.linalg.lstsq(a, d.tau[fit_rows, j:j + 1]).solution[:, 0])
+            coef.append(torch.linalg.lstsq(a, d.tau[fit_rows, j : j + 1]).solution[:, 0])
         coef = torch.stack(coef)  # (dof, 2)
         fit_s = time.perf_counter() - t0
-        rows_out.append(_row(f"URDF nominal, per-joint affine ({label})", d, test, pred * coef[:, 0] + coef[:, 1], fit_s, pred_s,
-                             fit_rows.numel(), scale=coef[:, 0].tolist(), offset=coef[:, 1].tolist()))
+        rows_out.append(
+            _row(
+                f"URDF nominal, per-joint affine ({label})",
+                d,
+                test,
+                pred * coef[:, 0] + coef[:, 1],
+                fit_s,
+                pred_s,
+                fit_rows.numel(),
+                scale=coef[:, 0].tolist(),
+                offset=coef[:, 1].tolist(),
+            )
+        )
     # identification with the URDF that fits the training rows better (Baxter: the arms are mirror images)
     chosen = min(nominal_train, key=nominal_train.get)
     labels = list(robots)
@@ -285,10 +426,24 @@ def run_rigid_body(d, train, val, test, cfg, gen, log):
     ident.fit(d.q[fit_rows], d.qd[fit_rows], d.qdd[fit_rows], d.tau[fit_rows])
     t0 = time.perf_counter()
     pred = ident.predict(d.q[test], d.qd[test], d.qdd[test])
-    rows_out.append(_row(f"rigid-body ID + friction ({chosen})", d, test, pred, ident.fit_seconds_, time.perf_counter() - t0,
-                         fit_rows.numel(), rank=ident.rank_, n_parameters=ident.n_parameters))
-    return rows_out, dict(urdf_choice=chosen, nominal_train_mean_nmse=nominal_train,
-                          arms_max_abs_torque_difference_on_500_test_rows=arms_max_abs_difference)
+    rows_out.append(
+        _row(
+            f"rigid-body ID + friction ({chosen})",
+            d,
+            test,
+            pred,
+            ident.fit_seconds_,
+            time.perf_counter() - t0,
+            fit_rows.numel(),
+            rank=ident.rank_,
+            n_parameters=ident.n_parameters,
+        )
+    )
+    return rows_out, dict(
+        urdf_choice=chosen,
+        nominal_train_mean_nmse=nominal_train,
+        arms_max_abs_torque_difference_on_500_test_rows=arms_max_abs_difference,
+    )
 
 
 def run_set(name, root, cfg, seed, log):
@@ -300,10 +455,21 @@ def run_set(name, root, cfg, seed, log):
     test_all = test
     test = _cap(test, cfg["test_max"], gen)
     log(f"{name}: {d.n} rows, dof {d.dof}, train {train.numel()}, validation {val.numel()}, test {test.numel()}")
-    rec = dict(set=name, source=d.source, n_rows=d.n, dof=d.dof, dt=d.dt, loader_info=d.info, n_train=int(train.numel()),
-               n_validation=int(val.numel()), n_test=int(test.numel()), n_test_blocks_rows=int(test_all.numel()),
-               test_trajectories=sorted(set(d.trajectory[test].tolist())) if d.n_trajectories > 1 else None,
-               test_variance=d.tau[test].var(0, unbiased=False).tolist(), results=[])
+    rec = dict(
+        set=name,
+        source=d.source,
+        n_rows=d.n,
+        dof=d.dof,
+        dt=d.dt,
+        loader_info=d.info,
+        n_train=int(train.numel()),
+        n_validation=int(val.numel()),
+        n_test=int(test.numel()),
+        n_test_blocks_rows=int(test_all.numel()),
+        test_trajectories=sorted(set(d.trajectory[test].tolist())) if d.n_trajectories > 1 else None,
+        test_variance=d.tau[test].var(0, unbiased=False).tolist(),
+        results=[],
+    )
     # every learner trains on the training rows only; the validation rows pick the DBM ridge
     learners = [run_mean, run_dbm, run_dbm_serial_friction, run_dbm_full_friction]
     learners += [run_lagrangian] if name in cfg["lagrangian_sets"] else []
@@ -352,20 +518,36 @@ def markdown(record) -> str:
         "a DBM's fit [s] is its final fit (or, when the selection fits are the final rows, their mean).",
     ]
     if record.get("merged_from"):
-        lines.append(f"Merged with `--merge` from {len(record['merged_from'])} runs (sets "
-                     + "; ".join(record.get("merged_sets", [])) + f"), the first with {record['threads']} torch thread(s) "
-                     "(`OMP_NUM_THREADS`; see the JSON for each run).")
+        lines.append(
+            f"Merged with `--merge` from {len(record['merged_from'])} runs (sets "
+            + "; ".join(record.get("merged_sets", []))
+            + f"), the first with {record['threads']} torch thread(s) "
+            "(`OMP_NUM_THREADS`; see the JSON for each run)."
+        )
     lines.append("")
     for s in record["sets"]:
-        lines += [f"## {s['set']} ({s['dof']} dof, {s['n_rows']} rows; train {s['n_train']}, validation {s['n_validation']}, "
-                  f"test {s['n_test']})", ""]
+        lines += [
+            f"## {s['set']} ({s['dof']} dof, {s['n_rows']} rows; train {s['n_train']}, validation {s['n_validation']}, "
+            f"test {s['n_test']})",
+            "",
+        ]
         if s["set"] in ("kuka", "baxter"):
-            lines += [f"dt estimated {s['dt']:.6f} s; qdd by central differences of qd; test trajectories {s['test_trajectories']}.", ""]
-        head = "| model | train rows | mean nMSE | " + " | ".join(f"j{j + 1}" for j in range(s["dof"])) + " | fit [s] | predict [s] |"
+            lines += [
+                f"dt estimated {s['dt']:.6f} s; qdd by central differences of qd; test trajectories {s['test_trajectories']}.",
+                "",
+            ]
+        head = (
+            "| model | train rows | mean nMSE | "
+            + " | ".join(f"j{j + 1}" for j in range(s["dof"]))
+            + " | fit [s] | predict [s] |"
+        )
         lines += [head, "|" + "---|" * (s["dof"] + 5)]
         for r in s["results"]:
-            lines.append(f"| {r['model']} | {r['n_train']} | {r['mean_nmse']:.4f} | " + " | ".join(f"{v:.4f}" for v in r["nmse"])
-                         + f" | {r['fit_seconds']:.1f} | {r['predict_seconds']:.1f} |")
+            lines.append(
+                f"| {r['model']} | {r['n_train']} | {r['mean_nmse']:.4f} | "
+                + " | ".join(f"{v:.4f}" for v in r["nmse"])
+                + f" | {r['fit_seconds']:.1f} | {r['predict_seconds']:.1f} |"
+            )
         rb = s["rigid_body"]
         lines.append("")
         if "skipped" in rb:
@@ -373,22 +555,36 @@ def markdown(record) -> str:
         else:
             for r in s["results"]:
                 if "scale" in r:
-                    lines.append(f"{r['model']}: scale a_j = " + ", ".join(f"{v:.3f}" for v in r["scale"]) + "; offset b_j = "
-                                 + ", ".join(f"{v:.2f}" for v in r["offset"]) + ".")
+                    lines.append(
+                        f"{r['model']}: scale a_j = "
+                        + ", ".join(f"{v:.3f}" for v in r["scale"])
+                        + "; offset b_j = "
+                        + ", ".join(f"{v:.2f}" for v in r["offset"])
+                        + "."
+                    )
                 if "rank" in r:
-                    lines.append(f"{r['model']}: {r['n_parameters']} parameters, rank {r['rank']} (identifiable combinations).")
+                    lines.append(
+                        f"{r['model']}: {r['n_parameters']} parameters, rank {r['rank']} (identifiable combinations)."
+                    )
             if rb.get("arms_max_abs_torque_difference_on_500_test_rows") is not None:
-                lines.append(f"Left vs right arm URDF: largest torque difference {rb['arms_max_abs_torque_difference_on_500_test_rows']:.2e} N m "
-                             "on 500 test rows (mirror-image arms: the data cannot tell which arm it is).")
+                lines.append(
+                    f"Left vs right arm URDF: largest torque difference {rb['arms_max_abs_torque_difference_on_500_test_rows']:.2e} N m "
+                    "on 500 test rows (mirror-image arms: the data cannot tell which arm it is)."
+                )
         for r in s["results"]:
             if "epochs" in r:
-                lines.append(f"MLP: {r['epochs']} epochs" + (" (stopped by the time limit)." if r.get("time_limited") else " (early stopping)."))
+                lines.append(
+                    f"MLP: {r['epochs']} epochs"
+                    + (" (stopped by the time limit)." if r.get("time_limited") else " (early stopping).")
+                )
             if "ridge" in r:
                 per = "in all (shared by the torques)" if r["model"].startswith("Lagrangian") else "per torque"
                 sel = r.get("n_select", record["settings"]["dbm_val_n"])
-                lines.append(f"{r['model']}: {r['n_train']} train rows, {r['n_parameters']} parameters {per}, ridge {r['ridge']:g} "
-                             f"chosen on validation with fits on {sel} rows "
-                             f"({', '.join(f'{float(k):g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())}).")
+                lines.append(
+                    f"{r['model']}: {r['n_train']} train rows, {r['n_parameters']} parameters {per}, ridge {r['ridge']:g} "
+                    f"chosen on validation with fits on {sel} rows "
+                    f"({', '.join(f'{float(k):g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())})."
+                )
         lines.append("")
     return "\n".join(lines)
 
@@ -400,10 +596,15 @@ def merge(paths, out) -> dict:
     for r in records[1:]:
         if r["settings"] != first["settings"] or r["quick"] != first["quick"] or r["seed"] != first["seed"]:
             raise ValueError(f"cannot merge runs with different settings, quick flags or seeds: {paths}")
-    record = dict(first, sets=[s for r in records for s in r["sets"]], total_seconds=sum(r["total_seconds"] for r in records),
-                  git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})), merged_from=[str(p) for p in paths],
-                  merged_sets=[", ".join(s["set"] for s in r["sets"]) for r in records],
-                  merged_threads=[r["threads"] for r in records])
+    record = dict(
+        first,
+        sets=[s for r in records for s in r["sets"]],
+        total_seconds=sum(r["total_seconds"] for r in records),
+        git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})),
+        merged_from=[str(p) for p in paths],
+        merged_sets=[", ".join(s["set"] for s in r["sets"]) for r in records],
+        merged_threads=[r["threads"] for r in records],
+    )
     out = out or str(REPO / "benchmarks" / "results" / "real_dynamics")
     write(record, out)
     print(f"wrote {out}.json and {out}.md from {len(paths)} runs")
@@ -425,8 +626,13 @@ def main(argv=None):
     p.add_argument("--root", default=str(DEFAULT_ROOT), help="directory holding the data sets' folders")
     p.add_argument("--out", default=None, help="output prefix (default benchmarks/results/real_dynamics[_quick])")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
-                   help="do not run: combine the sets of earlier runs' JSON files (same settings) into --out")
+    p.add_argument(
+        "--merge",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="do not run: combine the sets of earlier runs' JSON files (same settings) into --out",
+    )
     args = p.parse_args(argv)
     if args.merge:
         return merge(args.merge, args.out)
@@ -437,8 +643,18 @@ def main(argv=None):
     start = time.perf_counter()
     log = lambda s: print(s, flush=True)
     sets = [run_set(name, args.root, cfg, args.seed, log) for name in args.sets]
-    record = dict(quick=args.quick, settings=cfg, seed=args.seed, git_commit=_git(), cpu=cpu_name(), threads=torch.get_num_threads(),
-                  python=platform.python_version(), torch=torch.__version__, total_seconds=time.perf_counter() - start, sets=sets)
+    record = dict(
+        quick=args.quick,
+        settings=cfg,
+        seed=args.seed,
+        git_commit=_git(),
+        cpu=cpu_name(),
+        threads=torch.get_num_threads(),
+        python=platform.python_version(),
+        torch=torch.__version__,
+        total_seconds=time.perf_counter() - start,
+        sets=sets,
+    )
     write(record, out)
     log(f"wrote {out}.json and {out}.md ({record['total_seconds']:.0f} s)")
     return record

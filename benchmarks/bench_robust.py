@@ -23,6 +23,7 @@ What is measured (float64, seeded):
 - targets: ``robust error with outliers / plain error on clean data <= 2`` for every robust learner and
   outlier mode (the denominator is the plain learner on the clean data, not the robust one).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -112,14 +113,27 @@ def run(cfg: dict, gen: torch.Generator, log) -> dict:
             r = dict(err(model, test, truth), fit_s=secs, warnings=caught)
             info = model.fit_info_
             if getattr(info, "method", None) == "irls":
-                r.update(n_iter=info.n_iter, converged=info.converged, scale_m=info.scale, threshold_m=info.threshold,
-                         n_downweighted=info.n_downweighted)
+                r.update(
+                    n_iter=info.n_iter,
+                    converged=info.converged,
+                    scale_m=info.scale,
+                    threshold_m=info.threshold,
+                    n_downweighted=info.n_downweighted,
+                )
             if name == "nlms_huber":
                 r.update(final_threshold_m=model.robust_scale_.threshold)
             results[name][mode] = r
-            log(f"{name:12s} {mode:5s}: mean {r['mean_m'] * 1e3:9.3f} mm, max {r['max_m'] * 1e3:9.3f} mm ({secs:.1f} s)")
-    return dict(dof=dof, n_batch=batch["theta"].shape[0], n_incremental=inc["theta"].shape[0],
-                n_outliers_batch=batch["n_outliers"], n_outliers_incremental=inc["n_outliers"], results=results)
+            log(
+                f"{name:12s} {mode:5s}: mean {r['mean_m'] * 1e3:9.3f} mm, max {r['max_m'] * 1e3:9.3f} mm ({secs:.1f} s)"
+            )
+    return dict(
+        dof=dof,
+        n_batch=batch["theta"].shape[0],
+        n_incremental=inc["theta"].shape[0],
+        n_outliers_batch=batch["n_outliers"],
+        n_outliers_incremental=inc["n_outliers"],
+        results=results,
+    )
 
 
 def checks(record: dict) -> list[dict]:
@@ -129,9 +143,14 @@ def checks(record: dict) -> list[dict]:
         clean = res[plain]["clean"]["mean_m"]
         for mode in ("one", "all"):
             ratio = res[robust][mode]["mean_m"] / clean
-            out.append(dict(target=f"{robust}, 1 % outliers (+10 m, {mode}): mean error <= {TARGET_RATIO:g} x {plain} clean",
-                            measured=f"{res[robust][mode]['mean_m'] * 1e3:.3g} mm / {clean * 1e3:.3g} mm = {ratio:.3g}",
-                            ratio=ratio, ok=ratio <= TARGET_RATIO))
+            out.append(
+                dict(
+                    target=f"{robust}, 1 % outliers (+10 m, {mode}): mean error <= {TARGET_RATIO:g} x {plain} clean",
+                    measured=f"{res[robust][mode]['mean_m'] * 1e3:.3g} mm / {clean * 1e3:.3g} mm = {ratio:.3g}",
+                    ratio=ratio,
+                    ok=ratio <= TARGET_RATIO,
+                )
+            )
     return out
 
 
@@ -142,16 +161,25 @@ def environment() -> dict:
         except Exception:  # noqa: BLE001 - informational only
             return ""
 
-    return dict(python=platform.python_version(), torch=torch.__version__, kbm_torch=kbm_torch.__version__,
-                cpu=cpu_name(), cores=os.cpu_count(), torch_num_threads=torch.get_num_threads(),
-                git_commit=git("rev-parse", "--short", "HEAD"),
-                package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines())
+    return dict(
+        python=platform.python_version(),
+        torch=torch.__version__,
+        kbm_torch=kbm_torch.__version__,
+        cpu=cpu_name(),
+        cores=os.cpu_count(),
+        torch_num_threads=torch.get_num_threads(),
+        git_commit=git("rev-parse", "--short", "HEAD"),
+        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
+    )
 
 
 def markdown(record: dict) -> str:
     env, cfg, r = record["environment"], record["settings"], record["run"]
-    cmd = "python benchmarks/bench_robust.py" + (" --quick" if record["quick"] else "") + (
-        f" --threads {record['threads_set']}" if record.get("threads_set") is not None else "")
+    cmd = (
+        "python benchmarks/bench_robust.py"
+        + (" --quick" if record["quick"] else "")
+        + (f" --threads {record['threads_set']}" if record.get("threads_set") is not None else "")
+    )
     lines = [
         "# Robust fitting: 1 % gross outliers, plain vs Huber / Tukey",
         "",
@@ -165,7 +193,8 @@ def markdown(record: dict) -> str:
         "",
         f"Machine: {env['cpu']}, {env['cores']} cores, torch threads {env['torch_num_threads']}; python {env['python']}, "
         f"torch {env['torch']}, kbm_torch {env['kbm_torch']} (git {env['git_commit']}"
-        + (f", {len(env['package_dirty_files'])} uncommitted package files" if env["package_dirty_files"] else "") + ").",
+        + (f", {len(env['package_dirty_files'])} uncommitted package files" if env["package_dirty_files"] else "")
+        + ").",
         "",
         "| learner | data | mean err (mm) | max err (mm) | fit (s) | IRLS iter | downweighted | threshold (mm) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -173,9 +202,11 @@ def markdown(record: dict) -> str:
     for name, per in r["results"].items():
         for mode, e in per.items():
             thr = e.get("threshold_m", e.get("final_threshold_m"))
-            lines.append(f"| {name} | {mode} | {e['mean_m'] * 1e3:.4g} | {e['max_m'] * 1e3:.4g} | {e['fit_s']:.3g} | "
-                         f"{e.get('n_iter', '')} | {e.get('n_downweighted', '')} | "
-                         f"{'' if thr is None else f'{thr * 1e3:.3g}'} |")
+            lines.append(
+                f"| {name} | {mode} | {e['mean_m'] * 1e3:.4g} | {e['max_m'] * 1e3:.4g} | {e['fit_s']:.3g} | "
+                f"{e.get('n_iter', '')} | {e.get('n_downweighted', '')} | "
+                f"{'' if thr is None else f'{thr * 1e3:.3g}'} |"
+            )
     warned = [f"{n} {m}: {w}" for n, per in r["results"].items() for m, e in per.items() for w in e["warnings"]]
     lines += ["", "Warnings during the fits: " + ("; ".join(warned) if warned else "none") + "."]
     lines += ["", "## Targets", ""]
@@ -186,8 +217,12 @@ def markdown(record: dict) -> str:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="4R thesis arm, fewer samples (smoke run)")
-    p.add_argument("--out", default=None, help="output prefix: PREFIX.json and PREFIX.md "
-                                               "(default benchmarks/results/robust, or robust_quick with --quick)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output prefix: PREFIX.json and PREFIX.md "
+        "(default benchmarks/results/robust, or robust_quick with --quick)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's default)")
     args = p.parse_args(argv)
@@ -199,8 +234,15 @@ def main(argv=None) -> dict:
     log = lambda s: print(s, flush=True)  # noqa: E731
     gen = torch.Generator().manual_seed(args.seed)
     start = time.perf_counter()
-    record = dict(quick=args.quick, seed=args.seed, settings=cfg, threads_set=args.threads, environment=environment(),
-                  target_ratio=TARGET_RATIO, run=run(cfg, gen, log))
+    record = dict(
+        quick=args.quick,
+        seed=args.seed,
+        settings=cfg,
+        threads_set=args.threads,
+        environment=environment(),
+        target_ratio=TARGET_RATIO,
+        run=run(cfg, gen, log),
+    )
     record["checks"] = checks(record)
     record["total_s"] = time.perf_counter() - start
     json_path, md_path = out.with_name(out.name + ".json"), out.with_name(out.name + ".md")

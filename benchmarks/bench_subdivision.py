@@ -18,6 +18,7 @@ solutions are complete by construction (every solution lies in a surviving box).
 
 Writes ``<out>.json`` and ``<out>.md``; prints the tables.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,7 +51,9 @@ HALF_BOX = {3: None, 4: None, 5: 0.5, 6: 0.5}  # None: the full circle
 def git_commit() -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "kbm_torch"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "kbm_torch"], capture_output=True, text=True, check=True
+        )
         return out.stdout.strip() + (" (uncommitted changes in kbm_torch)" if dirty.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -76,7 +79,13 @@ def sweep(resolutions: dict, n_targets: int, max_boxes: int) -> list[dict]:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", IncompleteSubdivisionWarning)
                     r = subdivision_ik(
-                        model, x, low=low, high=high, tolerance=TOLERANCE, resolution=res, max_boxes=max_boxes,
+                        model,
+                        x,
+                        low=low,
+                        high=high,
+                        tolerance=TOLERANCE,
+                        resolution=res,
+                        max_boxes=max_boxes,
                         merge_distance=res if dof > 3 else None,
                     )
                 times.append(r.time_s)
@@ -88,10 +97,18 @@ def sweep(resolutions: dict, n_targets: int, max_boxes: int) -> list[dict]:
                 if r.solutions.shape[0]:
                     worst = max(worst, float((arm.position(r.solutions) - x).norm(dim=-1).max()))
             row = dict(
-                dof=dof, resolution=res, box="full circle" if HALF_BOX[dof] is None else f"theta0 +- {HALF_BOX[dof]}",
-                time_s_median=statistics.median(times), time_s_max=max(times), boxes=statistics.mean(boxes),
-                solutions=statistics.mean(sols), nets_evaluated=statistics.mean(evals), levels=max(levels),
-                max_robot_error_m=worst, truncated=truncated, targets=len(times),
+                dof=dof,
+                resolution=res,
+                box="full circle" if HALF_BOX[dof] is None else f"theta0 +- {HALF_BOX[dof]}",
+                time_s_median=statistics.median(times),
+                time_s_max=max(times),
+                boxes=statistics.mean(boxes),
+                solutions=statistics.mean(sols),
+                nets_evaluated=statistics.mean(evals),
+                levels=max(levels),
+                max_robot_error_m=worst,
+                truncated=truncated,
+                targets=len(times),
             )
             rows.append(row)
             print(
@@ -122,18 +139,35 @@ def baseline(n_targets: int, restarts_list, resolution: float) -> list[dict]:
         sub = subdivision_ik(model, x, tolerance=TOLERANCE, resolution=resolution)
         for restarts in restarts_list:
             t0 = time.perf_counter()
-            sol = solve_ik(model, x, restarts=restarts, keep_going=True, position_tolerance=1e-9,
-                           generator=torch.Generator().manual_seed(k))
+            sol = solve_ik(
+                model,
+                x,
+                restarts=restarts,
+                keep_going=True,
+                position_tolerance=1e-9,
+                generator=torch.Generator().manual_seed(k),
+            )
             dt = time.perf_counter() - t0
             found = 0
             for s in sub.solutions:  # which of subdivision's (complete) solutions the starts reached
                 d = torch.atan2(torch.sin(sol.all_theta - s), torch.cos(sol.all_theta - s)).abs().amax(-1)
                 found += bool(((d < 1e-4) & sol.all_converged).any())
-            rows.append(dict(target=k, restarts=restarts, lm_time_s=dt, lm_found=found,
-                             subdivision_solutions=sub.solutions.shape[0], subdivision_time_s=sub.time_s,
-                             resolution=resolution))
-            print(f"target {k}  LM {restarts:4d} starts: {found}/{sub.solutions.shape[0]} solutions in {dt:.3f} s "
-                  f"(subdivision at {resolution} rad: {sub.time_s:.3f} s)", flush=True)
+            rows.append(
+                dict(
+                    target=k,
+                    restarts=restarts,
+                    lm_time_s=dt,
+                    lm_found=found,
+                    subdivision_solutions=sub.solutions.shape[0],
+                    subdivision_time_s=sub.time_s,
+                    resolution=resolution,
+                )
+            )
+            print(
+                f"target {k}  LM {restarts:4d} starts: {found}/{sub.solutions.shape[0]} solutions in {dt:.3f} s "
+                f"(subdivision at {resolution} rad: {sub.time_s:.3f} s)",
+                flush=True,
+            )
     return rows
 
 
@@ -187,8 +221,14 @@ def main(argv=None):
     rows = sweep(QUICK if args.quick else FULL, n_targets, args.max_boxes)
     base = baseline(n_targets, (4, 16) if args.quick else (4, 8, 16, 64), 0.05)
     meta = dict(
-        cpu=cpu_name(), python=platform.python_version(), torch=torch.__version__, threads=torch.get_num_threads(),
-        commit=git_commit(), quick=args.quick, targets=n_targets, tolerance_m=TOLERANCE,
+        cpu=cpu_name(),
+        python=platform.python_version(),
+        torch=torch.__version__,
+        threads=torch.get_num_threads(),
+        commit=git_commit(),
+        quick=args.quick,
+        targets=n_targets,
+        tolerance_m=TOLERANCE,
         total_s=time.perf_counter() - t0,
     )
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

@@ -12,6 +12,7 @@ the row "(nominal DH, uncalibrated)" is that starting model.
     python benchmarks/compare_baselines.py [--samples 2187] [--noise-deg 2] [--seed 0]
         [--only gp,psom+] [--gp-restarts 2] [--mlp-seconds 60] [--out out/baselines_compare.json]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -78,8 +79,12 @@ def main(argv=None) -> dict:
         "extrapolation": sample_extra(args.test_samples, DOF, DELTA, generator=gen, dtype=torch.float64),
     }
     truth = {k: arm.position(v) for k, v in test.items()}
-    nominal = perturbed(arm.dh, args.dh_error_mm / 1000, math.radians(args.dh_error_deg),
-                        generator=torch.Generator().manual_seed(args.seed + 1))
+    nominal = perturbed(
+        arm.dh,
+        args.dh_error_mm / 1000,
+        math.radians(args.dh_error_deg),
+        generator=torch.Generator().manual_seed(args.seed + 1),
+    )
 
     options = {
         "mlp": dict(seed=args.seed, time_limit=args.mlp_seconds),
@@ -97,8 +102,10 @@ def main(argv=None) -> dict:
             p.error(f"unknown baseline {name!r}; expected some of {sorted(BASELINES)}")
         learners[name] = make_baseline(name, **options[name])
 
-    print(f"6R thesis arm, {args.samples} samples in Theta_intra(45 deg), joint noise {args.noise_deg} deg; "
-          f"test: {args.test_samples} noise-free samples per set")
+    print(
+        f"6R thesis arm, {args.samples} samples in Theta_intra(45 deg), joint noise {args.noise_deg} deg; "
+        f"test: {args.test_samples} noise-free samples per set"
+    )
     results = {}
     for label, model in learners.items():
         print(f"fitting {label} ...", flush=True)
@@ -110,7 +117,8 @@ def main(argv=None) -> dict:
         }
         if label == "dh_calibration":
             results["(nominal DH, uncalibrated)"] = {
-                "fit_seconds": 0.0, **{k: errors_mm(model.nominal_positions(v), truth[k]) for k, v in test.items()},
+                "fit_seconds": 0.0,
+                **{k: errors_mm(model.nominal_positions(v), truth[k]) for k, v in test.items()},
             }
 
     header = f"{'learner':28s} {'fit [s]':>8s} {'interp mean':>12s} {'interp rms':>11s} {'extrap mean':>12s} {'extrap rms':>11s}"
@@ -119,11 +127,21 @@ def main(argv=None) -> dict:
     print("-" * len(header))
     for label, r in results.items():
         i, e = r["interpolation"], r["extrapolation"]
-        print(f"{label:28s} {r['fit_seconds']:8.2f} {i['mean']:12.2f} {i['rms']:11.2f} {e['mean']:12.2f} {e['rms']:11.2f}")
+        print(
+            f"{label:28s} {r['fit_seconds']:8.2f} {i['mean']:12.2f} {i['rms']:11.2f} {e['mean']:12.2f} {e['rms']:11.2f}"
+        )
     summary = {
-        "setup": {"dof": DOF, "samples": args.samples, "noise_deg": args.noise_deg, "train_box_deg": 45,
-                  "seed": args.seed, "test_samples": args.test_samples, "dh_error_mm": args.dh_error_mm,
-                  "dh_error_deg": args.dh_error_deg, "torch_threads": torch.get_num_threads()},
+        "setup": {
+            "dof": DOF,
+            "samples": args.samples,
+            "noise_deg": args.noise_deg,
+            "train_box_deg": 45,
+            "seed": args.seed,
+            "test_samples": args.test_samples,
+            "dh_error_mm": args.dh_error_mm,
+            "dh_error_deg": args.dh_error_deg,
+            "torch_threads": torch.get_num_threads(),
+        },
         "learners": results,
     }
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

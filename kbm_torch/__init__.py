@@ -1,8 +1,9 @@
 """kbm_torch: learn a robot's kinematics and dynamics with Kinematic and Dynamic Bézier Maps in PyTorch."""
+
 from . import basis, solvers
 from .models import DBM, KBM, HalfAngleKBM, LagrangianDBM, NotFittedError
-from .transforms import features_to_pose, pose_to_features, project_to_so3
 from .solvers import RankDeficientWarning, UnderdeterminedWarning
+from .transforms import features_to_pose, pose_to_features, project_to_so3
 
 __version__ = "0.1.0"
 

@@ -4,9 +4,10 @@ A chunk holds at most :data:`CHUNK_ELEMENTS` intermediate elements (64 MiB of fl
 how many elements one row needs; :func:`chunk_rows` turns that into a row count, :func:`row_slices`
 walks a batch and :func:`map_rows` evaluates a row-wise function chunk by chunk.
 """
+
 from __future__ import annotations
 
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import torch
 
@@ -26,7 +27,10 @@ def row_slices(n: int, per_row: int, *, elements: int = CHUNK_ELEMENTS) -> Itera
 
 
 def map_rows(
-    fn: Callable[..., torch.Tensor], *tensors: torch.Tensor, per_row: int, empty: torch.Tensor,
+    fn: Callable[..., torch.Tensor],
+    *tensors: torch.Tensor,
+    per_row: int,
+    empty: torch.Tensor,
     elements: int = CHUNK_ELEMENTS,
 ) -> torch.Tensor:
     """``torch.cat([fn(*(t[s] for t in tensors)) for s in row_slices(...)])``.

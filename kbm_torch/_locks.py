@@ -4,6 +4,7 @@ a time, so no thread sees (or leaves) a half-updated model.
 The locks live in a weak-keyed table, not on the model, so models still pickle, deep-copy and
 ``torch.save`` as before. Different models never wait for each other.
 """
+
 from __future__ import annotations
 
 import functools
@@ -12,7 +13,7 @@ import weakref
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
-_LOCKS: "weakref.WeakKeyDictionary[object, threading.RLock]" = weakref.WeakKeyDictionary()
+_LOCKS: weakref.WeakKeyDictionary[object, threading.RLock] = weakref.WeakKeyDictionary()
 _GUARD = threading.Lock()
 
 _F = TypeVar("_F", bound=Callable[..., Any])

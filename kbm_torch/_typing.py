@@ -4,6 +4,7 @@
 nested sequences of numbers, a scalar); ``Device`` and ``DType`` are torch's optional device and dtype
 arguments (``None``: the default); ``UrdfSource`` a URDF as a path, its bytes or its XML text.
 """
+
 from __future__ import annotations
 
 import pathlib

@@ -2,6 +2,7 @@
 
 Validate once where the user hands data in, never in inner loops.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,9 +38,7 @@ def check_model_dtype(dtype) -> torch.dtype:
     """
     dtype = torch.get_default_dtype() if dtype is None else dtype
     if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point and not dtype.is_complex):
-        raise TypeError(
-            f"expected a real floating model dtype such as torch.float32 or torch.float64, got {dtype!r}"
-        )
+        raise TypeError(f"expected a real floating model dtype such as torch.float32 or torch.float64, got {dtype!r}")
     return dtype
 
 
@@ -86,16 +85,13 @@ def check_finite(x: torch.Tensor, name: str) -> None:
     if not bool(torch.isfinite(x).all()):
         n_bad = int((~torch.isfinite(x)).sum())
         raise ValueError(
-            f"{name} contains {n_bad} non-finite value(s) (NaN or inf); "
-            f"drop or repair those samples before calling"
+            f"{name} contains {n_bad} non-finite value(s) (NaN or inf); drop or repair those samples before calling"
         )
 
 
 def check_last_dim(x: torch.Tensor, size: int, name: str, what: str) -> None:
     if x.ndim == 0 or x.shape[-1] != size:
-        raise ValueError(
-            f"expected {name} of shape (..., {size}) ({what}), got {tuple(x.shape)}"
-        )
+        raise ValueError(f"expected {name} of shape (..., {size}) ({what}), got {tuple(x.shape)}")
 
 
 def check_same_batch(a: torch.Tensor, b: torch.Tensor, name_a: str, name_b: str) -> None:
@@ -106,8 +102,17 @@ def check_same_batch(a: torch.Tensor, b: torch.Tensor, name_a: str, name_b: str)
         )
 
 
-def check_option(value, name: str, *, low: float | None = None, high: float | None = None,
-                 low_open: bool = False, high_open: bool = False, integer: bool = False, what: str = ""):
+def check_option(
+    value,
+    name: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    integer: bool = False,
+    what: str = "",
+):
     """A numeric option (``ridge``, ``e_max``, ``lr``, ``forgetting``, a tolerance, ...): a real number
     (not bool, not str), finite, within ``[low, high]`` (``low_open`` / ``high_open`` make the ends
     strict), an int when ``integer``. Returns it as ``float`` (``int`` when ``integer``).
@@ -121,7 +126,9 @@ def check_option(value, name: str, *, low: float | None = None, high: float | No
         value = value.item()
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds):
         kind = "an int" if integer else "a real number"
-        raise TypeError(f"{name} must be {kind}{' (' + what + ')' if what else ''}, got {value!r} ({type(value).__name__})")
+        raise TypeError(
+            f"{name} must be {kind}{' (' + what + ')' if what else ''}, got {value!r} ({type(value).__name__})"
+        )
     v = int(value) if integer else float(value)
     lo = "" if low is None else ("> " if low_open else ">= ") + f"{low:g}"
     hi = "" if high is None else ("< " if high_open else "<= ") + f"{high:g}"
@@ -132,8 +139,10 @@ def check_option(value, name: str, *, low: float | None = None, high: float | No
     if ok and high is not None:
         ok = v < high if high_open else v <= high
     if not ok:
-        raise ValueError(f"{name} must be a finite number{' ' + bounds if bounds else ''}"
-                         f"{' (' + what + ')' if what else ''}, got {value!r}")
+        raise ValueError(
+            f"{name} must be a finite number{' ' + bounds if bounds else ''}"
+            f"{' (' + what + ')' if what else ''}, got {value!r}"
+        )
     return v
 
 

@@ -6,6 +6,7 @@ the most predictive variance (largest ``sum_o var_o(theta) / noise_o^2``, the in
 linear-Gaussian model). For a batch, the choice is greedy: after each pick the posterior covariance is
 updated as if that configuration had been observed (no target needed), so the batch spreads out.
 """
+
 from __future__ import annotations
 
 import torch
@@ -14,7 +15,9 @@ from .data import sample_uniform
 
 
 @torch.no_grad()
-def propose_next(model, n: int, low, high, *, n_candidates: int = 2000, generator: torch.Generator | None = None) -> torch.Tensor:
+def propose_next(
+    model, n: int, low, high, *, n_candidates: int = 2000, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """Propose ``n`` joint configurations within ``[low, high]`` to observe next.
 
     Args:

@@ -17,6 +17,7 @@ bring their own ``configure_optimizers`` (a no-op one for the closed-form ones),
 a ``__main__`` entry point: the ``kbm`` console script or ``python -m kbm_torch.cli`` (not a notebook,
 and not ``main(argv)`` called with arguments that differ from ``sys.argv``).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -30,14 +31,18 @@ LIGHTNING_COMMANDS = {
     "predict": "predict on the datamodule's predict sets",
 }
 USAGE = "usage: kbm {quickstart,reproduce,fit,validate,test,predict} [options]"
-NOT_A_CHECKOUT = ("kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch "
-                  "repository (the directory with train/experiments/) and run it there; the installed package holds "
-                  "the library only")
+NOT_A_CHECKOUT = (
+    "kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch "
+    "repository (the directory with train/experiments/) and run it there; the installed package holds "
+    "the library only"
+)
 
 
 def _help() -> str:
-    rows = [("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
-            ("reproduce", "the thesis's experiments, ch. 6, as JSON + PNG, from a source checkout (kbm reproduce --list)")]
+    rows = [
+        ("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
+        ("reproduce", "the thesis's experiments, ch. 6, as JSON + PNG, from a source checkout (kbm reproduce --list)"),
+    ]
     rows += list(LIGHTNING_COMMANDS.items())
     lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
     lines += [f"  {name:11s} {text}" for name, text in rows]
@@ -99,8 +104,10 @@ def _reproduce_module():
     experiments = importlib.import_module("train.experiments")
     found = os.path.dirname(os.path.abspath(experiments.__file__))
     if os.path.realpath(found) != os.path.realpath(os.path.join(root, "train", "experiments")):
-        raise SystemExit(f"kbm reproduce: error: 'train.experiments' was imported from {found}, not from the checkout "
-                         f"{root}; run kbm reproduce from the repository root")
+        raise SystemExit(
+            f"kbm reproduce: error: 'train.experiments' was imported from {found}, not from the checkout "
+            f"{root}; run kbm reproduce from the repository root"
+        )
     return importlib.import_module("train.experiments.reproduce")
 
 
@@ -119,8 +126,11 @@ def _lightning_cli(command: str, args: list[str] | None) -> None:
         def add_arguments_to_parser(self, parser):
             # CSVLogger / TensorBoardLogger write where the trainer's default_root_dir says (as Lightning's
             # default logger does), so one option moves the whole run.
-            parser.link_arguments("trainer.default_root_dir", "trainer.logger.init_args.save_dir",
-                                  compute_fn=lambda root: os.getcwd() if root is None else root)
+            parser.link_arguments(
+                "trainer.default_root_dir",
+                "trainer.logger.init_args.save_dir",
+                compute_fn=lambda root: os.getcwd() if root is None else root,
+            )
 
     KBMLightningCLI(
         L.LightningModule,

@@ -22,6 +22,7 @@ Every method takes any number of leading batch dimensions and returns the inputs
 the inputs of one call share one shape. An unfitted learned model raises
 :class:`~kbm_torch.exceptions.NotFittedError`.
 """
+
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable

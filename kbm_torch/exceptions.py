@@ -4,6 +4,7 @@ The bottom layer of the package: it imports nothing from ``kbm_torch``. Every ``
 carries a :class:`FitStatus` in its ``status`` attribute (theseus' pattern: a status enum on an info
 record), so a caller can test ``model.fit_info_.status is FitStatus.CONVERGED`` on any model.
 """
+
 from __future__ import annotations
 
 import enum

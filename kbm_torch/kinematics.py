@@ -22,6 +22,7 @@ Meanings (identical in every implementer):
 ``d forward / d theta`` (``(..., out_features, dof)``), which for a 12-output model is the derivative of
 the unprojected features, not a geometric Jacobian.
 """
+
 from __future__ import annotations
 
 import math
@@ -96,7 +97,9 @@ def default_joint_limits(dof: int, *, dtype: DType = None, device: Device = None
     return row.expand(dof, 2).clone()
 
 
-def check_joint_limits(limits: ArrayLike | None, dof: int, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
+def check_joint_limits(
+    limits: ArrayLike | None, dof: int, *, dtype: DType = None, device: Device = None
+) -> torch.Tensor:
     """Validate joint limits: ``(dof, 2)`` finite ``[lower, upper]`` with ``lower <= upper``.
 
     Args:
@@ -110,7 +113,9 @@ def check_joint_limits(limits: ArrayLike | None, dof: int, *, dtype: DType = Non
         return default_joint_limits(dof, dtype=dtype, device=device)
     lim = torch.as_tensor(limits).to(dtype=dtype or torch.get_default_dtype(), device=device)
     if lim.shape != (dof, 2):
-        raise ValueError(f"expected joint_limits of shape ({dof}, 2) ([lower, upper] per joint), got {tuple(lim.shape)}")
+        raise ValueError(
+            f"expected joint_limits of shape ({dof}, 2) ([lower, upper] per joint), got {tuple(lim.shape)}"
+        )
     if not bool(torch.isfinite(lim).all()):
         raise ValueError("joint_limits must be finite; use [-pi, pi] (or the stroke) for unlimited joints")
     if bool((lim[:, 0] > lim[:, 1]).any()):

@@ -4,6 +4,7 @@ One definition each, shared by the quickstart, the baseline comparison, the data
 thesis reproductions (``train/experiments``), so that "mean error [mm]" and "nMSE" mean the same
 number everywhere.
 """
+
 from __future__ import annotations
 
 import torch
@@ -15,8 +16,9 @@ def _check_pair(pred: torch.Tensor, target: torch.Tensor, what: str) -> None:
     if not (isinstance(pred, torch.Tensor) and isinstance(target, torch.Tensor)):
         raise TypeError(f"expected pred and target as tensors, got {type(pred).__name__} and {type(target).__name__}")
     if pred.shape != target.shape or pred.ndim < 1:
-        raise ValueError(f"expected pred and target of the same shape {what}, got {tuple(pred.shape)} and "
-                         f"{tuple(target.shape)}")
+        raise ValueError(
+            f"expected pred and target of the same shape {what}, got {tuple(pred.shape)} and {tuple(target.shape)}"
+        )
 
 
 def position_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -64,8 +66,9 @@ def error_summary(err: torch.Tensor) -> dict:
     return {"mean": float(err.mean()), "rms": float(err.pow(2).mean().sqrt()), "max": float(err.max())}
 
 
-def nmse(pred: torch.Tensor, target: torch.Tensor, var: torch.Tensor | None = None, *,
-         correction: int = 0) -> torch.Tensor:
+def nmse(
+    pred: torch.Tensor, target: torch.Tensor, var: torch.Tensor | None = None, *, correction: int = 0
+) -> torch.Tensor:
     """Normalised mean squared error per output: ``mean_i (pred_ij - target_ij)^2 / var_j``.
 
     Args:
@@ -86,8 +89,9 @@ def nmse(pred: torch.Tensor, target: torch.Tensor, var: torch.Tensor | None = No
     """
     _check_pair(pred, target, "(n, out)")
     if pred.ndim != 2:
-        raise ValueError(f"expected pred and target of the same shape (n, out), got {tuple(pred.shape)} and "
-                         f"{tuple(target.shape)}")
+        raise ValueError(
+            f"expected pred and target of the same shape (n, out), got {tuple(pred.shape)} and {tuple(target.shape)}"
+        )
     if correction not in (0, 1):
         raise ValueError(f"expected correction 0 (population) or 1 (sample variance), got {correction!r}")
     if pred.shape[0] < 2 and var is None:

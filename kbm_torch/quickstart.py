@@ -17,6 +17,7 @@ the plot). Runs in about a minute on 2 CPU cores; no files needed. Needs no Ligh
 
 (``python train/quickstart.py`` from a clone runs the same.)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -96,7 +97,9 @@ def main(argv=None) -> dict:
     learners = {
         "KBM LLMS": lambda: KBM(DOF, 3, dtype=torch.float64).fit(theta, x),
         "KBM ridge (trig, 1e-4)": lambda: KBM(DOF, 3, dtype=torch.float64).fit(theta, x, ridge=1e-4),
-        "KBM PLS-1 (e_max = noise)": lambda: KBM(DOF, 3, dtype=torch.float64).fit(theta, x, method="pls", e_max=per_coord_noise),
+        "KBM PLS-1 (e_max = noise)": lambda: KBM(DOF, 3, dtype=torch.float64).fit(
+            theta, x, method="pls", e_max=per_coord_noise
+        ),
         "MLP 2x128": lambda: MLPRegressor(hidden=128, seed=args.seed, time_limit=args.mlp_seconds).fit(theta, x),
     }
     results, models = {}, {}
@@ -117,16 +120,26 @@ def main(argv=None) -> dict:
     print(f"{'(joint noise itself)':28s} {'':>8s} {noise_err['mean']:12.1f} {noise_err['rms']:11.1f}")
     for name, r in results.items():
         i, e = r["interpolation"], r["extrapolation"]
-        print(f"{name:28s} {r['fit_seconds']:8.2f} {i['mean']:12.1f} {i['rms']:11.1f} {e['mean']:12.1f} {e['rms']:11.1f}")
+        print(
+            f"{name:28s} {r['fit_seconds']:8.2f} {i['mean']:12.1f} {i['rms']:11.1f} {e['mean']:12.1f} {e['rms']:11.1f}"
+        )
 
     summary = {
-        "setup": {"dof": DOF, "samples": args.samples, "noise_deg": args.noise_deg, "train_box_deg": 45, "seed": args.seed},
+        "setup": {
+            "dof": DOF,
+            "samples": args.samples,
+            "noise_deg": args.noise_deg,
+            "train_box_deg": 45,
+            "seed": args.seed,
+        },
         "noise_induced_error_mm": noise_err,
         "learners": results,
     }
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     if not args.no_plot:
-        sweeps = {name: one_joint_sweep(m, arm, torch.Generator().manual_seed(args.seed + 1)) for name, m in models.items()}
+        sweeps = {
+            name: one_joint_sweep(m, arm, torch.Generator().manual_seed(args.seed + 1)) for name, m in models.items()
+        }
         summary["one_joint_sweep_mean_error_mm"] = {k: dict(zip(*v)) for k, v in sweeps.items()}
         _plot(sweeps, noise_err["mean"], args, f"{args.out}.png")
         print(f"\nplot: {args.out}.png")

@@ -11,6 +11,7 @@ exactly. :func:`project_to_so3_naive` is that plain-autograd version, kept as th
 ``H Omega + Omega H = A - A^T``, ``A = R^T dM``; in the basis of V that is
 ``Omega'_ij = B_ij / (h_i + h_j)``, defined whenever ``h_i + h_j != 0`` (always near a rotation).
 """
+
 from __future__ import annotations
 
 import torch
@@ -117,9 +118,7 @@ def features_to_pose(features: torch.Tensor) -> torch.Tensor:
     """``(..., 12)`` rows of ``[R | p]`` -> proper ``(..., 4, 4)`` poses, the rotation projected by
     :func:`project_to_so3` (differentiable, also at exact rotations)."""
     if features.shape[-1:] != (FEATURES,):
-        raise ValueError(
-            f"expected pose features of shape (..., 12) (rows of [R | p]), got {tuple(features.shape)}"
-        )
+        raise ValueError(f"expected pose features of shape (..., 12) (rows of [R | p]), got {tuple(features.shape)}")
     m = features.reshape(*features.shape[:-1], 3, 4)
     top = torch.cat((project_to_so3(m[..., :3]), m[..., 3:]), dim=-1)  # (..., 3, 4)
     bottom = torch.zeros(*features.shape[:-1], 1, 4, dtype=features.dtype, device=features.device)
@@ -339,9 +338,15 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
     two_s = 2.0 / (q * q).sum(-1)
     m = torch.stack(
         (
-            1 - two_s * (y * y + z * z), two_s * (x * y - z * w), two_s * (x * z + y * w),
-            two_s * (x * y + z * w), 1 - two_s * (x * x + z * z), two_s * (y * z - x * w),
-            two_s * (x * z - y * w), two_s * (y * z + x * w), 1 - two_s * (x * x + y * y),
+            1 - two_s * (y * y + z * z),
+            two_s * (x * y - z * w),
+            two_s * (x * z + y * w),
+            two_s * (x * y + z * w),
+            1 - two_s * (x * x + z * z),
+            two_s * (y * z - x * w),
+            two_s * (x * z - y * w),
+            two_s * (y * z + x * w),
+            1 - two_s * (x * x + y * y),
         ),
         dim=-1,
     )

@@ -9,6 +9,7 @@ Coriolis torques against the Christoffel symbols of ``M``, and the errors.
 The learned models are fitted to a 2-joint rigid-body system with friction that lies inside all
 their function spaces (``M``, ``V`` of the serial-chain orders), so they are exact on it.
 """
+
 import math
 import warnings
 
@@ -27,7 +28,9 @@ FV, FC = (0.5, 0.2), (0.3, 0.1)  # viscous and Coulomb friction of the toy syste
 def _states(shape, dof, dtype, seed=0, device="cpu"):
     gen = torch.Generator().manual_seed(seed)
     scale = torch.tensor([2.0, 1.0, 2.0], dtype=F64)[:, None]
-    q, qd, qdd = (torch.rand(3, *shape, dof, generator=gen, dtype=F64) * 2 - 1) * scale.reshape(3, *([1] * len(shape)), 1)
+    q, qd, qdd = (torch.rand(3, *shape, dof, generator=gen, dtype=F64) * 2 - 1) * scale.reshape(
+        3, *([1] * len(shape)), 1
+    )
     return [x.to(dtype=dtype, device=device) for x in (q, qd, qdd)]
 
 
@@ -72,8 +75,13 @@ class DynamicsContract:
         model = self.make(dtype)
         q, qd, qdd = _states(shape, self.dof, dtype)
         d = self.dof
-        for value, tail in ((model.predict(q, qd, qdd), (d,)), (model.mass_matrix(q), (d, d)), (model.gravity(q), (d,)),
-                            (model.coriolis(q, qd), (d,)), (model.friction_torque(qd), (d,))):
+        for value, tail in (
+            (model.predict(q, qd, qdd), (d,)),
+            (model.mass_matrix(q), (d, d)),
+            (model.gravity(q), (d,)),
+            (model.coriolis(q, qd), (d,)),
+            (model.friction_torque(qd), (d,)),
+        ):
             assert value.shape == (*shape, *tail) and value.dtype == dtype
 
     @pytest.mark.parametrize("dtype", DTYPES)
@@ -165,8 +173,13 @@ class DynamicsContract:
             model.predict(q, torch.zeros(5, self.dof, dtype=F64), q)
         bad = q.clone()
         bad[0, 0] = float("nan")
-        for call in (lambda: model.predict(bad, q, q), lambda: model.mass_matrix(bad), lambda: model.gravity(bad),
-                     lambda: model.coriolis(q, bad), lambda: model.friction_torque(bad)):
+        for call in (
+            lambda: model.predict(bad, q, q),
+            lambda: model.mass_matrix(bad),
+            lambda: model.gravity(bad),
+            lambda: model.coriolis(q, bad),
+            lambda: model.friction_torque(bad),
+        ):
             with pytest.raises(ValueError, match="NaN|finite"):
                 call()
 
@@ -175,8 +188,14 @@ class DynamicsContract:
             pytest.skip("the rigid-body model needs no fit")
         model = self.make_unfitted()
         q = torch.zeros(3, self.dof, dtype=F64)
-        for call in (lambda: model.predict(q, q, q), lambda: model(q, q, q), lambda: model.mass_matrix(q),
-                     lambda: model.gravity(q), lambda: model.coriolis(q, q), lambda: model.friction_torque(q)):
+        for call in (
+            lambda: model.predict(q, q, q),
+            lambda: model(q, q, q),
+            lambda: model.mass_matrix(q),
+            lambda: model.gravity(q),
+            lambda: model.coriolis(q, q),
+            lambda: model.friction_torque(q),
+        ):
             with pytest.raises(NotFittedError, match="not fitted yet"):
                 call()
 
@@ -244,8 +263,11 @@ def _lagrangian():
     return LagrangianDBM(2, friction=True, dtype=F64)
 
 
-_FITTED = {"dbm": _fitted(_dbm, method="lstsq"), "kernel": _fitted(_serial_dbm, method="kernel", ridge=1e-12),
-           "lagrangian": _fitted(_lagrangian)}
+_FITTED = {
+    "dbm": _fitted(_dbm, method="lstsq"),
+    "kernel": _fitted(_serial_dbm, method="kernel", ridge=1e-12),
+    "lagrangian": _fitted(_lagrangian),
+}
 
 
 class TestDBM(DynamicsContract):
@@ -320,10 +342,11 @@ def test_robot_friction_is_zero_and_coupled_robots_refuse_dynamics():
     q, qd, qdd = _states((4,), 3, F64)
     assert torch.equal(robot.friction_torque(qd), torch.zeros_like(qd))
     torch.testing.assert_close(robot.predict(q, qd, qdd), robot.inverse_dynamics(q, qd, qdd), atol=0, rtol=0)
-    mimic = ELBOW_URDF.replace('<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>\n'
-                               '  <joint name="tool_joint"',
-                               '<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/>'
-                               '<mimic joint="j2" multiplier="-1"/></joint>\n  <joint name="tool_joint"')
+    mimic = ELBOW_URDF.replace(
+        '<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>\n  <joint name="tool_joint"',
+        '<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/>'
+        '<mimic joint="j2" multiplier="-1"/></joint>\n  <joint name="tool_joint"',
+    )
     coupled = from_urdf(mimic, "tool", dtype=F64)
     assert coupled.is_coupled and coupled.dof == 2
     for call in (lambda: coupled.predict(q[:, :2], qd[:, :2], qdd[:, :2]), lambda: coupled.friction_torque(qd[:, :2])):
@@ -335,12 +358,14 @@ def test_the_core_package_needs_no_pinocchio():
     import subprocess
     import sys
 
-    code = ("import sys; sys.modules['pinocchio'] = None\n"
-            "import kbm_torch, kbm_torch.dynamics, kbm_torch.robots.dynamics\n"
-            "from kbm_torch.robots import thesis_arm\n"
-            "r = thesis_arm(2)\n"
-            "try:\n    r.mass_matrix([0.0, 0.0])\nexcept ImportError as e:\n    assert 'Pinocchio' in str(e)\n"
-            "else:\n    raise SystemExit('expected ImportError')\n")
+    code = (
+        "import sys; sys.modules['pinocchio'] = None\n"
+        "import kbm_torch, kbm_torch.dynamics, kbm_torch.robots.dynamics\n"
+        "from kbm_torch.robots import thesis_arm\n"
+        "r = thesis_arm(2)\n"
+        "try:\n    r.mass_matrix([0.0, 0.0])\nexcept ImportError as e:\n    assert 'Pinocchio' in str(e)\n"
+        "else:\n    raise SystemExit('expected ImportError')\n"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

@@ -1,4 +1,5 @@
 """The core imports without the optional extras (Lightning, matplotlib, Pinocchio, scikit-learn)."""
+
 import subprocess
 import sys
 

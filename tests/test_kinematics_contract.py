@@ -5,6 +5,7 @@ Each implementer (Robot, a 12-output KBM, a 3-output KBM, a ComposedKBM) subclas
 shapes, dtype/device, the consistency of the methods, and ``pose_jacobian`` against
 ``torch.func.jacrev`` of the pose through the SO(3) log map and against central differences.
 """
+
 import math
 
 import pytest
@@ -173,7 +174,7 @@ _ARM3 = thesis_arm(3, dtype=F64)
 
 
 def _exact_kbm(robot, out):
-    n = 3 ** robot.dof * 2
+    n = 3**robot.dof * 2
     theta = _angles((n,), robot.dof, F64, seed=11)
     target = robot.position(theta) if out == 3 else robot.pose(theta)[..., :3, :].reshape(n, 12)
     return KBM(robot.dof, out, joint_limits=robot.joint_limits, dtype=F64).fit(theta, target)

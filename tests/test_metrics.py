@@ -1,4 +1,5 @@
 """kbm_torch.metrics against obvious per-element loops, and its input checks."""
+
 import math
 
 import pytest
@@ -38,8 +39,9 @@ def test_position_error_matches_a_loop(dtype, batch):
     assert e.shape == batch and e.dtype == dtype
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     assert torch.allclose(e.double(), _position_error_loop(pred, target), atol=tol, rtol=tol)
-    assert torch.allclose(position_error_mm(pred, target).double(), 1000.0 * _position_error_loop(pred, target),
-                          atol=1000 * tol, rtol=tol)
+    assert torch.allclose(
+        position_error_mm(pred, target).double(), 1000.0 * _position_error_loop(pred, target), atol=1000 * tol, rtol=tol
+    )
 
 
 def test_position_error_in_mm_of_a_3_4_5_triangle():
@@ -82,7 +84,10 @@ def test_nmse_matches_a_loop(dtype, correction):
 def test_nmse_correction_is_torch_var():
     """correction=0 is the dataset protocol's population variance, 1 the sample variance of Fig. 6.9/6.10."""
     g = torch.Generator().manual_seed(2)
-    target, pred = torch.randn(50, 3, generator=g, dtype=torch.float64), torch.randn(50, 3, generator=g, dtype=torch.float64)
+    target, pred = (
+        torch.randn(50, 3, generator=g, dtype=torch.float64),
+        torch.randn(50, 3, generator=g, dtype=torch.float64),
+    )
     mse = (pred - target).pow(2).mean(0)
     assert torch.equal(nmse(pred, target), mse / target.var(0, unbiased=False))
     assert torch.equal(nmse(pred, target, correction=1), mse / target.var(dim=0))
@@ -95,7 +100,9 @@ def test_nmse_correction_is_torch_var():
 def test_nmse_with_a_given_variance_and_its_errors():
     target = torch.tensor([[1.0, 0.0], [3.0, 2.0], [5.0, 4.0]], dtype=torch.float64)
     pred = torch.tensor([[2.0, 0.0], [3.0, 1.0], [4.0, 4.0]], dtype=torch.float64)
-    assert torch.allclose(nmse(pred, target, torch.tensor([2.0 / 3, 1.0])), torch.tensor([1.0, 1.0 / 3], dtype=torch.float64))
+    assert torch.allclose(
+        nmse(pred, target, torch.tensor([2.0 / 3, 1.0])), torch.tensor([1.0, 1.0 / 3], dtype=torch.float64)
+    )
     with pytest.raises(ValueError, match=r"expected var of shape \(2,\), got \(3,\)"):
         nmse(pred, target, torch.ones(3))
     with pytest.raises(ValueError, match="same shape"):

@@ -1,14 +1,14 @@
 """Issue 13, "no silent garbage": regression tests for the data, robot-coupling, DBM-size, input-dtype
 and command-line cases. Each test is named after its case and failed before its fix."""
-import math
+
+import pathlib
 import re
 import time
-import tomllib
-import pathlib
 import warnings
 
 import numpy as np
 import pytest
+import tomllib
 import torch
 
 from kbm_torch import KBM
@@ -25,34 +25,44 @@ def _link(name):
 
 
 def _joint(name, kind, parent, child, xyz, axis="0 0 1", mimic=""):
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="{axis}"/>'
-            f'<limit lower="-2" upper="2" effort="1" velocity="1"/>{mimic}</joint>')
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="{axis}"/>'
+        f'<limit lower="-2" upper="2" effort="1" velocity="1"/>{mimic}</joint>'
+    )
 
 
 def two_link_urdf(length: float) -> str:
     """A planar 2R arm whose second link is ``length`` metres long."""
-    return ('<robot name="r2">' + "".join(_link(n) for n in ("base", "l1", "l2", "tip"))
-            + _joint("j1", "revolute", "base", "l1", "0 0 0.1")
-            + _joint("j2", "revolute", "l1", "l2", "0.3 0 0")
-            + f'<joint name="jt" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="{length} 0 0"/></joint>'
-            + "</robot>")
+    return (
+        '<robot name="r2">'
+        + "".join(_link(n) for n in ("base", "l1", "l2", "tip"))
+        + _joint("j1", "revolute", "base", "l1", "0 0 0.1")
+        + _joint("j2", "revolute", "l1", "l2", "0.3 0 0")
+        + f'<joint name="jt" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="{length} 0 0"/></joint>'
+        + "</robot>"
+    )
 
 
 # A revolute joint, then a prismatic one (the case-10 arm).
-PRISMATIC_URDF = ('<robot name="rp">' + "".join(_link(n) for n in ("base", "l1", "l2", "tip"))
-                  + _joint("shoulder", "revolute", "base", "l1", "0 0 0.1")
-                  + _joint("slide", "prismatic", "l1", "l2", "0.3 0 0", axis="1 0 0")
-                  + '<joint name="jt" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="0.1 0 0"/></joint>'
-                  + "</robot>")
+PRISMATIC_URDF = (
+    '<robot name="rp">'
+    + "".join(_link(n) for n in ("base", "l1", "l2", "tip"))
+    + _joint("shoulder", "revolute", "base", "l1", "0 0 0.1")
+    + _joint("slide", "prismatic", "l1", "l2", "0.3 0 0", axis="1 0 0")
+    + '<joint name="jt" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="0.1 0 0"/></joint>'
+    + "</robot>"
+)
 
 # A revolute joint "j2" whose mimic "jp" on the path is prismatic: j2 drives a prismatic path joint.
-MIMIC_PRISMATIC_URDF = ('<robot name="rm">' + "".join(_link(n) for n in ("base", "l1", "l2", "l3"))
-                        + _joint("j1", "revolute", "base", "l1", "0 0 0.1")
-                        + _joint("j2", "revolute", "l1", "l2", "0.3 0 0")
-                        + _joint("jp", "prismatic", "l2", "l3", "0.2 0 0", axis="1 0 0",
-                                 mimic='<mimic joint="j2" multiplier="0.1"/>')
-                        + "</robot>")
+MIMIC_PRISMATIC_URDF = (
+    '<robot name="rm">'
+    + "".join(_link(n) for n in ("base", "l1", "l2", "l3"))
+    + _joint("j1", "revolute", "base", "l1", "0 0 0.1")
+    + _joint("j2", "revolute", "l1", "l2", "0.3 0 0")
+    + _joint("jp", "prismatic", "l2", "l3", "0.2 0 0", axis="1 0 0", mimic='<mimic joint="j2" multiplier="0.1"/>')
+    + "</robot>"
+)
 
 
 # ------------------------------------------------------------------ case 7: the cache follows the URDF
@@ -60,8 +70,16 @@ def test_case07_simulated_cache_is_keyed_by_urdf_content(tmp_path):
     from kbm_torch.lightning import SimulatedRobotDataModule
 
     urdf, cache = tmp_path / "arm.urdf", tmp_path / "cache"
-    kw = dict(robot="urdf", urdf=str(urdf), end_link="tip", dof=2, train_size=20, val_size=5, test_size=5,
-              cache_dir=str(cache))
+    kw = dict(
+        robot="urdf",
+        urdf=str(urdf),
+        end_link="tip",
+        dof=2,
+        train_size=20,
+        val_size=5,
+        test_size=5,
+        cache_dir=str(cache),
+    )
     urdf.write_text(two_link_urdf(0.1))
     first = SimulatedRobotDataModule(**kw)
     first.setup()
@@ -162,12 +180,16 @@ def test_case10_composed_kbm_fit_independent_refuses_a_prismatic_arm():
 
 
 # -------------------------------------------------- case 13: DBM size checked before allocating
-@pytest.mark.parametrize("make", [
-    lambda: __import__("kbm_torch").DBM(12),
-    lambda: __import__("kbm_torch").DBM(30),
-    lambda: __import__("kbm_torch").DBM(10, dtype=torch.float64),
-    lambda: __import__("kbm_torch").LagrangianDBM(20),
-], ids=["DBM12", "DBM30", "DBM10_f64", "LagrangianDBM20"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: __import__("kbm_torch").DBM(12),
+        lambda: __import__("kbm_torch").DBM(30),
+        lambda: __import__("kbm_torch").DBM(10, dtype=torch.float64),
+        lambda: __import__("kbm_torch").LagrangianDBM(20),
+    ],
+    ids=["DBM12", "DBM30", "DBM10_f64", "LagrangianDBM20"],
+)
 def test_case13_oversized_dbm_raises_memory_error_before_allocating(make):
     t0 = time.perf_counter()
     with pytest.raises(MemoryError, match=r"GiB for its weights alone.*max_memory = 8 GiB.*max_memory="):
@@ -313,8 +335,11 @@ def test_case09_kbm_half_angle_and_composed_refuse_non_real_model_dtypes(dtype):
     from kbm_torch import HalfAngleKBM
     from kbm_torch.decomposition import ComposedKBM
 
-    for make in (lambda: KBM(2, 3, dtype=dtype), lambda: HalfAngleKBM(2, dtype=dtype),
-                 lambda: ComposedKBM(4, dtype=dtype)):
+    for make in (
+        lambda: KBM(2, 3, dtype=dtype),
+        lambda: HalfAngleKBM(2, dtype=dtype),
+        lambda: ComposedKBM(4, dtype=dtype),
+    ):
         with pytest.raises(TypeError, match="real floating model dtype"):
             make()
 

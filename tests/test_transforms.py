@@ -1,4 +1,5 @@
 """SO(3) log / exp, the right Jacobian inverse and the geometric Jacobian of a pose derivative."""
+
 import math
 
 import pytest
@@ -63,7 +64,9 @@ def test_right_jacobian_inverse_against_differences():
         num.append((plus - minus) / (2 * h))
     torch.testing.assert_close(so3_right_jacobian_inverse(phi), torch.stack(num, -1), atol=1e-7, rtol=0)
     small = so3_right_jacobian_inverse(torch.full((3,), 1e-7, dtype=F64))
-    torch.testing.assert_close(small, torch.eye(3, dtype=F64) + skew(torch.full((3,), 1e-7, dtype=F64)) / 2, atol=1e-14, rtol=0)
+    torch.testing.assert_close(
+        small, torch.eye(3, dtype=F64) + skew(torch.full((3,), 1e-7, dtype=F64)) / 2, atol=1e-14, rtol=0
+    )
 
 
 def test_twist_jacobian_of_a_rotation_about_a_moving_axis():

@@ -1,11 +1,19 @@
 """The SO(3) projection with its closed-form derivative, inverses, pose checks and errors."""
+
 import pytest
 import torch
 from torch.func import jacfwd, jacrev
 
 import kbm_torch
-from kbm_torch.transforms import check_poses, features_to_pose, inverse_se3, pose_error, pose_to_features
-from kbm_torch.transforms import project_to_so3, project_to_so3_jvp
+from kbm_torch.transforms import (
+    check_poses,
+    features_to_pose,
+    inverse_se3,
+    pose_error,
+    pose_to_features,
+    project_to_so3,
+    project_to_so3_jvp,
+)
 from kbm_torch.transforms import project_to_so3_naive as project_reference
 
 F64 = torch.float64

@@ -9,6 +9,7 @@ thesis's quotes live in the experiment modules (``THESIS`` in ``train/experiment
 Run as a script, this file's directory is on ``sys.path``, so the reproductions import as ``experiments``
 (and ``kbm_torch`` from the environment: ``pip install -e .`` in the clone).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,7 +54,9 @@ def _beyond(record: dict) -> bool:
     return record["thesis"]["figure"].startswith("beyond the thesis")
 
 
-def section(name: str, record: dict | None, records: dict, results_dir: str, out_dir: str) -> tuple[list[str], list[dict]]:
+def section(
+    name: str, record: dict | None, records: dict, results_dir: str, out_dir: str
+) -> tuple[list[str], list[dict]]:
     """Markdown lines of one figure and its comparison rows."""
     title = f"## {name}: {EXPERIMENTS[name][1]}"
     if record is None:
@@ -73,11 +76,15 @@ def section(name: str, record: dict | None, records: dict, results_dir: str, out
         f"| claim | thesis | ours | {'holds?' if _beyond(record) else 'reproduces?'} | note |",
         "|---|---|---|---|---|",
     ]
-    lines += [f"| {_cell(r['claim'])} | {_cell(r['thesis'])} | {_cell(r['ours'])} | **{r['reproduces']}** | {_cell(r['note'])} |"
-              for r in rows]
+    lines += [
+        f"| {_cell(r['claim'])} | {_cell(r['thesis'])} | {_cell(r['ours'])} | **{r['reproduces']}** | {_cell(r['note'])} |"
+        for r in rows
+    ]
     thesis = record["thesis"]
     lines += ["", f"The thesis ({thesis['figure']}): *{_cell(thesis['caption'])}*", ""]
-    lines += [f"> {_cell(q)}" + ("\n>" if i < len(thesis["quotes"]) - 1 else "") for i, q in enumerate(thesis["quotes"])]
+    lines += [
+        f"> {_cell(q)}" + ("\n>" if i < len(thesis["quotes"]) - 1 else "") for i, q in enumerate(thesis["quotes"])
+    ]
     lines += ["", "<details><summary>setup</summary>", "", *_setup_lines(record["setup"]), "", "</details>", ""]
     return lines, rows
 
@@ -116,13 +123,21 @@ def quaternion_section(path: str = QUATERNION_BENCH) -> list[str]:
     for r in rec["robots"]:
         for t in r["tests"].values():
             k, k9, h = t["kbm_quaternion"], t["kbm_rotation_entries"], t["half_angle"]
-            lines.append(f"| {r['robot']} | +-{t['range_deg']:g} deg | {k['quaternion_max']:.3g} / {k['quaternion_mean']:.3g} | "
-                         f"{k['rotation_deg_max']:.3g} | {k9['rotation_deg_max']:.3g} | {h['quaternion_max']:.3g} | "
-                         f"{h['rotation_deg_max']:.3g} |")
-    fits = "; ".join(f"{r['robot']}: KBM(dof, 4) {r['fit_s']['kbm_quaternion']:.2g} s, HalfAngleKBM "
-                     f"{r['fit_s']['half_angle']:.2g} s" for r in rec["robots"])
-    lines += ["", f"Fit times (HalfAngleKBM: QR of both parts, sign step included): {fits}. Verdict: the thesis's claim **does not hold** for the KBM basis; it holds for the "
-              "half-angle basis.", ""]
+            lines.append(
+                f"| {r['robot']} | +-{t['range_deg']:g} deg | {k['quaternion_max']:.3g} / {k['quaternion_mean']:.3g} | "
+                f"{k['rotation_deg_max']:.3g} | {k9['rotation_deg_max']:.3g} | {h['quaternion_max']:.3g} | "
+                f"{h['rotation_deg_max']:.3g} |"
+            )
+    fits = "; ".join(
+        f"{r['robot']}: KBM(dof, 4) {r['fit_s']['kbm_quaternion']:.2g} s, HalfAngleKBM {r['fit_s']['half_angle']:.2g} s"
+        for r in rec["robots"]
+    )
+    lines += [
+        "",
+        f"Fit times (HalfAngleKBM: QR of both parts, sign step included): {fits}. Verdict: the thesis's claim **does not hold** for the KBM basis; it holds for the "
+        "half-angle basis.",
+        "",
+    ]
     return lines
 
 
@@ -135,8 +150,10 @@ def render(records: dict, results_dir: str, out_path: str) -> str:
         lines, rows = section(name, records.get(name), records, results_dir, out_dir)
         body += lines
         counts = {v: sum(r["reproduces"] == v for r in rows) for v in ("yes", "no", "n/a")}
-        summary.append(f"| {name} | {records[name]['figure'] if name in records else '-'} | {counts['yes']} | "
-                       f"{counts['no']} | {counts['n/a']} |")
+        summary.append(
+            f"| {name} | {records[name]['figure'] if name in records else '-'} | {counts['yes']} | "
+            f"{counts['no']} | {counts['n/a']} |"
+        )
     head = [
         "# Thesis kinematics experiments (ch. 6.1 and 6.3) and dynamics experiments (ch. 6.2): reproduced",
         "",
@@ -159,7 +176,9 @@ def render(records: dict, results_dir: str, out_path: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="make_results.py", description="Write RESULTS.md from the experiment JSON files.")
-    p.add_argument("--results", default=os.path.join(HERE, "results"), help="directory of <name>.json (default train/results)")
+    p.add_argument(
+        "--results", default=os.path.join(HERE, "results"), help="directory of <name>.json (default train/results)"
+    )
     p.add_argument("--out", default=os.path.join(HERE, "RESULTS.md"), help="output file (default train/RESULTS.md)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):

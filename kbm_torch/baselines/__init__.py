@@ -10,10 +10,11 @@ For inverse dynamics: :class:`RigidBodyIdentification` (inertial parameters and 
 torques through Pinocchio's regressor, ``[dynamics]``) and :class:`TorchGPRegressor` (exact GPyTorch
 GP, ``[gp]``); ``MLPRegressor`` takes any ``(n, in) -> (n, out)`` data.
 """
+
 from .base import BaselineRegressor, Regressor
 from .calibration import DHCalibration, perturbed
-from .dynamics_id import RigidBodyIdentification
 from .dh_kinematics import PANDA_MODIFIED_DH, dh_positions
+from .dynamics_id import RigidBodyIdentification
 from .gp import GPRegressor
 from .gp_torch import TorchGPRegressor
 from .mixture import GMRRegressor

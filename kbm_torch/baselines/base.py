@@ -9,6 +9,7 @@ plain Python values), and ``describe()`` returns both with its ``name``.
 The libraries behind the baselines (scikit-learn, gmr, scipy) are optional extras: they are imported
 inside the functions that need them through :func:`require`, so ``import kbm_torch`` never loads them.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -37,7 +38,7 @@ class Regressor(Protocol):
     fit_seconds_: float
     params_: dict
 
-    def fit(self, theta: torch.Tensor, x: torch.Tensor) -> "Regressor":
+    def fit(self, theta: torch.Tensor, x: torch.Tensor) -> Regressor:
         """Learn ``theta (n, dof) -> x (n, out)``; returns ``self``."""
 
     def predict(self, theta: torch.Tensor) -> torch.Tensor:
@@ -87,7 +88,7 @@ class BaselineRegressor:
         self.params_: dict = {}
 
     # ---------------------------------------------------------------- public API
-    def fit(self, theta, x) -> "BaselineRegressor":
+    def fit(self, theta, x) -> BaselineRegressor:
         """Learn the map from joint angles to outputs.
 
         Args:
@@ -158,7 +159,9 @@ class BaselineRegressor:
         if x.dtype != theta.dtype:
             raise TypeError(f"theta has dtype {theta.dtype} but x has {x.dtype}; cast both to one dtype")
         if theta.shape[-1] == 0 or x.shape[-1] == 0:
-            raise ValueError(f"expected at least one joint and one output, got theta {tuple(theta.shape)}, x {tuple(x.shape)}")
+            raise ValueError(
+                f"expected at least one joint and one output, got theta {tuple(theta.shape)}, x {tuple(x.shape)}"
+            )
         theta = theta.reshape(-1, theta.shape[-1])
         x = x.reshape(-1, x.shape[-1])
         check_finite(theta, "theta")

@@ -26,6 +26,7 @@ curvature of that direction), ~1e-9 of the nominal error for a well-spread data 
 ``params_["identifiability"]`` lists the numerical rank of the data Jacobian at the solution and the
 parameters that dominate each null direction.
 """
+
 from __future__ import annotations
 
 import math
@@ -75,9 +76,20 @@ class DHCalibration(BaselineRegressor):
 
     name = "dh_calibration"
 
-    def __init__(self, nominal=None, *, convention: str | None = None, base=None, tool=None,
-                 fit_base: bool = False, fit_tool: bool = False, prior_weight: float = 1e-12,
-                 method: str = "lm", max_nfev: int = 200, rank_rtol: float = 1e-7):
+    def __init__(
+        self,
+        nominal=None,
+        *,
+        convention: str | None = None,
+        base=None,
+        tool=None,
+        fit_base: bool = False,
+        fit_tool: bool = False,
+        prior_weight: float = 1e-12,
+        method: str = "lm",
+        max_nfev: int = 200,
+        rank_rtol: float = 1e-7,
+    ):
         super().__init__()
         if nominal is None:
             raise ValueError(
@@ -135,15 +147,17 @@ class DHCalibration(BaselineRegressor):
 
     def _positions(self, theta: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         q = self._unpack(p)
-        return dh_positions(theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention,
-                            base=q["base"], tool=q["tool"])
+        return dh_positions(
+            theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention, base=q["base"], tool=q["tool"]
+        )
 
     def positions_and_jacobian(self, theta: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Positions ``(n, 3)`` and their Jacobian ``(n, 3, P)`` w.r.t. the parameter vector ``p (P,)``
         (order of :meth:`parameter_names`), analytic."""
         q = self._unpack(p)
-        pos, jac = dh_positions_and_jacobian(theta, q["a"], q["alpha"], q["d"], q["offset"],
-                                             convention=self.convention, base=q["base"], tool=q["tool"])
+        pos, jac = dh_positions_and_jacobian(
+            theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention, base=q["base"], tool=q["tool"]
+        )
         n4 = 4 * self.dof
         cols = [jac[..., :n4]]
         if self.fit_base:
@@ -162,9 +176,13 @@ class DHCalibration(BaselineRegressor):
     def _fit(self, theta: torch.Tensor, x: torch.Tensor) -> None:
         optimize = require("scipy.optimize", "the DH calibration baseline (scipy.optimize.least_squares)")
         if theta.shape[1] != self.dof:
-            raise ValueError(f"expected theta of shape (n, {self.dof}) (the nominal chain has {self.dof} joints), got {tuple(theta.shape)}")
+            raise ValueError(
+                f"expected theta of shape (n, {self.dof}) (the nominal chain has {self.dof} joints), got {tuple(theta.shape)}"
+            )
         if x.shape[1] != 3:
-            raise ValueError(f"DH calibration learns end-effector positions: expected x of shape (n, 3), got {tuple(x.shape)}")
+            raise ValueError(
+                f"DH calibration learns end-effector positions: expected x of shape (n, 3), got {tuple(x.shape)}"
+            )
         t = theta.detach().cpu().double()
         target = x.detach().cpu().double()
         n = t.shape[0]
@@ -193,9 +211,17 @@ class DHCalibration(BaselineRegressor):
                 "from the data and no prior: collect more samples or set prior_weight > 0"
             )
         tol = 1e-15
-        result = optimize.least_squares(lambda v: evaluate(v)[0], p0.numpy(), jac=lambda v: evaluate(v)[1],
-                                        method=self.method, x_scale="jac",
-                                        ftol=tol, xtol=tol, gtol=tol, max_nfev=self.max_nfev)
+        result = optimize.least_squares(
+            lambda v: evaluate(v)[0],
+            p0.numpy(),
+            jac=lambda v: evaluate(v)[1],
+            method=self.method,
+            x_scale="jac",
+            ftol=tol,
+            xtol=tol,
+            gtol=tol,
+            max_nfev=self.max_nfev,
+        )
         p = torch.from_numpy(result.x)
         self.result_ = result
         self._p = p
@@ -248,7 +274,9 @@ class DHCalibration(BaselineRegressor):
             raise ValueError(f"expected theta of shape (..., {self.dof}), got {tuple(theta.shape)}")
         flat = theta.reshape(-1, self.dof).detach().cpu().double()
         out = self._positions(flat, self._initial_vector())
-        return out.to(dtype=theta.dtype if theta.is_floating_point() else torch.float64, device=theta.device).reshape(*theta.shape[:-1], 3)
+        return out.to(dtype=theta.dtype if theta.is_floating_point() else torch.float64, device=theta.device).reshape(
+            *theta.shape[:-1], 3
+        )
 
 
 def _nominal_dh(nominal) -> tuple[dict, str, object]:

@@ -11,6 +11,7 @@ last frame. :data:`PANDA_MODIFIED_DH` is the Franka Emika Panda's table from the
 (flange ``panda_link8`` = tool point ``(0, 0, 0.107)``); it matches
 :func:`kbm_torch.robots.panda` (example-robot-data URDF) to float64 rounding (tests/baselines).
 """
+
 from __future__ import annotations
 
 import math
@@ -62,8 +63,17 @@ def dh_link_transforms(theta: torch.Tensor, a, alpha, d, offset, convention: str
     return torch.cat((top, last), dim=-2)
 
 
-def dh_positions(theta: torch.Tensor, a, alpha, d, offset, *, convention: str = "standard",
-                 base: torch.Tensor | None = None, tool: torch.Tensor | None = None) -> torch.Tensor:
+def dh_positions(
+    theta: torch.Tensor,
+    a,
+    alpha,
+    d,
+    offset,
+    *,
+    convention: str = "standard",
+    base: torch.Tensor | None = None,
+    tool: torch.Tensor | None = None,
+) -> torch.Tensor:
     """End-effector positions of a DH chain, ``(n, dof) -> (n, 3)``; differentiable in every argument.
 
     Args:
@@ -87,8 +97,17 @@ def dh_positions(theta: torch.Tensor, a, alpha, d, offset, *, convention: str = 
     return pose[:, :3, 3] + pose[:, :3, :3] @ tool
 
 
-def dh_positions_and_jacobian(theta: torch.Tensor, a, alpha, d, offset, *, convention: str = "standard",
-                              base: torch.Tensor | None = None, tool: torch.Tensor | None = None):
+def dh_positions_and_jacobian(
+    theta: torch.Tensor,
+    a,
+    alpha,
+    d,
+    offset,
+    *,
+    convention: str = "standard",
+    base: torch.Tensor | None = None,
+    tool: torch.Tensor | None = None,
+):
     """Positions and their analytic derivatives with respect to the DH parameters and the tool point.
 
     The classical identification Jacobian: each parameter moves the end effector ``p`` by a
@@ -155,11 +174,14 @@ def rotvec_left_jacobian(r: torch.Tensor) -> torch.Tensor:
 def skew(v: torch.Tensor) -> torch.Tensor:
     """``[v]_x``, ``(..., 3) -> (..., 3, 3)``: ``[v]_x w = v x w``."""
     zero = torch.zeros_like(v[..., 0])
-    return torch.stack((
-        torch.stack((zero, -v[..., 2], v[..., 1]), dim=-1),
-        torch.stack((v[..., 2], zero, -v[..., 0]), dim=-1),
-        torch.stack((-v[..., 1], v[..., 0], zero), dim=-1),
-    ), dim=-2)
+    return torch.stack(
+        (
+            torch.stack((zero, -v[..., 2], v[..., 1]), dim=-1),
+            torch.stack((v[..., 2], zero, -v[..., 0]), dim=-1),
+            torch.stack((-v[..., 1], v[..., 0], zero), dim=-1),
+        ),
+        dim=-2,
+    )
 
 
 def rotvec_to_rotmat(r: torch.Tensor) -> torch.Tensor:

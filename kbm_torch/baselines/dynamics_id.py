@@ -11,6 +11,7 @@ stacked system is solved by SVD (``gelsd``), not through the normal equations.
 
 Needs a URDF with inertias and Pinocchio (``pip install "kbm_torch[dynamics]"``).
 """
+
 from __future__ import annotations
 
 import time
@@ -73,8 +74,17 @@ class RigidBodyIdentification:
 
     name = "rigid_body_id"
 
-    def __init__(self, robot, *, friction=("viscous", "coulomb", "offset"), ridge: float = 0.0, prior: str = "nominal",
-                 normalise: bool = True, rtol: float = 1e-10, chunk_size: int = 4096):
+    def __init__(
+        self,
+        robot,
+        *,
+        friction=("viscous", "coulomb", "offset"),
+        ridge: float = 0.0,
+        prior: str = "nominal",
+        normalise: bool = True,
+        rtol: float = 1e-10,
+        chunk_size: int = 4096,
+    ):
         bad = [t for t in friction if t not in FRICTION_TERMS]
         if bad or len(set(friction)) != len(tuple(friction)):
             raise ValueError(f"expected friction as distinct terms from {FRICTION_TERMS}, got {friction!r}")
@@ -86,7 +96,13 @@ class RigidBodyIdentification:
             raise ValueError(f"expected chunk_size as an int > 0, got {chunk_size!r}")
         self.robot = robot
         self.friction = tuple(friction)
-        self.ridge, self.prior, self.normalise, self.rtol, self.chunk_size = float(ridge), prior, bool(normalise), float(rtol), chunk_size
+        self.ridge, self.prior, self.normalise, self.rtol, self.chunk_size = (
+            float(ridge),
+            prior,
+            bool(normalise),
+            float(rtol),
+            chunk_size,
+        )
         self.dof = robot.dof
         self.n_parameters = 10 * self.dof + self.dof * len(self.friction)
         self.theta_ = None
@@ -109,7 +125,11 @@ class RigidBodyIdentification:
     def _inputs(self, **arrays):
         out, first = [], None
         for name, x in arrays.items():
-            x = as_tensor(x, name=name, dtype=torch.float64) if first is None else as_tensor(x, name=name, like=first, owner="q")
+            x = (
+                as_tensor(x, name=name, dtype=torch.float64)
+                if first is None
+                else as_tensor(x, name=name, like=first, owner="q")
+            )
             if x.ndim != 2:
                 raise ValueError(f"expected {name} of shape (n, {self.dof}), got {tuple(x.shape)}")
             check_last_dim(x, self.dof, name, "one column per joint")
@@ -121,7 +141,7 @@ class RigidBodyIdentification:
         return out
 
     # ------------------------------------------------------------------ API
-    def fit(self, q, qd, qdd, tau) -> "RigidBodyIdentification":
+    def fit(self, q, qd, qdd, tau) -> RigidBodyIdentification:
         """Identify ``[theta; phi]`` from samples.
 
         Args:
@@ -159,7 +179,7 @@ class RigidBodyIdentification:
         sv = torch.linalg.svdvals(a)
         self.rank_ = int((sv > 1e-8 * float(sv.max())).sum())
         self.prior_ = prior
-        self.theta_, self.phi_ = sol[: 10 * self.dof], sol[10 * self.dof:]
+        self.theta_, self.phi_ = sol[: 10 * self.dof], sol[10 * self.dof :]
         self.n_samples_ = n
         self.fit_seconds_ = time.perf_counter() - start
         return self
@@ -177,13 +197,32 @@ class RigidBodyIdentification:
             raise NotFittedError("RigidBodyIdentification is not fitted yet: call fit(q, qd, qdd, tau) first")
         q, qd, qdd = self._inputs(q=q, qd=qd, qdd=qdd)
         sol = torch.cat([self.theta_, self.phi_])
-        out = torch.cat([self.regressor(q[i:i + self.chunk_size], qd[i:i + self.chunk_size], qdd[i:i + self.chunk_size]) @ sol
-                         for i in range(0, q.shape[0], self.chunk_size)]) if q.shape[0] else torch.zeros(0, self.dof, dtype=torch.float64)
+        out = (
+            torch.cat(
+                [
+                    self.regressor(
+                        q[i : i + self.chunk_size], qd[i : i + self.chunk_size], qdd[i : i + self.chunk_size]
+                    )
+                    @ sol
+                    for i in range(0, q.shape[0], self.chunk_size)
+                ]
+            )
+            if q.shape[0]
+            else torch.zeros(0, self.dof, dtype=torch.float64)
+        )
         return out.to(dtype=q.dtype, device=q.device)
 
     def describe(self) -> dict:
         """``{"name", "fit_seconds", "params"}`` (params: options, rank, parameter count)."""
-        return {"name": self.name, "fit_seconds": self.fit_seconds_,
-                "params": {"friction": list(self.friction), "ridge": self.ridge, "prior": self.prior,
-                           "normalise": self.normalise, "n_parameters": self.n_parameters,
-                           "rank": getattr(self, "rank_", None)}}
+        return {
+            "name": self.name,
+            "fit_seconds": self.fit_seconds_,
+            "params": {
+                "friction": list(self.friction),
+                "ridge": self.ridge,
+                "prior": self.prior,
+                "normalise": self.normalise,
+                "n_parameters": self.n_parameters,
+                "rank": getattr(self, "rank_", None),
+            },
+        }

@@ -12,6 +12,7 @@ An exact GP stores and factorises the ``n x n`` kernel matrix: ``O(n^3)`` time, 
 Above ``max_samples`` (default 5000) :meth:`GPRegressor.fit` refuses, unless ``subsample=True``, which
 fits on a seeded random subset of ``max_samples`` samples and warns.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -46,9 +47,17 @@ class GPRegressor(BaselineRegressor):
 
     name = "gp"
 
-    def __init__(self, n_restarts_optimizer: int = 2, max_samples: int = 5000, subsample: bool = False,
-                 constant_bounds=(1e-3, 1e3), length_scale_bounds=(1e-2, 1e3), noise_bounds=(1e-10, 1.0),
-                 alpha: float = 1e-10, seed: int = 0):
+    def __init__(
+        self,
+        n_restarts_optimizer: int = 2,
+        max_samples: int = 5000,
+        subsample: bool = False,
+        constant_bounds=(1e-3, 1e3),
+        length_scale_bounds=(1e-2, 1e3),
+        noise_bounds=(1e-10, 1.0),
+        alpha: float = 1e-10,
+        seed: int = 0,
+    ):
         super().__init__()
         self.n_restarts_optimizer = check_int(n_restarts_optimizer, "n_restarts_optimizer", 0)
         self.max_samples = check_int(max_samples, "max_samples", 2)

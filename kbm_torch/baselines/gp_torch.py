@@ -8,6 +8,7 @@ optimised on the first ``n_hyper`` rows of that subset (each step factorises an 
 matrix per output), then the GP is conditioned on the whole subset. GPyTorch is imported
 only inside :meth:`fit` (``pip install gpytorch``).
 """
+
 from __future__ import annotations
 
 import torch
@@ -24,7 +25,8 @@ def _model_class(gpytorch):
             shape = torch.Size([n_out])
             self.mean_module = gpytorch.means.ConstantMean(batch_shape=shape)
             self.covar_module = gpytorch.kernels.ScaleKernel(
-                gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[-1], batch_shape=shape), batch_shape=shape)
+                gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[-1], batch_shape=shape), batch_shape=shape
+            )
 
         def forward(self, x):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
@@ -50,8 +52,15 @@ class TorchGPRegressor(BaselineRegressor):
 
     name = "gp_torch"
 
-    def __init__(self, max_train: int = 2000, n_hyper: int | None = 500, n_iter: int = 100, lr: float = 0.1, seed: int = 0,
-                 dtype=torch.float64):
+    def __init__(
+        self,
+        max_train: int = 2000,
+        n_hyper: int | None = 500,
+        n_iter: int = 100,
+        lr: float = 0.1,
+        seed: int = 0,
+        dtype=torch.float64,
+    ):
         super().__init__()
         self.max_train = check_int(max_train, "max_train", 2)
         self.n_hyper = None if n_hyper is None else check_int(n_hyper, "n_hyper", 2)
@@ -82,7 +91,8 @@ class TorchGPRegressor(BaselineRegressor):
         xh, yh = xb[:, :m], ys[:, :m]  # hyperparameter subset (the rows are already shuffled)
         self.likelihood = gpytorch.likelihoods.GaussianLikelihood(batch_shape=torch.Size([n_out])).to(xs)
         self.model = _model_class(gpytorch)(xh, yh, self.likelihood, n_out).to(xs)
-        self.model.train(); self.likelihood.train()
+        self.model.train()
+        self.likelihood.train()
         opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self.model)
         with gpytorch.settings.max_cholesky_size(100_000):
@@ -92,11 +102,16 @@ class TorchGPRegressor(BaselineRegressor):
                 loss.backward()
                 opt.step()
         self.model.set_train_data(xb, ys, strict=False)  # condition on the whole subset
-        self.model.eval(); self.likelihood.eval()
+        self.model.eval()
+        self.likelihood.eval()
         self._xb_shape = (n_out, xs.shape[1])
         ker = self.model.covar_module
         self.params_ = {
-            "n_train": self.n_train_, "n_hyper": m, "n_iter": self.n_iter, "lr": self.lr, "seed": self.seed,
+            "n_train": self.n_train_,
+            "n_hyper": m,
+            "n_iter": self.n_iter,
+            "lr": self.lr,
+            "seed": self.seed,
             "lengthscales": ker.base_kernel.lengthscale.detach().squeeze(-2).tolist(),
             "outputscales": ker.outputscale.detach().tolist(),
             "noises": self.likelihood.noise.detach().squeeze(-1).tolist(),
@@ -111,6 +126,6 @@ class TorchGPRegressor(BaselineRegressor):
         out = []
         with gpytorch.settings.max_cholesky_size(100_000), gpytorch.settings.fast_pred_var():
             for i in range(0, xs.shape[0], 4096):
-                xb = xs[i:i + 4096].expand(n_out, -1, -1)
+                xb = xs[i : i + 4096].expand(n_out, -1, -1)
                 out.append(self.model(xb).mean.T)  # (m, out)
         return torch.cat(out) * self.y_std + self.y_mean

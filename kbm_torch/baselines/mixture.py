@@ -22,6 +22,7 @@ covariances are handed to ``gmr.GMM``. ``em="gmr"`` runs gmr 2.0's own EM instea
 gmr 2.0.3 has no ``reg_covar`` option, only this OAS shrinkage towards a scaled identity, which
 keeps the covariances positive definite but biases the local regressions on small components.
 """
+
 from __future__ import annotations
 
 import math
@@ -58,9 +59,19 @@ class GMRRegressor(BaselineRegressor):
 
     name = "gmr"
 
-    def __init__(self, n_components: int | None = None, candidates=DEFAULT_CANDIDATES, val_fraction: float = 0.2,
-                 min_samples_per_component: int | None = None, tie_tolerance: float = 0.02, em: str = "sklearn",
-                 reg_covar: float = 1e-6, n_init: int = 2, max_iter: int = 500, seed: int = 0):
+    def __init__(
+        self,
+        n_components: int | None = None,
+        candidates=DEFAULT_CANDIDATES,
+        val_fraction: float = 0.2,
+        min_samples_per_component: int | None = None,
+        tie_tolerance: float = 0.02,
+        em: str = "sklearn",
+        reg_covar: float = 1e-6,
+        n_init: int = 2,
+        max_iter: int = 500,
+        seed: int = 0,
+    ):
         super().__init__()
         self.n_components = None if n_components is None else check_int(n_components, "n_components", 1)
         cands = tuple(candidates)
@@ -69,7 +80,9 @@ class GMRRegressor(BaselineRegressor):
         self.candidates = tuple(sorted(set(cands)))
         self.val_fraction = check_fraction(val_fraction, "val_fraction")
         self.min_samples_per_component = (
-            None if min_samples_per_component is None else check_int(min_samples_per_component, "min_samples_per_component", 1)
+            None
+            if min_samples_per_component is None
+            else check_int(min_samples_per_component, "min_samples_per_component", 1)
         )
         if not (isinstance(tie_tolerance, (int, float)) and tie_tolerance >= 0):
             raise ValueError(f"expected tie_tolerance >= 0, got {tie_tolerance!r}")
@@ -137,11 +150,15 @@ class GMRRegressor(BaselineRegressor):
         if self.em == "sklearn":
             mixture = require("sklearn.mixture", "the GMR baseline (scikit-learn GaussianMixture EM)")
             gm = mixture.GaussianMixture(
-                n_components=k, covariance_type="full", reg_covar=self.reg_covar, n_init=self.n_init,
-                max_iter=self.max_iter, init_params="kmeans", random_state=self.seed,
+                n_components=k,
+                covariance_type="full",
+                reg_covar=self.reg_covar,
+                n_init=self.n_init,
+                max_iter=self.max_iter,
+                init_params="kmeans",
+                random_state=self.seed,
             ).fit(zs)
-            return gmr.GMM(k, priors=gm.weights_, means=gm.means_, covariances=gm.covariances_,
-                           random_state=self.seed)
+            return gmr.GMM(k, priors=gm.weights_, means=gm.means_, covariances=gm.covariances_, random_state=self.seed)
         gmm = gmr.GMM(k, random_state=self.seed)
         return gmm.from_samples(zs, n_iter=self.max_iter, init_params="kmeans++", oracle_approximating_shrinkage=True)
 

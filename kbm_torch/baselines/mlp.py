@@ -4,6 +4,7 @@ The learner a practitioner would reach for first: inputs and targets standardise
 layers, Adam, mini-batches, early stopping on a held-out validation split (best weights kept).
 Trains in float32 on the device of the training data (predictions come back in the input's dtype).
 """
+
 from __future__ import annotations
 
 import copy
@@ -35,8 +36,17 @@ class MLPRegressor(BaselineRegressor):
 
     name = "mlp"
 
-    def __init__(self, hidden=128, lr=3e-3, max_epochs=2000, patience=100, val_fraction=0.1,
-                 batch_size=128, seed=0, time_limit=None):
+    def __init__(
+        self,
+        hidden=128,
+        lr=3e-3,
+        max_epochs=2000,
+        patience=100,
+        val_fraction=0.1,
+        batch_size=128,
+        seed=0,
+        time_limit=None,
+    ):
         super().__init__()
         self.hidden = check_int(hidden, "hidden", 1)
         if not (isinstance(lr, (int, float)) and lr > 0):
@@ -66,8 +76,10 @@ class MLPRegressor(BaselineRegressor):
         n_val = max(1, int(self.val_fraction * t.shape[0]))
         val, tr = perm[:n_val], perm[n_val:]
         self.net = nn.Sequential(
-            nn.Linear(t.shape[1], self.hidden), nn.SiLU(),
-            nn.Linear(self.hidden, self.hidden), nn.SiLU(),
+            nn.Linear(t.shape[1], self.hidden),
+            nn.SiLU(),
+            nn.Linear(self.hidden, self.hidden),
+            nn.SiLU(),
             nn.Linear(self.hidden, y.shape[1]),
         ).to(t.device)
         opt = torch.optim.Adam(self.net.parameters(), lr=self.lr)
@@ -93,14 +105,19 @@ class MLPRegressor(BaselineRegressor):
             if since >= self.patience or (self.time_limit and time.perf_counter() - start > self.time_limit):
                 break
         if best_state is None:
-            raise RuntimeError(
-                "MLP training diverged (validation loss NaN from the first epoch); lower lr"
-            )
+            raise RuntimeError("MLP training diverged (validation loss NaN from the first epoch); lower lr")
         self.net.load_state_dict(best_state)
         self.params_ = {
-            "hidden": self.hidden, "lr": self.lr, "max_epochs": self.max_epochs, "patience": self.patience,
-            "val_fraction": self.val_fraction, "batch_size": self.batch_size, "seed": self.seed,
-            "time_limit": self.time_limit, "epochs_run": self.epochs_run, "best_val_mse_standardised": best,
+            "hidden": self.hidden,
+            "lr": self.lr,
+            "max_epochs": self.max_epochs,
+            "patience": self.patience,
+            "val_fraction": self.val_fraction,
+            "batch_size": self.batch_size,
+            "seed": self.seed,
+            "time_limit": self.time_limit,
+            "epochs_run": self.epochs_run,
+            "best_val_mse_standardised": best,
         }
 
     @torch.no_grad()

@@ -43,6 +43,7 @@ A revolute arm's forward kinematics lies in the first space, not the second, so 
 cannot be exact for it (thesis ch. 6.3.2, Fig. 6.5), and its quadratic growth outside the lattice
 makes extrapolation poor.
 """
+
 from __future__ import annotations
 
 import math
@@ -137,8 +138,16 @@ class PSOMPlusRegressor(BaselineRegressor):
 
     name = "psom+"
 
-    def __init__(self, n_knots: int = 3, lam: float | None = None, lambdas=DEFAULT_LAMBDAS,
-                 val_fraction: float = 0.2, knots_low=None, knots_high=None, seed: int = 0):
+    def __init__(
+        self,
+        n_knots: int = 3,
+        lam: float | None = None,
+        lambdas=DEFAULT_LAMBDAS,
+        val_fraction: float = 0.2,
+        knots_low=None,
+        knots_high=None,
+        seed: int = 0,
+    ):
         super().__init__()
         self.n_knots = check_int(n_knots, "n_knots", 2)
         if lam is not None and not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam >= 0):
@@ -227,7 +236,11 @@ class PSOMPlusRegressor(BaselineRegressor):
 
     def _predict(self, theta: torch.Tensor) -> torch.Tensor:
         theta = theta.to(self.points_.device)
-        step = max(1, CHUNK_ELEMENTS // (self.n_knots ** (self.dof_ // 2) * self.out_ + self.n_knots ** (self.dof_ - self.dof_ // 2)))
+        step = max(
+            1,
+            CHUNK_ELEMENTS
+            // (self.n_knots ** (self.dof_ // 2) * self.out_ + self.n_knots ** (self.dof_ - self.dof_ // 2)),
+        )
         parts = [contract(self.points_, self.basis(theta[i : i + step])) for i in range(0, theta.shape[0], step)]
         return torch.cat(parts)
 

@@ -1,4 +1,5 @@
 """``make_baseline(name, **options)``: the baselines of the comparison experiments by name."""
+
 from __future__ import annotations
 
 from .calibration import DHCalibration

@@ -1,5 +1,13 @@
 """Pure tensor maths of the KBM basis: per-joint functions by joint kind (:mod:`.joint_types`: revolute
 or prismatic), tensor products, derivatives, subdivision of the control net onto joint boxes."""
+
+from .half_angle import (
+    half_angle_features,
+    half_angle_features_derivative,
+    half_angle_grid,
+    half_angle_square_features,
+    half_angle_square_features_derivative,
+)
 from .joint import (
     SPLINE_CENTRES,
     bezier_matrix,
@@ -20,13 +28,6 @@ from .joint_types import (
     joint_features_derivative,
     joint_type_matrices,
     prismatic_mask,
-)
-from .half_angle import (
-    half_angle_features,
-    half_angle_features_derivative,
-    half_angle_grid,
-    half_angle_square_features,
-    half_angle_square_features_derivative,
 )
 from .subdivision import (
     bisect_control_points,

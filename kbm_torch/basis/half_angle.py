@@ -17,6 +17,7 @@ Index convention as in :mod:`kbm_torch.basis.tensor`: joint 0 is the least signi
 
 Pure tensor maths: no state, no nn.Module.
 """
+
 from __future__ import annotations
 
 import math
@@ -75,7 +76,12 @@ def half_angle_square_features_derivative(theta: torch.Tensor) -> torch.Tensor:
 
 
 def half_angle_grid(
-    dof: int, points: int = 2, *, half_width: ArrayLike | None = None, centre: ArrayLike = 0.0, dtype: DType = None,
+    dof: int,
+    points: int = 2,
+    *,
+    half_width: ArrayLike | None = None,
+    centre: ArrayLike = 0.0,
+    dtype: DType = None,
     device: Device = None,
 ) -> torch.Tensor:
     """A tensor grid of joint configurations on which a half-angle fit is well posed and signs are exact.
@@ -103,7 +109,9 @@ def half_angle_grid(
             0.05 rad of an odd multiple of pi (sign undetermined).
     """
     if points not in (2, 3):
-        raise ValueError(f"points must be 2 (quaternion part, 2**dof samples) or 3 (positions too, 3**dof), got {points!r}")
+        raise ValueError(
+            f"points must be 2 (quaternion part, 2**dof samples) or 3 (positions too, 3**dof), got {points!r}"
+        )
     if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
         raise ValueError(f"dof must be a positive int, got {dof!r}")
     dtype = dtype or torch.get_default_dtype()
@@ -114,7 +122,9 @@ def half_angle_grid(
     c = torch.as_tensor(centre, dtype=torch.float64).flatten()
     c = c.expand(dof) if c.numel() == 1 else c
     if w.numel() != dof or c.numel() != dof:
-        raise ValueError(f"half_width and centre must be scalars or have {dof} entries, got {w.numel()} and {c.numel()}")
+        raise ValueError(
+            f"half_width and centre must be scalars or have {dof} entries, got {w.numel()} and {c.numel()}"
+        )
     if not bool((w > 0).all()) or not bool(torch.isfinite(w).all() & torch.isfinite(c).all()):
         raise ValueError(f"half_width must be finite and > 0 and centre finite, got {w.tolist()} and {c.tolist()}")
     step = 2 * w if points == 2 else w

@@ -7,6 +7,7 @@ the pairwise products of the degree-2 functions: ``beta4_k = sum_{a + b = k} bet
 weighted degree-2 Bernstein polynomials multiply into the weighted degree-4 ones), so they too are
 a fixed linear map of the trigonometric features, :func:`bezier4_matrix`.
 """
+
 from __future__ import annotations
 
 from typing import cast

@@ -19,6 +19,7 @@ barycentric map of the triangle's incircle: ``N_k(theta) = (1 + cos(theta - phi_
 
 All functions here are pure tensor maths: no state, no nn.Module.
 """
+
 from __future__ import annotations
 
 import functools
@@ -66,7 +67,7 @@ def _boundary(lo: float, hi: float) -> float:
     return lo if below_at_lo else hi  # the accepted side
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def accepted_alpha_range() -> tuple[tuple[float, float], tuple[float, float]]:
     """The two intervals of opening angles (radians) that :func:`check_alpha` accepts, either side of pi/2."""
     half = math.pi / 2

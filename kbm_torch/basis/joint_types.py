@@ -31,6 +31,7 @@ are. The stroke is held in a buffer of the model (``KBM.stroke``); extrapolation
 All functions are pure tensor maths: no state, no nn.Module; selection uses ``torch.where`` on a
 boolean mask, so evaluation is vectorised over joints and free of data-dependent control flow.
 """
+
 from __future__ import annotations
 
 import math
@@ -115,9 +116,7 @@ def check_stroke(stroke: ArrayLike | None, joint_types: Sequence[str]) -> torch.
                 f"(one row per joint), got shape {tuple(s.shape)}"
             )
     if not bool(torch.isfinite(s).all()) or not bool((s[:, 1] > s[:, 0]).all()):
-        raise ValueError(
-            f"stroke of a prismatic joint must be finite with low < high (metres), got {s.tolist()}"
-        )
+        raise ValueError(f"stroke of a prismatic joint must be finite with low < high (metres), got {s.tolist()}")
     out[mask] = s
     return out
 
@@ -146,7 +145,9 @@ def polynomial_features_derivative(d: torch.Tensor, stroke: torch.Tensor) -> tor
     return torch.stack((torch.zeros_like(s), torch.ones_like(s) / half, 2 * s / half), dim=-1)
 
 
-def joint_features(theta: torch.Tensor, prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None) -> torch.Tensor:
+def joint_features(
+    theta: torch.Tensor, prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None
+) -> torch.Tensor:
     """Per-joint features by joint type: ``(1, cos, sin)`` (revolute) or ``(1, s, s**2)`` (prismatic).
 
     Args:
@@ -201,7 +202,9 @@ def joint_type_matrices(revolute_matrices: torch.Tensor, prismatic: torch.Tensor
     return torch.where(prismatic.to(revolute_matrices.device)[:, None, None], p, revolute_matrices)
 
 
-def linear_coordinate_coefficients(joint_types: Sequence[str], stroke: torch.Tensor, *, dtype: DType = None, device: Device = None) -> torch.Tensor:
+def linear_coordinate_coefficients(
+    joint_types: Sequence[str], stroke: torch.Tensor, *, dtype: DType = None, device: Device = None
+) -> torch.Tensor:
     """Feature coefficients ``(dof, 3)`` of each joint's linear coordinate: ``sin theta`` (revolute,
     ``(0, 0, 1)``, first order in theta) and ``d = centre + half_width s`` (prismatic, ``(centre, half, 0)``)."""
     dof = len(joint_types)

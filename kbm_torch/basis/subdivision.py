@@ -31,6 +31,7 @@ same Kronecker change of basis gives the net of a box of a mixed model.
 Index convention as in :mod:`.tensor`: joint 0 is the fastest (least significant) digit.
 All functions are pure tensor maths: no state, no nn.Module.
 """
+
 from __future__ import annotations
 
 import math
@@ -162,7 +163,10 @@ def _inverse(lo, hi, prismatic, stroke) -> torch.Tensor:
 
 
 def subdivision_matrices(
-    matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor, prismatic: torch.Tensor | None = None,
+    matrices: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    prismatic: torch.Tensor | None = None,
     stroke: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per-joint changes of basis ``M_j = A_j G_j^-1`` with ``beta_hat = M_j beta'``.
@@ -212,8 +216,12 @@ def batched_kron_apply(mats: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def subdivide_control_points(
-    control_points: torch.Tensor, matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
-    prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
+    control_points: torch.Tensor,
+    matrices: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    prismatic: torch.Tensor | None = None,
+    stroke: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Control nets of boxes: ``b(theta) = sum_l c'[b, l] prod_j beta'_{l_j}(theta_j)`` on box ``b``.
 
@@ -284,7 +292,9 @@ def bisection_matrices(half_width: torch.Tensor | float) -> torch.Tensor:
     return torch.stack((left, left.flip(0, 1)))
 
 
-def bisect_control_points(nets: torch.Tensor, joint: int, half_width: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+def bisect_control_points(
+    nets: torch.Tensor, joint: int, half_width: torch.Tensor | float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Control nets of the two halves of boxes bisected along ``joint`` (all of half-width ``half_width`` there).
 
     Equal to :func:`subdivide_control_points` on the halves (in exact arithmetic), at the cost of one
@@ -350,8 +360,12 @@ def subdivide_control_points_naive(
 
 
 def rounding_bound(
-    control_points: torch.Tensor, matrices: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
-    prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
+    control_points: torch.Tensor,
+    matrices: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    prismatic: torch.Tensor | None = None,
+    stroke: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Upper bound on the floating-point error of :func:`subdivide_control_points`, per box.
 

@@ -9,6 +9,7 @@ of the two halves of the joints (``3**(d//2)`` and ``3**(d - d//2)`` columns) an
 with one GEMM (cost ~2 * 3**d * out flops, memory 3**(d//2) * out per sample). Fits may materialise
 rows in bounded chunks with :func:`tensor_product_rows`.
 """
+
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,5 @@
 """Joint-space samplers and encoder noise for the thesis experiments (ch. 6.1)."""
+
 from .noise import joint_noise
 from .sampling import sample_extra, sample_intra, sample_uniform
 

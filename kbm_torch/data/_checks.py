@@ -1,4 +1,5 @@
 """Argument checks shared by the samplers."""
+
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
 """Joint-encoder noise of thesis eq. 6.4: ``theta + e``, ``e_j ~ N(0, sigma_j^2)``."""
+
 from __future__ import annotations
 
 import torch

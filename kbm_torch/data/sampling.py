@@ -1,5 +1,6 @@
 """Joint-space samplers of thesis ch. 6.1: the training box (eq. 6.2), the extrapolation shell
 (eq. 6.5) and plain boxes such as a robot's joint limits."""
+
 from __future__ import annotations
 
 import torch

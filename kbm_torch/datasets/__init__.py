@@ -4,6 +4,7 @@ The data are not shipped: pass the directory that holds each set's folder (in th
 ``../shared/data/external``); ``datasets/README.md`` says where each file comes from. Every loader
 returns a float64 :class:`DynamicsData`. scipy (for the .mat files) is imported only when a file is read.
 """
+
 from ._files import DataIntegrityWarning
 from ._types import DynamicsData
 from .differencing import central_difference, estimate_dt

@@ -1,15 +1,14 @@
 """Finding a data file under a root directory, checking it against its PROVENANCE, reading .mat files."""
+
 from __future__ import annotations
 
 import hashlib
 import pathlib
-
-import torch
 import warnings
 
+import torch
+
 from ..exceptions import DataIntegrityWarning
-
-
 
 
 def locate(root, folder: str, filename: str, where: str) -> pathlib.Path:

@@ -1,4 +1,5 @@
 """The record every inverse-dynamics loader returns."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -50,7 +51,7 @@ class DynamicsData:
         """Number of distinct trajectory ids."""
         return int(torch.unique(self.trajectory).numel())
 
-    def subset(self, index: torch.Tensor) -> "DynamicsData":
+    def subset(self, index: torch.Tensor) -> DynamicsData:
         """The rows ``index`` (``(m,)`` int or ``(n,)`` bool tensor), everything else unchanged."""
         index = torch.as_tensor(index)
         if index.dtype == torch.bool:
@@ -60,15 +61,23 @@ class DynamicsData:
             raise TypeError(f"expected a 1-D int64 index or a boolean mask, got {index.dtype} {tuple(index.shape)}")
         index = index.to(self.q.device)
         return replace(
-            self, q=self.q[index], qd=self.qd[index], qdd=self.qdd[index], tau=self.tau[index],
+            self,
+            q=self.q[index],
+            qd=self.qd[index],
+            qdd=self.qdd[index],
+            tau=self.tau[index],
             trajectory=self.trajectory[index],
         )
 
-    def to(self, dtype=None, device=None) -> "DynamicsData":
+    def to(self, dtype=None, device=None) -> DynamicsData:
         """A copy with the float tensors in ``dtype`` and all tensors on ``device``."""
         f = dict(dtype=dtype, device=device)
         return replace(
-            self, q=self.q.to(**f), qd=self.qd.to(**f), qdd=self.qdd.to(**f), tau=self.tau.to(**f),
+            self,
+            q=self.q.to(**f),
+            qd=self.qd.to(**f),
+            qdd=self.qdd.to(**f),
+            tau=self.tau.to(**f),
             trajectory=self.trajectory.to(device=device),
         )
 

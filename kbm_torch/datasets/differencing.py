@@ -1,4 +1,5 @@
 """Sample period and accelerations from a velocity sequence, never across trajectory boundaries."""
+
 from __future__ import annotations
 
 import torch
@@ -17,7 +18,9 @@ def _check_sequence(x: torch.Tensor, trajectory: torch.Tensor, name: str) -> Non
     if x.ndim != 2:
         raise ValueError(f"expected {name} of shape (n, dof), got {tuple(x.shape)}")
     if trajectory.shape != (x.shape[0],):
-        raise ValueError(f"expected trajectory of shape ({x.shape[0]},) (one id per row), got {tuple(trajectory.shape)}")
+        raise ValueError(
+            f"expected trajectory of shape ({x.shape[0]},) (one id per row), got {tuple(trajectory.shape)}"
+        )
     if not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} contains NaN or inf; repair or drop those rows first")
 

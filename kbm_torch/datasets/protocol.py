@@ -5,6 +5,7 @@ rows into the training set. Here the test set is made of a few contiguous blocks
 gap of rows removed from training on each side), or, where the data has several trajectories, of
 whole trajectories.
 """
+
 from __future__ import annotations
 
 import torch
@@ -58,9 +59,9 @@ def block_split(n: int, *, test_fraction: float = 0.2, n_blocks: int = 5, gap: i
     role = torch.zeros(n, dtype=torch.int8)  # 0 train, 1 test, 2 gap
     for b in range(n_blocks):
         start = b * seg + gap + int(torch.randint(0, seg - size - 2 * gap + 1, (1,), generator=g))
-        role[max(0, start - gap):start] = 2
-        role[start + size:start + size + gap] = 2
-        role[start:start + size] = 1
+        role[max(0, start - gap) : start] = 2
+        role[start + size : start + size + gap] = 2
+        role[start : start + size] = 1
     pos = torch.arange(n)
     return pos[role == 0], pos[role == 1]
 

@@ -1,4 +1,5 @@
 """The SARCOS inverse-dynamics test set (GPML book, Rasmussen & Williams 2006)."""
+
 from __future__ import annotations
 
 import torch
@@ -27,11 +28,25 @@ def load_sarcos(root, *, verify_checksum: bool = True) -> DynamicsData:
         :class:`DynamicsData` (float64), one trajectory (id 0).
     """
     path = locate(root, "sarcos", "sarcos_inv_test.mat", _WHERE)
-    verified = verify(path, 996776, "161a59b5c3b4f4b404584323f181607b2acbe620eb134dc720760dc3f38f5cec") if verify_checksum else None
+    verified = (
+        verify(path, 996776, "161a59b5c3b4f4b404584323f181607b2acbe620eb134dc720760dc3f38f5cec")
+        if verify_checksum
+        else None
+    )
     a = mat_table(path, load_mat(path), "sarcos_inv_test", 28)
     return DynamicsData(
-        q=a[:, 0:7], qd=a[:, 7:14], qdd=a[:, 14:21], tau=a[:, 21:28],
-        trajectory=torch.zeros(a.shape[0], dtype=torch.int64), dt=None, name="sarcos", joint_names=None,
-        source=str(path), info={"rows_in_file": int(a.shape[0]), "sha256_verified": verified,
-                                "note": "test file only; the training file sarcos_inv.mat is not available here"},
+        q=a[:, 0:7],
+        qd=a[:, 7:14],
+        qdd=a[:, 14:21],
+        tau=a[:, 21:28],
+        trajectory=torch.zeros(a.shape[0], dtype=torch.int64),
+        dt=None,
+        name="sarcos",
+        joint_names=None,
+        source=str(path),
+        info={
+            "rows_in_file": int(a.shape[0]),
+            "sha256_verified": verified,
+            "note": "test file only; the training file sarcos_inv.mat is not available here",
+        },
     )

@@ -1,4 +1,5 @@
 """UR10 pick-and-place of a 5 kg object (Polydoros, Nalpantidis & Krueger, IROS 2015)."""
+
 from __future__ import annotations
 
 import torch
@@ -12,7 +13,12 @@ _WHERE = (
     "woutervandijk0/Inverse_dynamics_learning, Data/InverseDynamics/URpickNplace.mat (commit 3e6d5f77a015)"
 )
 UR_JOINT_NAMES = (
-    "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
 )
 
 
@@ -31,14 +37,30 @@ def load_ur10(root, *, verify_checksum: bool = True) -> DynamicsData:
         :class:`DynamicsData` (float64), one trajectory (id 0), ``joint_names`` of the UR URDF.
     """
     path = locate(root, "ur10_pickplace_polydoros", "URpickNplace.mat", _WHERE)
-    verified = verify(path, 2755288, "47aa0fab415c8a7d835901efd3caeb8554e7a80e53a1609bf99fbacc52863c7a") if verify_checksum else None
+    verified = (
+        verify(path, 2755288, "47aa0fab415c8a7d835901efd3caeb8554e7a80e53a1609bf99fbacc52863c7a")
+        if verify_checksum
+        else None
+    )
     a = mat_table(path, load_mat(path), "urPicknPlace", 24)
     traj = torch.zeros(a.shape[0], dtype=torch.int64)
     dt, res, pairs = estimate_dt(a[:, 0:6], a[:, 6:12], traj)
     return DynamicsData(
-        q=a[:, 0:6], qd=a[:, 6:12], qdd=a[:, 12:18], tau=a[:, 18:24], trajectory=traj, dt=dt, name="ur10",
-        joint_names=UR_JOINT_NAMES, source=str(path),
-        info={"rows_in_file": int(a.shape[0]), "sha256_verified": verified, "dt_estimate_s": dt,
-              "dt_relative_residual": res, "dt_pairs": pairs,
-              "dt_method": "least squares of q(t+1) - q(t) = dt (qd(t) + qd(t+1)) / 2 over consecutive rows"},
+        q=a[:, 0:6],
+        qd=a[:, 6:12],
+        qdd=a[:, 12:18],
+        tau=a[:, 18:24],
+        trajectory=traj,
+        dt=dt,
+        name="ur10",
+        joint_names=UR_JOINT_NAMES,
+        source=str(path),
+        info={
+            "rows_in_file": int(a.shape[0]),
+            "sha256_verified": verified,
+            "dt_estimate_s": dt,
+            "dt_relative_residual": res,
+            "dt_pairs": pairs,
+            "dt_method": "least squares of q(t+1) - q(t) = dt (qd(t) + qd(t+1)) / 2 over consecutive rows",
+        },
     )

@@ -1,5 +1,6 @@
 """Kinematics decomposition without intermediate markers (thesis ch. 5): learn a long chain as a
 product of short sub-models, from the square root of the samples a single model needs."""
+
 from .composed import ComposedKBM
 from .exploration import ExplorationSets, exploration_sets
 from .independent import part_targets

@@ -7,10 +7,11 @@ The default is ``KBM(d_i, 12)``; any object with ``fit(theta, x)`` and ``predict
 (..., 12, d_i)`` (else central differences), ``init_from(fn)`` (else ``fit`` on a grid), being an
 ``nn.Module`` whose ``forward`` is differentiable (else ``predict`` is used and autograd stops there).
 """
+
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn

@@ -9,10 +9,11 @@ The gauge carries the constant-offset ambiguity of eq. 5.15 (``n_1 C^-1, C n_2``
 same kinematics) exactly, for any learner: :meth:`ComposedKBM.normalise` moves it so that
 ``n_i(theta~_i) = I`` for every part but the first, the normal form independent learning yields.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -22,7 +23,6 @@ from .._validation import as_tensor, check_finite, check_last_dim, check_model_d
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..models import KBM
 from ..robots.coupling import check_kbm_representable
-from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
 from ..transforms import (
     check_poses,
     features_to_pose,
@@ -31,6 +31,7 @@ from ..transforms import (
     inverse_se3,
     twist_jacobian,
 )
+from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
 from .concurrent import _prefix_suffix, concurrent_fit, resolve_parts, resolve_shares
 from .exploration import ExplorationSets, exploration_sets
 from .independent import fit_parts
@@ -119,7 +120,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.trained = [False] * m
 
     @classmethod
-    def for_robot(cls, robot, splits=None, **kwargs) -> "ComposedKBM":
+    def for_robot(cls, robot, splits=None, **kwargs) -> ComposedKBM:
         """An unfitted decomposition of a robot's joints with KBM parts of the robot's joint kinds
         (:func:`~kbm_torch.robots.coupling.kbm_joint_types`), prismatic strokes and joint limits from
         its limits; ``kwargs``: ``alpha``, ``dtype`` / ``device`` (default the robot's)."""
@@ -241,7 +242,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
 
     # ----------------------------------------------------------------- gauge (eq. 5.15)
     @torch.no_grad()
-    def reset_gauge(self) -> "ComposedKBM":
+    def reset_gauge(self) -> ComposedKBM:
         """Set every ``L_i = R_i = I`` (the parts are then their sub-models' poses)."""
         eye = torch.eye(4, dtype=self.reference.dtype, device=self.reference.device)
         self.gauge_left.copy_(eye.expand_as(self.gauge_left))
@@ -249,7 +250,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         return self
 
     @torch.no_grad()
-    def normalise(self, reference=None) -> "ComposedKBM":
+    def normalise(self, reference=None) -> ComposedKBM:
         """Remove the constant-offset ambiguity (eq. 5.15): make ``n_i(theta~_i) = I`` for parts
         ``i >= 2``, moving each constant ``C = n_i(theta~_i)`` into the part before
         (``n_{i-1} <- n_{i-1} C``, ``n_i <- C^-1 n_i``), last part first. The composite does not change.
@@ -278,7 +279,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         return self.gauge_left[i] @ features_to_pose(raw) @ self.gauge_right[i]
 
     @torch.no_grad()
-    def init_identity(self) -> "ComposedKBM":
+    def init_identity(self) -> ComposedKBM:
         """Make every part predict the identity pose (a start for concurrent learning from scratch:
         all-zero control points would be a singular, non-invertible pose); resets the gauge."""
         eye = identity_features(dtype=self.reference.dtype, device=self.reference.device)
@@ -301,7 +302,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         high=None,
         generator: torch.Generator | None = None,
         **fit_kwargs,
-    ) -> "ComposedKBM":
+    ) -> ComposedKBM:
         """Independent learning (thesis Alg. 14/15) from end-effector poses only.
 
         Two forms:
@@ -321,11 +322,19 @@ class ComposedKBM(PoseKinematics, nn.Module):
         """
         if isinstance(source, ExplorationSets):
             given = dict(
-                n_per_part=n_per_part, grid=grid, reference=reference, delta=delta, low=low, high=high, generator=generator
+                n_per_part=n_per_part,
+                grid=grid,
+                reference=reference,
+                delta=delta,
+                low=low,
+                high=high,
+                generator=generator,
             )
             extra = [k for k, v in given.items() if v is not None]
             if extra:
-                raise ValueError(f"{', '.join(extra)} draw an exploration: pass them with an fk, not with ExplorationSets")
+                raise ValueError(
+                    f"{', '.join(extra)} draw an exploration: pass them with an fk, not with ExplorationSets"
+                )
             if poses is None:
                 raise ValueError("fit_independent(sets, poses) needs the poses measured at sets.theta")
             sets = source
@@ -351,8 +360,17 @@ class ComposedKBM(PoseKinematics, nn.Module):
             if n_per_part is None and grid is None:
                 raise ValueError("fit_independent(fk, n_per_part) needs n_per_part, the samples per part (or grid)")
             sets = exploration_sets(
-                source, self.splits, n_per_part, grid=grid, reference=reference, delta=delta, low=low, high=high,
-                generator=generator, dtype=self.reference.dtype, device=self.reference.device,
+                source,
+                self.splits,
+                n_per_part,
+                grid=grid,
+                reference=reference,
+                delta=delta,
+                low=low,
+                high=high,
+                generator=generator,
+                dtype=self.reference.dtype,
+                device=self.reference.device,
             )
             poses = fk(sets.theta)
             if not isinstance(poses, torch.Tensor):
@@ -361,7 +379,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.trained = [True] * self.n_parts
         return self
 
-    def partial_fit(self, theta, poses, *, lr: float = 1.0, ratio="auto", parts=None, chunk: int = 1) -> "ComposedKBM":
+    def partial_fit(self, theta, poses, *, lr: float = 1.0, ratio="auto", parts=None, chunk: int = 1) -> ComposedKBM:
         """Concurrent learning (thesis Alg. 16, corrected) from arbitrary samples, e.g. online.
 
         Unfitted learning parts start as the identity pose (:meth:`init_identity`). See
@@ -392,6 +410,12 @@ class ComposedKBM(PoseKinematics, nn.Module):
         learning = resolve_parts(parts, self.n_parts)
         shares = resolve_shares(ratio, len(learning))
         self.fit_info_ = concurrent_fit(
-            self, theta.reshape(-1, self.dof), poses.reshape(-1, 4, 4), lr=lr, shares=shares, parts=learning, chunk=chunk
+            self,
+            theta.reshape(-1, self.dof),
+            poses.reshape(-1, 4, 4),
+            lr=lr,
+            shares=shares,
+            parts=learning,
+            chunk=chunk,
         )
         return self

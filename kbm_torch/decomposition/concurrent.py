@@ -10,15 +10,16 @@ updates together remove the residual once instead of overshooting. Besides the t
 shares, ``"auto"`` chooses them per sample (:func:`sample_shares`). Converges to ``n_1 = k_1 C^-1,
 n_2 = C k_2`` (eq. 5.15); :meth:`ComposedKBM.normalise` removes ``C``.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 
-from ._parts import evaluate, fit_constant, is_fitted
 from ..transforms import identity_features, inverse_se3, pose_error, pose_to_features
+from ._parts import evaluate, fit_constant, is_fitted
 from .info import ConcurrentFitInfo
 
 
@@ -31,7 +32,9 @@ def resolve_parts(parts, m: int) -> tuple[int, ...]:
     try:
         out = tuple(parts)
     except TypeError:
-        raise TypeError(f"expected parts as None, an int or a sequence of part indices, got {type(parts).__name__}") from None
+        raise TypeError(
+            f"expected parts as None, an int or a sequence of part indices, got {type(parts).__name__}"
+        ) from None
     if not out:
         raise ValueError("parts is empty: name at least one part to learn (or None for all)")
     for p in out:
@@ -52,7 +55,9 @@ def resolve_shares(ratio, n_learning: int):
     """
     if isinstance(ratio, str):
         if ratio != "auto":
-            raise ValueError(f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}")
+            raise ValueError(
+                f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}"
+            )
         return "auto" if n_learning > 1 else (1.0,)
     if ratio is None:
         return (1.0 / n_learning,) * n_learning
@@ -73,7 +78,9 @@ def resolve_shares(ratio, n_learning: int):
     try:
         shares = tuple(float(r) for r in ratio)
     except (TypeError, ValueError):
-        raise TypeError(f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}") from None
+        raise TypeError(
+            f"expected ratio as 'auto', None, a number in (0, 1) or a sequence of shares, got {ratio!r}"
+        ) from None
     if len(shares) != n_learning:
         raise ValueError(f"expected one share per learning part ({n_learning}), got {len(shares)}")
     if any(not (s > 0 and math.isfinite(s)) for s in shares) or abs(sum(shares) - 1.0) > 1e-9:
@@ -119,7 +126,9 @@ def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float
     learners = [model.parts[i] for i in parts]
     for i, learner in zip(parts, learners):
         if not callable(getattr(learner, "partial_fit", None)):
-            raise TypeError(f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online")
+            raise TypeError(
+                f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online"
+            )
     eye = identity_features(dtype=theta.dtype, device=theta.device)
     for i, part in enumerate(model.parts):
         fitted = is_fitted(part)

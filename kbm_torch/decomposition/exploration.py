@@ -8,6 +8,7 @@ For parts ``1..m`` with reference ``theta~`` the sub-kinematics are (Alg. 13 unr
 configurations that differ from the reference in that part's joints, plus one pose at the
 reference itself. :class:`ExplorationSets` lists the configurations in the order to visit them.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,8 +18,8 @@ import torch
 from .._validation import as_tensor, check_finite
 from ..data import sample_uniform
 from ..data._checks import check_count
-from ._parts import part_slices, resolve_splits
 from ..transforms import check_poses
+from ._parts import part_slices, resolve_splits
 
 
 @dataclass
@@ -130,7 +131,9 @@ def exploration_sets(
     device = device if device is not None else getattr(robot, "device", None)
     lo, hi = _box(robot, dof, delta, low, high, dtype, device)
     if (grid is None) == (n_per_part is None):
-        raise ValueError("give either n_per_part (random samples per part) or grid (nodes per joint), not both or neither")
+        raise ValueError(
+            "give either n_per_part (random samples per part) or grid (nodes per joint), not both or neither"
+        )
     if grid is not None:
         check_count(grid, "grid", 1)
     counts = _counts(n_per_part, len(splits)) if grid is None else tuple(grid**d for d in splits)

@@ -4,13 +4,14 @@ Part 1 learns the measured poses ``k(theta_1, theta~_rest)``; part ``i >= 2`` le
 ``k(theta~)^-1 k(.., theta_i, ..)`` with the single reference pose ``k(theta~)``. End-effector
 poses only: no intermediate marker (see :mod:`kbm_torch.decomposition.exploration`).
 """
+
 from __future__ import annotations
 
 import torch
 
 from .._validation import as_tensor
-from ._parts import evaluate
 from ..transforms import features_to_pose, inverse_se3, pose_error, pose_to_features
+from ._parts import evaluate
 from .exploration import ExplorationSets
 from .info import IndependentFitInfo
 

@@ -1,4 +1,5 @@
 """What the learning of a decomposition did: small result records for experiments and logs."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,5 +1,6 @@
 """Refinement of subdivision IK's surviving boxes (damped Gauss-Newton on the net) and merging of
 duplicate solutions."""
+
 from __future__ import annotations
 
 import math
@@ -60,7 +61,9 @@ def _wrapped_difference(a: torch.Tensor, b: torch.Tensor, prismatic: torch.Tenso
     return w.abs().amax(-1)
 
 
-def _merge(theta: torch.Tensor, err: torch.Tensor, distance: float, prismatic: torch.Tensor | None = None) -> torch.Tensor:
+def _merge(
+    theta: torch.Tensor, err: torch.Tensor, distance: float, prismatic: torch.Tensor | None = None
+) -> torch.Tensor:
     """Indices of representatives, most accurate first, no two closer than ``distance``.
 
     Closeness is the max-norm of wrapped joint differences. Greedy: the most accurate solution is

@@ -18,10 +18,12 @@ all targets x starts at once as one tensor program (no Python loop over targets)
 
 A model learned by a KBM is solved exactly like the true robot: the solver sees only the contract.
 """
+
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Callable, NamedTuple
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 
@@ -46,7 +48,9 @@ class IKState(NamedTuple):
     position_error: torch.Tensor  # (B,)
     rotation_error: torch.Tensor  # (B,)
     damping: torch.Tensor  # (B,)
-    null_scale: torch.Tensor  # (B,) step scale of the null-space motion: halves on rejection, doubles (to 1) on acceptance
+    null_scale: (
+        torch.Tensor
+    )  # (B,) step scale of the null-space motion: halves on rejection, doubles (to 1) on acceptance
     null_motion: torch.Tensor  # (B,) |(I - A^+ A) k (rest - theta)| at theta (0 without a rest posture)
     active: torch.Tensor  # (B,) bool, still iterating
     iterations: torch.Tensor  # (B,) long
@@ -176,9 +180,7 @@ def _targets(model, target):
         return batch, flat[:, :3, 3], flat[:, :3, :3]
     if target.ndim >= 1 and target.shape[-1] == 3:
         return target.shape[:-1], target.reshape(-1, 3), None
-    raise ValueError(
-        f"expected target positions (..., 3) or poses (..., 4, 4), got {tuple(target.shape)}"
-    )
+    raise ValueError(f"expected target positions (..., 3) or poses (..., 4, 4), got {tuple(target.shape)}")
 
 
 def _starts(model, n: int, seeds, restarts: int, generator) -> torch.Tensor:
@@ -189,7 +191,9 @@ def _starts(model, n: int, seeds, restarts: int, generator) -> torch.Tensor:
         s = as_tensor(seeds, name="seeds", like=lim, owner="the model")
         check_finite(s, "seeds")
         if s.shape[-1:] != (dof,) or s.ndim > 3:
-            raise ValueError(f"expected seeds of shape (dof,), (S, dof) or (N, S, dof) with dof = {dof}, got {tuple(s.shape)}")
+            raise ValueError(
+                f"expected seeds of shape (dof,), (S, dof) or (N, S, dof) with dof = {dof}, got {tuple(s.shape)}"
+            )
         if s.ndim == 1:
             s = s.expand(n, 1, dof)
         elif s.ndim == 2:
@@ -264,9 +268,14 @@ def solve_ik(
         >>> bool(sol.converged), bool((arm.position(sol.theta) - goal).norm() < 1e-4)
         (True, True)
     """
-    for name, value in (("max_iter", max_iter), ("position_tolerance", position_tolerance),
-                        ("rotation_tolerance", rotation_tolerance), ("rotation_weight", rotation_weight),
-                        ("damping", damping), ("rest_tolerance", rest_tolerance)):
+    for name, value in (
+        ("max_iter", max_iter),
+        ("position_tolerance", position_tolerance),
+        ("rotation_tolerance", rotation_tolerance),
+        ("rotation_weight", rotation_weight),
+        ("damping", damping),
+        ("rest_tolerance", rest_tolerance),
+    ):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     if not (isinstance(rest_gain, (int, float)) and math.isfinite(rest_gain) and rest_gain >= 0):
@@ -343,7 +352,11 @@ def _initial_state(model, theta: torch.Tensor, problem: IKProblem, damping: floa
     if problem.rest is not None and problem.rest_gain > 0:
         null_motion = _null_motion(a, theta, problem).norm(dim=-1)
     state = IKState(
-        theta=theta, residual=e, jacobian=a, position_error=pe, rotation_error=re,
+        theta=theta,
+        residual=e,
+        jacobian=a,
+        position_error=pe,
+        rotation_error=re,
         damping=torch.full((b,), float(damping), dtype=theta.dtype, device=theta.device),
         null_scale=torch.ones(b, dtype=theta.dtype, device=theta.device),
         null_motion=null_motion,

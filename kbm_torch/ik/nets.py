@@ -21,9 +21,11 @@ the norms of its trigonometric coefficients). The guarantee is for the model: fo
 exactly to a robot (any revolute chain's positions are in the KBM space) it is a guarantee for the
 robot up to the fit's error.
 """
+
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -37,6 +39,7 @@ if TYPE_CHECKING:
     # a kbm_torch.decomposition.ComposedKBM: not imported for the type checker, whose files stop at
     # kbm_torch/{basis,solvers,models,robots,ik} (following the import would check the decomposition too)
     ComposedKBM = Any
+
 
 def net_excludes_ball(
     nets: torch.Tensor, target: torch.Tensor, tolerance: float, *, margin: torch.Tensor | float = 0.0, steps: int = 4
@@ -151,7 +154,9 @@ def position_columns(out: int, columns: Sequence[int] | None = None) -> list[int
     return columns
 
 
-def part_position_net(composed: ComposedKBM, part_index: int, theta_other: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+def part_position_net(
+    composed: ComposedKBM, part_index: int, theta_other: ArrayLike
+) -> tuple[torch.Tensor, torch.Tensor]:
     """End position of a :class:`~kbm_torch.decomposition.ComposedKBM` as a 3-output net of one part.
 
     With the other parts fixed (thesis eq. 5.9) the end position is

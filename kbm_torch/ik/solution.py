@@ -1,4 +1,5 @@
 """The result of an inverse-kinematics solve."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -12,21 +12,22 @@ the start box, refines the solutions; duplicates are merged.
 
 The exclusion test and the nets are in :mod:`.nets`; refinement and merging in :mod:`._refine`.
 """
+
 from __future__ import annotations
 
 import math
 import time
 import warnings
-from dataclasses import dataclass
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
 
 from .. import basis
 from .._typing import ArrayLike
-from ..exceptions import IncompleteSubdivisionWarning
 from ..basis.subdivision import bisect_control_points_stacked, rounding_bound, subdivide_control_points
+from ..exceptions import IncompleteSubdivisionWarning
 from ._refine import MERGE_DISTANCE, _merge, _refine
 from .nets import _excluded, _part_setup, joint_kinds, part_position_net, position_columns, position_net
 
@@ -43,8 +44,6 @@ CHUNK_ELEMENTS = 2**23
 NET_BUDGET = 2**24
 # A joint whose limits coincide (locked) gets a box of this half-width around its value.
 LOCKED_HALF_WIDTH = 1e-9
-
-
 
 
 @dataclass
@@ -141,8 +140,22 @@ def subdivision_ik(
             return (model.predict(theta.to(like))[..., cols] - x.to(like)).norm(dim=-1)
 
     return _solve(
-        cp, mats, x, low, high, dof, error, like,
-        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps, kinds,
+        cp,
+        mats,
+        x,
+        low,
+        high,
+        dof,
+        error,
+        like,
+        tolerance,
+        resolution,
+        max_boxes,
+        refine,
+        merge_distance,
+        max_iter,
+        steps,
+        kinds,
     )
 
 
@@ -195,8 +208,22 @@ def subdivision_ik_part(
             return (composed.position(t) - x.to(t)).norm(dim=-1)
 
     return _solve(
-        cp, mats, x, low, high, mats.shape[0], error, composed.reference,
-        tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps, joint_kinds(part),
+        cp,
+        mats,
+        x,
+        low,
+        high,
+        mats.shape[0],
+        error,
+        composed.reference,
+        tolerance,
+        resolution,
+        max_boxes,
+        refine,
+        merge_distance,
+        max_iter,
+        steps,
+        joint_kinds(part),
     )
 
 
@@ -289,7 +316,12 @@ class _Survivors:
         self.scale: list[torch.Tensor] = []
 
     def add(
-        self, low: torch.Tensor, high: torch.Tensor, nets: torch.Tensor, margin: torch.Tensor, keep: torch.Tensor,
+        self,
+        low: torch.Tensor,
+        high: torch.Tensor,
+        nets: torch.Tensor,
+        margin: torch.Tensor,
+        keep: torch.Tensor,
         scale: torch.Tensor,
     ) -> None:
         self.low.append(low[keep])
@@ -321,7 +353,10 @@ def _start_level(cp, mats, x, low, high, tolerance, steps, kinds):
     step = _chunk(cp.shape[0])
     for s in range(0, low.shape[0], step):
         lo, hi = low[s : s + step], high[s : s + step]
-        nets, margin = subdivide_control_points(cp, mats, lo, hi, *kinds), rounding_bound(cp, mats, lo, hi, *kinds)  # (b, P, 3), (b,)
+        nets, margin = (
+            subdivide_control_points(cp, mats, lo, hi, *kinds),
+            rounding_bound(cp, mats, lo, hi, *kinds),
+        )  # (b, P, 3), (b,)
         out, scale = _excluded(nets, x, tolerance, margin, steps)
         kept.add(lo, hi, nets, margin, ~out, scale)
     return kept.result(mats.shape[0], cp)
@@ -366,8 +401,9 @@ def _edge_allowance(cp, mats, lo, hi, kinds=(None, None)) -> float:
     prismatic, stroke = kinds
     if prismatic is not None:
         half = (stroke[:, 1] - stroke[:, 0]) / 2
-        s_max = torch.maximum(basis.joint_types.stroke_coordinate(lo, stroke).abs(),
-                              basis.joint_types.stroke_coordinate(hi, stroke).abs())  # (dof,)
+        s_max = torch.maximum(
+            basis.joint_types.stroke_coordinate(lo, stroke).abs(), basis.joint_types.stroke_coordinate(hi, stroke).abs()
+        )  # (dof,)
         feat = torch.where(prismatic, torch.clamp(s_max**2, min=1.0), torch.ones_like(s_max))
         deriv = torch.where(prismatic, torch.clamp(2 * s_max, min=1.0) / half, torch.ones_like(s_max))
         lipschitz *= float(feat.prod()) * float(deriv.max())
@@ -399,7 +435,21 @@ def _search(cp, mats, x, lo, hi, tolerance, res, max_boxes, steps, kinds=(None, 
 
 
 def _solve(
-    cp, mats, x, low, high, dof, error, like, tolerance, resolution, max_boxes, refine, merge_distance, max_iter, steps,
+    cp,
+    mats,
+    x,
+    low,
+    high,
+    dof,
+    error,
+    like,
+    tolerance,
+    resolution,
+    max_boxes,
+    refine,
+    merge_distance,
+    max_iter,
+    steps,
     kinds=(None, None),
 ):
     """Validate the options, search, refine, merge and package a :class:`SubdivisionResult`.

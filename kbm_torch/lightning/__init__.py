@@ -2,6 +2,7 @@
 
 The core package never imports this subpackage.
 """
+
 try:
     import lightning  # noqa: F401
 except ImportError as err:  # pragma: no cover - exercised only without the extra

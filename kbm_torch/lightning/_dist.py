@@ -1,4 +1,5 @@
 """Process-group teardown for DDP runs on the CPU."""
+
 from __future__ import annotations
 
 import torch.distributed as dist

@@ -7,6 +7,7 @@ one-process run and the batches are dealt out round-robin; every process gets th
 batches (the last ones may be short or empty, as :class:`~kbm_torch.lightning.data.StreamingRobotDataset`
 does), because DDP synchronises the processes at every step.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,8 +32,9 @@ class UnpaddedBatchSampler(DistributedSampler):
         seed: see ``shuffle``.
     """
 
-    def __init__(self, dataset: Dataset, batch_size: int, *, rank: int = 0, world: int = 1, shuffle: bool = False,
-                 seed: int = 0):
+    def __init__(
+        self, dataset: Dataset, batch_size: int, *, rank: int = 0, world: int = 1, shuffle: bool = False, seed: int = 0
+    ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"expected batch_size as an int >= 1, got {batch_size!r}")
         super().__init__(dataset, num_replicas=world, rank=rank, shuffle=shuffle, seed=seed, drop_last=False)
@@ -51,7 +53,9 @@ class UnpaddedBatchSampler(DistributedSampler):
             yield order[k * self.batch_size : (k + 1) * self.batch_size].tolist()  # [] past the end: padding
 
 
-def training_loader(dataset: Dataset, batch_size: int, trainer=None, *, shuffle: bool = False, seed: int = 0) -> DataLoader:
+def training_loader(
+    dataset: Dataset, batch_size: int, trainer=None, *, shuffle: bool = False, seed: int = 0
+) -> DataLoader:
     """A ``DataLoader`` of whole batches for ``trainer``'s process (one process without a trainer).
 
     Args:

@@ -1,4 +1,5 @@
 """LightningDataModules: simulated robots (generated in ``setup``) and data sets on disk."""
+
 from __future__ import annotations
 
 import hashlib
@@ -23,8 +24,15 @@ CACHE_VERSION = 2
 _NOT_IN_CACHE_KEY = ("cache_dir", "batch_size", "shuffle", "urdf")
 
 
-def make_robot(robot: str = "thesis_arm", dof: int = 6, urdf: str | None = None, end_link: str | None = None,
-               root_link: str | None = None, dtype=torch.float64, tool: float = 0.0) -> Robot:
+def make_robot(
+    robot: str = "thesis_arm",
+    dof: int = 6,
+    urdf: str | None = None,
+    end_link: str | None = None,
+    root_link: str | None = None,
+    dtype=torch.float64,
+    tool: float = 0.0,
+) -> Robot:
     """``"thesis_arm"`` (the thesis's DH arm with ``dof`` joints, last link lengthened by ``tool``
     metres), ``"panda"`` or ``"urdf"`` (a file)."""
     if robot == "thesis_arm":
@@ -50,7 +58,17 @@ class StreamingRobotDataset(IterableDataset):
     step, so unequal counts would hang. Yields whole batches ``(theta, x)``.
     """
 
-    def __init__(self, robot: Robot, n: int, batch_size: int, delta: float, noise: float, seed: int, rank: int = 0, world: int = 1):
+    def __init__(
+        self,
+        robot: Robot,
+        n: int,
+        batch_size: int,
+        delta: float,
+        noise: float,
+        seed: int,
+        rank: int = 0,
+        world: int = 1,
+    ):
         self.robot, self.n, self.batch_size = robot, n, batch_size
         self.delta, self.noise, self.seed, self.rank, self.world = delta, noise, seed, rank, world
 
@@ -87,11 +105,26 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         shuffle: shuffle training samples (keep False for the thesis's in-order NLMS).
     """
 
-    def __init__(self, robot: str = "thesis_arm", dof: int = 6, urdf: str | None = None, end_link: str | None = None,
-                 root_link: str | None = None, train_size: int = 2187, val_size: int = 2000, test_size: int = 2000,
-                 delta_deg: float = 45.0, noise_deg: float = 2.0, batch_size: int = 512, seed: int = 0,
-                 dtype: str = "float64", cache_dir: str | None = None, streaming: bool = False, shuffle: bool = False,
-                 tool: float = 0.0):
+    def __init__(
+        self,
+        robot: str = "thesis_arm",
+        dof: int = 6,
+        urdf: str | None = None,
+        end_link: str | None = None,
+        root_link: str | None = None,
+        train_size: int = 2187,
+        val_size: int = 2000,
+        test_size: int = 2000,
+        delta_deg: float = 45.0,
+        noise_deg: float = 2.0,
+        batch_size: int = 512,
+        seed: int = 0,
+        dtype: str = "float64",
+        cache_dir: str | None = None,
+        streaming: bool = False,
+        shuffle: bool = False,
+        tool: float = 0.0,
+    ):
         super().__init__()
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
@@ -158,12 +191,14 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         try:
             sets = torch.load(path, weights_only=True)
         except Exception as err:  # truncated or foreign file: regenerate rather than fail or trust it
-            warnings.warn(f"ignoring the unreadable data cache {path!r} ({type(err).__name__}: {err}); regenerating",
-                          stacklevel=3)
+            warnings.warn(
+                f"ignoring the unreadable data cache {path!r} ({type(err).__name__}: {err}); regenerating", stacklevel=3
+            )
             return None
         if not isinstance(sets, dict) or not {"val", "test"} <= set(sets):
-            warnings.warn(f"ignoring the data cache {path!r}: it does not hold the expected sets; regenerating",
-                          stacklevel=3)
+            warnings.warn(
+                f"ignoring the data cache {path!r}: it does not hold the expected sets; regenerating", stacklevel=3
+            )
             return None
         return sets
 
@@ -172,10 +207,13 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         if h.streaming:
             rank = self.trainer.global_rank if self.trainer else 0
             world = self.trainer.world_size if self.trainer else 1
-            ds = StreamingRobotDataset(self.robot, h.train_size, h.batch_size, self.delta, self.noise, h.seed, rank, world)
+            ds = StreamingRobotDataset(
+                self.robot, h.train_size, h.batch_size, self.delta, self.noise, h.seed, rank, world
+            )
             return DataLoader(ds, batch_size=None)
-        return training_loader(TensorDataset(*self._sets["train"]), h.batch_size, self.trainer, shuffle=h.shuffle,
-                               seed=h.seed)
+        return training_loader(
+            TensorDataset(*self._sets["train"]), h.batch_size, self.trainer, shuffle=h.shuffle, seed=h.seed
+        )
 
     def _eval_loaders(self, name):
         return [DataLoader(TensorDataset(*s), batch_size=4096) for s in self._sets[name]]
@@ -266,8 +304,18 @@ class FileDataModule(L.LightningDataModule):
         input_scale: multiplies the inputs (e.g. ``pi / 180`` for degrees).
     """
 
-    def __init__(self, path: str, inputs: list[int], targets: list[int], key: str | None = None, val_fraction: float = 0.2,
-                 batch_size: int = 1024, seed: int = 0, dtype: str = "float64", input_scale: float = 1.0):
+    def __init__(
+        self,
+        path: str,
+        inputs: list[int],
+        targets: list[int],
+        key: str | None = None,
+        val_fraction: float = 0.2,
+        batch_size: int = 1024,
+        seed: int = 0,
+        dtype: str = "float64",
+        input_scale: float = 1.0,
+    ):
         super().__init__()
         self.save_hyperparameters()
 

@@ -4,6 +4,7 @@ Validation / test dataloader 0 is interpolation, 1 extrapolation (as in
 :class:`~kbm_torch.lightning.SimulatedRobotDataModule`); the logged error is the mean Euclidean
 distance between prediction and target (metres for positions).
 """
+
 from __future__ import annotations
 
 import math
@@ -23,7 +24,14 @@ SPLITS = ("interp", "extrap")
 class _KBMTask(L.LightningModule):
     """Shared construction, evaluation and logging."""
 
-    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier", dtype: str = "float64"):
+    def __init__(
+        self,
+        dof: int,
+        out_features: int = 3,
+        alpha: float = math.pi / 4,
+        variant: str = "bezier",
+        dtype: str = "float64",
+    ):
         super().__init__()
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
@@ -90,9 +98,19 @@ class KBMBatchFit(_UpdateCountingTask):
             every process, which a fixed box guarantees.
     """
 
-    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
-                 dtype: str = "float64", method: str = "lstsq", ridge: float = 0.0, ridge_space: str = "trig",
-                 e_max: float | None = None, feature_box: tuple[float, float] | None = None):
+    def __init__(
+        self,
+        dof: int,
+        out_features: int = 3,
+        alpha: float = math.pi / 4,
+        variant: str = "bezier",
+        dtype: str = "float64",
+        method: str = "lstsq",
+        ridge: float = 0.0,
+        ridge_space: str = "trig",
+        e_max: float | None = None,
+        feature_box: tuple[float, float] | None = None,
+    ):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
         self._stats: NormalEquations | StreamingQR | None = None
@@ -158,9 +176,22 @@ class KBMIncremental(_UpdateCountingTask):
         init: ``"zeros"`` or ``"thesis_arm"`` (start from the ideal thesis arm, e.g. for tool adaptation).
     """
 
-    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
-                 dtype: str = "float64", lr: float = 1.0, passes: int = 1, method: str = "nlms", forgetting: float = 1.0,
-                 prior_ratio: float = 1.0, prior_scale: float = 1e-3, noise: float = 0.01, init: str = "zeros"):
+    def __init__(
+        self,
+        dof: int,
+        out_features: int = 3,
+        alpha: float = math.pi / 4,
+        variant: str = "bezier",
+        dtype: str = "float64",
+        lr: float = 1.0,
+        passes: int = 1,
+        method: str = "nlms",
+        forgetting: float = 1.0,
+        prior_ratio: float = 1.0,
+        prior_scale: float = 1e-3,
+        noise: float = 0.01,
+        init: str = "zeros",
+    ):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
         if init == "thesis_arm":
@@ -178,14 +209,20 @@ class KBMIncremental(_UpdateCountingTask):
             from ..solvers import BayesHyper
 
             dt = torch.float64
-            self.model.set_prior(BayesHyper(torch.full((h.dof,), h.prior_ratio, dtype=dt),
-                                            torch.full((h.out_features,), h.prior_scale, dtype=dt),
-                                            torch.full((h.out_features,), h.noise, dtype=dt)))
+            self.model.set_prior(
+                BayesHyper(
+                    torch.full((h.dof,), h.prior_ratio, dtype=dt),
+                    torch.full((h.out_features,), h.prior_scale, dtype=dt),
+                    torch.full((h.out_features,), h.noise, dtype=dt),
+                )
+            )
 
     def training_step(self, batch, batch_idx):
         theta, x = batch
         if bool(self.model.fitted):
-            self.log("train/prequential_error", self._error(theta, x), batch_size=theta.shape[0], on_step=True, on_epoch=True)
+            self.log(
+                "train/prequential_error", self._error(theta, x), batch_size=theta.shape[0], on_step=True, on_epoch=True
+            )
         h = self.hparams
         if h.method == "rls":
             self.model.partial_fit(theta, x, method="rls", forgetting=h.forgetting)
@@ -204,15 +241,25 @@ class KBMResidualNet(_KBMTask):
         lr: Adam step size.
     """
 
-    def __init__(self, dof: int, out_features: int = 3, alpha: float = math.pi / 4, variant: str = "bezier",
-                 dtype: str = "float64", hidden: int = 32, lr: float = 1e-2, init_fit: bool = True):
+    def __init__(
+        self,
+        dof: int,
+        out_features: int = 3,
+        alpha: float = math.pi / 4,
+        variant: str = "bezier",
+        dtype: str = "float64",
+        hidden: int = 32,
+        lr: float = 1e-2,
+        init_fit: bool = True,
+    ):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
         self.model.trainable()
         dt = DTYPES[dtype]
         self.residual = (
             nn.Sequential(nn.Linear(dof, hidden, dtype=dt), nn.Tanh(), nn.Linear(hidden, out_features, dtype=dt))
-            if hidden > 0 else None
+            if hidden > 0
+            else None
         )
         if self.residual is not None:
             nn.init.zeros_(self.residual[2].weight)

@@ -1,4 +1,5 @@
 """nn.Modules holding control points as buffers; they call the solvers."""
+
 from ._dynamics_base import DynamicsFitInfo, FitPart
 from .dbm import DBM
 from .dbm_lagrangian import LagrangianDBM
@@ -6,4 +7,13 @@ from .half_angle import HalfAngleKBM
 from .kbm import KBM, NotFittedError
 from .quaternion_signs import consistent_quaternion_signs
 
-__all__ = ["DBM", "LagrangianDBM", "DynamicsFitInfo", "FitPart", "KBM", "NotFittedError", "HalfAngleKBM", "consistent_quaternion_signs"]
+__all__ = [
+    "DBM",
+    "LagrangianDBM",
+    "DynamicsFitInfo",
+    "FitPart",
+    "KBM",
+    "NotFittedError",
+    "HalfAngleKBM",
+    "consistent_quaternion_signs",
+]

@@ -17,19 +17,21 @@ Besides the posterior (``posterior_mean``, ``posterior_cov``, ``noise_std``) the
 came from (``prior_mean (P, out)``, ``prior_var (out, P)``, its diagonal covariance): RLS with forgetting
 < 1 forgets the data, not the prior, which bounds the covariance by it (:mod:`kbm_torch.solvers.rls`).
 """
+
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Mapping
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 
+from .. import basis
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
-from .. import basis
 from .._typing import ArrayLike
 from ..solvers import NormalEquations
-from ..solvers.normal_equations import kron_transformed
 from ..solvers.bayes import BayesHyper, fit_posterior, prior_variances
+from ..solvers.normal_equations import kron_transformed
 from ..solvers.rls import rls_sequence
 
 POSTERIOR_BUFFERS = ("posterior_mean", "posterior_cov", "noise_std")
@@ -64,6 +66,7 @@ class BayesMixin(_ModuleBase):
     fit_info_: Any  # the record of the last fit: SolveInfo, PLSInfo, BayesInfo, ... or None
 
     if TYPE_CHECKING:
+
         @property
         def n_parameters(self) -> int: ...
 
@@ -101,16 +104,25 @@ class BayesMixin(_ModuleBase):
             raise ValueError("corrupt checkpoint: it holds only part of a KBM posterior " + str(POSTERIOR_BUFFERS))
         with_prior = [prefix + n in state_dict for n in PRIOR_BUFFERS]
         if any(with_prior) and not (all(with_prior) and all(present)):
-            raise ValueError("corrupt checkpoint: it holds only part of a KBM prior and posterior " + str(POSTERIOR_BUFFERS + PRIOR_BUFFERS))
+            raise ValueError(
+                "corrupt checkpoint: it holds only part of a KBM prior and posterior "
+                + str(POSTERIOR_BUFFERS + PRIOR_BUFFERS)
+            )
         for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:  # check every shape before changing anything
             t = state_dict.get(prefix + name)
             if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shapes[name]):
-                raise ValueError(f"corrupt checkpoint: {name} has shape {getattr(t, 'shape', None)}, expected {shapes[name]}")
+                raise ValueError(
+                    f"corrupt checkpoint: {name} has shape {getattr(t, 'shape', None)}, expected {shapes[name]}"
+                )
         for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
             key = prefix + name
             if key in state_dict:
                 if getattr(self, name) is None:
-                    setattr(self, name, torch.empty(shapes[name], dtype=self.control_points.dtype, device=self.control_points.device))
+                    setattr(
+                        self,
+                        name,
+                        torch.empty(shapes[name], dtype=self.control_points.dtype, device=self.control_points.device),
+                    )
             else:
                 setattr(self, name, None)
 
@@ -151,8 +163,12 @@ class BayesMixin(_ModuleBase):
         return self
 
     def _store_posterior(
-        self, mean: torch.Tensor, cov: torch.Tensor, noise: torch.Tensor | float,
-        *, prior: tuple[torch.Tensor, torch.Tensor],
+        self,
+        mean: torch.Tensor,
+        cov: torch.Tensor,
+        noise: torch.Tensor | float,
+        *,
+        prior: tuple[torch.Tensor, torch.Tensor],
     ) -> None:
         """``prior = (w0 (P, out), variances (out, P))``: the diagonal Gaussian prior of this posterior."""
         dt, dev = self.control_points.dtype, self.control_points.device
@@ -171,14 +187,20 @@ class BayesMixin(_ModuleBase):
         ``method="rls"``. ``prior_mean``: a KBM of the same size (default: the current control points
         if the model is fitted, else zero)."""
         hyper = hyper.to(torch.float64)
-        if hyper.ratio.numel() != self.dof or hyper.scale.numel() != self.out_features or hyper.noise.numel() != self.out_features:
+        if (
+            hyper.ratio.numel() != self.dof
+            or hyper.scale.numel() != self.out_features
+            or hyper.noise.numel() != self.out_features
+        ):
             raise ValueError("hyper must have dof ratios and out_features scales and noises")
         if prior_mean is not None:
             w0 = self._trig_coefficients(prior_mean.control_points)
         elif bool(self.fitted):
             w0 = self._trig_coefficients(self.control_points)
         else:
-            w0 = torch.zeros(self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device)
+            w0 = torch.zeros(
+                self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device
+            )
         var = prior_variances(hyper, w0)
         self._store_posterior(w0, torch.diag_embed(var), hyper.noise, prior=(w0, var))
         return self
@@ -196,9 +218,7 @@ class BayesMixin(_ModuleBase):
         ``include_noise`` (the spread of a new *measurement*, not of the mean function).
         """
         if not self.has_posterior:
-            raise RuntimeError(
-                "no posterior: fit with method='bayes' (or set_prior + partial_fit(method='rls')) first"
-            )
+            raise RuntimeError("no posterior: fit with method='bayes' (or set_prior + partial_fit(method='rls')) first")
         theta = self._theta(theta)
         flat = theta.reshape(-1, self.dof)
         cov, noise_std = self.posterior_cov, self.noise_std
@@ -209,8 +229,13 @@ class BayesMixin(_ModuleBase):
             var = torch.einsum("np,opq,nq->no", rows, cov, rows).clamp_min(0)
             return (var + noise_std**2 if include_noise else var).sqrt()
 
-        out = map_rows(std, flat, per_row=self.n_parameters * (self.out_features + 1),
-                       empty=flat.new_zeros(0, self.out_features), elements=self._chunk_elements())
+        out = map_rows(
+            std,
+            flat,
+            per_row=self.n_parameters * (self.out_features + 1),
+            empty=flat.new_zeros(0, self.out_features),
+            elements=self._chunk_elements(),
+        )
         return out.reshape(*theta.shape[:-1], self.out_features)
 
     # ------------------------------------------------------------------ recursive update
@@ -235,7 +260,13 @@ class BayesMixin(_ModuleBase):
         noise_var = self.noise_std**2
         for part in row_slices(flat_t.shape[0], self.n_parameters, elements=self._chunk_elements()):
             rls_sequence(
-                self.posterior_mean, self.posterior_cov, self._trig_rows(flat_t[part]), flat_x[part], noise_var,
-                forgetting, prior_mean=self.prior_mean, prior_var=self.prior_var,
+                self.posterior_mean,
+                self.posterior_cov,
+                self._trig_rows(flat_t[part]),
+                flat_x[part],
+                noise_var,
+                forgetting,
+                prior_mean=self.prior_mean,
+                prior_var=self.prior_var,
             )
         self._set_from_trig(self.posterior_mean)

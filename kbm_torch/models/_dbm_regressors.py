@@ -5,6 +5,7 @@ A :class:`Group` is the torques sharing one block layout (:mod:`~kbm_torch.model
 every function here takes it with flat ``(n, dof)`` joint states and returns tensors, touching no
 model state (the estimator :class:`~kbm_torch.DBM` holds the weights and calls these).
 """
+
 from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Sequence
@@ -16,8 +17,8 @@ from .._chunks import chunk_rows, row_slices
 from .._typing import Device
 from ..basis.harmonic import ORDER_WIDTH, harmonic_features, kron_rows, order_matrices
 from ..solvers import NormalEquations, PLSInfo, SolveInfo, StreamingQR, pls1
-from ..solvers.normal_equations import default_rtol
 from ..solvers.kernel import solve_kernel
+from ..solvers.normal_equations import default_rtol
 from .dbm_structure import Block
 
 # Tensor products per order tuple within one call (None: the constant).
@@ -81,8 +82,9 @@ def tensor_basis(orders: tuple[int, ...], factors: Sequence[torch.Tensor], cache
     return cache[orders]
 
 
-def regressor_rows(group: Group, blocks: Iterable[int], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
-                   coulomb_width: float) -> torch.Tensor:
+def regressor_rows(
+    group: Group, blocks: Iterable[int], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, coulomb_width: float
+) -> torch.Tensor:
     """Regressor rows of ``group`` restricted to ``blocks``: ``(n, sum of block sizes)``."""
     factors = joint_factors(q)
     cache: BasisCache = {}
@@ -95,8 +97,15 @@ def regressor_rows(group: Group, blocks: Iterable[int], q: torch.Tensor, qd: tor
     return torch.cat(rows, dim=1)
 
 
-def apply_weights(group: Group, blocks: Iterable[int], weights: torch.Tensor, q: torch.Tensor, qd: torch.Tensor,
-                  qdd: torch.Tensor, coulomb_width: float) -> torch.Tensor:
+def apply_weights(
+    group: Group,
+    blocks: Iterable[int],
+    weights: torch.Tensor,
+    q: torch.Tensor,
+    qd: torch.Tensor,
+    qdd: torch.Tensor,
+    coulomb_width: float,
+) -> torch.Tensor:
     """``rows @ weights`` without materialising the rows: blocks that share a basis share one product
     with their stacked weights, ``(n, outputs of the group)``."""
     factors = joint_factors(q)
@@ -108,16 +117,20 @@ def apply_weights(group: Group, blocks: Iterable[int], weights: torch.Tensor, q:
     out = q.new_zeros(n, len(group.outputs))
     for orders, members in by_orders.items():
         basis = tensor_basis(orders, factors, cache)
-        w = torch.stack([weights[group.offsets[b]:group.offsets[b + 1]] for b in members], dim=1)  # (size, k, out)
-        values = w.sum(0, keepdim=True).expand(n, -1, -1) if basis is None else \
-            (basis @ w.reshape(w.shape[0], -1)).reshape(n, len(members), -1)
+        w = torch.stack([weights[group.offsets[b] : group.offsets[b + 1]] for b in members], dim=1)  # (size, k, out)
+        values = (
+            w.sum(0, keepdim=True).expand(n, -1, -1)
+            if basis is None
+            else (basis @ w.reshape(w.shape[0], -1)).reshape(n, len(members), -1)
+        )
         scalars = torch.stack([block_scalars(group.blocks[b], qd, qdd, coulomb_width) for b in members], dim=1)
         out = out + (values * scalars[..., None]).sum(1)
     return out
 
 
-def gram(group: Group, blocks: Iterable[int], xa: Sequence[torch.Tensor], xb: Sequence[torch.Tensor],
-         coulomb_width: float) -> torch.Tensor:
+def gram(
+    group: Group, blocks: Iterable[int], xa: Sequence[torch.Tensor], xb: Sequence[torch.Tensor], coulomb_width: float
+) -> torch.Tensor:
     """Gram matrix of the group's regressors between two sample sets ``(q, qd, qdd)``, ``(na, nb)``.
 
     The entries are products over the joints of ``1 + cos(q_l - q'_l) [+ cos 2(q_l - q'_l)]`` (the
@@ -143,8 +156,9 @@ def gram(group: Group, blocks: Iterable[int], xa: Sequence[torch.Tensor], xb: Se
     return k
 
 
-def nlms_rows(group: Group, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, alpha: torch.Tensor,
-              coulomb_width: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def nlms_rows(
+    group: Group, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, alpha: torch.Tensor, coulomb_width: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Trig rows ``(n, P)``, NLMS directions ``K^T phi`` ``(n, P)`` and ``phi^T phi`` ``(n,)`` (``phi`` Bézier)."""
     trig = joint_factors(q)
     metric = bezier_factors(q, alpha)
@@ -171,7 +185,7 @@ def trig_to_bezier(group: Group, w: torch.Tensor, alpha: torch.Tensor) -> torch.
     mats = [m.to(torch.float64) for m in order_matrices(alpha.to(torch.float64))]
     parts = []
     for b, block in enumerate(group.blocks):
-        c = w[group.offsets[b]:group.offsets[b + 1]]
+        c = w[group.offsets[b] : group.offsets[b + 1]]
         active = [l for l, o in enumerate(block.orders) if o > 0]
         if active:
             widths = [ORDER_WIDTH[block.orders[l]] for l in active]
@@ -184,8 +198,16 @@ def trig_to_bezier(group: Group, w: torch.Tensor, alpha: torch.Tensor) -> torch.
     return torch.cat(parts)
 
 
-def fit_dense(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y: torch.Tensor, ridge: float, method: str,
-              e_max: float | None, coulomb_width: float) -> tuple[torch.Tensor, SolveInfo | PLSInfo]:
+def fit_dense(
+    group: Group,
+    blocks: Sequence[int],
+    x: Sequence[torch.Tensor],
+    y: torch.Tensor,
+    ridge: float,
+    method: str,
+    e_max: float | None,
+    coulomb_width: float,
+) -> tuple[torch.Tensor, SolveInfo | PLSInfo]:
     """Weights of ``blocks`` from float64 samples ``x = (q, qd, qdd)`` and targets ``y (n, out)``.
 
     ``method="lstsq"``: a streamed QR factor (the DBM's designs are too ill-conditioned to square,
@@ -196,8 +218,9 @@ def fit_dense(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y:
         ``w (P, out)`` and the solver's :class:`~kbm_torch.solvers.SolveInfo` / ``PLSInfo``.
     """
     p = sum(group.blocks[b].size for b in blocks)
-    stats: NormalEquations | StreamingQR = \
-        (NormalEquations if method == "pls" else StreamingQR)(p, y.shape[1], dtype=torch.float64, device=y.device)
+    stats: NormalEquations | StreamingQR = (NormalEquations if method == "pls" else StreamingQR)(
+        p, y.shape[1], dtype=torch.float64, device=y.device
+    )
     for s in row_slices(y.shape[0], 1, elements=max(chunk_rows(p), p)):
         q, qd, qdd = (t[s] for t in x)
         stats.update(regressor_rows(group, blocks, q, qd, qdd, coulomb_width), y[s])
@@ -207,8 +230,9 @@ def fit_dense(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y:
     return stats.solve(ridge * y.shape[0] if ridge else None)
 
 
-def fit_kernel(group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y: torch.Tensor, ridge: float,
-               coulomb_width: float) -> tuple[torch.Tensor, SolveInfo]:
+def fit_kernel(
+    group: Group, blocks: Sequence[int], x: Sequence[torch.Tensor], y: torch.Tensor, ridge: float, coulomb_width: float
+) -> tuple[torch.Tensor, SolveInfo]:
     """Dual coefficients of ``blocks``: ``(K + ridge n I) a = y`` with the samples' Gram matrix ``K``.
 
     The same ridge solution as :func:`fit_dense`, through the ``n x n`` kernel (for large dof).

@@ -7,6 +7,7 @@ input validation, ``forward`` / ``predict``, the terms ``mass_matrix``, ``gravit
 take), ``_weight_tensors`` and ``_evaluate(kinds, q, qd, qdd)``, the sum of the selected kinds of
 terms (:data:`KINDS`) on flat ``(n, dof)`` inputs.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -72,7 +73,7 @@ class DynamicsFitInfo:
         return methods.pop() if len(methods) == 1 else "mixed"
 
     @classmethod
-    def of(cls, parts: Iterable[FitPart], n_samples: int) -> "DynamicsFitInfo":
+    def of(cls, parts: Iterable[FitPart], n_samples: int) -> DynamicsFitInfo:
         parts = tuple(parts)
         statuses = [p.status for p in parts]
         status = FitStatus.RANK_DEFICIENT if FitStatus.RANK_DEFICIENT in statuses else statuses[0]
@@ -107,8 +108,9 @@ class DynamicsEstimator(nn.Module):
     def _weight_tensors(self) -> list[torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor,
-                  qdd: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+    def _evaluate(
+        self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor
+    ) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _mass_matrix(self, q: torch.Tensor) -> torch.Tensor:

@@ -3,6 +3,7 @@
 Fit options are checked from one table per model (``name -> check``) by :func:`check_fit_options`;
 :func:`choose_fit_method` is the DBM's method choice as a pure function of the problem's sizes.
 """
+
 from __future__ import annotations
 
 import math
@@ -78,7 +79,9 @@ def check_fit_options(table: Mapping[str, Callable[[Any], Any]], **options: Any)
     return {name: check(options[name]) for name, check in table.items() if name in options}
 
 
-def joint_states(arrays: Sequence[ArrayLike], names: Sequence[str], *, like: torch.Tensor, dof: int) -> list[torch.Tensor]:
+def joint_states(
+    arrays: Sequence[ArrayLike], names: Sequence[str], *, like: torch.Tensor, dof: int
+) -> list[torch.Tensor]:
     """Validate ``(..., dof)`` joint arrays of one shape, in ``like``'s dtype and device."""
     out = []
     for x, name in zip(arrays, names):
@@ -96,8 +99,9 @@ def joint_states(arrays: Sequence[ArrayLike], names: Sequence[str], *, like: tor
 
 
 # ------------------------------------------------------------------ memory policy
-def check_weight_memory(model: str, n_weights: int, dtype: torch.dtype, max_memory: float, alternatives: str,
-                        *, at_least: bool = False) -> None:
+def check_weight_memory(
+    model: str, n_weights: int, dtype: torch.dtype, max_memory: float, alternatives: str, *, at_least: bool = False
+) -> None:
     """Refuse a model whose weights alone exceed ``max_memory`` bytes, before allocating them.
 
     Args:

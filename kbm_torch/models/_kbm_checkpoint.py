@@ -1,4 +1,5 @@
 """Checks of a KBM checkpoint before anything is copied (a refused load leaves the model as it was)."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -17,7 +18,7 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
     refused load leaves the model as it was): no extra state (dof / outputs / variant), another
     structure, non-finite tensors, or derived buffers (``matrices``) that do not follow from the
     hyperparameters (``alpha``, ``variant``)."""
-    mine = {k: v for k, v in state_dict.items() if k.startswith(prefix) and "." not in k[len(prefix):]}
+    mine = {k: v for k, v in state_dict.items() if k.startswith(prefix) and "." not in k[len(prefix) :]}
     if not mine:
         return
     extra = state_dict.get(prefix + "_extra_state")
@@ -28,14 +29,16 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
         )
     model.set_extra_state(extra)  # raises on another structure, changes nothing
     for key, value in mine.items():
-        name = key[len(prefix):]
+        name = key[len(prefix) :]
         if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise ValueError(f"corrupt checkpoint: {name} contains NaN or inf")
         current = model._buffers.get(name, model._parameters.get(name))
         if isinstance(current, torch.Tensor) and isinstance(value, torch.Tensor) and value.shape != current.shape:
             # torch would copy the other tensors and report this one afterwards: refuse it first
-            raise ValueError(f"corrupt or mismatched checkpoint: {name} has shape {tuple(value.shape)}, expected "
-                             f"{tuple(current.shape)} for this KBM")
+            raise ValueError(
+                f"corrupt or mismatched checkpoint: {name} has shape {tuple(value.shape)}, expected "
+                f"{tuple(current.shape)} for this KBM"
+            )
     alpha, mats = state_dict.get(prefix + "alpha"), state_dict.get(prefix + "matrices")
     if alpha is None or mats is None:
         return  # strict loading reports the missing key
@@ -52,11 +55,19 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
         expected = basis.spline_matrix(dtype=torch.float64).expand(model.dof, 3, 3)
     expected = basis.joint_type_matrices(expected, model.prismatic.cpu())  # Bernstein rows of prismatic joints
     stroke = state_dict.get(prefix + "stroke")
-    if stroke is not None and model.has_prismatic and not bool((stroke[model.prismatic.to(stroke.device), 1] > stroke[model.prismatic.to(stroke.device), 0]).all()):
+    if (
+        stroke is not None
+        and model.has_prismatic
+        and not bool(
+            (stroke[model.prismatic.to(stroke.device), 1] > stroke[model.prismatic.to(stroke.device), 0]).all()
+        )
+    ):
         raise ValueError("corrupt checkpoint: a prismatic joint's stroke has low >= high")
     # rounding of the stored alpha and matrices: ~eps of their dtype (float16: 1e-3), amplified a little
     tol = max(1e-10, 64 * torch.finfo(mats.dtype).eps)
-    if model.variant == "spline" and not torch.allclose(a, model.alpha.detach().to("cpu", torch.float64), rtol=tol, atol=tol):
+    if model.variant == "spline" and not torch.allclose(
+        a, model.alpha.detach().to("cpu", torch.float64), rtol=tol, atol=tol
+    ):
         raise ValueError("corrupt checkpoint: a spline KBM's 'alpha' is fixed at pi/3, the file holds another value")
     if not torch.allclose(mats.detach().to("cpu", torch.float64), expected, rtol=tol, atol=tol):
         raise ValueError(

@@ -28,6 +28,7 @@ The kernel fit needs ~``4 * 8 n^2`` bytes; ``LagrangianDBM`` (all torques share 
 9,947 at dof 6) fits by QR to dof 6.
 ``partial_fit`` (NLMS) needs only the weights (``P x dof``) at any dof.
 """
+
 from __future__ import annotations
 
 import functools
@@ -75,7 +76,9 @@ FIT_METHODS = ("auto", "lstsq", "kernel", "pls")
 FIT_OPTIONS: dict[str, Callable[[Any], Any]] = {
     "method": one_of("method", FIT_METHODS),
     "ridge": check_ridge,
-    "e_max": lambda v: None if v is None else check_option(v, "e_max", low=0.0, what="RMS residual at which PLS-1 stops"),
+    "e_max": lambda v: (
+        None if v is None else check_option(v, "e_max", low=0.0, what="RMS residual at which PLS-1 stops")
+    ),
     "max_memory": check_max_memory,
 }
 PARTIAL_FIT_OPTIONS = {"lr": check_lr}
@@ -113,7 +116,7 @@ class KernelTerm:
     qdd: torch.Tensor
     coef: torch.Tensor
 
-    def on(self, device: torch.device | str | int) -> "KernelTerm":
+    def on(self, device: torch.device | str | int) -> KernelTerm:
         """This term with its tensors on ``device`` (itself if they are there)."""
         if self.q.device == torch.device(device):
             return self
@@ -124,10 +127,12 @@ class KernelTerm:
         return {"blocks": list(self.blocks), "q": self.q, "qd": self.qd, "qdd": self.qdd, "coef": self.coef}
 
     @classmethod
-    def from_state(cls, state: dict[str, Any], device: Device) -> "KernelTerm":
+    def from_state(cls, state: dict[str, Any], device: Device) -> KernelTerm:
         coef = state["coef"] if "coef" in state else state["alpha"]  # "alpha": checkpoints before the record
-        tensors = [torch.as_tensor(t).to(device=device, dtype=torch.float64) for t in
-                   (state["q"], state["qd"], state["qdd"], coef)]
+        tensors = [
+            torch.as_tensor(t).to(device=device, dtype=torch.float64)
+            for t in (state["q"], state["qd"], state["qdd"], coef)
+        ]
         return cls(tuple(int(b) for b in state["blocks"]), *tensors)
 
 
@@ -169,17 +174,28 @@ class DBM(DynamicsEstimator):
 
     alpha: torch.Tensor  # buffer
 
-    def __init__(self, dof: int, *, alpha: ArrayLike = math.pi / 4, structure: str = "full", friction: bool = False,
-                 coulomb_width: float = 1e-2, dtype: DType = None, device: Device = None,
-                 max_memory: float = MEMORY_BUDGET) -> None:
+    def __init__(
+        self,
+        dof: int,
+        *,
+        alpha: ArrayLike = math.pi / 4,
+        structure: str = "full",
+        friction: bool = False,
+        coulomb_width: float = 1e-2,
+        dtype: DType = None,
+        device: Device = None,
+        max_memory: float = MEMORY_BUDGET,
+    ) -> None:
         super().__init__()
         check_dof(dof)
         one_of("structure", STRUCTURES)(structure)
         dtype = check_model_dtype(dtype)
         what = f"DBM({dof}, structure={structure!r})"
-        alternatives = ("use LagrangianDBM (one parameter set for all torques)"
-                        + (", structure='serial'" if structure == "full" else "")
-                        + " or fewer joints per model")
+        alternatives = (
+            "use LagrangianDBM (one parameter set for all torques)"
+            + (", structure='serial'" if structure == "full" else "")
+            + " or fewer joints per model"
+        )
         # Every torque has at least the gravity block, 3**dof functions: refuse hopeless sizes before
         # building the layout (which itself grows as dof**3).
         check_weight_memory(what, dof * 3**dof, dtype, max_memory, alternatives, at_least=True)
@@ -207,8 +223,9 @@ class DBM(DynamicsEstimator):
         self.fit_info_: DynamicsFitInfo | None = None
 
     def extra_repr(self) -> str:
-        return (f"dof={self.dof}, structure={self.structure!r}, friction={self.friction}, "
-                f"n_parameters={self.n_parameters}")
+        return (
+            f"dof={self.dof}, structure={self.structure!r}, friction={self.friction}, n_parameters={self.n_parameters}"
+        )
 
     # ------------------------------------------------------------------ state
     @property
@@ -232,20 +249,35 @@ class DBM(DynamicsEstimator):
     def set_extra_state(self, state: Any) -> None:
         groups = state["kernel_terms"] if "kernel_terms" in state else state["dual"]  # "dual": older checkpoints
         if len(groups) != len(self._groups):
-            raise ValueError(f"the checkpoint's kernel terms are for {len(groups)} groups of torques, "
-                             f"this DBM has {len(self._groups)}: a DBM of another dof, structure or friction")
+            raise ValueError(
+                f"the checkpoint's kernel terms are for {len(groups)} groups of torques, "
+                f"this DBM has {len(self._groups)}: a DBM of another dof, structure or friction"
+            )
         self.kernel_terms = [[KernelTerm.from_state(t, self.alpha.device) for t in terms] for terms in groups]
         for g, terms in enumerate(self.kernel_terms):
             for t in terms:
-                if t.q.shape[1:] != (self.dof,) or t.coef.shape != (t.q.shape[0], len(self._groups[g].outputs)) \
-                        or not set(t.blocks) <= set(range(len(self._groups[g].blocks))):
+                if (
+                    t.q.shape[1:] != (self.dof,)
+                    or t.coef.shape != (t.q.shape[0], len(self._groups[g].outputs))
+                    or not set(t.blocks) <= set(range(len(self._groups[g].blocks)))
+                ):
                     raise ValueError("the checkpoint's kernel terms do not fit this DBM's layout")
 
     # ------------------------------------------------------------------- fits
     @atomic
     @torch.no_grad()
-    def fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, method: str = "auto",
-            ridge: float = 0.0, e_max: float | None = None, max_memory: float = MEMORY_BUDGET) -> "DBM":
+    def fit(
+        self,
+        q: ArrayLike,
+        qd: ArrayLike,
+        qdd: ArrayLike,
+        tau: ArrayLike,
+        *,
+        method: str = "auto",
+        ridge: float = 0.0,
+        e_max: float | None = None,
+        max_memory: float = MEMORY_BUDGET,
+    ) -> DBM:
         """Batch learning of all terms from samples of the inverse dynamics.
 
         Args:
@@ -272,9 +304,16 @@ class DBM(DynamicsEstimator):
 
     @atomic
     @torch.no_grad()
-    def fit_staged(self, static: Sequence[ArrayLike] | None = None, no_acceleration: Sequence[ArrayLike] | None = None,
-                   dynamic: Sequence[ArrayLike] | None = None, *, method: str = "auto",
-                   ridge: float = 0.0, max_memory: float = MEMORY_BUDGET) -> "DBM":
+    def fit_staged(
+        self,
+        static: Sequence[ArrayLike] | None = None,
+        no_acceleration: Sequence[ArrayLike] | None = None,
+        dynamic: Sequence[ArrayLike] | None = None,
+        *,
+        method: str = "auto",
+        ridge: float = 0.0,
+        max_memory: float = MEMORY_BUDGET,
+    ) -> DBM:
         """The thesis's staged learning: gravity, then Coriolis, then inertia (ch. 3.2.2).
 
         Args:
@@ -308,9 +347,19 @@ class DBM(DynamicsEstimator):
             self.fit_info_ = DynamicsFitInfo.of(parts, total)
         return self
 
-    def _fit_kinds(self, kinds: Sequence[str], q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *,
-                   method: str, ridge: float, e_max: float | None,
-                   max_memory: float) -> tuple[list[FitPart], int]:
+    def _fit_kinds(
+        self,
+        kinds: Sequence[str],
+        q: ArrayLike,
+        qd: ArrayLike,
+        qdd: ArrayLike,
+        tau: ArrayLike,
+        *,
+        method: str,
+        ridge: float,
+        e_max: float | None,
+        max_memory: float,
+    ) -> tuple[list[FitPart], int]:
         """Fit the blocks of ``kinds`` of every group to ``tau`` minus the other terms; the parts and ``n``."""
         q, qd, qdd, tau = self._samples(q, qd, qdd, tau)
         n = q.shape[0]
@@ -329,8 +378,10 @@ class DBM(DynamicsEstimator):
             y = target[:, group.outputs].double()
             weights = self._weights(g)
             # the new fit replaces these blocks wherever they were held
-            terms = [KernelTerm(tuple(b for b in t.blocks if b not in blocks), t.q, t.qd, t.qdd, t.coef)
-                     for t in self.kernel_terms[g]]
+            terms = [
+                KernelTerm(tuple(b for b in t.blocks if b not in blocks), t.q, t.qd, t.qdd, t.coef)
+                for t in self.kernel_terms[g]
+            ]
             self.kernel_terms[g] = [t for t in terms if t.blocks]
             solve: SolveInfo | PLSInfo
             if chosen == "kernel":
@@ -346,7 +397,7 @@ class DBM(DynamicsEstimator):
 
     @atomic
     @torch.no_grad()
-    def partial_fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, lr: float = 0.5) -> "DBM":
+    def partial_fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, lr: float = 0.5) -> DBM:
         """Delta rule / NLMS (thesis eq. 4.9), one sample after the other.
 
         The step is taken in the Bézier coordinates (the thesis's metric): for the Bézier regressor
@@ -361,8 +412,9 @@ class DBM(DynamicsEstimator):
             ``self``; ``fit_info_`` has status ``INCREMENTAL``.
         """
         lr = check_fit_options(PARTIAL_FIT_OPTIONS, lr=lr)["lr"]
-        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in
-                           self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau")))
+        q, qd, qdd, tau = (
+            x.reshape(-1, self.dof) for x in self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        )
         self.materialize()  # afterwards the weights hold every block
         for g, group in enumerate(self._groups):
             weights = self._weights(g)
@@ -407,16 +459,21 @@ class DBM(DynamicsEstimator):
             out[:, group.outputs] = part
         return out
 
-    def _kernel_apply(self, group: reg.Group, blocks: Sequence[int], term: KernelTerm,
-                      x: Sequence[torch.Tensor]) -> torch.Tensor:
+    def _kernel_apply(
+        self, group: reg.Group, blocks: Sequence[int], term: KernelTerm, x: Sequence[torch.Tensor]
+    ) -> torch.Tensor:
         """``K(x, X_term) coef_term`` over ``blocks``, float64 ``(n, torques of the group)``."""
         train = (term.q, term.qd, term.qdd)
         x = [t.double() for t in x]
-        return map_rows(lambda *xa: reg.gram(group, blocks, xa, train, self.coulomb_width) @ term.coef, *x,
-                        per_row=term.q.shape[0] * (self.dof + 2), empty=term.coef[:0])
+        return map_rows(
+            lambda *xa: reg.gram(group, blocks, xa, train, self.coulomb_width) @ term.coef,
+            *x,
+            per_row=term.q.shape[0] * (self.dof + 2),
+            empty=term.coef[:0],
+        )
 
     @torch.no_grad()
-    def materialize(self) -> "DBM":
+    def materialize(self) -> DBM:
         """Turn the terms held by kernel fits into explicit weights (``w = Phi^T alpha``); returns self.
 
         :meth:`partial_fit` does this first. Costly at large dof (``P`` x samples work), which is
@@ -429,7 +486,9 @@ class DBM(DynamicsEstimator):
                 cols = group.columns(term.blocks, weights.device)
                 w = torch.zeros(len(cols), weights.shape[1], dtype=torch.float64, device=weights.device)
                 for s in row_slices(term.q.shape[0], len(cols)):
-                    rows = reg.regressor_rows(group, term.blocks, term.q[s], term.qd[s], term.qdd[s], self.coulomb_width)
+                    rows = reg.regressor_rows(
+                        group, term.blocks, term.q[s], term.qd[s], term.qdd[s], self.coulomb_width
+                    )
                     w += rows.T @ term.coef[s]
                 weights[cols] = w.to(weights)
             self.kernel_terms[g] = []
@@ -445,5 +504,7 @@ class DBM(DynamicsEstimator):
         regressor times ``c`` equals the prediction. Kernel-fitted terms are materialised first.
         """
         self.materialize()
-        return [reg.trig_to_bezier(group, self._weights(g).detach().double(), self.alpha).to(self.alpha.dtype)
-                for g, group in enumerate(self._groups)]
+        return [
+            reg.trig_to_bezier(group, self._weights(g).detach().double(), self.alpha).to(self.alpha.dtype)
+            for g, group in enumerate(self._groups)
+        ]

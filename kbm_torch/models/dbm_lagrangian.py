@@ -26,6 +26,7 @@ with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7, which needs :meth:`Lagr
 (or the kernel fit of :class:`~kbm_torch.DBM`) on a 24 GiB machine. Optional friction columns (viscous ``qd_i`` and Coulomb
 ``tanh(qd_i / coulomb_width)``, a smooth sign, per joint) are for real robots; rigid-body data do not need them.
 """
+
 from __future__ import annotations
 
 import math
@@ -96,8 +97,9 @@ FIT_OPTIONS = {"ridge": check_ridge, "torque_scale": _check_torque_scale, "max_m
 PARTIAL_FIT_OPTIONS = {"lr": check_lr}
 
 
-def kron_and_partials(f: torch.Tensor, df: torch.Tensor,
-                      orders: Sequence[int]) -> tuple[torch.Tensor, dict[int, torch.Tensor]]:
+def kron_and_partials(
+    f: torch.Tensor, df: torch.Tensor, orders: Sequence[int]
+) -> tuple[torch.Tensor, dict[int, torch.Tensor]]:
     """Tensor-product functions of one entry ``(n, size)`` and their partial derivatives per active joint."""
     active = [l for l, o in enumerate(orders) if o > 0]
     if not active:
@@ -137,8 +139,16 @@ class LagrangianDBM(DynamicsEstimator):
 
     weights: nn.Parameter
 
-    def __init__(self, dof: int, *, friction: bool = False, coulomb_width: float = 1e-2, dtype: DType = None,
-                 device: Device = None, max_memory: float = MEMORY_BUDGET) -> None:
+    def __init__(
+        self,
+        dof: int,
+        *,
+        friction: bool = False,
+        coulomb_width: float = 1e-2,
+        dtype: DType = None,
+        device: Device = None,
+        max_memory: float = MEMORY_BUDGET,
+    ) -> None:
         super().__init__()
         check_dof(dof)
         coulomb_width = check_coulomb_width(coulomb_width)
@@ -168,8 +178,9 @@ class LagrangianDBM(DynamicsEstimator):
         return [self.weights]
 
     # ------------------------------------------------------------- regressors
-    def _rows(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
-              kinds: Collection[str] = KINDS) -> torch.Tensor:
+    def _rows(
+        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, kinds: Collection[str] = KINDS
+    ) -> torch.Tensor:
         """Regressor ``(n, dof, n_parameters)`` of the selected kinds: ``tau[n, i] = rows[n, i] @ weights``."""
         n, d = q.shape
         f, df = harmonic_features(q), harmonic_features_derivative(q)
@@ -177,7 +188,7 @@ class LagrangianDBM(DynamicsEstimator):
         inertia, coriolis = "inertia" in kinds, "coriolis" in kinds
         for e, (a, b, orders) in enumerate(self._entries if inertia or coriolis else ()):
             phi, partial = kron_and_partials(f, df, orders)
-            block = out[:, :, self._offsets[e]:self._offsets[e + 1]]
+            block = out[:, :, self._offsets[e] : self._offsets[e + 1]]
             pairs = ((a, b), (b, a)) if a != b else ((a, b),)
             if inertia:  # d/dt (dL/dqd): M qdd ...
                 for i, k in pairs:
@@ -193,7 +204,7 @@ class LagrangianDBM(DynamicsEstimator):
             _, partial = kron_and_partials(f, df, (1,) * d)
             lo = self._n_inertia
             for l, p in partial.items():
-                out[:, l, lo:lo + self._n_potential] = p[:, 1:]  # the constant has no gradient
+                out[:, l, lo : lo + self._n_potential] = p[:, 1:]  # the constant has no gradient
         if self.friction:
             lo, idx = self._n_inertia + self._n_potential, torch.arange(d, device=q.device)
             if "viscous" in kinds:
@@ -203,15 +214,21 @@ class LagrangianDBM(DynamicsEstimator):
         return out
 
     def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
-        return map_rows(lambda a, b, c: self._rows(a, b, c, kinds) @ self.weights, q, qd, qdd,
-                        per_row=self.dof * self.n_parameters, empty=q.new_zeros(0, self.dof))
+        return map_rows(
+            lambda a, b, c: self._rows(a, b, c, kinds) @ self.weights,
+            q,
+            qd,
+            qdd,
+            per_row=self.dof * self.n_parameters,
+            empty=q.new_zeros(0, self.dof),
+        )
 
     def _mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         """The learned ``M(q)``, symmetric by construction: ``(n, dof) -> (n, dof, dof)``."""
         f, df = harmonic_features(q), harmonic_features_derivative(q)
         m = q.new_zeros(q.shape[0], self.dof, self.dof)
         for e, (a, b, orders) in enumerate(self._entries):
-            value = kron_and_partials(f, df, orders)[0] @ self.weights[self._offsets[e]:self._offsets[e + 1]]
+            value = kron_and_partials(f, df, orders)[0] @ self.weights[self._offsets[e] : self._offsets[e + 1]]
             m[:, a, b] = value
             m[:, b, a] = value
         return m
@@ -219,8 +236,17 @@ class LagrangianDBM(DynamicsEstimator):
     # ------------------------------------------------------------------- fits
     @atomic
     @torch.no_grad()
-    def fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, ridge: float = 0.0,
-            torque_scale: ArrayLike | None = None, max_memory: float = MEMORY_BUDGET) -> "LagrangianDBM":
+    def fit(
+        self,
+        q: ArrayLike,
+        qd: ArrayLike,
+        qdd: ArrayLike,
+        tau: ArrayLike,
+        *,
+        ridge: float = 0.0,
+        torque_scale: ArrayLike | None = None,
+        max_memory: float = MEMORY_BUDGET,
+    ) -> LagrangianDBM:
         """Least squares over all ``n * dof`` torque equations (streamed QR, float64).
 
         Args:
@@ -249,13 +275,16 @@ class LagrangianDBM(DynamicsEstimator):
         w, info = stats.solve(ridge * n * self.dof if ridge else None)
         self.weights.copy_(w[:, 0].to(self.weights))
         self.fitted.fill_(True)
-        self.fit_info_ = DynamicsFitInfo.of([FitPart(tuple(range(self.dof)), KINDS, "lstsq", info, solve_status(info))], n)
+        self.fit_info_ = DynamicsFitInfo.of(
+            [FitPart(tuple(range(self.dof)), KINDS, "lstsq", info, solve_status(info))], n
+        )
         return self
 
     @atomic
     @torch.no_grad()
-    def partial_fit(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *,
-                    lr: float = 0.5) -> "LagrangianDBM":
+    def partial_fit(
+        self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, tau: ArrayLike, *, lr: float = 0.5
+    ) -> LagrangianDBM:
         """Normalised block delta rule: per sample, ``w += lr * Phi^T (Phi Phi^T)^+ r``.
 
         ``Phi`` is the sample's ``(dof, P)`` regressor and ``r`` its torque residuals; with
@@ -270,8 +299,9 @@ class LagrangianDBM(DynamicsEstimator):
             ``self``; ``fit_info_`` has status ``INCREMENTAL``.
         """
         lr = check_fit_options(PARTIAL_FIT_OPTIONS, lr=lr)["lr"]
-        q, qd, qdd, tau = (x.reshape(-1, self.dof) for x in
-                           self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau")))
+        q, qd, qdd, tau = (
+            x.reshape(-1, self.dof) for x in self._inputs(q, qd, qdd, tau, names=("q", "qd", "qdd", "tau"))
+        )
         w = self.weights.detach().clone()
         for s in row_slices(q.shape[0], self.dof * self.n_parameters):
             rows = self._rows(q[s], qd[s], qdd[s])
@@ -284,5 +314,6 @@ class LagrangianDBM(DynamicsEstimator):
         self.weights.copy_(w)
         self.fitted.fill_(True)
         self.fit_info_ = DynamicsFitInfo.of(
-            [FitPart(tuple(range(self.dof)), KINDS, "nlms", None, FitStatus.INCREMENTAL)], q.shape[0])
+            [FitPart(tuple(range(self.dof)), KINDS, "nlms", None, FitStatus.INCREMENTAL)], q.shape[0]
+        )
         return self

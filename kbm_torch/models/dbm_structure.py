@@ -22,6 +22,7 @@ Gravity keeps order 1 in every joint (it depends on how the base is mounted). Th
 checked on the Panda's and the PUMA-560's rigid-body models with Pinocchio (tests/models) and the
 model is exact on rigid-body data (tests/models/test_dbm_exact.py).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -6,6 +6,7 @@ by the meet-in-the-middle ``basis.contract``) with only elementwise ops, ``flatt
 and the split point are Python ints fixed at construction, so the per-joint tensor-product loops
 unroll under tracing (torch.export, ONNX) and compile as static loops under ``torch.jit.script``.
 """
+
 from __future__ import annotations
 
 import os
@@ -62,8 +63,11 @@ class KBMInference(nn.Module):
         stroke_half: torch.Tensor
 
     def __init__(
-        self, control_points: torch.Tensor, matrices: torch.Tensor,
-        prismatic: torch.Tensor | None = None, stroke: torch.Tensor | None = None,
+        self,
+        control_points: torch.Tensor,
+        matrices: torch.Tensor,
+        prismatic: torch.Tensor | None = None,
+        stroke: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
         dof = matrices.shape[0]
@@ -100,7 +104,7 @@ class KBMInference(nn.Module):
         self.register_buffer("stroke_half", half)
 
     @classmethod
-    def from_kbm(cls, model: KBM) -> "KBMInference":
+    def from_kbm(cls, model: KBM) -> KBMInference:
         """Snapshot a fitted :class:`KBM`; raises :class:`NotFittedError` for an unfitted one."""
         if not isinstance(model, KBM):
             raise TypeError(f"expected a fitted KBM, got {type(model).__name__}")

@@ -11,27 +11,34 @@ a chain's quaternion is multilinear in ``(cos(theta_j/2), sin(theta_j/2))`` and 
 
 Both are fitted in closed form by least squares (QR-based ``torch.linalg.lstsq`` in float64).
 """
-from __future__ import annotations
 
-from dataclasses import dataclass
+from __future__ import annotations
 
 import math
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
 from .. import basis
-from .._typing import ArrayLike, Device, DType
 from .._chunks import map_rows
+from .._typing import ArrayLike, Device, DType
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
+from ..exceptions import FitStatus, NotFittedError
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..solvers import RankDeficientWarning
-from ..transforms import check_poses, matrix_to_quaternion, orthonormality_tol, quaternion_conjugate, rotation_defect
-from ..transforms import quaternion_multiply, quaternion_to_matrix
-from ..exceptions import FitStatus, NotFittedError
+from ..transforms import (
+    check_poses,
+    matrix_to_quaternion,
+    orthonormality_tol,
+    quaternion_conjugate,
+    quaternion_multiply,
+    quaternion_to_matrix,
+    rotation_defect,
+)
 from .quaternion_signs import consistent_quaternion_signs
 
 __all__ = ["HalfAngleKBM"]
@@ -97,7 +104,12 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
     joint_limits: torch.Tensor
 
     def __init__(
-        self, dof: int, *, position: bool = True, joint_limits: ArrayLike | None = None, dtype: DType = None,
+        self,
+        dof: int,
+        *,
+        position: bool = True,
+        joint_limits: ArrayLike | None = None,
+        dtype: DType = None,
         device: Device = None,
     ) -> None:
         super().__init__()
@@ -256,10 +268,16 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
 
     # ----------------------------------------------------------------- fit
     def _orientation_targets(
-        self, theta: torch.Tensor, n: int, poses: ArrayLike | None, quaternions: ArrayLike | None,
+        self,
+        theta: torch.Tensor,
+        n: int,
+        poses: ArrayLike | None,
+        quaternions: ArrayLike | None,
         rotations: ArrayLike | None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        given = [k for k, v in (("poses", poses), ("quaternions", quaternions), ("rotations", rotations)) if v is not None]
+        given = [
+            k for k, v in (("poses", poses), ("quaternions", quaternions), ("rotations", rotations)) if v is not None
+        ]
         if len(given) != 1:
             raise ValueError(
                 "give the orientations exactly one way: fit(theta, poses=(..., 4, 4)), "
@@ -269,7 +287,9 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         if poses is not None:
             poses = as_tensor(poses, name="poses", like=like)
             if poses.shape[:-2] != theta.shape[:-1]:
-                raise ValueError(f"poses {tuple(poses.shape)} must match theta {tuple(theta.shape)} in the leading dimensions")
+                raise ValueError(
+                    f"poses {tuple(poses.shape)} must match theta {tuple(theta.shape)} in the leading dimensions"
+                )
             poses = check_poses(poses, "poses").reshape(n, 4, 4)
             return matrix_to_quaternion(poses[:, :3, :3]), poses[:, :3, 3]
         if rotations is not None:
@@ -284,7 +304,9 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         q = as_tensor(quaternions, name="quaternions", like=like)
         check_last_dim(q, 4, "quaternions", "unit quaternions (w, x, y, z)")
         if q.shape[:-1] != theta.shape[:-1]:
-            raise ValueError(f"quaternions {tuple(q.shape)} must match theta {tuple(theta.shape)} in the leading dimensions")
+            raise ValueError(
+                f"quaternions {tuple(q.shape)} must match theta {tuple(theta.shape)} in the leading dimensions"
+            )
         check_finite(q, "quaternions")
         dev = (q.norm(dim=-1) - 1).abs()
         tol = orthonormality_tol(q.dtype)
@@ -306,7 +328,7 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         signs: str = "auto",
         max_path: float = 0.9 * math.pi,
         min_dot: float = 0.1,
-    ) -> "HalfAngleKBM":
+    ) -> HalfAngleKBM:
         """Closed-form least-squares fit from samples (float64 QR, ``torch.linalg.lstsq``).
 
         Orientation targets, exactly one of: ``poses (..., 4, 4)`` (rigid transforms; they also give the
@@ -339,13 +361,17 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
         q, pos = self._orientation_targets(theta, n, poses, quaternions, rotations)
         if positions is not None:
             if poses is not None:
-                raise ValueError("poses already hold the positions: pass positions= only with quaternions= or rotations=")
+                raise ValueError(
+                    "poses already hold the positions: pass positions= only with quaternions= or rotations="
+                )
             if not self.learns_position:
                 raise ValueError("this HalfAngleKBM was built with position=False: it takes no positions")
             p = as_tensor(positions, name="positions", like=self._like())
             check_last_dim(p, 3, "positions", "end-effector positions")
             if p.shape[:-1] != theta.shape[:-1]:
-                raise ValueError(f"positions {tuple(p.shape)} must match theta {tuple(theta.shape)} in the leading dimensions")
+                raise ValueError(
+                    f"positions {tuple(p.shape)} must match theta {tuple(theta.shape)} in the leading dimensions"
+                )
             check_finite(p, "positions")
             pos = p.reshape(n, 3)
         if self.learns_position and pos is None:
@@ -364,12 +390,17 @@ class HalfAngleKBM(PoseKinematics, nn.Module):
                 f"{3**self.dof} samples, got {n}; e.g. kbm_torch.basis.half_angle_grid({self.dof}, points=3)"
             )
         q64, flat64 = q.double(), flat.double()
-        signed = consistent_quaternion_signs(flat64, q64, max_path=max_path, min_dot=min_dot) if signs == "auto" else q64
+        signed = (
+            consistent_quaternion_signs(flat64, q64, max_path=max_path, min_dot=min_dot) if signs == "auto" else q64
+        )
         phi = basis.tensor_product_rows(basis.half_angle_features(flat64))
         wq, rank_q = _lstsq(phi, signed, "quaternion")
         info = HalfAngleFitInfo(
-            status=FitStatus.SOLVED, n_samples=n, signs=signs,
-            sign_flips=int((signed * q64).sum(-1).lt(0).sum()), rank_quaternion=rank_q,
+            status=FitStatus.SOLVED,
+            n_samples=n,
+            signs=signs,
+            sign_flips=int((signed * q64).sum(-1).lt(0).sum()),
+            rank_quaternion=rank_q,
             quaternion_rms=float((phi @ wq - signed).pow(2).mean().sqrt()),
         )
         if self.learns_position:

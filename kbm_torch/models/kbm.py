@@ -3,19 +3,21 @@
 Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with the normalised basis
 ``B_hat_i = prod_j beta_hat_{i_j}(theta_j)`` and control points ``c_i`` in R^out.
 """
+
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Callable, Literal, Mapping, Sequence, overload
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import torch
 from torch import nn
 
+from .. import basis
 from .._chunks import CHUNK_ELEMENTS as _DEFAULT_CHUNK_ELEMENTS
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
-from .. import basis
-from ..exceptions import NotFittedError
+from .._typing import ArrayLike, Device
 from .._validation import (
     as_tensor,
     check_finite,
@@ -24,12 +26,21 @@ from .._validation import (
     check_same_batch,
     check_target_scale,
 )
+from ..exceptions import NotFittedError
 from ..kinematics import check_joint_limits
-from ..transforms import POSITION_FEATURES, features_to_pose, features_to_pose_derivatives, twist_jacobian
-from ..solvers import BayesHyper, IncrementalInfo, NormalEquations, StreamingQR, TensorDesign, min_norm_lstsq, nlms_sequence, refined_lstsq, robust_lstsq, solve_qr, solve_statistics
-from ..solvers.whitening import box_nodes, circle_maps, whitening_maps
-from ..solvers.tensor_lstsq import coordinates_to_control_points, linear_init
-from ..solvers.symmetry_samples import symmetry_fit_samples
+from ..solvers import (
+    BayesHyper,
+    IncrementalInfo,
+    NormalEquations,
+    StreamingQR,
+    TensorDesign,
+    min_norm_lstsq,
+    nlms_sequence,
+    refined_lstsq,
+    robust_lstsq,
+    solve_qr,
+    solve_statistics,
+)
 from ..solvers.fit_options import (  # noqa: F401  (METHODS ... SOLVERS: importable here as before)
     FIT_METHODS,
     INCREMENTAL_METHODS,
@@ -47,11 +58,17 @@ from ..solvers.fit_options import (  # noqa: F401  (METHODS ... SOLVERS: importa
 from ..solvers.robust import RunningScale, robust_nlms_sequence
 from ..solvers.symmetry import MAX_DOF as SYMMETRY_MAX_DOF
 from ..solvers.symmetry import check_symmetry_options
-from ..solvers.tensor_lstsq import REFINE_PASSES  # noqa: F401
+from ..solvers.symmetry_samples import symmetry_fit_samples
+from ..solvers.tensor_lstsq import (
+    REFINE_PASSES,  # noqa: F401
+    coordinates_to_control_points,
+    linear_init,
+)
 from ..solvers.tensor_lstsq import control_point_digits as _digits
-from .._typing import ArrayLike, Device
-from ._kbm_checkpoint import check_kbm_checkpoint
+from ..solvers.whitening import box_nodes, circle_maps, whitening_maps
+from ..transforms import POSITION_FEATURES, features_to_pose, features_to_pose_derivatives, twist_jacobian
 from ._bayes import BayesMixin
+from ._kbm_checkpoint import check_kbm_checkpoint
 
 if TYPE_CHECKING:
     from ..robots.robot import Robot
@@ -175,7 +192,7 @@ class KBM(BayesMixin, nn.Module):
         self.fit_info_ = None
 
     @classmethod
-    def for_robot(cls, robot: Robot, out_features: int = 3, **kwargs: Any) -> "KBM":
+    def for_robot(cls, robot: Robot, out_features: int = 3, **kwargs: Any) -> KBM:
         """An unfitted KBM of a robot's independent joints, with its joint kinds and limits.
 
         Kinds from :func:`~kbm_torch.robots.coupling.kbm_joint_types` (prismatic where a joint moves
@@ -205,7 +222,7 @@ class KBM(BayesMixin, nn.Module):
 
     # ----------------------------------------------------------------- gradient mode
     @atomic
-    def trainable(self, mode: bool = True) -> "KBM":
+    def trainable(self, mode: bool = True) -> KBM:
         """Make the control points an ``nn.Parameter`` (``mode=True``) or a buffer again.
 
         In gradient mode the KBM is an ordinary differentiable layer: train it with any torch
@@ -276,9 +293,7 @@ class KBM(BayesMixin, nn.Module):
 
     def _require_fitted(self) -> None:
         if not bool(self.fitted):
-            raise NotFittedError(
-                "KBM is not fitted yet: call fit(), partial_fit(), init_linear() or init_from() first"
-            )
+            raise NotFittedError("KBM is not fitted yet: call fit(), partial_fit(), init_linear() or init_from() first")
 
     def _contraction_width(self) -> int:
         """Elements per sample of the intermediates of :func:`basis.contract`."""
@@ -303,9 +318,13 @@ class KBM(BayesMixin, nn.Module):
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
-        out = map_rows(lambda t: basis.contract(self.control_points, self._joint_basis(t, self.matrices)), flat,
-                       per_row=self._contraction_width(), empty=flat.new_zeros(0, self.out_features),
-                       elements=self._chunk_elements())
+        out = map_rows(
+            lambda t: basis.contract(self.control_points, self._joint_basis(t, self.matrices)),
+            flat,
+            per_row=self._contraction_width(),
+            empty=flat.new_zeros(0, self.out_features),
+            elements=self._chunk_elements(),
+        )
         return out.reshape(*theta.shape[:-1], self.out_features)
 
     @overload
@@ -343,10 +362,13 @@ class KBM(BayesMixin, nn.Module):
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
         values, jacs = [flat.new_zeros(0, self.out_features)], [flat.new_zeros(0, self.out_features, self.dof)]
-        for part in row_slices(flat.shape[0], self._contraction_width() * (self.dof + 1), elements=self._chunk_elements()):
+        for part in row_slices(
+            flat.shape[0], self._contraction_width() * (self.dof + 1), elements=self._chunk_elements()
+        ):
             t = flat[part]
             value, jac = basis.contract_with_jacobian(
-                self.control_points, self._joint_basis(t, self.matrices), self._joint_basis_derivative(t, self.matrices))
+                self.control_points, self._joint_basis(t, self.matrices), self._joint_basis_derivative(t, self.matrices)
+            )
             values.append(value)
             jacs.append(jac)
         return torch.cat(values), torch.cat(jacs)
@@ -376,7 +398,11 @@ class KBM(BayesMixin, nn.Module):
         if self.out_features != 12:
             raise ValueError(
                 f"{what} needs a model with out_features=12 (rows of [R | p]), this one has {self.out_features}"
-                + (": it predicts positions only; use position() / position_jacobian()" if self.out_features == 3 else "")
+                + (
+                    ": it predicts positions only; use position() / position_jacobian()"
+                    if self.out_features == 3
+                    else ""
+                )
             )
 
     def pose(self, theta: torch.Tensor) -> torch.Tensor:
@@ -442,7 +468,7 @@ class KBM(BayesMixin, nn.Module):
     # ----------------------------------------------------------------- batch learning
     @atomic
     @torch.no_grad()
-    def set_feature_map(self, theta: ArrayLike) -> "KBM":
+    def set_feature_map(self, theta: ArrayLike) -> KBM:
         """Precondition the fit statistics for the distribution of ``theta``: ``feature_map`` whitens
         each joint's features (:mod:`kbm_torch.solvers.whitening`; no result changes in exact
         arithmetic, only the rounding). :meth:`fit` calls it; call it yourself before streaming
@@ -455,7 +481,7 @@ class KBM(BayesMixin, nn.Module):
 
     @atomic
     @torch.no_grad()
-    def set_feature_map_box(self, low: ArrayLike, high: ArrayLike, *, points: int = 1025) -> "KBM":
+    def set_feature_map_box(self, low: ArrayLike, high: ArrayLike, *, points: int = 1025) -> KBM:
         """Precondition for joint angles uniform in the box ``[low, high]`` (deterministic: every
         process of a distributed fit gets the same map from the same box).
 
@@ -466,7 +492,7 @@ class KBM(BayesMixin, nn.Module):
         nodes = box_nodes(low, high, self.dof, points)  # (points, dof): per-joint marginals, uniform
         return self._set_feature_map(nodes.to(device=self.control_points.device, dtype=self.control_points.dtype))
 
-    def _set_feature_map(self, theta: torch.Tensor) -> "KBM":
+    def _set_feature_map(self, theta: torch.Tensor) -> KBM:
         wmap = whitening_maps(self._joint_features, theta.reshape(-1, self.dof), elements=self._chunk_elements())
         self.feature_map.copy_(wmap)
         return self
@@ -496,10 +522,16 @@ class KBM(BayesMixin, nn.Module):
         """
         if solver is not None and solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-        if stats is not None and solver is not None and solver != ("qr" if isinstance(stats, StreamingQR) else "normal"):
+        if (
+            stats is not None
+            and solver is not None
+            and solver != ("qr" if isinstance(stats, StreamingQR) else "normal")
+        ):
             raise ValueError(f"solver={solver!r} does not match the given statistics ({type(stats).__name__})")
         if stats is None and solver == "qr":
-            stats = StreamingQR(self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device)
+            stats = StreamingQR(
+                self.n_parameters, self.out_features, dtype=torch.float64, device=self.control_points.device
+            )
         theta = self._theta(theta)
         return self._accumulate(theta, self._targets(theta, x), stats)
 
@@ -528,7 +560,7 @@ class KBM(BayesMixin, nn.Module):
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
         prior_mean: KBM | ArrayLike | None = None,
-    ) -> "KBM":
+    ) -> KBM:
         """Set the control points from accumulated statistics (see :meth:`fit` for the options).
 
         Args:
@@ -554,18 +586,33 @@ class KBM(BayesMixin, nn.Module):
                     f"method={method!r} needs the normal equations: accumulate them with fit_statistics(..., solver='normal')"
                 )
             self._clear_posterior()
-            solved = solve_qr(stats, ridge=ridge, ridge_space=ridge_space, matrices=self.matrices,
-                              feature_map=self.feature_map, stacklevel=3)
+            solved = solve_qr(
+                stats,
+                ridge=ridge,
+                ridge_space=ridge_space,
+                matrices=self.matrices,
+                feature_map=self.feature_map,
+                stacklevel=3,
+            )
             return self._set_from_coordinates(*solved)
         if method == "bayes":
             return self._fit_bayes(stats, hyper=hyper, prior_mean=prior_mean)
         self._clear_posterior()
-        return self._set_from_coordinates(*solve_statistics(
-            stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, matrices=self.matrices,
-            feature_map=self.feature_map, stacklevel=3))
+        return self._set_from_coordinates(
+            *solve_statistics(
+                stats,
+                method=method,
+                ridge=ridge,
+                ridge_space=ridge_space,
+                e_max=e_max,
+                matrices=self.matrices,
+                feature_map=self.feature_map,
+                stacklevel=3,
+            )
+        )
 
     @torch.no_grad()  # also when the control points are a Parameter (gradient mode)
-    def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info: Any) -> "KBM":
+    def _set_from_coordinates(self, v: torch.Tensor, coords: torch.Tensor, info: Any) -> KBM:
         """Set the control points from coefficients ``v (P, out)`` of the features
         ``kron(U_j) (1, cos, sin)`` (``coords`` = the ``(dof, 3, 3)`` maps ``U_j``):
         ``C = kron(A_j^-T U_j^T) v``."""
@@ -601,7 +648,7 @@ class KBM(BayesMixin, nn.Module):
         tol: float | None = None,
         loss: str = "squared",
         loss_scale: float | None = None,
-    ) -> "KBM":
+    ) -> KBM:
         """Batch learning from samples (thesis ch. 4.1, 4.2, 4.4; Bayesian: beyond the thesis).
 
         The options are checked from one table (:mod:`kbm_torch.solvers.fit_options`), the maths is
@@ -652,23 +699,50 @@ class KBM(BayesMixin, nn.Module):
         theta = self._theta(theta)
         x = self._targets(theta, x)
         opts = check_fit_options(
-            method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean,
-            symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol, loss=loss, loss_scale=loss_scale,
+            method,
+            ridge=ridge,
+            ridge_space=ridge_space,
+            e_max=e_max,
+            hyper=hyper,
+            prior_mean=prior_mean,
+            symmetry_weight=symmetry_weight,
+            init=init,
+            max_iter=max_iter,
+            tol=tol,
+            loss=loss,
+            loss_scale=loss_scale,
         )
         n = theta.reshape(-1, self.dof).shape[0]
         route = fit_route(method, loss=loss, ridge=ridge, n=n, n_parameters=self.n_parameters)
         if route == "symmetry":
-            return self._fit_symmetry(theta, x, symmetry_weight=opts["symmetry_weight"], init=opts["init"],
-                                      max_iter=opts["max_iter"], tol=opts["tol"])
+            return self._fit_symmetry(
+                theta,
+                x,
+                symmetry_weight=opts["symmetry_weight"],
+                init=opts["init"],
+                max_iter=opts["max_iter"],
+                tol=opts["tol"],
+            )
         if n == 0:
-            raise ValueError("no samples: fit() needs at least one (theta, x) pair, got theta of shape "
-                             f"{tuple(theta.shape)}")
+            raise ValueError(
+                f"no samples: fit() needs at least one (theta, x) pair, got theta of shape {tuple(theta.shape)}"
+            )
         self._set_feature_map(theta)
         if route in ("robust", "min_norm"):  # min_norm: n < 3**dof, the (n, n) kernel, warned
             design = self._design(theta, x, torch.float64)
-            solved = (robust_lstsq(design, self.feature_map, loss=loss, loss_scale=loss_scale, max_iter=opts["max_iter"],
-                                   tol=opts["tol"], stacklevel=3) if route == "robust"
-                      else min_norm_lstsq(design, self.feature_map, stacklevel=3))
+            solved = (
+                robust_lstsq(
+                    design,
+                    self.feature_map,
+                    loss=loss,
+                    loss_scale=loss_scale,
+                    max_iter=opts["max_iter"],
+                    tol=opts["tol"],
+                    stacklevel=3,
+                )
+                if route == "robust"
+                else min_norm_lstsq(design, self.feature_map, stacklevel=3)
+            )
             self._clear_posterior()
             return self._set_from_coordinates(*solved)
         stats = self._accumulate(theta, x, None)
@@ -685,11 +759,12 @@ class KBM(BayesMixin, nn.Module):
     @torch.no_grad()
     def _fit_symmetry(
         self, theta: torch.Tensor, x: torch.Tensor, *, symmetry_weight: float, init: str, max_iter: int, tol: float
-    ) -> "KBM":
+    ) -> KBM:
         """Symmetry-constrained fit (thesis ch. 4.4; :func:`~kbm_torch.solvers.symmetry_samples.symmetry_fit_samples`:
         normalised as eq. 4.20/4.21, transformed back exactly)."""
-        check_symmetry_model(self.variant, self.out_features, self.dof, prismatic=self.has_prismatic,
-                             max_dof=SYMMETRY_MAX_DOF)
+        check_symmetry_model(
+            self.variant, self.out_features, self.dof, prismatic=self.has_prismatic, max_dof=SYMMETRY_MAX_DOF
+        )
         check_symmetry_options(symmetry_weight, max_iter, tol)
         check_symmetry_init(init, theta.reshape(-1, self.dof).shape[0], self.dof)
         if init == "current":
@@ -697,10 +772,20 @@ class KBM(BayesMixin, nn.Module):
         alpha = self.alpha.double()
         mats = basis.bezier_matrix(alpha)  # float64 from the stored alpha (a float32 model's too)
         cp, info = symmetry_fit_samples(
-            theta.reshape(-1, self.dof), x.reshape(-1, 3), alpha=alpha, matrices=mats, joint_basis=self._joint_basis,
-            joint_features=self._joint_features, rho=basis.linear_init_points(mats), init=init,
-            current=self.control_points if init == "current" else None, symmetry_weight=symmetry_weight,
-            max_iter=max_iter, tol=tol, elements=self._chunk_elements(), stacklevel=5,
+            theta.reshape(-1, self.dof),
+            x.reshape(-1, 3),
+            alpha=alpha,
+            matrices=mats,
+            joint_basis=self._joint_basis,
+            joint_features=self._joint_features,
+            rho=basis.linear_init_points(mats),
+            init=init,
+            current=self.control_points if init == "current" else None,
+            symmetry_weight=symmetry_weight,
+            max_iter=max_iter,
+            tol=tol,
+            elements=self._chunk_elements(),
+            stacklevel=5,
         )
         self._set_feature_map(theta)
         self._clear_posterior()
@@ -713,10 +798,17 @@ class KBM(BayesMixin, nn.Module):
     @atomic
     @torch.no_grad()
     def partial_fit(
-        self, theta: ArrayLike, x: ArrayLike, *, lr: float = 1.0, passes: int = 1, method: str = "nlms",
+        self,
+        theta: ArrayLike,
+        x: ArrayLike,
+        *,
+        lr: float = 1.0,
+        passes: int = 1,
+        method: str = "nlms",
         forgetting: float = 1.0,
-        loss: str = "squared", loss_scale: float | None = None,
-    ) -> "KBM":
+        loss: str = "squared",
+        loss_scale: float | None = None,
+    ) -> KBM:
         """Delta rule / NLMS (thesis eq. 4.9), one update per sample, in the given order.
 
         ``method="rls"`` instead updates the Bayesian posterior exactly, sample by sample (recursive
@@ -754,7 +846,10 @@ class KBM(BayesMixin, nn.Module):
             scale = None
             if loss != "squared":
                 scale = getattr(self, "robust_scale_", None)
-                if scale is None or (scale.loss, scale.fixed) != (loss, None if loss_scale is None else float(loss_scale)):
+                if scale is None or (scale.loss, scale.fixed) != (
+                    loss,
+                    None if loss_scale is None else float(loss_scale),
+                ):
                     scale = self.robust_scale_ = RunningScale(loss, loss_scale)
             self._clear_posterior()  # the control points leave the posterior behind
             design, cp = self._design(theta, x), self.control_points
@@ -773,7 +868,7 @@ class KBM(BayesMixin, nn.Module):
     # ----------------------------------------------------------------- initialisation
     @atomic
     @torch.no_grad()
-    def init_linear(self, theta: ArrayLike, x: ArrayLike) -> "KBM":
+    def init_linear(self, theta: ArrayLike, x: ArrayLike) -> KBM:
         """Linear initialisation (thesis Alg. 8, corrected): fit ``x ~ L (theta, 1)`` on small-angle
         data and place control point ``i`` at ``L (rho_i, 1)``, where ``rho_i[j]`` makes the net
         reproduce ``sin(theta_j)`` (``+-sin(alpha)``, 0 for the Bézier variant). The model then equals
@@ -794,7 +889,7 @@ class KBM(BayesMixin, nn.Module):
 
     @atomic
     @torch.no_grad()
-    def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta: ArrayLike | None = None) -> "KBM":
+    def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta: ArrayLike | None = None) -> KBM:
         """Fit a prior model exactly, e.g. a robot's nominal forward kinematics.
 
         Args:
@@ -810,7 +905,9 @@ class KBM(BayesMixin, nn.Module):
 
             check_kbm_representable(owner, joint_types=self.joint_types)
         if theta is None:
-            nodes = torch.tensor(basis.SPLINE_CENTRES, dtype=self.control_points.dtype, device=self.control_points.device)
+            nodes = torch.tensor(
+                basis.SPLINE_CENTRES, dtype=self.control_points.dtype, device=self.control_points.device
+            )
             theta = nodes[_digits(self.dof, nodes.device)]
             if self.has_prismatic:  # prismatic joints: low, centre and high of the stroke
                 lo, hi = self.stroke[:, 0], self.stroke[:, 1]
@@ -823,4 +920,3 @@ class KBM(BayesMixin, nn.Module):
 
 
 _check_options = check_statistics_options  # the old private name
-

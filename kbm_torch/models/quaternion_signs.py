@@ -22,6 +22,7 @@ fixed by making sample 0's ``w >= 0``. Angles are used as given (not wrapped): `
 ``theta + 2 pi e_j`` are different samples whose quaternions have opposite signs, as the function's do.
 Cost: ``O(n^2 dof)`` time, ``O(chunk n)`` memory.
 """
+
 from __future__ import annotations
 
 import math

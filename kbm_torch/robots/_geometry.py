@@ -3,10 +3,11 @@
 Pure tensor math, no robot state. URDF ``rpy`` are fixed-axis (extrinsic) roll-pitch-yaw,
 ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 
@@ -60,9 +61,7 @@ def skew(v: torch.Tensor) -> torch.Tensor:
     """
     x, y, z = v.unbind(-1)
     o = torch.zeros_like(x)
-    return torch.stack(
-        [torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2
-    )
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2)
 
 
 def rodrigues(k: torch.Tensor, k2: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,7 @@ textures or transmissions trip other parsers still loads, and the origins stay P
 (pytorch-kinematics 0.10 rounds them to float32). Mimic joints on the path become coupled joints,
 ``q_path = coupling @ q + coupling_offset`` over the independent joints ``q``.
 """
+
 from __future__ import annotations
 
 import math
@@ -84,9 +85,7 @@ def read_urdf_source(urdf: UrdfSource) -> tuple[str, bytes]:
         data = _XML_DECL.sub("", urdf.lstrip("\ufeff"), count=1).encode("utf-8")
         _parse_xml(data)
         return urdf, data
-    raise TypeError(
-        f"expected urdf as a path (str or pathlib.Path), bytes, or an XML str, got {type(urdf).__name__}"
-    )
+    raise TypeError(f"expected urdf as a path (str or pathlib.Path), bytes, or an XML str, got {type(urdf).__name__}")
 
 
 def _parse_xml(data: bytes):
@@ -95,12 +94,8 @@ def _parse_xml(data: bytes):
     except etree.XMLSyntaxError as err:
         raise ValueError(f"urdf is not well-formed XML: {err}; check the file or string you passed") from None
     if root.tag != "robot":
-        raise ValueError(
-            f"expected a URDF whose root element is <robot>, got <{root.tag}>; is this a URDF file?"
-        )
+        raise ValueError(f"expected a URDF whose root element is <robot>, got <{root.tag}>; is this a URDF file?")
     return root
-
-
 
 
 def parse_urdf(data: bytes) -> UrdfModel:

@@ -11,6 +11,7 @@ Structural errors (duplicate names, a link with two parents, a cycle, dangling p
 unknown joint types, non-finite or malformed numbers, ``lower > upper``) raise ``ValueError`` here,
 before any chain is built.
 """
+
 from __future__ import annotations
 
 import copy
@@ -185,11 +186,15 @@ def parse_root(root: etree._Element) -> UrdfModel:
     for joint in joints.values():
         for what, link in (("parent", joint.parent), ("child", joint.child)):
             if link not in seen:
-                _fail(f"joint {joint.name!r} has {what} link {link!r}, which is not a <link> of this URDF; "
-                      "add the link or fix the joint")
+                _fail(
+                    f"joint {joint.name!r} has {what} link {link!r}, which is not a <link> of this URDF; "
+                    "add the link or fix the joint"
+                )
         if joint.child in parent_joint:
-            _fail(f"link {joint.child!r} has two parent joints, {parent_joint[joint.child]!r} and {joint.name!r}; "
-                  "a URDF is a tree: give each link at most one parent joint")
+            _fail(
+                f"link {joint.child!r} has two parent joints, {parent_joint[joint.child]!r} and {joint.name!r}; "
+                "a URDF is a tree: give each link at most one parent joint"
+            )
         parent_joint[joint.child] = joint.name
         child_joints[joint.parent].append(joint.name)
     _check_acyclic(links, joints, parent_joint)
@@ -204,9 +209,11 @@ def _check_acyclic(links: list[str], joints: dict[str, UrdfJoint], parent_joint:
         link = start
         while link in parent_joint and link not in done:
             if link in trail:
-                loop = trail[trail.index(link):] + [link]
-                _fail(f"the joints form a cycle through links {' -> '.join(reversed(loop))}; "
-                      "a URDF must be a tree: remove one joint of the cycle")
+                loop = trail[trail.index(link) :] + [link]
+                _fail(
+                    f"the joints form a cycle through links {' -> '.join(reversed(loop))}; "
+                    "a URDF must be a tree: remove one joint of the cycle"
+                )
             trail.append(link)
             link = joints[parent_joint[link]].parent
         done.update(trail)

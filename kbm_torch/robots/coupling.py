@@ -14,6 +14,7 @@ independent joint that drives prismatic path joints only (any multipliers and of
 enters the pose affinely, and the KBM's prismatic basis (:mod:`kbm_torch.basis.joint_types`) learns
 it exactly; one that drives revolute and prismatic path joints enters as ``q cos q``: not representable.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -102,10 +103,16 @@ def check_kbm_representable(robot: Robot, *, joint_types: Sequence[str] | None =
     if len(model) != len(kinds):
         raise ValueError(f"the model has {len(model)} joints, the robot {len(kinds)} independent joints")
     for k, name in enumerate(robot.joint_names):
-        driven = [(robot.path_joint_names[i], float(coupling[i, k]))
-                  for i in range(coupling.shape[0]) if float(coupling[i, k]) != 0.0]
-        prismatic = [robot.path_joint_names[i] for i in range(coupling.shape[0])
-                     if float(coupling[i, k]) != 0.0 and robot.path_joint_types[i] == "prismatic"]
+        driven = [
+            (robot.path_joint_names[i], float(coupling[i, k]))
+            for i in range(coupling.shape[0])
+            if float(coupling[i, k]) != 0.0
+        ]
+        prismatic = [
+            robot.path_joint_names[i]
+            for i in range(coupling.shape[0])
+            if float(coupling[i, k]) != 0.0 and robot.path_joint_types[i] == "prismatic"
+        ]
         if prismatic and len(prismatic) < len(driven):
             revolute = [p for p, _ in driven if p not in prismatic]
             raise ValueError(
@@ -116,8 +123,11 @@ def check_kbm_representable(robot: Robot, *, joint_types: Sequence[str] | None =
             )
         if prismatic:
             if model[k] != "prismatic":
-                what = "is prismatic" if prismatic == [name] else \
-                    f"drives the prismatic path joint(s) {', '.join(map(repr, prismatic))}"
+                what = (
+                    "is prismatic"
+                    if prismatic == [name]
+                    else f"drives the prismatic path joint(s) {', '.join(map(repr, prismatic))}"
+                )
                 raise ValueError(
                     f"joint {name!r} {what}, but the model's joint {k} is revolute (the classic KBM / DBM are "
                     "revolute-only: a joint enters through cos/sin of an angle, a prismatic joint moves linearly "

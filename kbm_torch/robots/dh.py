@@ -1,4 +1,5 @@
 """Standard (distal) Denavit-Hartenberg arms as URDF, and the thesis' simulated arm (eq. 6.1)."""
+
 from __future__ import annotations
 
 import math
@@ -95,8 +96,14 @@ def dh_to_urdf(
 
 
 def from_dh(
-    a: ArrayLike, alpha: ArrayLike, d: ArrayLike, offset: ArrayLike | None = None, *, dtype: DType = None,
-    device: Device = None, name: str = "dh_arm",
+    a: ArrayLike,
+    alpha: ArrayLike,
+    d: ArrayLike,
+    offset: ArrayLike | None = None,
+    *,
+    dtype: DType = None,
+    device: Device = None,
+    name: str = "dh_arm",
 ) -> Robot:
     """A :class:`Robot` from standard DH parameters (see :func:`dh_to_urdf`).
 

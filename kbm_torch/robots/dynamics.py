@@ -16,6 +16,7 @@ Gravity is Pinocchio's default ``(0, 0, -9.81)`` m/s^2 in the URDF root frame, u
 
 Pinocchio is an optional extra: ``pip install "kbm_torch[dynamics]"``.
 """
+
 from __future__ import annotations
 
 import math
@@ -79,8 +80,10 @@ class _PinModel:
 
     def _check_inertias(self, robot: Robot) -> None:
         # Body j carries the links rigidly attached after joint j; joint j moves bodies j..dof (a chain).
-        size = [float(self.model.inertias[j].mass) + float(np.trace(self.model.inertias[j].inertia))
-                for j in range(1, self.model.njoints)]
+        size = [
+            float(self.model.inertias[j].mass) + float(np.trace(self.model.inertias[j].inertia))
+            for j in range(1, self.model.njoints)
+        ]
         for j in range(self.dof):
             if sum(size[j:]) == 0.0:
                 raise ValueError(
@@ -188,8 +191,9 @@ def _result(values: np.ndarray, batch: torch.Size, like: torch.Tensor, tail: tup
     return torch.from_numpy(values).reshape(*batch, *tail).to(dtype=like.dtype, device=like.device)
 
 
-def inverse_dynamics(robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *,
-                     gravity: ArrayLike | None = None) -> torch.Tensor:
+def inverse_dynamics(
+    robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *, gravity: ArrayLike | None = None
+) -> torch.Tensor:
     """Joint torques of the rigid-body model, ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (Pinocchio RNEA).
 
     Args:
@@ -299,8 +303,9 @@ def friction_torque(robot: Robot, qd: ArrayLike) -> torch.Tensor:
     return _result(np.zeros_like(qd64), batch, like, (robot.dof,))
 
 
-def torque_regressor(robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *,
-                     gravity: ArrayLike | None = None) -> torch.Tensor:
+def torque_regressor(
+    robot: Robot, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *, gravity: ArrayLike | None = None
+) -> torch.Tensor:
     """Joint torque regressor ``Y(q, qd, qdd)``, linear in the inertial parameters: ``Y @ params == tau``.
 
     Columns are 10 per body (one body per joint of the reduced model, root to tip), in Pinocchio's

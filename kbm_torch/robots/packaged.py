@@ -1,4 +1,5 @@
 """Robot descriptions that ship inside pip packages (no download at run time)."""
+
 from __future__ import annotations
 
 import importlib.metadata

@@ -1,4 +1,5 @@
 """The thesis's PUMA-560 (ch. 6.2): roboticstoolbox-python's DH model with dynamics, as a URDF with inertias."""
+
 from __future__ import annotations
 
 import functools
@@ -40,9 +41,14 @@ def _rtb_puma() -> tuple[tuple[dict[str, Any], ...], tuple[float, float, float]]
         assert link.qlim is not None  # rtb's Puma560 gives every joint its limits
         links.append(
             dict(
-                a=float(link.a), alpha=float(link.alpha), d=float(link.d), offset=float(link.offset),
-                qlim=tuple(float(v) for v in link.qlim), m=float(link.m),
-                r=tuple(float(v) for v in link.r), I=tuple(tuple(float(v) for v in row) for row in link.I),
+                a=float(link.a),
+                alpha=float(link.alpha),
+                d=float(link.d),
+                offset=float(link.offset),
+                qlim=tuple(float(v) for v in link.qlim),
+                m=float(link.m),
+                r=tuple(float(v) for v in link.r),
+                I=tuple(tuple(float(v) for v in row) for row in link.I),
             )
         )
     gx, gy, gz = (float(v) for v in puma.gravity)
@@ -115,27 +121,51 @@ def _puma560_urdf(dof: int, tool_mass: float, tool_offset: tuple[float, float, f
         parent = "base_link" if i == 1 else f"link_{i - 1}"
         origin = _origin(0.0, 0.0, 0.0, 0.0) if i == 1 else _origin(*_dh(links[i - 2]))
         kind = "revolute" if i <= dof else "fixed"
-        lines += [f'  <joint name="joint_{i}" type="{kind}">', f'    <parent link="{parent}"/>',
-                  f'    <child link="link_{i}"/>', f"    {origin}"]
+        lines += [
+            f'  <joint name="joint_{i}" type="{kind}">',
+            f'    <parent link="{parent}"/>',
+            f'    <child link="link_{i}"/>',
+            f"    {origin}",
+        ]
         if kind == "revolute":
             lo, hi = p["qlim"]
-            lines += ['    <axis xyz="0 0 1"/>',
-                      f'    <limit lower="{_fmt([lo])}" upper="{_fmt([hi])}" effort="0" velocity="0"/>']
+            lines += [
+                '    <axis xyz="0 0 1"/>',
+                f'    <limit lower="{_fmt([lo])}" upper="{_fmt([hi])}" effort="0" velocity="0"/>',
+            ]
         lines.append("  </joint>")
-    lines += ['  <joint name="flange_joint" type="fixed">', '    <parent link="link_6"/>', '    <child link="flange"/>',
-              f"    {_origin(*_dh(links[-1]))}", "  </joint>"]
+    lines += [
+        '  <joint name="flange_joint" type="fixed">',
+        '    <parent link="link_6"/>',
+        '    <child link="flange"/>',
+        f"    {_origin(*_dh(links[-1]))}",
+        "  </joint>",
+    ]
     if tool_mass > 0.0:
         i_tool = tool_mass * TOOL_GYRATION_RADIUS**2
         eye = ((i_tool, 0.0, 0.0), (0.0, i_tool, 0.0), (0.0, 0.0, i_tool))
-        lines += ['  <link name="tool">', _inertial(tool_mass, tool_offset, (0.0, 0.0, 0.0), eye), "  </link>",
-                  '  <joint name="tool_joint" type="fixed">', '    <parent link="flange"/>', '    <child link="tool"/>',
-                  '    <origin xyz="0 0 0" rpy="0 0 0"/>', "  </joint>"]
+        lines += [
+            '  <link name="tool">',
+            _inertial(tool_mass, tool_offset, (0.0, 0.0, 0.0), eye),
+            "  </link>",
+            '  <joint name="tool_joint" type="fixed">',
+            '    <parent link="flange"/>',
+            '    <child link="tool"/>',
+            '    <origin xyz="0 0 0" rpy="0 0 0"/>',
+            "  </joint>",
+        ]
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
 
 
-def puma560(dof: int = 4, *, tool_mass: float = 0.0, tool_offset: ArrayLike = (0.0, 0.0, 0.0), dtype: DType = None,
-            device: Device = None) -> Robot:
+def puma560(
+    dof: int = 4,
+    *,
+    tool_mass: float = 0.0,
+    tool_offset: ArrayLike = (0.0, 0.0, 0.0),
+    dtype: DType = None,
+    device: Device = None,
+) -> Robot:
     """The PUMA-560 of thesis ch. 6.2 with rigid-body dynamics (roboticstoolbox-python's ``Puma560()``).
 
     Standard DH parameters, masses, centres of mass and link inertias are rtb's; friction, motor

@@ -1,5 +1,6 @@
 """A serial robot arm from a URDF: float64-exact forward kinematics and geometric Jacobian
 (implements :class:`kbm_torch.kinematics.KinematicsModel`)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -72,7 +73,13 @@ class Robot(PoseKinematics):
     _pin_model: Any
 
     def __init__(
-        self, urdf: UrdfSource, end_link: str, root_link: str | None = None, *, dtype: DType = None, device: Device = None
+        self,
+        urdf: UrdfSource,
+        end_link: str,
+        root_link: str | None = None,
+        *,
+        dtype: DType = None,
+        device: Device = None,
     ) -> None:
         self.urdf, self._xml_bytes = read_urdf_source(urdf)
         path = serial_path(parse_urdf(self._xml_bytes), end_link, root_link)
@@ -100,7 +107,7 @@ class Robot(PoseKinematics):
         self.to(dtype=dtype or self.dtype, device=device or self.device)
 
     # ------------------------------------------------------------------ state
-    def to(self, dtype: DType = None, device: Device = None) -> "Robot":
+    def to(self, dtype: DType = None, device: Device = None) -> Robot:
         """Move the kinematics (and ``chain``, if built) to ``dtype``/``device``; returns self."""
         if dtype is not None:
             if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
@@ -173,7 +180,9 @@ class Robot(PoseKinematics):
         eye = torch.eye(3, dtype=q.dtype, device=q.device).expand_as(rot)
         rev = self._rev[:, None, None]
         rot = torch.where(rev, rot, eye)
-        trans = torch.where(self._rev[:, None], torch.zeros_like(self._axes), self._axes) * q[..., None]  # (B, n_path, 3)
+        trans = (
+            torch.where(self._rev[:, None], torch.zeros_like(self._axes), self._axes) * q[..., None]
+        )  # (B, n_path, 3)
         top = torch.cat([rot, trans[..., None]], dim=-1)  # (B, n_path, 3, 4)
         bottom = self._fixed[0, 3:].expand(b, self.n_path, 1, 4)
         motion = torch.cat([top, bottom], dim=-2)  # (B, n_path, 4, 4)

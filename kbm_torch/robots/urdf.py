@@ -1,4 +1,5 @@
 """Build a :class:`Robot` from a URDF file, bytes or XML string."""
+
 from __future__ import annotations
 
 from .._typing import Device, DType, UrdfSource

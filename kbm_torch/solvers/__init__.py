@@ -6,6 +6,7 @@ KBM's least-squares routes (``tensor_lstsq``) and the table of its fit options (
 iterative solvers (``symmetry`` + ``symmetry_samples``, ``robust``, ``bayes``) and incremental
 updates (``nlms``, ``rls``). Every info record has a ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
 """
+
 from .bayes import BayesHyper, BayesInfo, fit_posterior, log_evidence, optimise_evidence, posterior
 from .design import TensorDesign
 from .kernel import KernelSolveInfo, solve_kernel
@@ -15,8 +16,8 @@ from .pls import PLSInfo, pls1
 from .rls import rls_sequence
 from .robust import ConvergenceWarning, RobustInfo, RunningScale, irls, robust_nlms_sequence
 from .streaming_qr import StreamingQR
-from .tensor_lstsq import min_norm_lstsq, refined_lstsq, robust_lstsq, solve_qr, solve_statistics
 from .symmetry import SymmetryInfo, symmetry_fit, symmetry_objective
+from .tensor_lstsq import min_norm_lstsq, refined_lstsq, robust_lstsq, solve_qr, solve_statistics
 
 __all__ = [
     "TensorDesign",

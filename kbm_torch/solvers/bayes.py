@@ -10,6 +10,7 @@ Everything is computed from the normal-equation statistics of ``t``: ``G = T^T T
 ``sq = x^T x``, ``n``. Hyperparameters: per-joint ratios ``r_j`` (shared by the outputs), per-output
 scale ``s_o`` and noise ``noise_o``.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,8 +39,10 @@ class BayesHyper:
     scale: torch.Tensor
     noise: torch.Tensor
 
-    def to(self, *args: Any, **kwargs: Any) -> "BayesHyper":
-        return BayesHyper(self.ratio.to(*args, **kwargs), self.scale.to(*args, **kwargs), self.noise.to(*args, **kwargs))
+    def to(self, *args: Any, **kwargs: Any) -> BayesHyper:
+        return BayesHyper(
+            self.ratio.to(*args, **kwargs), self.scale.to(*args, **kwargs), self.noise.to(*args, **kwargs)
+        )
 
     def as_dict(self) -> dict[str, Any]:
         return {"ratio": self.ratio.tolist(), "scale": self.scale.tolist(), "noise": self.noise.tolist()}
@@ -139,7 +142,9 @@ def evidence_reference(stats: NormalEquations, hyper: BayesHyper) -> EvidenceRef
     return EvidenceReference(penalty, mean, stats.sq - (stats.moment * mean).sum(0))
 
 
-def log_evidence(stats: NormalEquations, hyper: BayesHyper, *, reference: EvidenceReference | None = None) -> torch.Tensor:
+def log_evidence(
+    stats: NormalEquations, hyper: BayesHyper, *, reference: EvidenceReference | None = None
+) -> torch.Tensor:
     """Log marginal likelihood per output, ``(out,)``; differentiable in the hyperparameters.
 
     ``log N(x; 0, noise^2 I + T (s S) T^T)`` by the matrix determinant lemma and Woodbury:
@@ -256,7 +261,12 @@ def optimise_evidence(
     reference = evidence_reference(stats, BayesHyper(init.ratio.to(stats.gram), init.scale.to(stats.gram), floor))
 
     opt = torch.optim.LBFGS(
-        params, lr=1.0, max_iter=max_iter, tolerance_change=tolerance, tolerance_grad=1e-5, line_search_fn="strong_wolfe"
+        params,
+        lr=1.0,
+        max_iter=max_iter,
+        tolerance_change=tolerance,
+        tolerance_grad=1e-5,
+        line_search_fn="strong_wolfe",
     )
     history: list[float] = []
     best: dict[str, Any] = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
@@ -319,7 +329,11 @@ def prior_variances(hyper: BayesHyper, like: torch.Tensor) -> torch.Tensor:
 
 
 def fit_posterior(
-    stats: NormalEquations, dof: int, *, hyper: BayesHyper | None = None, prior_mean: torch.Tensor | None = None,
+    stats: NormalEquations,
+    dof: int,
+    *,
+    hyper: BayesHyper | None = None,
+    prior_mean: torch.Tensor | None = None,
     stacklevel: int = 2,
 ) -> tuple[torch.Tensor, torch.Tensor, BayesHyper, BayesInfo]:
     """Posterior of the trigonometric coefficients, with the hyperparameters given or maximising the evidence.
@@ -352,8 +366,14 @@ def fit_posterior(
     with torch.no_grad():
         mean, cov = posterior(stats, hyper_u)
     hyper = BayesHyper(hyper_u.ratio, hyper_u.scale * unit**2, hyper_u.noise * unit)
-    info = BayesInfo(hyper, info.log_evidence - stats.count * unit.log(), info.optimised, info.history,
-                     status=info.status, n_iter=info.n_iter)
+    info = BayesInfo(
+        hyper,
+        info.log_evidence - stats.count * unit.log(),
+        info.optimised,
+        info.history,
+        status=info.status,
+        n_iter=info.n_iter,
+    )
     mean, cov = mean * unit, cov * (unit**2)[:, None, None]
     if prior_mean is not None:
         mean = mean + prior_mean.to(mean)

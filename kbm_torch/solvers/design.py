@@ -6,10 +6,12 @@ mapped by per-joint coordinate maps ``U_j`` ``(dof, k, k)`` and multiplied out
 (:func:`~kbm_torch.basis.tensor_product_rows`). Solvers never materialise the ``(n, k**dof)``
 design: they walk it in chunks of bounded size (:mod:`kbm_torch._chunks`).
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Iterator, TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import torch
 

@@ -6,6 +6,7 @@ a keyword given (not at its default) for a route it does not apply to, and retur
 with the route's defaults filled in; :func:`fit_route` then picks the solver. Partial fits have
 their own small table (:data:`INCREMENTAL_OPTIONS`, :func:`check_incremental_options`).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
@@ -73,13 +74,17 @@ def check_fit_options(method: str, **options: Any) -> dict[str, Any]:
         raise ValueError(f"method must be one of {FIT_METHODS}, got {method!r}")
     loss, ridge = opts["loss"], opts["ridge"]
     robust = loss != "squared"
-    check_robust_options(loss, opts["loss_scale"], opts["max_iter"] if robust else None, opts["tol"] if robust else None)
+    check_robust_options(
+        loss, opts["loss_scale"], opts["max_iter"] if robust else None, opts["tol"] if robust else None
+    )
     if robust and (method != "lstsq" or ridge != 0):
         raise ValueError(f"loss={loss!r} applies to method='lstsq' without ridge, got method={method!r}, ridge={ridge}")
     route = route_of(method, loss)
     if method == "symmetry":
         if ridge != 0 or any(opts[k] is not None for k in ("e_max", "hyper", "prior_mean")):
-            raise ValueError("method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises")
+            raise ValueError(
+                "method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises"
+            )
     else:
         given = [k for k in SYMMETRY_OPTIONS if opts[k] is not None and route not in FIT_OPTIONS[k]]
         if given:
@@ -112,7 +117,9 @@ def check_statistics_options(
         raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
 
 
-def check_symmetry_model(variant: str, out_features: int, dof: int, *, prismatic: bool = False, max_dof: int = 7) -> None:
+def check_symmetry_model(
+    variant: str, out_features: int, dof: int, *, prismatic: bool = False, max_dof: int = 7
+) -> None:
     """Whether a KBM of this structure can be fitted with ``method="symmetry"``."""
     if variant != "bezier":
         raise ValueError(
@@ -154,8 +161,15 @@ def check_incremental_options(
         raise ValueError(f"loss={loss!r} applies to method='nlms' only (RLS has no robust step yet)")
     if method != "nlms":
         return lr, passes
-    lr = check_option(lr, "lr", low=0.0, high=2.0, low_open=True, high_open=True,
-                      what="NLMS step size nu; (0, 2) gives a stable update")
+    lr = check_option(
+        lr,
+        "lr",
+        low=0.0,
+        high=2.0,
+        low_open=True,
+        high_open=True,
+        what="NLMS step size nu; (0, 2) gives a stable update",
+    )
     check_option(passes, "passes", low=1, integer=True, what="sweeps over the batch")
     return lr, passes
 

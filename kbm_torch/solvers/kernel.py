@@ -12,6 +12,7 @@ The solve scikit-learn's ``_solve_cholesky_kernel`` does, with two additions a r
 
 Used by the DBM's kernel route and the KBM's minimum-norm fit of fewer samples than parameters.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,8 +43,13 @@ class KernelSolveInfo:
 
 
 def solve_kernel(
-    gram: torch.Tensor, y: torch.Tensor, *, ridge: float = 0.0, n_parameters: int | None = None,
-    rtol: float | None = None, stacklevel: int = 2,
+    gram: torch.Tensor,
+    y: torch.Tensor,
+    *,
+    ridge: float = 0.0,
+    n_parameters: int | None = None,
+    rtol: float | None = None,
+    stacklevel: int = 2,
 ) -> tuple[torch.Tensor, KernelSolveInfo]:
     """Solve ``(gram + ridge I) a = y`` (minimum norm where singular).
 

@@ -4,6 +4,7 @@ For one sample with basis vector ``phi`` and target ``x``: ``r = x - phi^T C`` a
 ``C <- C + nu * phi r^T / (phi^T phi)``. With ``nu = 1`` the model reproduces the sample exactly
 after the update.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,7 +47,9 @@ class IncrementalInfo:
         return getattr(previous, name)
 
     @classmethod
-    def after(cls, info: object, method: str, n_samples: int, passes: int = 1, loss: str = "squared") -> "IncrementalInfo":
+    def after(
+        cls, info: object, method: str, n_samples: int, passes: int = 1, loss: str = "squared"
+    ) -> IncrementalInfo:
         """The record after updates on ``n_samples`` samples, given the current ``fit_info_`` ``info``."""
         if isinstance(info, cls):
             return cls(method, info.n_samples + n_samples, passes, loss, info.previous)

@@ -4,6 +4,7 @@
 them chunk by chunk (bounded memory), sum them across processes (:meth:`merge`, or an
 ``all_reduce`` of :meth:`tensors`), then :meth:`solve` once.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -92,7 +93,7 @@ class NormalEquations:
     def n_outputs(self) -> int:
         return self.moment.shape[1]
 
-    def update(self, features: torch.Tensor, targets: torch.Tensor) -> "NormalEquations":
+    def update(self, features: torch.Tensor, targets: torch.Tensor) -> NormalEquations:
         """Add a chunk of rows in place; returns ``self``.
 
         Args:
@@ -108,7 +109,7 @@ class NormalEquations:
         self._symmetric = False
         return self
 
-    def merge(self, other: "NormalEquations") -> "NormalEquations":
+    def merge(self, other: NormalEquations) -> NormalEquations:
         """Sum of two accumulators (statistics of the union of their samples), a new object."""
         if (other.n_features, other.n_outputs) != (self.n_features, self.n_outputs):
             raise ValueError(
@@ -127,7 +128,7 @@ class NormalEquations:
         count = torch.tensor([float(self.count)], dtype=self.gram.dtype, device=self.gram.device)
         return [self.gram, self.moment, self.sq, count]
 
-    def load_tensors(self, tensors: list[torch.Tensor]) -> "NormalEquations":
+    def load_tensors(self, tensors: list[torch.Tensor]) -> NormalEquations:
         """Inverse of :meth:`tensors` (after a reduction); returns ``self``."""
         self.gram, self.moment, self.sq, count = tensors
         self.count = int(round(float(count.item())))
@@ -138,8 +139,14 @@ class NormalEquations:
         w = solution.to(self.gram.dtype)
         return (self.sq - 2 * (w * self.moment).sum(0) + (w * (self.gram @ w)).sum(0)).clamp_min(0)
 
-    def solve(self, penalty: torch.Tensor | float | None = None, *, rtol: float | None = None, warn: bool = True,
-              stacklevel: int = 2) -> tuple[torch.Tensor, SolveInfo]:
+    def solve(
+        self,
+        penalty: torch.Tensor | float | None = None,
+        *,
+        rtol: float | None = None,
+        warn: bool = True,
+        stacklevel: int = 2,
+    ) -> tuple[torch.Tensor, SolveInfo]:
         """Solve ``(F^T F + penalty) W = F^T X``.
 
         Cholesky when the system is well posed; otherwise (fewer samples than unknowns without a

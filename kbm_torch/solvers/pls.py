@@ -10,6 +10,7 @@ which the statistics give exactly (the thesis's ``e_k`` is the mean absolute res
 absolute, so this stops no later than the thesis would for the same threshold).
 With ``e_max = 0`` all components are taken and the result is the LLMS solution.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -32,6 +32,7 @@ per block and output. Short blocks at ``lambda = 1`` use the per-sample Kalman u
 symmetric form ``S <- S - u u^T / (noise^2 + t^T u)`` (``u = S t``, exactly symmetric), ``O(P^2)`` per
 sample, so single-sample online updates stay cheap.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -127,7 +128,7 @@ def _block_update(mean, cov, rows, targets, noise_var, lam, prior_mean, prior_va
         blocks.append((1 - decay) ** 0.5 * torch.diag_embed(inv_sd))
         rhs.append((1 - decay) ** 0.5 * inv_sd * prior_mean.T)
     q, r = torch.linalg.qr(torch.cat(blocks, dim=1))  # (out, ., P), (out, P, P)
-    z = (q.mT @ torch.cat(rhs, dim=1)[:, :, None])  # (out, P, 1)
+    z = q.mT @ torch.cat(rhs, dim=1)[:, :, None]  # (out, P, 1)
     mean.copy_(torch.linalg.solve_triangular(r, z, upper=True)[..., 0].T)
     eye = torch.eye(p, dtype=dt, device=cov.device).expand_as(cov)
     r_inv = torch.linalg.solve_triangular(r, eye, upper=True)

@@ -29,12 +29,14 @@ that sample by at most ``lr * c``. ``c = k * 1.4826 * m`` with ``m`` a running m
 weighted quantile update ``log m += rate * sign(|e| - m)``, which does not care how large an outlier
 is), or a fixed ``loss_scale``.
 """
+
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import torch
 
@@ -88,7 +90,9 @@ class RobustInfo:
             self.status = FitStatus.CONVERGED if self.converged else FitStatus.MAX_ITERATIONS
 
 
-def check_robust_options(loss: str, loss_scale: float | None = None, max_iter: int | None = None, tol: float | None = None) -> None:
+def check_robust_options(
+    loss: str, loss_scale: float | None = None, max_iter: int | None = None, tol: float | None = None
+) -> None:
     """Raise a ``ValueError`` for an unknown loss, a non-finite / non-positive scale or bad limits."""
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
@@ -249,8 +253,16 @@ def irls(
 
 def _info(loss, scale, threshold, n_iter, converged, weights, sse, n, p) -> RobustInfo:
     return RobustInfo(
-        loss=loss, scale=scale, threshold=threshold, n_iter=n_iter, converged=converged, weights=weights,
-        n_downweighted=int((weights < 1).sum()), n_samples=n, n_parameters=p, rms_residual=(sse / max(n, 1)).sqrt(),
+        loss=loss,
+        scale=scale,
+        threshold=threshold,
+        n_iter=n_iter,
+        converged=converged,
+        weights=weights,
+        n_downweighted=int((weights < 1).sum()),
+        n_samples=n,
+        n_parameters=p,
+        rms_residual=(sse / max(n, 1)).sqrt(),
     )
 
 
@@ -316,8 +328,15 @@ class RunningScale:
         self.median = m * math.exp(self.rate if norm > m else -self.rate)
 
     def state_dict(self) -> dict[str, Any]:
-        return dict(loss=self.loss, fixed=self.fixed, rate=self.rate, warmup=self.warmup, median=self.median,
-                    count=self.count, first=list(self._first))
+        return dict(
+            loss=self.loss,
+            fixed=self.fixed,
+            rate=self.rate,
+            warmup=self.warmup,
+            median=self.median,
+            count=self.count,
+            first=list(self._first),
+        )
 
 
 def robust_nlms_sequence(

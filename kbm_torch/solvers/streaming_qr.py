@@ -12,8 +12,8 @@ Rows are buffered into blocks of at least ``block_rows`` and each block is stack
 factor and refactorised (TSQR), so memory is O((P + out)^2). Factors of disjoint parts merge by
 stacking them and refactorising (:meth:`merge`; across processes: all-gather :meth:`tensors`).
 """
-from __future__ import annotations
 
+from __future__ import annotations
 
 import torch
 
@@ -44,8 +44,15 @@ class StreamingQR:
         True
     """
 
-    def __init__(self, n_features: int, n_outputs: int, *, dtype: DType = torch.float64, device: Device = None,
-                 block_rows: int | None = None) -> None:
+    def __init__(
+        self,
+        n_features: int,
+        n_outputs: int,
+        *,
+        dtype: DType = torch.float64,
+        device: Device = None,
+        block_rows: int | None = None,
+    ) -> None:
         self._p = int(n_features)
         self._out = int(n_outputs)
         width = self._p + self._out
@@ -89,7 +96,7 @@ class StreamingQR:
         return self.factor[: self._p, self._p :]
 
     # ------------------------------------------------------------------ accumulation
-    def update(self, features: torch.Tensor, targets: torch.Tensor) -> "StreamingQR":
+    def update(self, features: torch.Tensor, targets: torch.Tensor) -> StreamingQR:
         """Add a chunk of rows; returns ``self``.
 
         Args:
@@ -115,7 +122,7 @@ class StreamingQR:
         self._factor = _triangularise(torch.cat([self._factor, *self._pending]))
         self._pending, self._pending_rows = [], 0
 
-    def merge(self, other: "StreamingQR") -> "StreamingQR":
+    def merge(self, other: StreamingQR) -> StreamingQR:
         """Factor of the union of both accumulators' rows (stacked factors, refactorised), a new object."""
         if (other.n_features, other.n_outputs) != (self.n_features, self.n_outputs):
             raise ValueError(
@@ -136,7 +143,7 @@ class StreamingQR:
         padded[: f.shape[0]] = f
         return [padded, torch.tensor([float(self.count)], dtype=f.dtype, device=f.device)]
 
-    def load_tensors(self, tensors: list[torch.Tensor]) -> "StreamingQR":
+    def load_tensors(self, tensors: list[torch.Tensor]) -> StreamingQR:
         """Inverse of :meth:`tensors` (of one process); returns ``self``."""
         factor, count = tensors
         self._factor = _triangularise(factor.to(self._factor))

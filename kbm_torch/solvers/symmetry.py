@@ -26,6 +26,7 @@ The data term is quadratic in C, so its gradient and (exact) Hessian come from t
 damping update; a step is accepted only if the objective decreases (the thesis's Gauss-Newton update
 has the wrong sign and its line search keeps steps that raise the error, KBM_NOTES §2).
 """
+
 from __future__ import annotations
 
 import math

@@ -10,10 +10,12 @@ the model in the KBM space, so the result is transformed back exactly
 (:func:`~kbm_torch.solvers.symmetry.shift_control_points`): the control points take raw angles and
 give the targets' units. The residual guard is ``1e-6 s**2`` (``DEFAULT_GUARD``).
 """
+
 from __future__ import annotations
 
 import warnings
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 
@@ -79,7 +81,9 @@ def symmetry_fit_samples(
     design = TensorDesign(t_n, y_n, joint_basis, p, elements)
     stats = design.accumulate(wmap, NormalEquations(p, 3, dtype=torch.float64, device=t.device))
     if init == "lstsq":
-        options: dict[str, Any] = dict(method="lstsq", ridge_space="trig", e_max=None, matrices=matrices, feature_map=wmap)
+        options: dict[str, Any] = dict(
+            method="lstsq", ridge_space="trig", e_max=None, matrices=matrices, feature_map=wmap
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", (UnderdeterminedWarning, RankDeficientWarning))
             v, coords, start_info = solve_statistics(stats, ridge=0.0, **options)
@@ -92,6 +96,13 @@ def symmetry_fit_samples(
         assert current is not None  # init="current" comes with the current control points
         start = (shift_control_points(current.double(), matrices, shift) - centre) / scale
     bezier = kron_transformed(stats, matrices @ torch.linalg.inv(wmap))  # Bézier basis rows
-    cp, info = symmetry_fit(bezier, torch.tan(alpha) ** 2, start, symmetry_weight=symmetry_weight,
-                            max_iter=max_iter, tol=tol, stacklevel=stacklevel + 2)  # + this function, no_grad
+    cp, info = symmetry_fit(
+        bezier,
+        torch.tan(alpha) ** 2,
+        start,
+        symmetry_weight=symmetry_weight,
+        max_iter=max_iter,
+        tol=tol,
+        stacklevel=stacklevel + 2,
+    )  # + this function, no_grad
     return scale * shift_control_points(cp, matrices, -shift) + centre, info  # b(theta) = s b~(theta - mean) + mean

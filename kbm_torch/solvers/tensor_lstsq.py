@@ -13,6 +13,7 @@ from the features to the Bézier basis. The coordinates (KBM_NOTES §1-2):
 - identity (the trigonometric coefficients, what ``ridge_space="trig"`` penalises) and the Bézier
   basis ``A_j`` (``ridge_space="bezier"``, PLS-1).
 """
+
 from __future__ import annotations
 
 import math
@@ -65,8 +66,15 @@ def lstsq_coordinates(
 
 
 def solve_statistics(
-    stats: NormalEquations, *, method: str, ridge: float, ridge_space: str, e_max: float | None,
-    matrices: torch.Tensor, feature_map: torch.Tensor, stacklevel: int = 2,
+    stats: NormalEquations,
+    *,
+    method: str,
+    ridge: float,
+    ridge_space: str,
+    e_max: float | None,
+    matrices: torch.Tensor,
+    feature_map: torch.Tensor,
+    stacklevel: int = 2,
 ) -> tuple[torch.Tensor, torch.Tensor, SolveInfo | PLSInfo]:
     """LLMS / ridge / PLS-1 from normal equations of the ``feature_map`` features.
 
@@ -96,7 +104,12 @@ def solve_statistics(
 
 
 def solve_qr(
-    stats: StreamingQR, *, ridge: float, ridge_space: str, matrices: torch.Tensor, feature_map: torch.Tensor,
+    stats: StreamingQR,
+    *,
+    ridge: float,
+    ridge_space: str,
+    matrices: torch.Tensor,
+    feature_map: torch.Tensor,
     stacklevel: int = 2,
 ) -> tuple[torch.Tensor, torch.Tensor, SolveInfo]:
     """LLMS / ridge from a QR factor of the circle-coordinate features (``KBM.fit_statistics(solver="qr")``).
@@ -148,7 +161,9 @@ def is_singular(stats: NormalEquations) -> torch.Tensor | None:
     minimum-norm route (a pivot below ``default_rtol(P)`` of the largest diagonal entry)."""
     gram = stats.gram
     chol, bad = torch.linalg.cholesky_ex(gram)
-    if int(bad) != 0 or float((chol.diagonal() ** 2).min()) <= default_rtol(stats.n_features, gram.dtype) * float(gram.diagonal().max()):
+    if int(bad) != 0 or float((chol.diagonal() ** 2).min()) <= default_rtol(stats.n_features, gram.dtype) * float(
+        gram.diagonal().max()
+    ):
         return None
     return chol
 
@@ -230,16 +245,25 @@ def min_norm_lstsq(
     wmap = feature_map.double()
     rows = design.rows(wmap)  # (n, P), n < P: smaller than B^T B
     kernel = rows @ rows.T  # (n, n)
-    coef, kinfo = solve_kernel(kernel, design.x, ridge=0.0, n_parameters=p, rtol=default_rtol(p, kernel.dtype),
-                               stacklevel=stacklevel + 2)  # + this function and its no_grad wrapper
+    coef, kinfo = solve_kernel(
+        kernel, design.x, ridge=0.0, n_parameters=p, rtol=default_rtol(p, kernel.dtype), stacklevel=stacklevel + 2
+    )  # + this function and its no_grad wrapper
     v = rows.T @ coef  # (P, out)
     rms = (rows @ v - design.x).pow(2).mean(0).sqrt()
     return v, wmap, SolveInfo(kinfo.method, kinfo.rank, design.n, p, rms, status=kinfo.status)
 
 
 @torch.no_grad()
-def robust_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, loss: str, loss_scale: float | None, max_iter: int,
-                 tol: float, stacklevel: int = 2) -> tuple[torch.Tensor, torch.Tensor, RobustInfo]:
+def robust_lstsq(
+    design: TensorDesign,
+    feature_map: torch.Tensor,
+    *,
+    loss: str,
+    loss_scale: float | None,
+    max_iter: int,
+    tol: float,
+    stacklevel: int = 2,
+) -> tuple[torch.Tensor, torch.Tensor, RobustInfo]:
     """Huber / Tukey IRLS (:func:`kbm_torch.solvers.robust.irls`) on the ``feature_map`` features,
     their rows streamed in chunks every pass (built once when the samples fit in one chunk).
 
@@ -247,9 +271,17 @@ def robust_lstsq(design: TensorDesign, feature_map: torch.Tensor, *, loss: str, 
         ``(v (P, out), feature_map coordinates, RobustInfo)``.
     """
     wmap = feature_map.to(device=design.theta.device, dtype=torch.float64)
-    v, info = irls(design.passes(wmap), n_features=design.n_features, n_outputs=design.x.shape[1], loss=loss,
-                   loss_scale=loss_scale, max_iter=max_iter, tol=tol, device=design.theta.device,
-                   stacklevel=stacklevel + 2)  # + this function and its no_grad wrapper
+    v, info = irls(
+        design.passes(wmap),
+        n_features=design.n_features,
+        n_outputs=design.x.shape[1],
+        loss=loss,
+        loss_scale=loss_scale,
+        max_iter=max_iter,
+        tol=tol,
+        device=design.theta.device,
+        stacklevel=stacklevel + 2,
+    )  # + this function and its no_grad wrapper
     return v, wmap, info
 
 

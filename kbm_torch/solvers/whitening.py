@@ -7,10 +7,11 @@ per-joint second moments, the same statistics are well conditioned; in exact ari
 changes. The circle maps ``diag(1, sqrt2, sqrt2)`` make the features orthonormal for angles
 uniform on the circle and bounded by ``sqrt2`` everywhere (the coordinates of exact LLMS).
 """
+
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

@@ -1,18 +1,18 @@
 """Every registry name honours the common interface: shapes, dtypes, checks, errors."""
+
 import math
 import subprocess
 import sys
 
 import pytest
 import torch
+from conftest import DTYPES
 
 from kbm_torch import NotFittedError
 from kbm_torch.baselines import BASELINES, Regressor, make_baseline, perturbed
 from kbm_torch.baselines.base import require
 from kbm_torch.data import sample_intra
 from kbm_torch.robots import thesis_arm
-
-from conftest import DTYPES
 
 FAST = {
     "mlp": dict(hidden=32, max_epochs=300, patience=50),
@@ -26,8 +26,9 @@ FAST = {
 def make(name, dof=2):
     options = dict(FAST[name])
     if name == "dh_calibration":
-        nominal = perturbed(thesis_arm(dof, dtype=torch.float64).dh, 0.005, math.radians(1),
-                            generator=torch.Generator().manual_seed(3))
+        nominal = perturbed(
+            thesis_arm(dof, dtype=torch.float64).dh, 0.005, math.radians(1), generator=torch.Generator().manual_seed(3)
+        )
         options["nominal"] = nominal
     return make_baseline(name, **options)
 

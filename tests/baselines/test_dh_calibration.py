@@ -1,4 +1,5 @@
 """DH calibration: recovery of the truth from noise-free data, robustness to joint noise, identifiability."""
+
 import math
 
 import pytest

@@ -1,4 +1,5 @@
 """The calibration's batched DH forward kinematics against the robots package (outside truth)."""
+
 import math
 
 import pytest
@@ -54,15 +55,22 @@ def test_panda_modified_dh_matches_the_urdf():
     g = torch.Generator().manual_seed(0)
     theta = sample_uniform(200, robot.joint_limits[:, 0], robot.joint_limits[:, 1], generator=g)
     t = {k: torch.tensor(PANDA_MODIFIED_DH[k], dtype=torch.float64) for k in KEYS}
-    got = dh_positions(theta, *(t[k] for k in KEYS), convention="modified",
-                       tool=torch.tensor(PANDA_MODIFIED_DH["tool"], dtype=torch.float64))
+    got = dh_positions(
+        theta,
+        *(t[k] for k in KEYS),
+        convention="modified",
+        tool=torch.tensor(PANDA_MODIFIED_DH["tool"], dtype=torch.float64),
+    )
     assert float((got - robot.position(theta)).abs().max()) < 1e-9
 
 
 def test_rotvec_to_rotmat():
     g = torch.Generator().manual_seed(2)
-    for r in [torch.zeros(3, dtype=torch.float64), 1e-6 * torch.randn(3, generator=g, dtype=torch.float64),
-              torch.randn(3, generator=g, dtype=torch.float64)]:
+    for r in [
+        torch.zeros(3, dtype=torch.float64),
+        1e-6 * torch.randn(3, generator=g, dtype=torch.float64),
+        torch.randn(3, generator=g, dtype=torch.float64),
+    ]:
         k = torch.tensor([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]], dtype=torch.float64)
         torch.testing.assert_close(rotvec_to_rotmat(r), torch.linalg.matrix_exp(k), rtol=0, atol=1e-14)
     # differentiable at zero (the nominal base correction)
@@ -88,8 +96,9 @@ def test_analytic_jacobian_matches_autograd(convention):
     vec = torch.cat([p[k] for k in KEYS] + [tool])
 
     def f(v):
-        return dh_positions(theta, *(v[i * 4 : (i + 1) * 4] for i in range(4)), convention=convention,
-                            base=base, tool=v[16:])
+        return dh_positions(
+            theta, *(v[i * 4 : (i + 1) * 4] for i in range(4)), convention=convention, base=base, tool=v[16:]
+        )
 
     pos, jac = dh_positions_and_jacobian(theta, *(p[k] for k in KEYS), convention=convention, base=base, tool=tool)
     torch.testing.assert_close(pos, f(vec), rtol=0, atol=1e-14)

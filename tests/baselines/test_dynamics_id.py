@@ -1,4 +1,5 @@
 """Rigid-body parameter identification (Pinocchio regressor) and the GPyTorch GP baseline."""
+
 import math
 
 import pytest
@@ -12,14 +13,19 @@ from kbm_torch.robots import example_robot_data_path, from_urdf  # noqa: E402
 
 @pytest.fixture(scope="module")
 def ur10():
-    return from_urdf(example_robot_data_path("ur_description/urdf/ur10_robot.urdf"), "wrist_3_link", "base_link",
-                     dtype=torch.float64)
+    return from_urdf(
+        example_robot_data_path("ur_description/urdf/ur10_robot.urdf"), "wrist_3_link", "base_link", dtype=torch.float64
+    )
 
 
 def _samples(n, dof, seed):
     g = torch.Generator().manual_seed(seed)
     q = (torch.rand(n, dof, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
-    return q, torch.randn(n, dof, generator=g, dtype=torch.float64), torch.randn(n, dof, generator=g, dtype=torch.float64)
+    return (
+        q,
+        torch.randn(n, dof, generator=g, dtype=torch.float64),
+        torch.randn(n, dof, generator=g, dtype=torch.float64),
+    )
 
 
 def test_nominal_parameters_reproduce_rnea(ur10):
@@ -88,7 +94,8 @@ def test_errors(ur10):
         m.predict(q, qd, qdd)
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 6\)"):
         m.fit(q[:, :5], qd[:, :5], qdd[:, :5], qd[:, :5])
-    bad = q.clone(); bad[0, 0] = math.nan
+    bad = q.clone()
+    bad[0, 0] = math.nan
     with pytest.raises(ValueError, match="non-finite"):
         m.fit(bad, qd, qdd, qd)
 

@@ -1,4 +1,5 @@
 """GMR baseline: component selection, the conditional mean, accuracy on a 2-dof arm."""
+
 import math
 
 import pytest

@@ -1,4 +1,5 @@
 """GP baseline: the wrapper around scikit-learn (standardisation, shapes, std) and its accuracy."""
+
 import math
 import warnings
 
@@ -31,8 +32,9 @@ def test_matches_sklearn_on_standardised_inputs():
     model = GPRegressor(n_restarts_optimizer=1, seed=3).fit(theta, x)
     t = theta.numpy()
     mean, std = t.mean(0), t.std(0)
-    ref = GaussianProcessRegressor(kernel=model.kernel(2), alpha=1e-10, normalize_y=True,
-                                   n_restarts_optimizer=1, random_state=3)
+    ref = GaussianProcessRegressor(
+        kernel=model.kernel(2), alpha=1e-10, normalize_y=True, n_restarts_optimizer=1, random_state=3
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ref.fit((t - mean) / std, x.numpy())
@@ -42,8 +44,9 @@ def test_matches_sklearn_on_standardised_inputs():
     np.testing.assert_allclose(mu.numpy(), mu_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(sd.numpy(), sd_ref, rtol=1e-10, atol=1e-14)
     assert model.params_["kernel"] == str(ref.kernel_)
-    np.testing.assert_allclose(model.params_["length_scale_rad"],
-                               np.asarray(model.params_["length_scale_standardised"]) * std, rtol=1e-12)
+    np.testing.assert_allclose(
+        model.params_["length_scale_rad"], np.asarray(model.params_["length_scale_standardised"]) * std, rtol=1e-12
+    )
     assert model.params_["n_train"] == 40 and not model.params_["subsampled"]
 
 

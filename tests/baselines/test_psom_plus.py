@@ -1,18 +1,18 @@
 """PSOM+: Lagrange lattice maths, exactness on tensor-product quadratics, the curvature penalty, lambda."""
+
 import itertools
 import math
 
 import pytest
 import torch
+from conftest import DTYPES
 
 from kbm_torch import KBM
 from kbm_torch.baselines import PSOMPlusRegressor
-from kbm_torch.baselines.psom import curvature_penalty, lagrange_basis, lagrange_second_derivatives
 from kbm_torch.baselines.base import validation_split
+from kbm_torch.baselines.psom import curvature_penalty, lagrange_basis, lagrange_second_derivatives
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import thesis_arm
-
-from conftest import DTYPES
 
 
 def quadratic_tensor_polynomial(dof, out, gen):
@@ -105,7 +105,9 @@ def test_not_exact_for_a_revolute_arm_unlike_the_kbm():
     x = arm.position(theta)
     test = sample_intra(500, 2, math.radians(45), generator=g, dtype=torch.float64)
     psom_err = float((PSOMPlusRegressor(lam=0.0).fit(theta, x).predict(test) - arm.position(test)).norm(dim=-1).max())
-    kbm_err = float((KBM(2, 3, dtype=torch.float64).fit(theta, x).predict(test) - arm.position(test)).norm(dim=-1).max())
+    kbm_err = float(
+        (KBM(2, 3, dtype=torch.float64).fit(theta, x).predict(test) - arm.position(test)).norm(dim=-1).max()
+    )
     assert psom_err > 1e-4  # > 0.1 mm
     assert kbm_err < 1e-10
 

@@ -3,6 +3,7 @@
 Before: ``KBM(3, 3, alpha=1e-4).fit`` had a training error of ~1e6 m, 1e-8 gave NaN, pi - 1e-4 gave
 3e8 m, and NLMS at alpha = 0.01 did not converge (KBM and DBM).
 """
+
 import math
 
 import pytest
@@ -71,8 +72,12 @@ def test_nlms_with_the_extreme_accepted_alpha_stays_bounded(arm_data, end):
 
 def test_dbm_nlms_with_the_smallest_accepted_alpha_stays_bounded():
     g = torch.Generator().manual_seed(0)
-    q, qd, qdd = (torch.rand(3, 300, 2, generator=g, dtype=F64) * 2 - 1) * torch.tensor([2.0, 1.0, 2.0], dtype=F64)[:, None, None]
-    tau = torch.stack([9.81 * torch.cos(q[:, 0]) + (3 + 2 * torch.cos(q[:, 1])) * qdd[:, 0], 9.81 * torch.sin(q[:, 1])], -1)
+    q, qd, qdd = (torch.rand(3, 300, 2, generator=g, dtype=F64) * 2 - 1) * torch.tensor([2.0, 1.0, 2.0], dtype=F64)[
+        :, None, None
+    ]
+    tau = torch.stack(
+        [9.81 * torch.cos(q[:, 0]) + (3 + 2 * torch.cos(q[:, 1])) * qdd[:, 0], 9.81 * torch.sin(q[:, 1])], -1
+    )
     (a0, _), _ = accepted_alpha_range()
     model = DBM(2, alpha=a0, dtype=F64)
     errors = []

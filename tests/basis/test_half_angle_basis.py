@@ -1,4 +1,5 @@
 """Half-angle features, their derivatives and the grid; the quaternion helpers of kbm_torch.transforms."""
+
 import math
 
 import pytest
@@ -41,8 +42,11 @@ def test_square_features_are_products_of_half_angle_features_and_span_trig():
 
 
 @pytest.mark.parametrize(
-    "fn,dfn", [(half_angle_features, half_angle_features_derivative),
-               (half_angle_square_features, half_angle_square_features_derivative)]
+    "fn,dfn",
+    [
+        (half_angle_features, half_angle_features_derivative),
+        (half_angle_square_features, half_angle_square_features_derivative),
+    ],
 )
 def test_derivatives_match_autograd(fn, dfn):
     theta = _theta(1, (3, 4))
@@ -104,4 +108,6 @@ def test_matches_pytorch_kinematics():
     q = matrix_to_quaternion(rot)
     assert float(quaternion_distance(q, pk.matrix_to_quaternion(rot)).max()) < 1e-12
     torch.testing.assert_close(quaternion_to_matrix(q), pk.quaternion_to_matrix(q), atol=1e-14, rtol=0)
-    torch.testing.assert_close(quaternion_multiply(q, q.flip(0)), pk.quaternion_raw_multiply(q, q.flip(0)), atol=1e-14, rtol=0)
+    torch.testing.assert_close(
+        quaternion_multiply(q, q.flip(0)), pk.quaternion_raw_multiply(q, q.flip(0)), atol=1e-14, rtol=0
+    )

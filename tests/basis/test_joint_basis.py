@@ -2,9 +2,9 @@ import math
 
 import pytest
 import torch
+from conftest import DTYPES, tol
 
 from kbm_torch import basis
-from conftest import DTYPES, tol
 
 
 def bezier_reference(theta, alpha):

@@ -1,4 +1,5 @@
 """Per-joint feature kinds (kbm_torch.basis.joint_types): revolute and prismatic."""
+
 import math
 
 import pytest
@@ -129,7 +130,9 @@ def test_subdivided_net_of_a_mixed_kbm_reproduces_it_and_holds_its_box_in_the_hu
     model.fit(theta, torch.randn(40, 2, generator=gen, dtype=F64))  # some fitted net
     low = torch.tensor([[0.2, 0.6, -1.0], [-0.5, -0.2, 0.1]], dtype=F64)  # a box beyond the stroke, too
     high = torch.tensor([[0.9, 0.9, 0.3], [0.4, 0.1, 1.2]], dtype=F64)
-    nets = basis.subdivide_control_points(model.control_points, model.matrices, low, high, model.prismatic, model.stroke)
+    nets = basis.subdivide_control_points(
+        model.control_points, model.matrices, low, high, model.prismatic, model.stroke
+    )
     for b in range(2):
         u = torch.rand(200, 3, generator=gen, dtype=F64)
         t = low[b] + (high[b] - low[b]) * u
@@ -141,11 +144,18 @@ def test_subdivided_net_of_a_mixed_kbm_reproduces_it_and_holds_its_box_in_the_hu
         pred = model.predict(t)
         assert bool(((pred >= lo - 1e-10) & (pred <= hi + 1e-10)).all())  # convex-hull property
     with pytest.raises(ValueError, match="widths must be < pi"):  # the width limit is the revolute one
-        basis.subdivide_control_points(model.control_points, model.matrices, torch.zeros(3, dtype=F64),
-                                       torch.tensor([4.0, 0.1, 0.1], dtype=F64), model.prismatic, model.stroke)
+        basis.subdivide_control_points(
+            model.control_points,
+            model.matrices,
+            torch.zeros(3, dtype=F64),
+            torch.tensor([4.0, 0.1, 0.1], dtype=F64),
+            model.prismatic,
+            model.stroke,
+        )
     wide = torch.tensor([0.1, 4.0, 0.1], dtype=F64)  # a prismatic box of 4 m is fine
-    basis.subdivide_control_points(model.control_points, model.matrices, torch.zeros(3, dtype=F64), wide,
-                                   model.prismatic, model.stroke)
+    basis.subdivide_control_points(
+        model.control_points, model.matrices, torch.zeros(3, dtype=F64), wide, model.prismatic, model.stroke
+    )
 
 
 def test_joint_features_compile_without_graph_breaks(stroke):

@@ -1,4 +1,5 @@
 """Subdivision of the control net onto joint boxes (kbm_torch.basis.subdivision)."""
+
 import math
 
 import pytest

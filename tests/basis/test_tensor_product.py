@@ -3,9 +3,9 @@ import math
 
 import pytest
 import torch
+from conftest import DTYPES, tol
 
 from kbm_torch import basis
-from conftest import DTYPES, tol
 
 
 def naive_rows(phi):
@@ -31,7 +31,9 @@ def test_rows_equal_naive(dof, gen):
 def test_contract_equals_materialised(dtype, dof, gen):
     phi = torch.rand(9, dof, 3, generator=gen, dtype=torch.float64).to(dtype)
     c = torch.randn(3**dof, 4, generator=gen, dtype=torch.float64).to(dtype)
-    torch.testing.assert_close(basis.contract(c, phi), basis.tensor_product_rows(phi) @ c, atol=tol(dtype, 1e-12, 1e-4), rtol=0)
+    torch.testing.assert_close(
+        basis.contract(c, phi), basis.tensor_product_rows(phi) @ c, atol=tol(dtype, 1e-12, 1e-4), rtol=0
+    )
 
 
 @pytest.mark.parametrize("dof", [1, 2, 3, 4, 7])
@@ -39,7 +41,9 @@ def test_contract_with_jacobian(dof, gen):
     mats = basis.bezier_matrix(torch.full((dof,), math.pi / 4, dtype=torch.float64))
     c = torch.randn(3**dof, 2, generator=gen, dtype=torch.float64)
     theta = torch.randn(5, dof, generator=gen, dtype=torch.float64)
-    val, jac = basis.contract_with_jacobian(c, basis.joint_basis(theta, mats), basis.joint_basis_derivative(theta, mats))
+    val, jac = basis.contract_with_jacobian(
+        c, basis.joint_basis(theta, mats), basis.joint_basis_derivative(theta, mats)
+    )
     f = lambda t: basis.contract(c, basis.joint_basis(t[None], mats))[0]
     ref = torch.stack([torch.func.jacrev(f)(t) for t in theta])
     torch.testing.assert_close(val, basis.contract(c, basis.joint_basis(theta, mats)))

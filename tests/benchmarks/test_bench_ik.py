@@ -1,4 +1,5 @@
 """The IK benchmark (benchmarks/bench_ik.py) runs end to end in its --quick setting."""
+
 import json
 import math
 import pathlib
@@ -77,9 +78,13 @@ def test_solve_ik_on_the_robot_solves_most_targets(record):
 def test_learned_models_and_checks(record):
     rec, md = record
     models = {m["name"]: m for m in rec["models"]}
-    assert set(models) == {"KBM(7, 12) exact", "KBM(7, 12) 2 deg noise", "ComposedKBM(7, (4, 3)) exact",
-                           "ComposedKBM(7, (4, 3)) 2 deg noise"}
-    for name, m in models.items():
+    assert set(models) == {
+        "KBM(7, 12) exact",
+        "KBM(7, 12) 2 deg noise",
+        "ComposedKBM(7, (4, 3)) exact",
+        "ComposedKBM(7, (4, 3)) 2 deg noise",
+    }
+    for m in models.values():
         assert m["fit_s"] > 0 and m["n_samples"] > 0
         err = m["heldout_error"]["position_mm"]
         if m["noisy"]:

@@ -1,7 +1,7 @@
 """The quaternion benchmark (benchmarks/bench_quaternion.py) runs end to end in its --quick setting."""
+
 import importlib
 import json
-import pathlib
 
 import pytest
 from conftest import load_benchmark

@@ -1,4 +1,5 @@
 """The robust-fitting benchmark (benchmarks/bench_robust.py) runs end to end in its --quick setting."""
+
 import json
 
 import pytest

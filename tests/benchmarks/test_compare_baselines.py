@@ -1,4 +1,5 @@
 """benchmarks/compare_baselines.py (formerly kbm_torch.baselines.compare) on a shrunken task."""
+
 import json
 
 from conftest import load_benchmark
@@ -7,8 +8,9 @@ from conftest import load_benchmark
 def test_compare_baselines_writes_every_learner_with_position_errors_in_mm(tmp_path, capsys):
     compare = load_benchmark("compare_baselines")
     out = tmp_path / "compare.json"
-    summary = compare.main(["--samples", "800", "--test-samples", "200", "--only", "mlp", "--mlp-seconds", "1",
-                            "--out", str(out)])
+    summary = compare.main(
+        ["--samples", "800", "--test-samples", "200", "--only", "mlp", "--mlp-seconds", "1", "--out", str(out)]
+    )
     assert json.loads(out.read_text()) == json.loads(json.dumps(summary))
     learners = summary["learners"]
     assert set(learners) == {"KBM LLMS", "KBM ridge (trig, 1e-4)", "mlp"}

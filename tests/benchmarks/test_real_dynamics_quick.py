@@ -1,4 +1,5 @@
 """The real-data inverse-dynamics benchmark runs end to end in its --quick setting."""
+
 import json
 import math
 import pathlib
@@ -73,9 +74,11 @@ def test_dbm_rows_with_friction_in_every_set(record):
     cfg = rec["settings"]
     for s in rec["sets"]:
         res = {r["model"]: r for r in s["results"]}
-        for label, n, ridges in (("DBM serial + friction (kernel)", cfg["dbm_n"], cfg["friction_ridges"]),
-                                 ("DBM full + friction (kernel)", cfg["full_n"], cfg["full_ridges"]),
-                                 ("DBM (serial, kernel ridge)", cfg["dbm_n"], cfg["ridges"])):
+        for label, n, ridges in (
+            ("DBM serial + friction (kernel)", cfg["dbm_n"], cfg["friction_ridges"]),
+            ("DBM full + friction (kernel)", cfg["full_n"], cfg["full_ridges"]),
+            ("DBM (serial, kernel ridge)", cfg["dbm_n"], cfg["ridges"]),
+        ):
             r = res[label]
             assert r["n_train"] == min(n, s["n_train"])
             # every candidate ridge scored on validation, the best one kept
@@ -95,14 +98,19 @@ def _two_link(n, seed):
     qd, qdd = (torch.randn(n, 2, generator=g, dtype=torch.float64) for _ in range(2))
     inertia, lc, grav = 1 / 12, 0.5, 9.81
     c2, s2 = torch.cos(q[:, 1]), torch.sin(q[:, 1])
-    m11 = 2 * inertia + lc ** 2 + 1 + lc ** 2 + 2 * lc * c2
-    m12 = inertia + lc ** 2 + lc * c2
-    m22 = torch.full_like(c2, inertia + lc ** 2)
+    m11 = 2 * inertia + lc**2 + 1 + lc**2 + 2 * lc * c2
+    m12 = inertia + lc**2 + lc * c2
+    m22 = torch.full_like(c2, inertia + lc**2)
     h = -lc * s2
     g1 = (lc + 1) * grav * torch.cos(q[:, 0]) + lc * grav * torch.cos(q[:, 0] + q[:, 1])
     g2 = lc * grav * torch.cos(q[:, 0] + q[:, 1])
-    tau = torch.stack([m11 * qdd[:, 0] + m12 * qdd[:, 1] + h * qd[:, 1] ** 2 + 2 * h * qd[:, 0] * qd[:, 1] + g1,
-                       m12 * qdd[:, 0] + m22 * qdd[:, 1] - h * qd[:, 0] ** 2 + g2], 1)
+    tau = torch.stack(
+        [
+            m11 * qdd[:, 0] + m12 * qdd[:, 1] + h * qd[:, 1] ** 2 + 2 * h * qd[:, 0] * qd[:, 1] + g1,
+            m12 * qdd[:, 0] + m22 * qdd[:, 1] - h * qd[:, 0] ** 2 + g2,
+        ],
+        1,
+    )
     tau = tau + 0.3 * qd + 0.2 * torch.sign(qd)
     return SimpleNamespace(q=q, qd=qd, qdd=qdd, tau=tau, dof=2)
 
@@ -113,8 +121,17 @@ def test_friction_learners_recover_an_exact_rigid_body_arm(learner):
     bench = load_benchmark("bench_real_dynamics")
     d = _two_link(900, seed=3)
     train, val, test = torch.arange(0, 600), torch.arange(600, 700), torch.arange(700, 900)
-    cfg = dict(val_max=100, ridges=[1e-8, 1.0], friction_ridges=[1e-8, 1.0], full_ridges=[1e-8, 1.0], full_n=600, dbm_n=600, dbm_val_n=300,
-               lagrangian_n=600, lagrangian_ridges=[1e-8, 1.0])
+    cfg = dict(
+        val_max=100,
+        ridges=[1e-8, 1.0],
+        friction_ridges=[1e-8, 1.0],
+        full_ridges=[1e-8, 1.0],
+        full_n=600,
+        dbm_n=600,
+        dbm_val_n=300,
+        lagrangian_n=600,
+        lagrangian_ridges=[1e-8, 1.0],
+    )
     r = getattr(bench, learner)(d, train, val, test, cfg, torch.Generator().manual_seed(0), lambda s: None)
     assert r["ridge"] == 1e-8  # the heavy ridge visibly hurts on validation
     assert r["validation_mean_nmse"][1.0] > 10 * r["validation_mean_nmse"][1e-8]

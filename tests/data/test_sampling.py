@@ -1,4 +1,5 @@
 """Samplers of thesis ch. 6.1 (eq. 6.2, 6.5), box sampling and joint noise (eq. 6.4)."""
+
 import math
 
 import pytest
@@ -23,7 +24,9 @@ def test_intra_box(dtype):
     # fills the box: extremes near +-delta, mean ~0, variance of U(-d, d) = d^2 / 3
     assert theta.max() > 0.99 * delta and theta.min() < -0.99 * delta
     assert theta.mean(0).abs().max() < 0.02 * delta
-    torch.testing.assert_close(theta.var(0).double(), torch.full((6,), delta**2 / 3, dtype=torch.float64), atol=0, rtol=0.05)
+    torch.testing.assert_close(
+        theta.var(0).double(), torch.full((6,), delta**2 / 3, dtype=torch.float64), atol=0, rtol=0.05
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -62,8 +65,10 @@ def test_sample_uniform_joint_limits():
     assert theta[:, 0].min() < -0.99 and theta[:, 0].max() > 0.99
     limits = sample_uniform(100, robot.joint_limits[:, 0], robot.joint_limits[:, 1], generator=gen(3))
     assert bool((limits.abs() <= math.pi).all())
-    assert torch.equal(sample_uniform(10, [0.0, 1.0], [1.0, 2.0], generator=gen(4)),
-                       sample_uniform(10, [0.0, 1.0], [1.0, 2.0], generator=gen(4)))
+    assert torch.equal(
+        sample_uniform(10, [0.0, 1.0], [1.0, 2.0], generator=gen(4)),
+        sample_uniform(10, [0.0, 1.0], [1.0, 2.0], generator=gen(4)),
+    )
     assert sample_uniform(3, [0.0], [1.0], dtype=torch.float64).dtype == torch.float64
 
 
@@ -87,7 +92,9 @@ def test_noise_statistics(dtype):
     e = joint_noise(theta, per_joint, generator=gen(10)) - theta
     assert bool((e[:, 0] == 0).all())
     torch.testing.assert_close(e[:, 1:].double().std(0), per_joint[1:].double(), atol=0, rtol=0.02)
-    assert torch.equal(joint_noise(theta, per_joint, generator=gen(10)), joint_noise(theta, per_joint, generator=gen(10)))
+    assert torch.equal(
+        joint_noise(theta, per_joint, generator=gen(10)), joint_noise(theta, per_joint, generator=gen(10))
+    )
 
 
 def test_sampler_argument_errors():
@@ -100,7 +107,9 @@ def test_sampler_argument_errors():
     for bad in (0.0, -0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match=r"expected delta > 0 and finite"):
             sample_extra(5, 3, bad)
-    with pytest.raises(ValueError, match=r"expected low <= high for every joint, but high < low at joint index\(es\) \[1\]"):
+    with pytest.raises(
+        ValueError, match=r"expected low <= high for every joint, but high < low at joint index\(es\) \[1\]"
+    ):
         sample_uniform(5, [0.0, 1.0], [1.0, 0.5])
     with pytest.raises(ValueError, match=r"expected low and high of one shape \(dof,\)"):
         sample_uniform(5, [0.0, 1.0], [1.0])

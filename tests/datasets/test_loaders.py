@@ -1,4 +1,5 @@
 """Dynamics data loaders, dt estimate, accelerations by differencing, the split protocol and nMSE."""
+
 import math
 import pathlib
 import subprocess
@@ -8,8 +9,19 @@ import pytest
 import torch
 
 from kbm_torch.datasets import (
-    DataIntegrityWarning, DynamicsData, LOADERS, block_split, central_difference, contiguous_split, estimate_dt,
-    load_baxter, load_kuka, load_sarcos, load_ur10, nmse, trajectory_split,
+    LOADERS,
+    DataIntegrityWarning,
+    DynamicsData,
+    block_split,
+    central_difference,
+    contiguous_split,
+    estimate_dt,
+    load_baxter,
+    load_kuka,
+    load_sarcos,
+    load_ur10,
+    nmse,
+    trajectory_split,
 )
 
 EXTERNAL = pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "data" / "external"
@@ -73,14 +85,18 @@ def test_checksum_mismatch_warns(tmp_path):
     import scipy.io
 
     a = scipy.io.loadmat(str(EXTERNAL / "sarcos" / "sarcos_inv_test.mat"))["sarcos_inv_test"][:100]
-    scipy.io.savemat(str(tmp_path / "sarcos" / "sarcos_inv_test.mat"), {"sarcos_inv_test": a})  # same layout, other bytes
+    scipy.io.savemat(
+        str(tmp_path / "sarcos" / "sarcos_inv_test.mat"), {"sarcos_inv_test": a}
+    )  # same layout, other bytes
     with pytest.warns(DataIntegrityWarning, match="sha256"):
         d = load_sarcos(tmp_path)
     assert d.info["sha256_verified"] is False
 
 
 def test_package_import_does_not_load_scipy():
-    code = "import sys, kbm_torch, kbm_torch.datasets; assert 'scipy.io' not in sys.modules and 'scipy' not in sys.modules"
+    code = (
+        "import sys, kbm_torch, kbm_torch.datasets; assert 'scipy.io' not in sys.modules and 'scipy' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -92,7 +108,9 @@ def _trajectories(dt, gen, lengths=(300, 200, 250)):
         t = torch.arange(m, dtype=torch.float64)[:, None] * dt
         w = 0.5 + 2 * torch.rand(1, 3, generator=gen, dtype=torch.float64)
         ph = torch.rand(1, 3, generator=gen, dtype=torch.float64) * 6
-        qs.append(torch.sin(w * t + ph)); qds.append(w * torch.cos(w * t + ph)); qdds.append(-w**2 * torch.sin(w * t + ph))
+        qs.append(torch.sin(w * t + ph))
+        qds.append(w * torch.cos(w * t + ph))
+        qdds.append(-(w**2) * torch.sin(w * t + ph))
         ids.append(torch.full((m,), k))
     return torch.cat(qs), torch.cat(qds), torch.cat(qdds), torch.cat(ids)
 
@@ -110,7 +128,8 @@ def test_central_difference_accuracy_and_boundaries(gen):
     dt = 0.01
     q, qd, qdd, traj = _trajectories(dt, gen)
     est, keep = central_difference(qd, dt, traj, ends="drop")
-    starts = torch.tensor([0, 300, 500]); ends = torch.tensor([299, 499, 749])
+    starts = torch.tensor([0, 300, 500])
+    ends = torch.tensor([299, 499, 749])
     assert not bool(keep[starts].any()) and not bool(keep[ends].any()) and int(keep.sum()) == 750 - 6
     assert bool(torch.isnan(est[~keep]).all())
     # central difference error is w^3 dt^2 / 6 * |qd| <= 2.5^3 * 1e-4 / 6 * 2.5
@@ -139,7 +158,8 @@ def test_difference_input_errors():
         estimate_dt(qd, qd, torch.zeros(9, dtype=torch.int64))
     with pytest.raises(ValueError, match="velocities are zero"):
         estimate_dt(qd, qd, torch.zeros(10, dtype=torch.int64))
-    bad = qd.clone(); bad[3, 1] = math.nan
+    bad = qd.clone()
+    bad[3, 1] = math.nan
     with pytest.raises(ValueError, match="NaN"):
         estimate_dt(bad, qd, torch.zeros(10, dtype=torch.int64))
 
@@ -206,7 +226,9 @@ def test_nmse_against_a_hand_computation():
     pred = torch.tensor([[2.0, 0.0], [3.0, 1.0], [4.0, 4.0]], dtype=torch.float64)
     # column 0: MSE = (1 + 0 + 1) / 3, var = 8 / 3; column 1: MSE = 1 / 3, var = 8 / 3
     assert torch.allclose(nmse(pred, target), torch.tensor([0.25, 0.125], dtype=torch.float64))
-    assert torch.allclose(nmse(pred, target, var=torch.tensor([2.0 / 3, 1.0])), torch.tensor([1.0, 1.0 / 3], dtype=torch.float64))
+    assert torch.allclose(
+        nmse(pred, target, var=torch.tensor([2.0 / 3, 1.0])), torch.tensor([1.0, 1.0 / 3], dtype=torch.float64)
+    )
     assert torch.allclose(nmse(target.mean(0).expand(3, 2), target), torch.ones(2, dtype=torch.float64))
 
 
@@ -218,7 +240,8 @@ def test_nmse_dtypes_and_errors(dtype):
         nmse(t[:, :2], t)
     with pytest.raises(ValueError, match="zero variance"):
         nmse(t, torch.ones_like(t))
-    bad = t.clone(); bad[0, 0] = math.inf
+    bad = t.clone()
+    bad[0, 0] = math.inf
     with pytest.raises(ValueError, match="NaN or inf"):
         nmse(bad, t)
 

@@ -1,5 +1,6 @@
 """Independent learning is exact from end-effector poses only, with the square root of the samples
 (thesis ch. 5.4.1, 6.3.1): 8-dof arm from 2 * 3^4 + margin poses, 12-dof arm from 3 * 3^4 + margin."""
+
 import math
 import warnings
 
@@ -115,7 +116,9 @@ def test_reference_off_centre_and_uneven_splits():
     arm = thesis_arm(7, dtype=F64)
     ref = torch.linspace(-0.5, 0.4, 7, dtype=F64)
     model = ComposedKBM(7, (3, 4), dtype=F64)
-    model.fit_independent(arm, (3**3 + 5, 3**4 + 5), reference=ref, delta=DELTA, generator=torch.Generator().manual_seed(5))
+    model.fit_independent(
+        arm, (3**3 + 5, 3**4 + 5), reference=ref, delta=DELTA, generator=torch.Generator().manual_seed(5)
+    )
     assert torch.equal(model.reference, ref)
     theta = regions(7, n=500)["outside"]
     assert (model.pose(theta) - arm.pose(theta)).abs().max() < 1e-8
@@ -148,7 +151,9 @@ def test_float32(arm8):
 def test_fit_kwargs_reach_the_parts(arm8):
     # e.g. PLS-1 (thesis ch. 4.2) for the parts: with e_max = 0 it equals LLMS
     model = ComposedKBM(8, dtype=F64)
-    model.fit_independent(arm8, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(0), method="pls", e_max=0.0)
+    model.fit_independent(
+        arm8, 3**4 + MARGIN, delta=DELTA, generator=torch.Generator().manual_seed(0), method="pls", e_max=0.0
+    )
     assert all(type(p.fit_info_).__name__ == "PLSInfo" for p in model.parts)
     theta = regions(8, n=200)["inside"]
     # PLS-1 is a Krylov method on B^T B (condition ~5e7 for these 4-joint parts on +-45 deg samples), so it

@@ -1,4 +1,5 @@
 """Jacobians by the product rule (eq. 5.10): vs autograd, finite differences and the robot."""
+
 import copy
 import math
 
@@ -88,7 +89,9 @@ def test_pose_jacobian_angular_part_matches_finite_differences(perturbed):
     h = 1e-6
     eye = h * torch.eye(6, dtype=F64)
     r = perturbed.pose(theta)[..., :3, :3]  # (5, 3, 3)
-    dr = (perturbed.pose(theta[:, None] + eye)[..., :3, :3] - perturbed.pose(theta[:, None] - eye)[..., :3, :3]) / (2 * h)
+    dr = (perturbed.pose(theta[:, None] + eye)[..., :3, :3] - perturbed.pose(theta[:, None] - eye)[..., :3, :3]) / (
+        2 * h
+    )
     w = dr @ r[:, None].transpose(-1, -2)  # (5, 6, 3, 3), skew
     omega = torch.stack((w[..., 2, 1], w[..., 0, 2], w[..., 1, 0]), -1).transpose(-1, -2)  # (5, 3, 6)
     assert (perturbed.pose_jacobian(theta)[:, 3:] - omega).abs().max() < 1e-8

@@ -1,4 +1,5 @@
 """Concurrent learning (thesis Alg. 16, corrected) and the constant-offset ambiguity (eq. 5.15)."""
+
 import copy
 import math
 
@@ -108,7 +109,9 @@ def test_normalise_at_another_reference(arm4, independent4):
 
 def test_three_parts_learn_concurrently():
     arm = thesis_arm(6, dtype=F64)
-    exact = ComposedKBM(6, 3, dtype=F64).fit_independent(arm, 15, delta=WIDE, generator=torch.Generator().manual_seed(7))
+    exact = ComposedKBM(6, 3, dtype=F64).fit_independent(
+        arm, 15, delta=WIDE, generator=torch.Generator().manual_seed(7)
+    )
     model = copy.deepcopy(exact)
     g = torch.Generator().manual_seed(8)
     with torch.no_grad():

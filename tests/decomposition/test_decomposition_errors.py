@@ -18,7 +18,9 @@ def arm():
 
 @pytest.fixture(scope="module")
 def fitted(arm):
-    return ComposedKBM(4, (2, 2), dtype=F64).fit_independent(arm, 12, delta=0.8, generator=torch.Generator().manual_seed(0))
+    return ComposedKBM(4, (2, 2), dtype=F64).fit_independent(
+        arm, 12, delta=0.8, generator=torch.Generator().manual_seed(0)
+    )
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,5 @@
 """kbm_torch.decomposition is core: it loads none of the optional extras."""
+
 import subprocess
 import sys
 
@@ -7,7 +8,6 @@ OPTIONAL = ("lightning", "pytorch_lightning", "matplotlib", "pinocchio", "sklear
 
 def test_decomposition_imports_none_of_the_extras():
     code = (
-        "import sys, kbm_torch.decomposition;"
-        f"bad = [m for m in {OPTIONAL!r} if m in sys.modules]; assert not bad, bad"
+        f"import sys, kbm_torch.decomposition;bad = [m for m in {OPTIONAL!r} if m in sys.modules]; assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,4 +1,5 @@
 """Exploration for independent learning: vary one part, keep the others at the reference."""
+
 import math
 
 import pytest
@@ -78,8 +79,16 @@ def test_split_checks_the_poses(gen):
         (dict(splits=(4, 4), n_per_part=5, delta=-1.0), ValueError, "delta > 0"),
         (dict(splits=(4, 4), n_per_part=5, delta=0.5, low=0.0, high=1.0), ValueError, "either delta or low/high"),
         (dict(splits=(4, 4), n_per_part=5, low=1.0, high=0.0), ValueError, "low <= high"),
-        (dict(splits=(4, 4), n_per_part=5, delta=0.5, reference=torch.zeros(7)), ValueError, r"reference of shape \(8,\)"),
-        (dict(splits=(4, 4), n_per_part=5, delta=0.5, reference=torch.full((8,), float("nan"))), ValueError, "non-finite"),
+        (
+            dict(splits=(4, 4), n_per_part=5, delta=0.5, reference=torch.zeros(7)),
+            ValueError,
+            r"reference of shape \(8,\)",
+        ),
+        (
+            dict(splits=(4, 4), n_per_part=5, delta=0.5, reference=torch.full((8,), float("nan"))),
+            ValueError,
+            "non-finite",
+        ),
     ],
 )
 def test_bad_input(kwargs, error, match):

@@ -1,4 +1,5 @@
 """Pluggable sub-models: any learner with fit / predict (/ partial_fit) works as a part."""
+
 import math
 
 import pytest
@@ -94,6 +95,8 @@ def test_bad_factories(arm):
     model = ComposedKBM(6, (3, 3), submodel=lambda d: KBM(d, 3, dtype=F64), dtype=F64)
     with pytest.raises(ValueError, match="12"):  # a 3-output part cannot take pose targets
         model.fit_independent(arm, 40, delta=DELTA)
-    model = ComposedKBM(6, (3, 3), submodel=lambda d: KBM(d, 3, dtype=F64).init_from(lambda t: t[:, :3].cos()), dtype=F64)
+    model = ComposedKBM(
+        6, (3, 3), submodel=lambda d: KBM(d, 3, dtype=F64).init_from(lambda t: t[:, :3].cos()), dtype=F64
+    )
     with pytest.raises(ValueError, match="must predict 12 pose features"):
         model.pose(torch.zeros(6, dtype=F64))

@@ -1,5 +1,6 @@
 """Tool use (thesis ch. 5.4.2, Fig. 6.15/6.17): a tool is a constant right factor, k T; refining n2
 alone absorbs it, n1 alone cannot (eq. 5.21)."""
+
 import copy
 import math
 

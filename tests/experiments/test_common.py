@@ -1,4 +1,5 @@
 """The shared pieces of the experiments: setup, metrics, seeding and JSON against obvious references."""
+
 import json
 import math
 
@@ -24,7 +25,9 @@ def test_noise_summary_in_mm():
     truth = torch.tensor([[0.003, 0.004, 0.0], [0.0, 0.0, 0.001]], dtype=torch.float64)
     n = c.noise_summary(truth)
     assert n["mean"] == pytest.approx(3.0) and n["rms"] == pytest.approx(math.sqrt(13.0))
-    assert n["per_coordinate_mean_abs"] == pytest.approx(8.0 / 6) and n["per_coordinate_rms"] == pytest.approx(math.sqrt(26 / 6))
+    assert n["per_coordinate_mean_abs"] == pytest.approx(8.0 / 6) and n["per_coordinate_rms"] == pytest.approx(
+        math.sqrt(26 / 6)
+    )
 
 
 def test_training_set_follows_eq_6_4():

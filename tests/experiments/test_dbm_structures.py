@@ -1,6 +1,7 @@
 """dbm_structures (beyond the thesis): parameter counts against Table 3.1 and the models, the shared
 data with fig6_9a, and the quick run's physics (noise-free all exact, the Lagrangian model gets
 below the noise with fewer samples)."""
+
 import json
 import math
 import os
@@ -11,9 +12,12 @@ import torch
 pytest.importorskip("roboticstoolbox")
 pytest.importorskip("pinocchio")
 
-from train.experiments import EXPERIMENTS, compare  # noqa: E402
+from train.experiments import (  # noqa: E402
+    EXPERIMENTS,
+    compare,
+    fig6_9,  # noqa: E402
+)
 from train.experiments import dbm_structures as ds  # noqa: E402
-from train.experiments import fig6_9  # noqa: E402
 from train.experiments._common import generator  # noqa: E402
 
 TABLE_3_1 = [5, 34, 252, 1831, 12743, 85104, 549062]
@@ -91,8 +95,10 @@ def test_quick_run_physics(quick, quick_dir):
     rec = quick("dbm_structures")
     path = os.path.join(quick_dir, "dbm_structures.json")
     with open(path) as f:
-        assert json.load(f, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))["name"] == \
-            "dbm_structures"
+        assert (
+            json.load(f, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))["name"]
+            == "dbm_structures"
+        )
     assert os.path.exists(os.path.join(quick_dir, "dbm_structures.png"))
     res = rec["results"]
     ms, big = res["ms"], str(res["ms"][-1])
@@ -104,8 +110,10 @@ def test_quick_run_physics(quick, quick_dir):
     # 5 % noise: errors grow with the noise; the Lagrangian model gets below the noise first
     for s in ds.STRUCTURES:
         for m in ms:
-            assert res["curves"][s]["0.05"][str(m)]["interpolation"]["rmse"]["mean"] > \
-                res["curves"][s]["0.0"][str(m)]["interpolation"]["rmse"]["mean"]
+            assert (
+                res["curves"][s]["0.05"][str(m)]["interpolation"]["rmse"]["mean"]
+                > res["curves"][s]["0.0"][str(m)]["interpolation"]["rmse"]["mean"]
+            )
     lag, full = ds.first_m_below(res, "lagrangian", 0.05), ds.first_m_below(res, "full", 0.05)
     assert lag is not None and lag < (full or math.inf)
     assert ds.first_m_exact(res, "lagrangian") <= 4 * res["parameters"]["lagrangian"]["samples_to_determine"]

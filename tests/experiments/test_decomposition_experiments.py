@@ -1,5 +1,6 @@
 """The decomposition experiments (thesis ch. 6.3: Table 6.1 / Fig. 6.11-6.13, 6.15-6.17): quick runs
 complete, write strict JSON, and show the claims that hold even at quick size."""
+
 import json
 import math
 
@@ -72,7 +73,9 @@ def test_fig6_15_adaptation_claims(quick):
     tool, shift = res["scenarios"]["tool"], res["scenarios"]["shift"]
     last = lambda curve: curve[-1]["mean"]["mean"]  # noqa: E731
     start = tool["single KBM"][0]["mean"]["mean"]
-    assert cps[0] == 0 and start == pytest.approx(200.0, rel=1e-3)  # the tool moves the tip by 200 mm in every configuration
+    assert cps[0] == 0 and start == pytest.approx(
+        200.0, rel=1e-3
+    )  # the tool moves the tip by 200 mm in every configuration
     assert tool["decomposition, both"][0]["mean"]["mean"] == pytest.approx(start, rel=1e-3)  # both start exact
     assert last(tool["decomposition, only n2"]) < 0.2 * start  # n2 absorbs the tool
     assert last(tool["decomposition, only n1"]) > 0.5 * start  # n1 cannot

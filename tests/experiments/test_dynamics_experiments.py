@@ -1,5 +1,6 @@
 """The DBM experiments of thesis ch. 6.2 (Fig. 6.9a/b, 6.10): the samplers, metrics, IK path and
 spectral derivatives, and the --quick runs with the physics they must show."""
+
 import json
 import math
 
@@ -9,9 +10,8 @@ import torch
 pytest.importorskip("roboticstoolbox")
 pytest.importorskip("pinocchio")
 
-from train.experiments import EXPERIMENTS, compare  # noqa: E402
-from train.experiments import fig6_9, fig6_10  # noqa: E402
 from kbm_torch.robots import from_dh  # noqa: E402
+from train.experiments import EXPERIMENTS, compare, fig6_9, fig6_10  # noqa: E402  # noqa: E402
 
 NAMES = ("fig6_9a", "fig6_9b", "fig6_10")
 
@@ -73,14 +73,18 @@ def test_spectral_derivatives_of_a_fourier_series():
     q = torch.stack([torch.sin(w * t) + 0.3 * torch.cos(3 * w * t), 0.5 + 0 * t], dim=1)  # (n, 2)
     qd, qdd = fig6_10.spectral_derivatives(q, period)
     assert torch.allclose(qd[:, 0], w * torch.cos(w * t) - 0.9 * w * torch.sin(3 * w * t), atol=1e-12)
-    assert torch.allclose(qdd[:, 0], -w**2 * torch.sin(w * t) - 2.7 * w**2 * torch.cos(3 * w * t), atol=1e-12)
+    assert torch.allclose(qdd[:, 0], -(w**2) * torch.sin(w * t) - 2.7 * w**2 * torch.cos(3 * w * t), atol=1e-12)
     assert qd[:, 1].abs().max() < 1e-13 and qdd[:, 1].abs().max() < 1e-13
 
 
 def _stand_in_arm():
     # PUMA-like kinematics with an offset last link, so all four joints move the end point (redundant)
-    return from_dh([0, 0.4318, 0.0203, 0.2], [math.pi / 2, 0, -math.pi / 2, math.pi / 2], [0, 0, 0.15005, 0.4318],
-                   dtype=torch.float64)
+    return from_dh(
+        [0, 0.4318, 0.0203, 0.2],
+        [math.pi / 2, 0, -math.pi / 2, math.pi / 2],
+        [0, 0, 0.15005, 0.4318],
+        dtype=torch.float64,
+    )
 
 
 def test_ik_path_reaches_targets_and_closes_on_a_closed_curve():
@@ -88,8 +92,13 @@ def test_ik_path_reaches_targets_and_closes_on_a_closed_curve():
     n = 84
     a = -2 * math.pi + 4 * math.pi * torch.arange(n + 1, dtype=torch.float64) / n
     targets = fig6_10.figure_eight(a)
-    q = fig6_10.ik_path(arm.position, lambda x: arm.position_jacobian(x), targets,
-                        torch.tensor([-1.5, 0.3, 0.3, 0.3], dtype=torch.float64), stride=4)
+    q = fig6_10.ik_path(
+        arm.position,
+        lambda x: arm.position_jacobian(x),
+        targets,
+        torch.tensor([-1.5, 0.3, 0.3, 0.3], dtype=torch.float64),
+        stride=4,
+    )
     assert (arm.position(q) - targets).abs().max() < 1e-10
     assert (q[-1] - q[0]).abs().max() < 1e-9  # periodic: the nearest-to-rest posture is a function of the target
     # a redundant arm: the path is the constrained minimum, (q - rest) is orthogonal to the self-motion
@@ -127,7 +136,10 @@ def test_recorded_motion_follows_the_figure_eight():
     # accelerations: J qdd + (dJ/dt) qd equals the second derivative (dJ/dt by a central difference along qd)
     xdd = torch.stack([-0.4 * torch.sin(a) * da**2, 0 * a, -0.1 * torch.cos(a / 2) * da**2], dim=-1)
     h = 1e-5
-    djac = (robot.position_jacobian(motion["q"] + h * motion["qd"]) - robot.position_jacobian(motion["q"] - h * motion["qd"])) / (2 * h)
+    djac = (
+        robot.position_jacobian(motion["q"] + h * motion["qd"])
+        - robot.position_jacobian(motion["q"] - h * motion["qd"])
+    ) / (2 * h)
     acc = (jac @ motion["qdd"][..., None] + djac @ motion["qd"][..., None])[..., 0]
     assert (acc - xdd).abs().max() < 1e-7
 
@@ -154,10 +166,10 @@ def test_fig6_9a_noise_is_absorbed_with_enough_samples(quick):
     noise = res["noise"]["0.05"]["rms"]
     i = ms.index(1831)
     assert rmse[i] > 10 * rmse[i - 1] and rmse[i] > 10 * rmse[i + 1]  # the interpolation peak at m = P
-    assert all(b < a for a, b in zip(rmse[i:], rmse[i + 1:]))  # and it falls beyond
+    assert all(b < a for a, b in zip(rmse[i:], rmse[i + 1 :]))  # and it falls beyond
     assert rmse[ms.index(4 * 1831)] < noise  # 4 P samples: more accurate than the sensor
     assert res["curves"]["1000"][0]["fit_info"][0]["warnings"] == ["UnderdeterminedWarning"]  # m < P: minimum norm
-    for m in ms[i + 1:]:  # extrapolating costs accuracy
+    for m in ms[i + 1 :]:  # extrapolating costs accuracy
         point = res["curves"][str(m)][0]
         assert point["extrapolation"]["rmse"]["mean"] > point["interpolation"]["rmse"]["mean"]
 

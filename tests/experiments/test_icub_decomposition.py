@@ -1,11 +1,12 @@
 """The iCub decomposition experiment: its quick run, its claims, and its helpers."""
+
 import math
 
 import pytest
 import torch
 
-from train.experiments import icub_decomposition as icub
 from kbm_torch.robots import icub_arm
+from train.experiments import icub_decomposition as icub
 
 pytest.importorskip("lxml")
 

@@ -1,13 +1,14 @@
 """Every experiment's --quick run completes, writes strict JSON + a PNG, and its numbers show the
 thesis's qualitative claims that hold even at quick size."""
+
 import json
 import math
 
 import pytest
 
+from kbm_torch.models import kbm as kbm_module
 from train.experiments import EXPERIMENTS, compare
 from train.experiments.fig6_4 import linearity
-from kbm_torch.models import kbm as kbm_module
 
 
 def symmetry_available() -> bool:
@@ -114,7 +115,9 @@ def test_fig6_7a_pls_without_threshold_equals_llms(quick):
     assert all(info["mean_components"] < 100 for per_m in pls38["fit_info"] for info in per_m)
     ref = res["reference_noise"]
     assert abs(ref["per_coordinate_mean_abs"] - 38.0) < 2.0  # the thesis's 38 mm per coordinate
-    assert record["setup"]["e_max_rms_mm"] == pytest.approx(38.0 * ref["per_coordinate_rms"] / ref["per_coordinate_mean_abs"])
+    assert record["setup"]["e_max_rms_mm"] == pytest.approx(
+        38.0 * ref["per_coordinate_rms"] / ref["per_coordinate_mean_abs"]
+    )
 
 
 def test_fig6_7b_pls_beats_llms_with_few_samples(quick):

@@ -1,16 +1,17 @@
 """The reaching experiment: its true robot, its composite Gaussian learner against the library's RLS,
 its summaries, and its quick run."""
+
 import json
 import math
 
 import pytest
 import torch
 
+from kbm_torch.robots import example_robot_data_path
+from kbm_torch.transforms import pose_error, vee
 from train.experiments import EXPERIMENTS, compare
 from train.experiments import reaching as R
 from train.experiments._composite_map import CompositeGaussian
-from kbm_torch.robots import example_robot_data_path
-from kbm_torch.transforms import pose_error, vee
 
 try:
     example_robot_data_path("panda_description/urdf/panda.urdf")
@@ -157,7 +158,7 @@ def test_gauss_newton_refit_learns_both_parts(nominal):
     # (0.37 mm without rigidify(): the non-rigid gauge of the unprojected product, see _composite_map)
     assert float(before) > 0.1 and float(after) < 2e-5
     for part in model.parts:  # rigid parts: rotation blocks orthonormal
-        f = part.predict(test[:, :part.dof]).reshape(-1, 3, 4)[:, :, :3]
+        f = part.predict(test[:, : part.dof]).reshape(-1, 3, 4)[:, :, :3]
         assert float((f @ f.transpose(-1, -2) - torch.eye(3, dtype=F64)).abs().max()) < 1e-3
 
 

@@ -1,4 +1,5 @@
 """``kbm reproduce`` and ``train/make_results.py`` end to end, and the registry's input checks."""
+
 import json
 import os
 import re
@@ -21,7 +22,18 @@ def test_list_names_every_experiment(capsys):
     assert main(["--list"]) == 0
     listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
     assert listed == list(EXPERIMENTS)
-    assert {"fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_6a", "fig6_6b", "fig6_6c", "fig6_7a", "fig6_7b", "fig6_8"} <= set(listed)
+    assert {
+        "fig6_3a",
+        "fig6_3b",
+        "fig6_4a",
+        "fig6_4b",
+        "fig6_6a",
+        "fig6_6b",
+        "fig6_6c",
+        "fig6_7a",
+        "fig6_7b",
+        "fig6_8",
+    } <= set(listed)
 
 
 def test_bad_arguments_are_refused_with_the_valid_names(capsys):
@@ -55,11 +67,18 @@ def test_kbm_reproduce_from_the_console_and_the_train_wrapper(tmp_path):
     assert (tmp_path / "a" / "fig6_4b.png").stat().st_size > 10_000
     first = json.loads((tmp_path / "a" / "fig6_4b.json").read_text())
     # the wrapper from another directory: the same program, the same numbers for the same seed
-    res = python(os.path.join(ROOT, "train", "reproduce.py"), "fig6_4b", "--quick", "--out", str(tmp_path / "b"), cwd=tmp_path)
+    res = python(
+        os.path.join(ROOT, "train", "reproduce.py"), "fig6_4b", "--quick", "--out", str(tmp_path / "b"), cwd=tmp_path
+    )
     assert res.returncode == 0, res.stderr
     again = json.loads((tmp_path / "b" / "fig6_4b.json").read_text())
-    curves = lambda r: (r["noise"], {m: {t: c[t] for t in ("interpolation", "extrapolation")}  # noqa: E731
-                                     for m, c in r["learners"]["LLMS"].items()})
+    curves = lambda r: (
+        r["noise"],
+        {
+            m: {t: c[t] for t in ("interpolation", "extrapolation")}  # noqa: E731
+            for m, c in r["learners"]["LLMS"].items()
+        },
+    )
     assert curves(again["results"]) == curves(first["results"])  # fit_info differs: it holds fit times
     other = run("fig6_4b", quick=True, out=str(tmp_path / "c"), seed=1)
     assert other["results"]["noise"]["mean"] != first["results"]["noise"]["mean"]
@@ -70,7 +89,9 @@ def test_make_results_on_quick_outputs(quick, quick_dir, tmp_path):
     for name in ("fig6_3a", "fig6_3b", "fig6_4a", "fig6_4b", "fig6_7a", "fig6_8"):
         quick(name)
     out = tmp_path / "RESULTS.md"
-    res = python(os.path.join(ROOT, "train", "make_results.py"), "--results", str(quick_dir), "--out", str(out), cwd=tmp_path)
+    res = python(
+        os.path.join(ROOT, "train", "make_results.py"), "--results", str(quick_dir), "--out", str(out), cwd=tmp_path
+    )
     assert res.returncode == 0, res.stderr
     text = out.read_text()
     assert text.startswith("# Thesis kinematics experiments")
@@ -91,8 +112,14 @@ def test_make_results_on_quick_outputs(quick, quick_dir, tmp_path):
 
 
 def test_make_results_refuses_an_empty_directory(tmp_path):
-    res = python(os.path.join(ROOT, "train", "make_results.py"), "--results", str(tmp_path), "--out", str(tmp_path / "R.md"),
-                 cwd=tmp_path)
+    res = python(
+        os.path.join(ROOT, "train", "make_results.py"),
+        "--results",
+        str(tmp_path),
+        "--out",
+        str(tmp_path / "R.md"),
+        cwd=tmp_path,
+    )
     assert res.returncode == 2 and "no experiment JSON" in res.stderr
 
 
@@ -129,8 +156,10 @@ def test_kbm_reproduce_outside_a_checkout_says_where_to_run_it(monkeypatch, tmp_
     assert cli.checkout_root() is None
     with pytest.raises(SystemExit) as err:
         cli.main(["reproduce", "--list"])
-    assert "kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch repository" \
+    assert (
+        "kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch repository"
         in str(err.value.code)
+    )
 
 
 def test_kbm_reproduce_list_through_the_kbm_command(capsys):

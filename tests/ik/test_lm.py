@@ -1,4 +1,5 @@
 """Batched Levenberg-Marquardt IK (kbm_torch.ik.solve_ik) on the true robot and on learned models."""
+
 import math
 
 import pytest
@@ -156,8 +157,14 @@ def test_no_targets_give_an_empty_solution(arm6):
 def test_float32():
     arm = thesis_arm(4, dtype=torch.float32)
     target = arm.pose(torch.tensor([0.3, 0.2, -0.4, 0.5]))
-    sol = solve_ik(arm, target, restarts=4, position_tolerance=1e-4, rotation_tolerance=1e-3,
-                   generator=torch.Generator().manual_seed(0))
+    sol = solve_ik(
+        arm,
+        target,
+        restarts=4,
+        position_tolerance=1e-4,
+        rotation_tolerance=1e-3,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert sol.theta.dtype == torch.float32 and bool(sol.converged)
 
 
@@ -166,9 +173,17 @@ def test_compiled_step_equals_eager(arm6):
     target = arm6.pose(theta)
     start = theta + 0.2
     problem = IKProblem(
-        target_position=target[:, :3, 3], target_rotation=target[:, :3, :3], rotation_weight=0.2,
-        lower=arm6.joint_limits[:, 0], upper=arm6.joint_limits[:, 1], periodic=torch.ones(6, dtype=torch.bool),
-        rest=None, rest_gain=0.0, rest_tolerance=1e-4, position_tolerance=1e-4, rotation_tolerance=1e-3,
+        target_position=target[:, :3, 3],
+        target_rotation=target[:, :3, :3],
+        rotation_weight=0.2,
+        lower=arm6.joint_limits[:, 0],
+        upper=arm6.joint_limits[:, 1],
+        periodic=torch.ones(6, dtype=torch.bool),
+        rest=None,
+        rest_gain=0.0,
+        rest_tolerance=1e-4,
+        position_tolerance=1e-4,
+        rotation_tolerance=1e-3,
     )
     state = _initial_state(arm6, start, problem, 1e-3)
     eager = lm_step(arm6, state, problem)
@@ -180,7 +195,9 @@ def test_compiled_step_equals_eager(arm6):
 def test_callback_reports_progress(arm6):
     calls = []
     target = arm6.pose(_inside(arm6, 4, 8))
-    solve_ik(arm6, target, restarts=2, generator=torch.Generator().manual_seed(0), callback=lambda i, a: calls.append((i, a)))
+    solve_ik(
+        arm6, target, restarts=2, generator=torch.Generator().manual_seed(0), callback=lambda i, a: calls.append((i, a))
+    )
     assert calls and calls[0][0] == 1 and all(a >= 0 for _, a in calls)
 
 

@@ -1,4 +1,5 @@
 """Subdivision IK (kbm_torch.ik.subdivision): completeness, soundness of the exclusion test, errors."""
+
 import math
 
 import pytest
@@ -8,8 +9,8 @@ from kbm_torch import KBM, NotFittedError
 from kbm_torch.basis.subdivision import subdivide_control_points
 from kbm_torch.decomposition import ComposedKBM
 from kbm_torch.ik import IncompleteSubdivisionWarning, SubdivisionResult, subdivision_ik, subdivision_ik_part
-from kbm_torch.ik.nets import net_excludes_ball, part_position_net, position_net
 from kbm_torch.ik._refine import _merge
+from kbm_torch.ik.nets import net_excludes_ball, part_position_net, position_net
 from kbm_torch.robots import from_dh, thesis_arm
 
 F64 = torch.float64

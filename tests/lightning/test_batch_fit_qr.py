@@ -1,5 +1,6 @@
 """KBMBatchFit with plain LLMS (ridge 0) streams a QR factor: gathered over processes and
 refactorised, it must give the one-process control points (factors do not sum)."""
+
 import os
 import subprocess
 import sys
@@ -14,8 +15,17 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def _ddp_fit(tmp_path, devices, *extra):
     out = tmp_path / f"qr{devices}{''.join(extra)}.pt"
-    cmd = [sys.executable, os.path.join(HERE, "ddp_fit_script.py"), "--devices", str(devices), "--out", str(out),
-           "--ridge", "0", *extra]
+    cmd = [
+        sys.executable,
+        os.path.join(HERE, "ddp_fit_script.py"),
+        "--devices",
+        str(devices),
+        "--out",
+        str(out),
+        "--ridge",
+        "0",
+        *extra,
+    ]
     subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, timeout=300)
     return torch.load(out)
 

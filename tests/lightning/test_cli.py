@@ -1,4 +1,5 @@
 """The ``kbm`` command end to end: Lightning's fit / validate on the shipped configs, the quickstart, help."""
+
 import csv
 import glob
 import importlib.util
@@ -19,8 +20,14 @@ QUIET = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summa
 
 def kbm(*args, cwd, timeout=180, python=("-m", "kbm_torch.cli")):
     """Run ``python -m kbm_torch.cli ARGS`` in a fresh process group (a hung DDP run is killed whole)."""
-    proc = subprocess.Popen([sys.executable, *python, *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, *python, *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -36,8 +43,18 @@ def ok(res):
 
 
 def fit(config, root, *extra, command="fit"):
-    return ok(kbm(command, "--config", os.path.join(CONFIGS, config), "--trainer.default_root_dir", str(root),
-                  *QUIET, *extra, cwd=root))
+    return ok(
+        kbm(
+            command,
+            "--config",
+            os.path.join(CONFIGS, config),
+            "--trainer.default_root_dir",
+            str(root),
+            *QUIET,
+            *extra,
+            cwd=root,
+        )
+    )
 
 
 def metrics(run_dir):
@@ -87,15 +104,32 @@ def test_fit_quickstart_config_then_validate_from_checkpoint(tmp_path):
     bad = torch.load(ckpt, weights_only=False)
     bad["state_dict"]["model.matrices"] *= 7
     torch.save(bad, tmp_path / "bad.ckpt")
-    res = kbm("validate", "--config", os.path.join(CONFIGS, "quickstart.yaml"), "--trainer.default_root_dir",
-              str(tmp_path), *QUIET, "--ckpt_path", str(tmp_path / "bad.ckpt"), cwd=tmp_path)
+    res = kbm(
+        "validate",
+        "--config",
+        os.path.join(CONFIGS, "quickstart.yaml"),
+        "--trainer.default_root_dir",
+        str(tmp_path),
+        *QUIET,
+        "--ckpt_path",
+        str(tmp_path / "bad.ckpt"),
+        cwd=tmp_path,
+    )
     assert res.returncode != 0 and "corrupt checkpoint" in res.stderr, res.stderr[-2000:]
 
 
 @needs_lightning
 def test_fit_nlms_tool_config_logs_a_decreasing_learning_curve(tmp_path):
-    fit("thesis_fig6_8_nlms_tool.yaml", tmp_path, "--data.init_args.train_size", "1000",
-        "--data.init_args.val_size", "500", "--trainer.val_check_interval", "5")
+    fit(
+        "thesis_fig6_8_nlms_tool.yaml",
+        tmp_path,
+        "--data.init_args.train_size",
+        "1000",
+        "--data.init_args.val_size",
+        "500",
+        "--trainer.val_check_interval",
+        "5",
+    )
     m = metrics(tmp_path / "thesis_fig6_8_nlms_tool" / "version_0")
     curve = [e for _, e in m["val/interp_error"]]  # after 250, 500, 750, 1000 samples
     assert len(curve) == 4
@@ -120,19 +154,38 @@ def test_fit_ddp_config_two_processes_equal_one(tmp_path):
 
     cfg = yaml.safe_load(open(os.path.join(CONFIGS, "ddp_cpu_2proc.yaml")))
     task = KBMBatchFit(**cfg["model"]["init_args"])
-    L.Trainer(accelerator="cpu", devices=1, max_epochs=1, logger=False, enable_checkpointing=False,
-              enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0).fit(
-        task, SimulatedRobotDataModule(**cfg["data"]["init_args"]))
+    L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        max_epochs=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    ).fit(task, SimulatedRobotDataModule(**cfg["data"]["init_args"]))
     torch.testing.assert_close(ddp, task.model.control_points, atol=1e-10, rtol=0)
 
 
 def test_quickstart_command_runs_without_lightning(tmp_path):
-    blocked = ("import sys\n"
-               "sys.modules['lightning'] = sys.modules['pytorch_lightning'] = None\n"
-               "from kbm_torch.cli import main\n"
-               "sys.exit(main())\n")
-    res = ok(kbm("quickstart", "--mlp-seconds", "2", "--no-plot", "--out", str(tmp_path / "qs"),
-                 cwd=tmp_path, python=("-c", blocked)))
+    blocked = (
+        "import sys\n"
+        "sys.modules['lightning'] = sys.modules['pytorch_lightning'] = None\n"
+        "from kbm_torch.cli import main\n"
+        "sys.exit(main())\n"
+    )
+    res = ok(
+        kbm(
+            "quickstart",
+            "--mlp-seconds",
+            "2",
+            "--no-plot",
+            "--out",
+            str(tmp_path / "qs"),
+            cwd=tmp_path,
+            python=("-c", blocked),
+        )
+    )
     assert "position error caused by the noise itself" in res.stdout
     summary = json.loads((tmp_path / "qs.json").read_text())
     noise = summary["noise_induced_error_mm"]["mean"]

@@ -10,7 +10,9 @@ from kbm_torch.lightning._sampling import UnpaddedBatchSampler, training_loader 
 @pytest.mark.parametrize("n, batch, world", [(601, 50, 2), (601, 50, 3), (7, 3, 4), (10, 5, 2), (1, 4, 3)])
 @pytest.mark.parametrize("shuffle", [False, True])
 def test_unpadded_sampler_splits_without_repeats(n, batch, world, shuffle):
-    parts = [list(UnpaddedBatchSampler(range(n), batch, rank=r, world=world, shuffle=shuffle, seed=5)) for r in range(world)]
+    parts = [
+        list(UnpaddedBatchSampler(range(n), batch, rank=r, world=world, shuffle=shuffle, seed=5)) for r in range(world)
+    ]
     assert len({len(p) for p in parts}) == 1  # DDP synchronises every step: equal batch counts
     flat = sorted(i for p in parts for b in p for i in b)
     assert flat == list(range(n))  # every sample once, none repeated

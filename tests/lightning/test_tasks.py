@@ -13,15 +13,30 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def trainer(**kw):
-    opts = dict(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                enable_model_summary=False, max_epochs=1)
+    opts = dict(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        max_epochs=1,
+    )
     opts.update(kw)
     return L.Trainer(**opts)
 
 
 def _ddp_fit(tmp_path, devices, *extra):
     out = tmp_path / f"cp{devices}{''.join(extra)}.pt"
-    cmd = [sys.executable, os.path.join(HERE, "ddp_fit_script.py"), "--devices", str(devices), "--out", str(out), *extra]
+    cmd = [
+        sys.executable,
+        os.path.join(HERE, "ddp_fit_script.py"),
+        "--devices",
+        str(devices),
+        "--out",
+        str(out),
+        *extra,
+    ]
     subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, timeout=300)
     return torch.load(out)
 
@@ -172,8 +187,15 @@ def test_default_model_checkpoint_saves_and_steps_count(tmp_path):
     """Each closed-form / NLMS update counts as a step, so Lightning's default ModelCheckpoint saves."""
     dm = SimulatedRobotDataModule(dof=3, train_size=200, val_size=50, test_size=50, noise_deg=0.0, batch_size=50)
     for task in (KBMBatchFit(3), KBMIncremental(3, lr=0.5)):
-        t = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_model_summary=False,
-                      max_epochs=1, default_root_dir=tmp_path / type(task).__name__)
+        t = L.Trainer(
+            accelerator="cpu",
+            devices=1,
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            max_epochs=1,
+            default_root_dir=tmp_path / type(task).__name__,
+        )
         t.fit(task, dm)
         assert t.global_step == 4
         ckpts = list((tmp_path / type(task).__name__).rglob("*.ckpt"))
@@ -181,6 +203,13 @@ def test_default_model_checkpoint_saves_and_steps_count(tmp_path):
         back = type(task).load_from_checkpoint(ckpts[0])
         torch.testing.assert_close(back.model.control_points, task.model.control_points, rtol=0, atol=0)
     limited = KBMIncremental(3, lr=0.5)
-    L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-              enable_model_summary=False, max_steps=2).fit(limited, dm)
+    L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        max_steps=2,
+    ).fit(limited, dm)
     assert limited.trainer.global_step == 2

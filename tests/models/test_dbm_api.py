@@ -1,4 +1,5 @@
 """DBM surface: shapes, dtypes, errors, NLMS, PLS, state."""
+
 import math
 import warnings
 
@@ -25,8 +26,9 @@ def toy_dynamics(q, qd, qdd):
 
 def data(n, seed=0, dtype=torch.float64):
     g = torch.Generator().manual_seed(seed)
-    q, qd, qdd = ((torch.rand(3, n, 2, generator=g, dtype=torch.float64) * 2 - 1) * torch.tensor([2.0, 1.0, 2.0],
-                                                                                             dtype=torch.float64)[:, None, None])
+    q, qd, qdd = (torch.rand(3, n, 2, generator=g, dtype=torch.float64) * 2 - 1) * torch.tensor(
+        [2.0, 1.0, 2.0], dtype=torch.float64
+    )[:, None, None]
     return [x.to(dtype) for x in (q, qd, qdd, toy_dynamics(q, qd, qdd))]
 
 
@@ -226,8 +228,9 @@ def test_kernel_fit_survives_state_dict_and_dtype_moves():
     qt, qdt, qddt, _ = data(20, seed=7)
     assert torch.equal(clone.predict(qt, qdt, qddt), m.predict(qt, qdt, qddt))
     low = clone.to(torch.float32)
-    assert torch.allclose(low.predict(qt.float(), qdt.float(), qddt.float()).double(), m.predict(qt, qdt, qddt),
-                          atol=1e-3)
+    assert torch.allclose(
+        low.predict(qt.float(), qdt.float(), qddt.float()).double(), m.predict(qt, qdt, qddt), atol=1e-3
+    )
 
 
 def test_staged_fit_mixes_kernel_and_lstsq_and_refits_replace_terms():
@@ -261,15 +264,23 @@ def test_control_points_reproduce_the_model_in_the_bezier_basis(structure):
         pred = torch.cat(cols, 1) @ cps[g]
         assert torch.allclose(pred, m.predict(qt, qdt, qddt)[:, group.outputs], atol=1e-9)
     # the Bézier basis is a partition of unity: a constant gravity torque has constant control points
-    const = DBM(1, dtype=torch.float64).fit(q[:, :1], qd[:, :1], qdd[:, :1], torch.full((300, 1), 2.0, dtype=torch.float64))
+    const = DBM(1, dtype=torch.float64).fit(
+        q[:, :1], qd[:, :1], qdd[:, :1], torch.full((300, 1), 2.0, dtype=torch.float64)
+    )
     assert torch.allclose(const.control_points()[0][:3], torch.full((3, 1), 2.0, dtype=torch.float64), atol=1e-9)
 
 
 def test_unfitted_model_raises_like_an_unfitted_kbm_and_trainable_counts_as_fitted():
     q = torch.zeros(3, 2, dtype=torch.float64)
     m = DBM(2, dtype=torch.float64)
-    for call in (lambda: m(q, q, q), lambda: m.predict(q, q, q), lambda: m.gravity(q), lambda: m.coriolis(q, q),
-                 lambda: m.friction_torque(q), lambda: m.mass_matrix(q)):
+    for call in (
+        lambda: m(q, q, q),
+        lambda: m.predict(q, q, q),
+        lambda: m.gravity(q),
+        lambda: m.coriolis(q, q),
+        lambda: m.friction_torque(q),
+        lambda: m.mass_matrix(q),
+    ):
         with pytest.raises(NotFittedError, match="DBM is not fitted yet: call fit"):
             call()
     assert m.trainable()(q, q, q).shape == (3, 2)  # a gradient-trained layer starts from zeros
@@ -301,8 +312,10 @@ def test_kernel_terms_of_an_older_checkpoint_load():
     m = DBM(2, dtype=torch.float64).fit(q, qd, qdd, tau, method="kernel", ridge=1e-6)
     sd = m.state_dict()
     t = m.kernel_terms[0][0]
-    sd["_extra_state"] = {"primal": [[]], "dual": [[{"blocks": list(t.blocks), "q": t.q, "qd": t.qd, "qdd": t.qdd,
-                                                     "alpha": t.coef}]]}
+    sd["_extra_state"] = {
+        "primal": [[]],
+        "dual": [[{"blocks": list(t.blocks), "q": t.q, "qd": t.qd, "qdd": t.qdd, "alpha": t.coef}]],
+    }
     old = DBM(2, dtype=torch.float64)
     old.load_state_dict(sd)
     assert torch.equal(old.predict(q, qd, qdd), m.predict(q, qd, qdd))

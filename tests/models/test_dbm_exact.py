@@ -1,4 +1,5 @@
 """A DBM learns rigid-body inverse dynamics exactly (issue 4, deliverable 3): PUMA-560, 4 dof."""
+
 import math
 
 import pytest

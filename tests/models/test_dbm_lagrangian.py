@@ -1,4 +1,5 @@
 """LagrangianDBM: M and V learned once for all torques; exact on the PUMA-560 from few samples."""
+
 import math
 
 import pytest
@@ -63,10 +64,12 @@ def test_friction_columns_learn_viscous_and_coulomb_friction(puma):
     tau = puma.inverse_dynamics(q, qd, qdd) + fv * qd + fc * torch.tanh(qd / 1e-2)
     model = LagrangianDBM(4, friction=True, dtype=torch.float64).fit(q, qd, qdd, tau)
     lo = model.n_parameters - 8
-    assert torch.allclose(model.weights[lo:lo + 4], fv, atol=1e-8)
-    assert torch.allclose(model.weights[lo + 4:], fc, atol=1e-8)
+    assert torch.allclose(model.weights[lo : lo + 4], fv, atol=1e-8)
+    assert torch.allclose(model.weights[lo + 4 :], fc, atol=1e-8)
     assert torch.allclose(model.friction_torque(qd), fv * qd + fc * torch.tanh(qd / 1e-2), atol=1e-8)
-    assert torch.equal(LagrangianDBM(4, dtype=torch.float64).fit(q, qd, qdd, tau).friction_torque(qd), torch.zeros_like(qd))
+    assert torch.equal(
+        LagrangianDBM(4, dtype=torch.float64).fit(q, qd, qdd, tau).friction_torque(qd), torch.zeros_like(qd)
+    )
     plain = LagrangianDBM(4, dtype=torch.float64).fit(q, qd, qdd, tau)
     assert float((plain.predict(q, qd, qdd) - tau).abs().max()) > 1e-3  # negative control
 

@@ -1,4 +1,5 @@
 """The DBM's block layout: Table 3.1 counts, and the serial orders against Pinocchio's rigid-body model."""
+
 import math
 
 import pytest

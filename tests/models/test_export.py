@@ -1,4 +1,5 @@
 """A fitted KBM round-trips through TorchScript, torch.export, torch.compile and ONNX."""
+
 import math
 
 import pytest
@@ -30,8 +31,9 @@ def angles(shape, dof, dtype, seed=0):
     return (2 * torch.rand(*shape, dof, generator=g, dtype=torch.float64) - 1).mul(math.pi).to(dtype)
 
 
-@pytest.fixture(params=[c + (d,) for c in CASES for d in DTYPES],
-                ids=[f"{i}-{str(d)[6:]}" for i in CASE_IDS for d in DTYPES])
+@pytest.fixture(
+    params=[c + (d,) for c in CASES for d in DTYPES], ids=[f"{i}-{str(d)[6:]}" for i in CASE_IDS for d in DTYPES]
+)
 def case(request):
     dof, out, variant, dtype = request.param
     model, target = fitted(dof, out, variant, dtype)

@@ -1,4 +1,5 @@
 """HalfAngleKBM: exact quaternions (and positions) of revolute chains, the sign rule, Jacobians, errors."""
+
 import math
 
 import pytest
@@ -73,8 +74,7 @@ def test_quaternion_exact_from_2_pow_dof_grid_samples_with_random_signs(robot):
 
 def test_quaternion_changes_sign_over_one_turn_of_a_joint(robot):
     theta = half_angle_grid(robot.dof, dtype=F64)
-    model = HalfAngleKBM(robot.dof, position=False, dtype=F64).fit(
-        theta, rotations=robot.pose(theta)[..., :3, :3])
+    model = HalfAngleKBM(robot.dof, position=False, dtype=F64).fit(theta, rotations=robot.pose(theta)[..., :3, :3])
     test = _uniform(50, robot.dof, math.pi)
     for j in range(robot.dof):
         shifted = test.clone()

@@ -2,11 +2,11 @@ import math
 
 import pytest
 import torch
+from conftest import BATCH_SHAPES, DTYPES, tol
 
 from kbm_torch import KBM, NotFittedError, UnderdeterminedWarning
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import thesis_arm
-from conftest import BATCH_SHAPES, DTYPES, tol
 
 
 def fitted(dtype, dof=3, out=3, variant="bezier", n=None, seed=0):
@@ -42,7 +42,9 @@ def test_jacobian_equals_jacrev_and_fd(variant, gen):
     ref = torch.stack([torch.func.jacrev(model)(t) for t in theta])
     torch.testing.assert_close(j, ref)
     h = 1e-6
-    fd = torch.stack([(model(theta + h * e) - model(theta - h * e)) / (2 * h) for e in torch.eye(4, dtype=torch.float64)], dim=-1)
+    fd = torch.stack(
+        [(model(theta + h * e) - model(theta - h * e)) / (2 * h) for e in torch.eye(4, dtype=torch.float64)], dim=-1
+    )
     torch.testing.assert_close(j, fd, atol=1e-8, rtol=0)
 
 

@@ -1,4 +1,5 @@
 """Bayesian KBM: weight-space posterior == GP with the product-cosine kernel; RLS == batch; calibration."""
+
 import math
 
 import pytest
@@ -23,7 +24,11 @@ def small(gen):
     arm = thesis_arm(2, dtype=F64)
     theta = sample_intra(30, 2, 1.0, generator=gen, dtype=F64)
     x = arm.position(theta) + 0.01 * torch.randn(30, 3, generator=gen, dtype=F64)
-    hyper = BayesHyper(torch.tensor([0.7, 2.0], dtype=F64), torch.tensor([0.02, 0.03, 0.01], dtype=F64), torch.tensor([0.01, 0.02, 0.015], dtype=F64))
+    hyper = BayesHyper(
+        torch.tensor([0.7, 2.0], dtype=F64),
+        torch.tensor([0.02, 0.03, 0.01], dtype=F64),
+        torch.tensor([0.01, 0.02, 0.015], dtype=F64),
+    )
     return arm, theta, x, hyper
 
 
@@ -99,7 +104,11 @@ def test_rls_equals_batch_posterior(small):
     torch.testing.assert_close(rls.posterior_cov, batch.posterior_cov, atol=1e-10, rtol=0)
     torch.testing.assert_close(rls.control_points, batch.control_points, atol=1e-10, rtol=0)
     # continuing a batch posterior with RLS == one batch fit on all samples
-    more = KBM(2, 3, dtype=F64).fit(theta[:20], x[:20], method="bayes", hyper=hyper).partial_fit(theta[20:], x[20:], method="rls")
+    more = (
+        KBM(2, 3, dtype=F64)
+        .fit(theta[:20], x[:20], method="bayes", hyper=hyper)
+        .partial_fit(theta[20:], x[20:], method="rls")
+    )
     torch.testing.assert_close(more.posterior_mean, batch.posterior_mean, atol=1e-10, rtol=0)
 
 

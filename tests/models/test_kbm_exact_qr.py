@@ -6,6 +6,7 @@ The old route (normal equations of the whitened features, Cholesky; still what
 it extrapolates to ~6e-8 (6R arm) and ~2.5e-7 (Panda pose), because the whitened coordinates grow
 ~20x per joint outside the training box (see ``kbm_torch.solvers.refined_lstsq``).
 """
+
 import math
 import warnings
 
@@ -43,7 +44,7 @@ def _qr_route(dof, out, theta, x, chunk=None):
     chunk = chunk or theta.shape[0]
     stats = None
     for s in range(0, theta.shape[0], chunk):
-        stats = m.fit_statistics(theta[s:s + chunk], x[s:s + chunk], stats, solver="qr")
+        stats = m.fit_statistics(theta[s : s + chunk], x[s : s + chunk], stats, solver="qr")
     return m.fit_from_statistics(stats)
 
 
@@ -160,7 +161,9 @@ def test_rank_deficient_and_underdetermined_keep_minimum_norm():
     with pytest.warns(UnderdeterminedWarning):
         qr = _qr_min_norm(theta, x)
     assert qr.fit_info_.rank == 20
-    torch.testing.assert_close(qr.control_points, fast.control_points, atol=1e-7 * float(fast.control_points.abs().max()), rtol=0)
+    torch.testing.assert_close(
+        qr.control_points, fast.control_points, atol=1e-7 * float(fast.control_points.abs().max()), rtol=0
+    )
 
 
 def test_narrow_box_is_well_posed_without_warning():

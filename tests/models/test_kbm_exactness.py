@@ -1,4 +1,5 @@
 """KBM_NOTES §1: revolute serial chains lie exactly in the KBM function space."""
+
 import math
 
 import pytest
@@ -86,8 +87,8 @@ def test_panda_pose_exact_from_samples_within_joint_limits():
     """A real 7-dof URDF arm (example-robot-data's Panda): learned from samples inside its joint
     limits, the 12-output KBM reproduces the full pose on the whole circle."""
     from kbm_torch.data import sample_uniform
-    from kbm_torch.transforms import pose_to_features
     from kbm_torch.robots import panda
+    from kbm_torch.transforms import pose_to_features
 
     try:
         robot = panda(dtype=F64)
@@ -99,7 +100,9 @@ def test_panda_pose_exact_from_samples_within_joint_limits():
     model = KBM(7, 12, dtype=F64).fit(theta, pose_to_features(robot.pose(theta)))
     test = sample_intra(500, 7, math.pi, generator=g, dtype=F64)
     assert (model.predict(test) - pose_to_features(robot.pose(test))).abs().max() < 1e-8
-    torch.testing.assert_close(model.jacobian(test[:20])[:, [3, 7, 11]], robot.position_jacobian(test[:20]), atol=1e-8, rtol=0)
+    torch.testing.assert_close(
+        model.jacobian(test[:20])[:, [3, 7, 11]], robot.position_jacobian(test[:20]), atol=1e-8, rtol=0
+    )
 
 
 @pytest.mark.parametrize("variant", ["bezier", "spline"])

@@ -1,5 +1,6 @@
 """Every fit_info_ of a KBM carries a FitStatus (issue 14 item 3); iterative fits that stop at their
 iteration limit say so with a ConvergenceWarning instead of silently."""
+
 import warnings
 
 import pytest
@@ -25,13 +26,16 @@ def quiet_fit(model, *args, **kwargs):
         return model.fit(*args, **kwargs)
 
 
-@pytest.mark.parametrize("kw,method", [
-    (dict(), "cholesky"),
-    (dict(ridge=1e-6), "cholesky"),
-    (dict(ridge=1e-6, ridge_space="bezier"), "cholesky"),
-    (dict(method="pls", e_max=1e-3), "pls"),
-    (dict(method="bayes", hyper=None), "bayes"),
-])
+@pytest.mark.parametrize(
+    "kw,method",
+    [
+        (dict(), "cholesky"),
+        (dict(ridge=1e-6), "cholesky"),
+        (dict(ridge=1e-6, ridge_space="bezier"), "cholesky"),
+        (dict(method="pls", e_max=1e-3), "pls"),
+        (dict(method="bayes", hyper=None), "bayes"),
+    ],
+)
 def test_direct_fits_are_solved(data, kw, method):
     m = quiet_fit(KBM(3, 3, dtype=F64), *data, **kw)
     assert m.fit_info_.method == method

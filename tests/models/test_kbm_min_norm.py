@@ -1,5 +1,6 @@
 """Fewer samples than control points: fit() takes the (n, n) kernel route; it must give the same
 minimum-norm solution as the (P, P) normal equations of fit_from_statistics."""
+
 import math
 import warnings
 

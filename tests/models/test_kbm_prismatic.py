@@ -1,5 +1,6 @@
 """KBMs with prismatic joints (issue 14, item 5): exactness on mixed R/P robots, Jacobians, every
 learner, export, checkpoints, decomposition and the error messages."""
+
 import math
 
 import pytest
@@ -14,8 +15,10 @@ F64 = torch.float64
 
 def _joint(name, kind, parent, child, xyz, rpy="0 0 0", axis="0 0 1", limit=(-3.14159, 3.14159)):
     lim = f'<limit lower="{limit[0]}" upper="{limit[1]}" effort="10" velocity="1"/>'
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>{lim}</joint>')
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>{lim}</joint>'
+    )
 
 
 def _urdf(name, links, joints):
@@ -25,24 +28,32 @@ def _urdf(name, links, joints):
 
 # SCARA RRPR with a prismatic z axis (offsets and angles exact in float32, so pytorch-kinematics,
 # which rounds URDF origins to float32, is float64-exact on it too).
-SCARA = _urdf("scara", ["base", "l1", "l2", "l3", "l4", "tool"], [
-    _joint("j1", "revolute", "base", "l1", "0 0 0.5", limit=(-2.5, 2.5)),
-    _joint("j2", "revolute", "l1", "l2", "0.375 0 0", limit=(-2.0, 2.0)),
-    _joint("j3", "prismatic", "l2", "l3", "0.25 0 0", axis="0 0 -1", limit=(0.0, 0.25)),
-    _joint("j4", "revolute", "l3", "l4", "0 0 -0.125", limit=(-3.0, 3.0)),
-    _joint("tool_fixed", "fixed", "l4", "tool", "0.0625 0.03125 -0.03125"),
-])
+SCARA = _urdf(
+    "scara",
+    ["base", "l1", "l2", "l3", "l4", "tool"],
+    [
+        _joint("j1", "revolute", "base", "l1", "0 0 0.5", limit=(-2.5, 2.5)),
+        _joint("j2", "revolute", "l1", "l2", "0.375 0 0", limit=(-2.0, 2.0)),
+        _joint("j3", "prismatic", "l2", "l3", "0.25 0 0", axis="0 0 -1", limit=(0.0, 0.25)),
+        _joint("j4", "revolute", "l3", "l4", "0 0 -0.125", limit=(-3.0, 3.0)),
+        _joint("tool_fixed", "fixed", "l4", "tool", "0.0625 0.03125 -0.03125"),
+    ],
+)
 
 # Gantry PPP (one slanted axis) + 3R wrist.
-GANTRY = _urdf("gantry", ["base", "x", "y", "z", "w1", "w2", "w3", "tool"], [
-    _joint("px", "prismatic", "base", "x", "0.1 0 0.8", axis="1 0 0", limit=(-0.5, 0.5)),
-    _joint("py", "prismatic", "x", "y", "0 0.2 0", rpy="0 0 0.3", axis="0 1 0", limit=(0.0, 1.2)),
-    _joint("pz", "prismatic", "y", "z", "0 0 -0.1", axis="0.0 0.6 -0.8", limit=(-0.3, 0.1)),
-    _joint("r1", "revolute", "z", "w1", "0 0 -0.05", axis="0 0 1"),
-    _joint("r2", "revolute", "w1", "w2", "0 0.03 -0.1", rpy="0.2 0 0", axis="0 1 0", limit=(-2.0, 2.0)),
-    _joint("r3", "revolute", "w2", "w3", "0.02 0 -0.08", axis="1 0 0"),
-    _joint("tool_fixed", "fixed", "w3", "tool", "0.0 0.01 -0.12", rpy="0 0.4 0"),
-])
+GANTRY = _urdf(
+    "gantry",
+    ["base", "x", "y", "z", "w1", "w2", "w3", "tool"],
+    [
+        _joint("px", "prismatic", "base", "x", "0.1 0 0.8", axis="1 0 0", limit=(-0.5, 0.5)),
+        _joint("py", "prismatic", "x", "y", "0 0.2 0", rpy="0 0 0.3", axis="0 1 0", limit=(0.0, 1.2)),
+        _joint("pz", "prismatic", "y", "z", "0 0 -0.1", axis="0.0 0.6 -0.8", limit=(-0.3, 0.1)),
+        _joint("r1", "revolute", "z", "w1", "0 0 -0.05", axis="0 0 1"),
+        _joint("r2", "revolute", "w1", "w2", "0 0.03 -0.1", rpy="0.2 0 0", axis="0 1 0", limit=(-2.0, 2.0)),
+        _joint("r3", "revolute", "w2", "w3", "0.02 0 -0.08", axis="1 0 0"),
+        _joint("tool_fixed", "fixed", "w3", "tool", "0.0 0.01 -0.12", rpy="0 0.4 0"),
+    ],
+)
 
 ROBOTS = {"scara": SCARA, "gantry": GANTRY}
 
@@ -254,7 +265,9 @@ def test_checkpoints_keep_and_check_the_joint_layout(fitted):
     again.load_state_dict(state)
     test = _outside(robot, 20, torch.Generator().manual_seed(8))
     assert torch.equal(again.predict(test), model.predict(test))
-    with pytest.raises(ValueError, match=r"joint_types \['revolute', 'revolute', 'prismatic', 'revolute'\].*this model has"):
+    with pytest.raises(
+        ValueError, match=r"joint_types \['revolute', 'revolute', 'prismatic', 'revolute'\].*this model has"
+    ):
         KBM(4, 12, dtype=F64).load_state_dict(state)
     other = KBM(4, 12, joint_types=("revolute", "prismatic", "revolute", "revolute"), dtype=F64)
     with pytest.raises(ValueError, match="joint_types"):
@@ -297,7 +310,9 @@ def test_composed_kbm_with_a_prismatic_part_is_exact():
 
 # ------------------------------------------------------------------ errors
 def test_joint_type_errors():
-    with pytest.raises(ValueError, match=r"joint 1 has joint type 'helical': expected one of \('revolute', 'prismatic'\)"):
+    with pytest.raises(
+        ValueError, match=r"joint 1 has joint type 'helical': expected one of \('revolute', 'prismatic'\)"
+    ):
         KBM(2, 3, joint_types=("revolute", "helical"))
     with pytest.raises(ValueError, match="fixed joint has no coordinate"):
         KBM(2, 3, joint_types=("fixed", "revolute"))
@@ -329,8 +344,9 @@ def test_lm_ik_on_a_mixed_model(fitted):
     robot, _, theta = fitted["scara"]
     pos = KBM.for_robot(robot, 3).fit(theta, robot.position(theta))
     goal = _inside(robot, 4, torch.Generator().manual_seed(14))
-    sol = solve_ik(pos, robot.position(goal), restarts=8, position_tolerance=1e-9,
-                   generator=torch.Generator().manual_seed(0))
+    sol = solve_ik(
+        pos, robot.position(goal), restarts=8, position_tolerance=1e-9, generator=torch.Generator().manual_seed(0)
+    )
     err = (robot.position(sol.theta) - robot.position(goal)).norm(dim=-1)
     assert float(err.max()) < 1e-7
 
@@ -362,7 +378,9 @@ def test_batch_shapes_and_dtypes(dtype, batch):
     model = KBM(2, 3, joint_types=("revolute", "prismatic"), stroke=(0.2, 0.6), dtype=dtype)
     theta = torch.stack((torch.rand(9, generator=gen) * 3, 0.2 + 0.4 * torch.rand(9, generator=gen)), -1).to(dtype)
     model.fit(theta, _polar(theta))
-    test = torch.stack((6 * torch.rand(batch, generator=gen) - 3, 2 * torch.rand(batch, generator=gen) - 0.5), -1).to(dtype)
+    test = torch.stack((6 * torch.rand(batch, generator=gen) - 3, 2 * torch.rand(batch, generator=gen) - 0.5), -1).to(
+        dtype
+    )
     tol = 1e-10 if dtype == F64 else 1e-4
     assert model.predict(test).shape == (*batch, 3) and model.jacobian(test).shape == (*batch, 3, 2)
     assert float((model.predict(test) - _polar(test)).abs().max()) < tol

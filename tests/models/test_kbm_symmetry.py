@@ -1,4 +1,5 @@
 """KBM.fit(method="symmetry"): thesis ch. 4.4 on position models."""
+
 import math
 import warnings
 

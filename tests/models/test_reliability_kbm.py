@@ -1,5 +1,4 @@
 """Issue 13 regression tests for the KBM itself: each case named after its number in the issue."""
-import math
 
 import pytest
 import torch
@@ -23,14 +22,18 @@ def fitted(data):
     return KBM(3, 3, dtype=F64).fit(th, x)
 
 
-@pytest.mark.parametrize("corrupt", [
-    lambda sd: sd["matrices"].mul_(7),
-    lambda sd: sd["matrices"].fill_(float("nan")),
-    lambda sd: sd["alpha"].mul_(0.5),
-    lambda sd: sd["alpha"].fill_(float("inf")),
-    lambda sd: sd["feature_map"].fill_(float("nan")),
-    lambda sd: sd["joint_limits"].fill_(float("nan")),
-], ids=["matrices_x7", "matrices_nan", "alpha_half", "alpha_inf", "feature_map_nan", "joint_limits_nan"])
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        lambda sd: sd["matrices"].mul_(7),
+        lambda sd: sd["matrices"].fill_(float("nan")),
+        lambda sd: sd["alpha"].mul_(0.5),
+        lambda sd: sd["alpha"].fill_(float("inf")),
+        lambda sd: sd["feature_map"].fill_(float("nan")),
+        lambda sd: sd["joint_limits"].fill_(float("nan")),
+    ],
+    ids=["matrices_x7", "matrices_nan", "alpha_half", "alpha_inf", "feature_map_nan", "joint_limits_nan"],
+)
 def test_case04_corrupted_checkpoint_is_refused_and_the_model_kept(fitted, data, corrupt):
     th, _ = data
     sd = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in fitted.state_dict().items()}
@@ -116,8 +119,10 @@ def test_case03_concurrent_rls_keeps_a_symmetric_posterior(data):
     for _ in range(4):
         m = KBM(3, 3, dtype=F64)
         m.load_state_dict(base.state_dict())
-        _race(lambda: m.partial_fit(th[50:125], x[50:125], method="rls"),
-              lambda: m.partial_fit(th[125:], x[125:], method="rls"))
+        _race(
+            lambda: m.partial_fit(th[50:125], x[50:125], method="rls"),
+            lambda: m.partial_fit(th[125:], x[125:], method="rls"),
+        )
         cov = m.posterior_cov
         assert torch.equal(cov, cov.transpose(-1, -2))
         torch.testing.assert_close(m.predict(th), seq.predict(th), rtol=0, atol=1e-9)
@@ -186,8 +191,16 @@ def test_case11_bayes_fit_is_scale_equivariant(data, scale):
     torch.testing.assert_close(std / scale, ref_std, rtol=1e-3, atol=0)
 
 
-@pytest.mark.parametrize("kw", [dict(method="pls", e_max=float("nan")), dict(ridge=float("nan")), dict(ridge=float("inf")),
-                                dict(method="symmetry", tol=float("nan")), dict(method="symmetry", symmetry_weight=float("inf"))])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(method="pls", e_max=float("nan")),
+        dict(ridge=float("nan")),
+        dict(ridge=float("inf")),
+        dict(method="symmetry", tol=float("nan")),
+        dict(method="symmetry", symmetry_weight=float("inf")),
+    ],
+)
 def test_case12_non_finite_fit_options_are_refused(data, kw):
     th, x = data
     with pytest.raises(ValueError, match="finite"):
@@ -217,8 +230,16 @@ def test_case12_dbm_options_and_case11_dbm_target_scale():
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32])
 @pytest.mark.parametrize("variant", ["bezier", "spline"])
 def test_case04_low_precision_models_reload_their_own_state_dict(dtype, variant):
-    m = KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype) if variant == "bezier" else KBM(2, 3, variant=variant, dtype=dtype)
-    back = KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype) if variant == "bezier" else KBM(2, 3, variant=variant, dtype=dtype)
+    m = (
+        KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype)
+        if variant == "bezier"
+        else KBM(2, 3, variant=variant, dtype=dtype)
+    )
+    back = (
+        KBM(2, 3, variant=variant, alpha=1.5, dtype=dtype)
+        if variant == "bezier"
+        else KBM(2, 3, variant=variant, dtype=dtype)
+    )
     back.load_state_dict(m.state_dict())
     sd = m.state_dict()
     sd["matrices"] = sd["matrices"] * 7

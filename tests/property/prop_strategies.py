@@ -6,6 +6,7 @@ default import mode puts this folder on ``sys.path``, as for ``tests/conftest.py
 Every test uses :data:`PROP` (or :func:`prop`): ``derandomize=True`` so a CI run draws the same
 examples every time, no example database, no deadline (the machines are shared and slow).
 """
+
 from __future__ import annotations
 
 import math
@@ -138,7 +139,9 @@ class UTree:
         num = lambda v: self.sep.join(repr(float(x) + 0.0) if isinstance(x, float) else str(x) for x in v)
         parts = ['<?xml version="1.0" encoding="utf-8"?>'] if self.declaration else []
         parts.append(f'<robot name="{self.name}">')
-        order = self.order or [("link", i) for i in range(len(self.links))] + [("joint", i) for i in range(len(self.joints))]
+        order = self.order or [("link", i) for i in range(len(self.links))] + [
+            ("joint", i) for i in range(len(self.joints))
+        ]
         for kind, i in order:
             if kind == "link":
                 parts.append(f'  <link name="{self.links[i]}"/>')
@@ -156,7 +159,7 @@ class UTree:
                 if v is not None or (i, a) in o
             ]
             if attrs:
-                lines.append(f'    <origin {" ".join(attrs)}/>')
+                lines.append(f"    <origin {' '.join(attrs)}/>")
             if j.axis is not None or (i, "axis") in o:
                 lines.append(f'    <axis xyz="{g("axis", num(j.axis or [1.0, 0.0, 0.0]))}"/>')
             if j.limit is not None or (i, "lower") in o or (i, "upper") in o:

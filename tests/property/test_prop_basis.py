@@ -1,4 +1,5 @@
 """Property tests of the basis identities (kbm_torch.basis; KBM_NOTES §1)."""
+
 from __future__ import annotations
 
 import math
@@ -46,10 +47,14 @@ def test_joint_basis_is_the_trig_map_and_a_partition_of_unity(al, variant, dtype
     expected = (trig.unsqueeze(-2) @ mats.transpose(-1, -2)).squeeze(-2)
     mag = float(mats.double().abs().sum(-1).max())  # size of the terms of each row
     torch.testing.assert_close(phi, expected, atol=tol(dtype, 1e-15, 1e-6) * mag, rtol=0)
-    torch.testing.assert_close(phi.sum(-1), torch.ones_like(phi[..., 0]), atol=tol(dtype, 1e-15, 1e-6) * 3 * mag, rtol=0)
+    torch.testing.assert_close(
+        phi.sum(-1), torch.ones_like(phi[..., 0]), atol=tol(dtype, 1e-15, 1e-6) * 3 * mag, rtol=0
+    )
     # (1, cos, sin) itself
     torch.testing.assert_close(trig[..., 0], torch.ones_like(theta))
-    torch.testing.assert_close(trig[..., 1] ** 2 + trig[..., 2] ** 2, torch.ones_like(theta), atol=tol(dtype, 1e-14, 1e-6), rtol=0)
+    torch.testing.assert_close(
+        trig[..., 1] ** 2 + trig[..., 2] ** 2, torch.ones_like(theta), atol=tol(dtype, 1e-14, 1e-6), rtol=0
+    )
 
 
 @prop(60)
@@ -115,7 +120,9 @@ def test_tensor_product_rows(al, variant, dtype, n, seed):
     torch.testing.assert_close(value, rows @ coeffs, atol=tol(dtype, 1e-14, 1e-6) * big, rtol=0)
     drows = B.tensor_product_row_derivatives(phi, dphi)
     assert drows.shape == (n, dof, 3**dof)
-    torch.testing.assert_close(jac, torch.einsum("njp,po->noj", drows, coeffs), atol=tol(dtype, 1e-14, 1e-6) * big, rtol=0)
+    torch.testing.assert_close(
+        jac, torch.einsum("njp,po->noj", drows, coeffs), atol=tol(dtype, 1e-14, 1e-6) * big, rtol=0
+    )
 
 
 @st.composite

@@ -1,6 +1,7 @@
 """Property tests of KBM fits on random revolute DH arms: exactness over the whole circle, batch
 shapes, and the analytic Jacobians against autograd (and Robot's geometric Jacobian against finite
 differences)."""
+
 from __future__ import annotations
 
 import math
@@ -100,8 +101,14 @@ def test_batch_shapes_and_dtypes(arm, seed, batch, dtype):
     theta = uniform((*batch, arm.dof), -math.pi, math.pi, seed + 2, dtype)
     flat = theta.reshape(-1, arm.dof)
     with torch.no_grad():
-        for name, tail in (("predict", (12,)), ("position", (3,)), ("pose", (4, 4)), ("jacobian", (12, arm.dof)),
-                           ("position_jacobian", (3, arm.dof)), ("pose_jacobian", (6, arm.dof))):
+        for name, tail in (
+            ("predict", (12,)),
+            ("position", (3,)),
+            ("pose", (4, 4)),
+            ("jacobian", (12, arm.dof)),
+            ("position_jacobian", (3, arm.dof)),
+            ("pose_jacobian", (6, arm.dof)),
+        ):
             fn = getattr(model, name)
             got = fn(theta)
             assert got.shape == (*batch, *tail), name
@@ -121,11 +128,15 @@ def test_kbm_jacobians_equal_autograd(arm, seed, batch, dtype, perturb):
     model, _ = _fit(arm, seed, out=12, dtype=dtype)
     if perturb:
         g = torch.Generator().manual_seed(seed)
-        model.control_points.add_(0.02 * torch.randn(model.control_points.shape, generator=g, dtype=torch.float64).to(dtype))
+        model.control_points.add_(
+            0.02 * torch.randn(model.control_points.shape, generator=g, dtype=torch.float64).to(dtype)
+        )
     theta = uniform((*batch, arm.dof), -math.pi, math.pi, seed + 3, dtype)
     at = tol(dtype, 1e-9, 2e-3)
     torch.testing.assert_close(model.jacobian(theta), _batched_jacobian(model.forward, theta), atol=at, rtol=0)
-    torch.testing.assert_close(model.position_jacobian(theta), _batched_jacobian(model.position, theta), atol=at, rtol=0)
+    torch.testing.assert_close(
+        model.position_jacobian(theta), _batched_jacobian(model.position, theta), atol=at, rtol=0
+    )
     dpose = _batched_jacobian(model.pose, theta)  # (*batch, 4, 4, dof)
     pose = model.pose(theta).detach()
     lin = dpose[..., :3, 3, :]

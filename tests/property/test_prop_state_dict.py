@@ -4,6 +4,7 @@ fitted KBM's state_dict, which must be detected (load raises) or harmless (ident
 Issue 13 case 4: a corrupted ``matrices`` or ``alpha`` buffer (and non-finite posterior buffers) used
 to load silently; the loader now checks the derived buffers against the hyperparameters.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,7 +30,9 @@ def _fitted_kbm(arm, seed, *, out, variant, alpha, method="lstsq") -> KBM:
     kw = {"variant": "spline"} if variant == "spline" else {"alpha": alpha}
     model = KBM(arm.dof, out, dtype=F64, **kw)
     if method == "bayes":  # fixed hyperparameters: no evidence optimisation (slow)
-        hyper = BayesHyper(torch.ones(arm.dof, dtype=F64), torch.ones(out, dtype=F64), torch.full((out,), 1e-3, dtype=F64))
+        hyper = BayesHyper(
+            torch.ones(arm.dof, dtype=F64), torch.ones(out, dtype=F64), torch.full((out,), 1e-3, dtype=F64)
+        )
         return model.fit(theta, x, method="bayes", hyper=hyper)
     return model.fit(theta, x)
 
@@ -154,7 +157,7 @@ def _predictions(model: KBM, theta):
 
 
 def _load_outcome(model: KBM, sd: dict, theta) -> str:
-    """"raised", "harmless" (identical predictions; for a Bayesian model also the predictive std)
+    """ "raised", "harmless" (identical predictions; for a Bayesian model also the predictive std)
     or "silent" (loaded, predictions differ)."""
     fresh = _blank(model)
     try:
@@ -209,8 +212,12 @@ def test_corrupted_extra_state_and_keys_are_detected():
     model = _fitted_kbm(arm, 0, out=3, variant="bezier", alpha=0.7)
     theta = uniform((10, 2), -math.pi, math.pi, 1)
     sd = model.state_dict()
-    for extra in ({"dof": 2, "out_features": 3, "variant": "spline"}, {"dof": 3, "out_features": 3, "variant": "bezier"},
-                  "garbage", None):
+    for extra in (
+        {"dof": 2, "out_features": 3, "variant": "spline"},
+        {"dof": 3, "out_features": 3, "variant": "bezier"},
+        "garbage",
+        None,
+    ):
         bad = _copy(sd)
         bad["_extra_state"] = extra
         assert _load_outcome(model, bad, theta) in ("raised", "harmless"), extra
@@ -266,7 +273,12 @@ def test_corrupted_alpha_is_detected(cfg, data):
 # (noise_std[0] = inf: an inf std). Only the shape of these buffers is checked on load.
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # libcst, imported by Hypothesis on a failure
 @_CORRUPTION_PROP
-@given(cfg=kbm_configs(max_dof=2), key=st.sampled_from(("posterior_cov", "noise_std")), kind=st.sampled_from(("nan", "inf")), data=st.data())
+@given(
+    cfg=kbm_configs(max_dof=2),
+    key=st.sampled_from(("posterior_cov", "noise_std")),
+    kind=st.sampled_from(("nan", "inf")),
+    data=st.data(),
+)
 def test_nonfinite_posterior_is_detected(cfg, key, kind, data):
     model = _fitted_kbm(**cfg, method="bayes")
     bad = _corrupt(model.state_dict(), key, kind, data)

@@ -1,5 +1,6 @@
 """URDF fuzzing: random well-formed trees load and agree with Pinocchio; malformed ones raise
 ValueError (never a Robot with NaN positions)."""
+
 from __future__ import annotations
 
 import copy
@@ -143,7 +144,11 @@ def _malformed(tree: UTree, data, defect: str) -> tuple[str, str, str]:
     elif defect == "cycle":
         # a joint from a link back to the root: every link then has one parent, and there is a loop
         extra = copy.deepcopy(t.joints[0])
-        extra.name, extra.parent, extra.child = "closing_joint", data.draw(st.sampled_from(t.links), label="from"), t.links[0]
+        extra.name, extra.parent, extra.child = (
+            "closing_joint",
+            data.draw(st.sampled_from(t.links), label="from"),
+            t.links[0],
+        )
         t.joints.append(extra)
         t.order.append(("joint", len(t.joints) - 1))
     elif defect == "lower > upper":
@@ -171,7 +176,9 @@ def _malformed(tree: UTree, data, defect: str) -> tuple[str, str, str]:
             k = data.draw(st.integers(0, len(xml) - 1), label="at")
             xml = xml[:k] + data.draw(st.sampled_from(("<&", "<<", "&;<")), label="junk") + xml[k:]
         else:
-            xml = data.draw(st.sampled_from(("<", "<robot", "<robot name='x'>", "<robot><link name='a'/>")), label="text")
+            xml = data.draw(
+                st.sampled_from(("<", "<robot", "<robot name='x'>", "<robot><link name='a'/>")), label="text"
+            )
     elif defect == "wrong root tag":
         tag = data.draw(st.sampled_from(("robott", "sdf", "Robot", "model")), label="tag")
         xml = xml.replace("<robot ", f"<{tag} ", 1).replace("</robot>", f"</{tag}>")

@@ -1,4 +1,5 @@
 """Standard-DH robots: FK against a DH matrix product written out here, thesis arm (eq. 6.1, 6.6)."""
+
 import math
 
 import pytest
@@ -97,7 +98,9 @@ def test_thesis_arm_tool_lengthens_last_link_by_0_2_m():
     tool = thesis_arm(6, tool=0.2, dtype=torch.float64)
     assert tool.dh["a"].tolist() == [0.2] * 5 + [0.4]  # eq. 6.6
     zero = torch.zeros(6, dtype=torch.float64)
-    torch.testing.assert_close(tool.position(zero), torch.tensor([1.4, 0.0, 0.0], dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        tool.position(zero), torch.tensor([1.4, 0.0, 0.0], dtype=torch.float64), atol=1e-12, rtol=0
+    )
     theta = (2 * torch.rand(20, 6, generator=torch.Generator().manual_seed(4), dtype=torch.float64) - 1) * math.pi
     pose = plain.pose(theta)
     shift = tool.position(theta) - pose[..., :3, 3]
@@ -111,7 +114,9 @@ def test_thesis_arm_other_dof(dof):
     assert robot.dof == dof
     torch.testing.assert_close(
         robot.position(torch.zeros(dof, dtype=torch.float64)),
-        torch.tensor([0.2 * dof, 0.0, 0.0], dtype=torch.float64), atol=1e-12, rtol=0,
+        torch.tensor([0.2 * dof, 0.0, 0.0], dtype=torch.float64),
+        atol=1e-12,
+        rtol=0,
     )
 
 
@@ -133,12 +138,19 @@ def test_dh_to_urdf_structure_and_exact_numbers():
     assert [l.get("name") for l in root.iter("link")] == ["base_link", "link_1", "link_2", "link_3", "ee_link"]
     joints = list(root.iter("joint"))
     assert [(j.get("name"), j.get("type")) for j in joints] == [
-        ("joint_1", "revolute"), ("joint_2", "revolute"), ("joint_3", "revolute"), ("ee_joint", "fixed")
+        ("joint_1", "revolute"),
+        ("joint_2", "revolute"),
+        ("joint_3", "revolute"),
+        ("ee_joint", "fixed"),
     ]
     # joint_2 sits at F_1: rpy = (alpha_1, 0, offset_1), xyz = (a_1 cos offset_1, a_1 sin offset_1, d_1), exact.
     origin = joints[1].find("origin")
     assert [float(v) for v in origin.get("rpy").split()] == [alpha[0], 0.0, offset[0]]
-    assert [float(v) for v in origin.get("xyz").split()] == [a[0] * math.cos(offset[0]), a[0] * math.sin(offset[0]), d[0]]
+    assert [float(v) for v in origin.get("xyz").split()] == [
+        a[0] * math.cos(offset[0]),
+        a[0] * math.sin(offset[0]),
+        d[0],
+    ]
     assert joints[0].find("origin").get("xyz") == "0.0 0.0 0.0"
     assert [float(v) for v in joints[3].find("origin").get("rpy").split()] == [alpha[2], 0.0, offset[2]]
 
@@ -147,7 +159,9 @@ def test_dh_urdf_loads_like_from_dh():
     a, alpha, d, offset = random_dh(4, seed=13)
     theta = torch.rand(5, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     via_urdf = Robot(dh_to_urdf(a, alpha, d, offset), "ee_link", dtype=torch.float64)
-    torch.testing.assert_close(via_urdf.pose(theta), from_dh(a, alpha, d, offset, dtype=torch.float64).pose(theta), atol=0, rtol=0)
+    torch.testing.assert_close(
+        via_urdf.pose(theta), from_dh(a, alpha, d, offset, dtype=torch.float64).pose(theta), atol=0, rtol=0
+    )
 
 
 def test_from_dh_rejects_bad_parameters():

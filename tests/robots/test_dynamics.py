@@ -1,4 +1,5 @@
 """Pinocchio dynamics of a Robot: analytic 2-link arm, M qdd + C qd + g == RNEA, regressor, shapes, errors."""
+
 import math
 
 import pytest
@@ -7,8 +8,12 @@ from conftest import BATCH_SHAPES, DTYPES, tol, uniform
 
 pin = pytest.importorskip("pinocchio")
 
-from kbm_torch.robots import from_urdf, panda, thesis_arm  # noqa: E402
-from kbm_torch.robots import dynamics  # noqa: E402
+from kbm_torch.robots import (  # noqa: E402
+    dynamics,  # noqa: E402
+    from_urdf,
+    panda,
+    thesis_arm,
+)
 
 M1, M2, L1, L2, C1, C2, I1, I2 = 2.0, 1.5, 0.5, 0.4, 0.2, 0.15, 0.03, 0.02
 G0 = 9.81
@@ -204,6 +209,11 @@ def test_results_follow_the_input_device(arm7, gen, dtype):
     cuda = [x.to("cuda", dtype) for x in (q, qd, qdd)]
     tau = arm7.inverse_dynamics(*cuda)
     assert tau.device.type == "cuda" and tau.dtype == dtype
-    torch.testing.assert_close(tau.cpu().double(), arm7.inverse_dynamics(q, qd, qdd), rtol=tol(dtype, 1e-12, 1e-5), atol=tol(dtype, 1e-12, 1e-4))
+    torch.testing.assert_close(
+        tau.cpu().double(),
+        arm7.inverse_dynamics(q, qd, qdd),
+        rtol=tol(dtype, 1e-12, 1e-5),
+        atol=tol(dtype, 1e-12, 1e-4),
+    )
     assert arm7.mass_matrix(cuda[0]).device.type == "cuda"
     assert arm7.torque_regressor(*cuda).device.type == "cuda"

@@ -1,4 +1,5 @@
 """Mimic joints: coupled chains q_path = C q + c, FK/Jacobian/limits vs Pinocchio, KBM representability."""
+
 import math
 
 import pytest
@@ -12,9 +13,11 @@ pin = pytest.importorskip("pinocchio")
 
 
 def _j(name, parent, child, axis, xyz, kind="revolute", lim=(-2.0, 2.0), mimic=""):
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            f'<origin xyz="{xyz}" rpy="0.3 -0.2 0.5"/><axis xyz="{axis}"/>'
-            f'<limit lower="{lim[0]}" upper="{lim[1]}" effort="1" velocity="1"/>{mimic}</joint>')
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{xyz}" rpy="0.3 -0.2 0.5"/><axis xyz="{axis}"/>'
+        f'<limit lower="{lim[0]}" upper="{lim[1]}" effort="1" velocity="1"/>{mimic}</joint>'
+    )
 
 
 def _urdf(joints, links):
@@ -23,21 +26,27 @@ def _urdf(joints, links):
 
 # The source "finger_joint" sits on a side branch; "jm" on the path mimics it (-1, +0.3) and "jm2" mimics jm.
 # (Its name sorts before "j1": Pinocchio's mimic=True parser needs the source visited first.)
-OFF_PATH = _urdf([
-    _j("finger_joint", "base", "finger", "0 0 1", "0.1 0.2 0", lim=(-1.0, 0.5)),
-    _j("j1", "base", "l1", "0 0 1", "0 0 0.3"),
-    _j("j2", "l1", "l2", "0 1 0", "0.25 0 0.1"),
-    _j("jm", "l2", "l3", "1 0 0", "0.2 0.05 0", mimic='<mimic joint="finger_joint" multiplier="-1" offset="0.3"/>'),
-    '<joint name="jtool" type="fixed"><parent link="l3"/><child link="tool"/><origin xyz="0.1 0.02 0.03"/></joint>',
-    _j("jm2", "l3", "tip", "0 1 1", "0.05 0 0", mimic='<mimic joint="jm" multiplier="2" offset="-0.1"/>'),
-], ["base", "finger", "l1", "l2", "l3", "tool", "tip"])
+OFF_PATH = _urdf(
+    [
+        _j("finger_joint", "base", "finger", "0 0 1", "0.1 0.2 0", lim=(-1.0, 0.5)),
+        _j("j1", "base", "l1", "0 0 1", "0 0 0.3"),
+        _j("j2", "l1", "l2", "0 1 0", "0.25 0 0.1"),
+        _j("jm", "l2", "l3", "1 0 0", "0.2 0.05 0", mimic='<mimic joint="finger_joint" multiplier="-1" offset="0.3"/>'),
+        '<joint name="jtool" type="fixed"><parent link="l3"/><child link="tool"/><origin xyz="0.1 0.02 0.03"/></joint>',
+        _j("jm2", "l3", "tip", "0 1 1", "0.05 0 0", mimic='<mimic joint="jm" multiplier="2" offset="-0.1"/>'),
+    ],
+    ["base", "finger", "l1", "l2", "l3", "tool", "tip"],
+)
 
 # "jm" mimics "j1", which is on the same path: order 2 in j1.
-ON_PATH = _urdf([
-    _j("j1", "base", "l1", "0 0 1", "0 0 0.3"),
-    _j("j2", "l1", "l2", "0 1 0", "0.25 0 0.1"),
-    _j("jm", "l2", "l3", "0 1 0", "0.2 0 0", mimic='<mimic joint="j1" multiplier="1"/>'),
-], ["base", "l1", "l2", "l3"])
+ON_PATH = _urdf(
+    [
+        _j("j1", "base", "l1", "0 0 1", "0 0 0.3"),
+        _j("j2", "l1", "l2", "0 1 0", "0.25 0 0.1"),
+        _j("jm", "l2", "l3", "0 1 0", "0.2 0 0", mimic='<mimic joint="j1" multiplier="1"/>'),
+    ],
+    ["base", "l1", "l2", "l3"],
+)
 
 
 def pin_frame(model, names, values, frame):
@@ -86,7 +95,9 @@ def test_mimic_structure_off_path_source():
     torch.testing.assert_close(tip.coupling[3], torch.tensor([0.0, 0.0, -2.0], dtype=torch.float64))
     assert float(tip.coupling_offset[3]) == pytest.approx(0.5)
     assert tip.trig_orders == [1, 1, 3]
-    with pytest.raises(ValueError, match=r"joint 'finger_joint' drives the path joints 'jm' x -1, 'jm2' x -2: the pose is order 3"):
+    with pytest.raises(
+        ValueError, match=r"joint 'finger_joint' drives the path joints 'jm' x -1, 'jm2' x -2: the pose is order 3"
+    ):
         check_kbm_representable(tip)
 
 
@@ -96,8 +107,12 @@ def test_mimic_fk_and_jacobian_match_pinocchio(end, tmp_path):
     file, resolved = tmp_path / "m.urdf", tmp_path / "resolved.urdf"
     file.write_text(OFF_PATH)
     # Pinocchio 4.1 refuses a mimic of a mimic: give it jm2 = 2 (-q + 0.3) - 0.1 = -2 q + 0.5 directly
-    resolved.write_text(OFF_PATH.replace('<mimic joint="jm" multiplier="2" offset="-0.1"/>',
-                                         '<mimic joint="finger_joint" multiplier="-2" offset="0.5"/>'))
+    resolved.write_text(
+        OFF_PATH.replace(
+            '<mimic joint="jm" multiplier="2" offset="-0.1"/>',
+            '<mimic joint="finger_joint" multiplier="-2" offset="0.5"/>',
+        )
+    )
     plain, mimic = pin.buildModelFromUrdf(str(file)), pin.buildModelFromUrdf(str(resolved), mimic=True)
     theta = sample(robot, 6)
     pose, jac = robot.pose_and_jacobian(theta)
@@ -156,7 +171,8 @@ def test_mimic_errors():
     from_urdf(missing, "l2")  # off the path: not looked at
     cyc = OFF_PATH.replace('<mimic joint="jm" multiplier="2"', '<mimic joint="jm2" multiplier="2"').replace(
         '<limit lower="-2.0" upper="2.0" effort="1" velocity="1"/></joint><joint name="jtool"',
-        '<limit lower="-2.0" upper="2.0" effort="1" velocity="1"/></joint><joint name="jtool"')
+        '<limit lower="-2.0" upper="2.0" effort="1" velocity="1"/></joint><joint name="jtool"',
+    )
     cyc = cyc.replace('<mimic joint="finger_joint" multiplier="-1" offset="0.3"/>', '<mimic joint="jm2"/>')
     with pytest.raises(ValueError, match=r"the mimic joints .* form a cycle"):
         from_urdf(cyc, "tool")
@@ -187,7 +203,7 @@ def test_real_gripper_chain_through_mimic_matches_pinocchio(rel, leaf, sources):
     robot = from_urdf(path, leaf, dtype=torch.float64)
     assert robot.is_coupled
     if sources is not None:
-        assert robot.joint_names[-len(sources):] == sources
+        assert robot.joint_names[-len(sources) :] == sources
     plain, mimic = pin.buildModelFromUrdf(str(path)), pin.buildModelFromUrdf(str(path), mimic=True)
     for q in sample(robot, 3, seed=7):
         pose = robot.pose(q)

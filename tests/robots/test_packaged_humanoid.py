@@ -1,14 +1,14 @@
 """iCub torso + arm from example-robot-data: parses, 10 revolute joints, FK == pytorch-kinematics."""
+
 import math
 import sys
 
 import pytest
 import torch
+from conftest import DTYPES, tol
 
 from kbm_torch.robots import example_robot_data_path, icub_arm, icub_urdf_bytes
 from kbm_torch.robots._urdf_parse import parse_urdf
-
-from conftest import DTYPES, tol
 
 pytest.importorskip("lxml")
 try:
@@ -16,11 +16,31 @@ try:
 except FileNotFoundError:  # pragma: no cover
     pytest.skip("example-robot-data is not installed", allow_module_level=True)
 
-LEFT = ["torso_pitch", "torso_roll", "torso_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_shoulder_yaw",
-        "l_elbow", "l_wrist_prosup", "l_wrist_pitch", "l_wrist_yaw"]
+LEFT = [
+    "torso_pitch",
+    "torso_roll",
+    "torso_yaw",
+    "l_shoulder_pitch",
+    "l_shoulder_roll",
+    "l_shoulder_yaw",
+    "l_elbow",
+    "l_wrist_prosup",
+    "l_wrist_pitch",
+    "l_wrist_yaw",
+]
 # the docstring of icub_arm, degrees
-LIMITS_DEG = [[-22, 84], [-39, 39], [-59, 59], [-95, 5], [0, 160.8], [-37, 100], [5.5, 106], [-50, 50],
-              [-65, 10], [-25, 25]]
+LIMITS_DEG = [
+    [-22, 84],
+    [-39, 39],
+    [-59, 59],
+    [-95, 5],
+    [0, 160.8],
+    [-37, 100],
+    [5.5, 106],
+    [-50, 50],
+    [-65, 10],
+    [-25, 25],
+]
 
 
 def test_raw_urdf_parses_without_the_texture_fix():
@@ -37,8 +57,9 @@ def test_loads_ten_revolute_joints(side):
     assert robot.root_link == "base_link" and robot.end_link == f"{side[0]}_hand"
     assert robot.joint_types == ["revolute"] * 10
     assert robot.joint_names == [n.replace("l_", f"{side[0]}_", 1) for n in LEFT]
-    torch.testing.assert_close(robot.joint_limits, torch.tensor(LIMITS_DEG, dtype=torch.float64).deg2rad(),
-                               atol=1e-4, rtol=0)  # the URDF's radians, to 0.006 deg
+    torch.testing.assert_close(
+        robot.joint_limits, torch.tensor(LIMITS_DEG, dtype=torch.float64).deg2rad(), atol=1e-4, rtol=0
+    )  # the URDF's radians, to 0.006 deg
     arm = icub_arm(side, torso=False, dtype=torch.float64)
     assert arm.dof == 7 and arm.root_link == "chest" and arm.joint_names == robot.joint_names[3:]
 

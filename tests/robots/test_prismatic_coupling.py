@@ -1,4 +1,5 @@
 """Prismatic joints and mimic coupling: which kinds a KBM needs, and what it can represent exactly."""
+
 import pytest
 import torch
 
@@ -13,25 +14,31 @@ def _urdf(joints):
     links = sorted({l for j in joints for l in (j[2], j[3])})
     body = "".join(f'<link name="{l}"/>' for l in links)
     for name, kind, parent, child, xyz, axis, extra in joints:
-        body += (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-                 f'<origin xyz="{xyz}" rpy="0.1 0.2 0.3"/><axis xyz="{axis}"/>'
-                 f'<limit lower="-0.4" upper="0.6" effort="1" velocity="1"/>{extra}</joint>')
+        body += (
+            f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{xyz}" rpy="0.1 0.2 0.3"/><axis xyz="{axis}"/>'
+            f'<limit lower="-0.4" upper="0.6" effort="1" velocity="1"/>{extra}</joint>'
+        )
     return f'<?xml version="1.0"?><robot name="t">{body}</robot>'
 
 
 # s1 drives two prismatic path joints (s2 mimics it at 0.5 x + 0.1): still affine in s1.
-PRISMATIC_MIMIC = _urdf([
-    ("s1", "prismatic", "base", "a", "0 0 0.3", "1 0 0", ""),
-    ("r", "revolute", "a", "b", "0.2 0 0", "0 0 1", ""),
-    ("s2", "prismatic", "b", "c", "0.1 0 0", "0 1 0", '<mimic joint="s1" multiplier="0.5" offset="0.1"/>'),
-    ("tool", "fixed", "c", "t", "0 0.05 0.02", "1 0 0", ""),
-])
+PRISMATIC_MIMIC = _urdf(
+    [
+        ("s1", "prismatic", "base", "a", "0 0 0.3", "1 0 0", ""),
+        ("r", "revolute", "a", "b", "0.2 0 0", "0 0 1", ""),
+        ("s2", "prismatic", "b", "c", "0.1 0 0", "0 1 0", '<mimic joint="s1" multiplier="0.5" offset="0.1"/>'),
+        ("tool", "fixed", "c", "t", "0 0.05 0.02", "1 0 0", ""),
+    ]
+)
 
 # r drives itself and a prismatic mimic: the pose has terms q cos q, no KBM basis holds them.
-MIXED_MIMIC = _urdf([
-    ("r", "revolute", "base", "a", "0 0 0.3", "0 0 1", ""),
-    ("s", "prismatic", "a", "b", "0.2 0 0", "1 0 0", '<mimic joint="r" multiplier="0.3" offset="0"/>'),
-])
+MIXED_MIMIC = _urdf(
+    [
+        ("r", "revolute", "base", "a", "0 0 0.3", "0 0 1", ""),
+        ("s", "prismatic", "a", "b", "0.2 0 0", "1 0 0", '<mimic joint="r" multiplier="0.3" offset="0"/>'),
+    ]
+)
 
 
 def test_a_prismatic_source_of_prismatic_mimics_is_learned_exactly():

@@ -1,4 +1,5 @@
 """puma560(dof): FK and rigid-body dynamics equal roboticstoolbox's Puma560 (no friction, no motor inertia)."""
+
 import math
 
 import numpy as np
@@ -149,14 +150,16 @@ def test_tool_on_a_4_dof_arm_stays_attached():
     six = puma560(6, tool_mass=2.5, tool_offset=(0.0, 0.0, 0.05), dtype=torch.float64)
     q, qd, qdd = states(10, 4, seed=8)
     tau6 = six.inverse_dynamics(*(t64(x, 6) for x in (q, qd, qdd)))
-    torch.testing.assert_close(four.inverse_dynamics(*(t64(x, 4) for x in (q, qd, qdd))), tau6[:, :4], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(
+        four.inverse_dynamics(*(t64(x, 4) for x in (q, qd, qdd))), tau6[:, :4], rtol=1e-12, atol=1e-12
+    )
 
 
 def test_urdf_text_is_cached_and_has_inertias():
     assert puma560_urdf(4) is puma560_urdf(4, 0.0, [0, 0, 0])
     text = puma560_urdf(4)
     assert text.count("<inertial>") == 6 and text.count('type="revolute"') == 4 and text.count('type="fixed"') == 3
-    assert "<link name=\"tool\">" not in text and "<link name=\"tool\">" in puma560_urdf(4, 2.5)
+    assert '<link name="tool">' not in text and '<link name="tool">' in puma560_urdf(4, 2.5)
 
 
 @pytest.mark.parametrize(

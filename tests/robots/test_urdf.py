@@ -1,4 +1,5 @@
 """URDF robots: float64 FK against an independent reference, pytorch-kinematics, autograd, Panda."""
+
 import math
 import pathlib
 import xml.etree.ElementTree as ET
@@ -72,9 +73,15 @@ def reference_fk(urdf_text, end, root, theta):
         o = joint.find("origin")
         xyz = [float(v) for v in (o.get("xyz") if o is not None else "0 0 0").split()]
         r, p, y = [float(v) for v in (o.get("rpy") if o is not None else "0 0 0").split()]
-        rx = torch.tensor([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]], dtype=torch.float64)
-        ry = torch.tensor([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]], dtype=torch.float64)
-        rz = torch.tensor([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]], dtype=torch.float64)
+        rx = torch.tensor(
+            [[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]], dtype=torch.float64
+        )
+        ry = torch.tensor(
+            [[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]], dtype=torch.float64
+        )
+        rz = torch.tensor(
+            [[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]], dtype=torch.float64
+        )
         f = torch.eye(4, dtype=torch.float64)
         f[:3, :3], f[:3, 3] = rz @ ry @ rx, torch.tensor(xyz, dtype=torch.float64)
         t = t @ f
@@ -86,7 +93,9 @@ def reference_fk(urdf_text, end, root, theta):
         if joint.get("type") == "prismatic":
             m[:3, 3] = axis * theta[k]
         else:
-            w = torch.tensor([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], dtype=torch.float64)
+            w = torch.tensor(
+                [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], dtype=torch.float64
+            )
             m[:3, :3] = torch.linalg.matrix_exp(w * theta[k])
         t = t @ m
         k += 1
@@ -126,7 +135,9 @@ def test_fk_float64_exact_against_reference(robot64, batch):
 
 def test_root_defaults_to_urdf_root(robot64):
     theta = random_theta((6,), torch.float64)
-    torch.testing.assert_close(from_urdf(TEST_URDF, "tool", dtype=torch.float64).pose(theta), robot64.pose(theta), atol=0, rtol=0)
+    torch.testing.assert_close(
+        from_urdf(TEST_URDF, "tool", dtype=torch.float64).pose(theta), robot64.pose(theta), atol=0, rtol=0
+    )
 
 
 def test_sub_chain_between_inner_links():
@@ -232,14 +243,18 @@ def test_missing_axis_defaults_to_x_as_in_the_urdf_spec():
     text = """<robot name="r"><link name="a"/><link name="b"/>
       <joint name="j" type="continuous"><parent link="a"/><child link="b"/></joint></robot>"""
     robot = from_urdf(text, "b", dtype=torch.float64)
-    torch.testing.assert_close(robot.pose_jacobian(torch.zeros(1, dtype=torch.float64))[3:, 0],
-                               torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        robot.pose_jacobian(torch.zeros(1, dtype=torch.float64))[3:, 0],
+        torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64),
+    )
     torch.testing.assert_close(robot.joint_limits, torch.tensor([[-math.pi, math.pi]], dtype=torch.float64))
 
 
 # ----------------------------------------------------------------------------- bad inputs
 def test_wrong_dof_message(robot64):
-    with pytest.raises(ValueError, match=r"^expected theta of shape \(\.\.\., 5\) \(joint angles in radians\), got \(128, 7\)$"):
+    with pytest.raises(
+        ValueError, match=r"^expected theta of shape \(\.\.\., 5\) \(joint angles in radians\), got \(128, 7\)$"
+    ):
         robot64.pose(torch.zeros(128, 7, dtype=torch.float64))
     with pytest.raises(ValueError, match=r"expected theta of shape \(\.\.\., 5\).*got \(\)"):
         robot64.pose_jacobian(torch.tensor(0.0, dtype=torch.float64))
@@ -258,15 +273,20 @@ def test_dtype_mix(robot64):
         robot64.pose(torch.zeros(DOF, dtype=torch.float32))
 
 
-@pytest.mark.parametrize("text, message", [
-    ("<robot><link name='a'>", r"not well-formed XML"),
-    ("<foo><link name='a'/></foo>", r"root element is <robot>, got <foo>"),
-    ("<robot name='r'/>", r"no <link> elements"),
-    ("<robot name='r'><link name='a'/><joint name='j' type='weird'><parent link='a'/><child link='b'/></joint></robot>",
-     r"could not parse the URDF.*weird"),
-    ("not a urdf", r"neither XML text .* nor an existing file"),
-    (b"\x00\x01", r"not well-formed XML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("<robot><link name='a'>", r"not well-formed XML"),
+        ("<foo><link name='a'/></foo>", r"root element is <robot>, got <foo>"),
+        ("<robot name='r'/>", r"no <link> elements"),
+        (
+            "<robot name='r'><link name='a'/><joint name='j' type='weird'><parent link='a'/><child link='b'/></joint></robot>",
+            r"could not parse the URDF.*weird",
+        ),
+        ("not a urdf", r"neither XML text .* nor an existing file"),
+        (b"\x00\x01", r"not well-formed XML"),
+    ],
+)
 def test_malformed_urdf(text, message):
     with pytest.raises(ValueError, match=message):
         from_urdf(text, "a")
@@ -280,7 +300,9 @@ def test_missing_file():
 
 
 def test_unknown_links_list_available_names():
-    with pytest.raises(ValueError, match=r"end_link 'hand' is not a link of this URDF; available links: \['base', 'l1',"):
+    with pytest.raises(
+        ValueError, match=r"end_link 'hand' is not a link of this URDF; available links: \['base', 'l1',"
+    ):
         from_urdf(TEST_URDF, "hand")
     with pytest.raises(ValueError, match=r"root_link 'world' is not a link"):
         from_urdf(TEST_URDF, "tool", "world")
@@ -298,8 +320,15 @@ def test_unsupported_joint_type_on_path():
 
 
 # ---------------------------------------------------------------------------------- Panda
-PANDA_LIMITS = [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
-                (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
+PANDA_LIMITS = [
+    (-2.8973, 2.8973),
+    (-1.7628, 1.7628),
+    (-2.8973, 2.8973),
+    (-3.0718, -0.0698),
+    (-2.8973, 2.8973),
+    (-0.0175, 3.7525),
+    (-2.8973, 2.8973),
+]
 
 
 def panda_urdf() -> pathlib.Path:
@@ -330,11 +359,16 @@ def test_panda_float64_reference_and_rest_pose():
     text = path.read_text()
     theta = random_theta((3,), torch.float64, seed=12, dof=7)
     for q in theta:
-        torch.testing.assert_close(robot.pose(q), reference_fk(text, "panda_link8", "panda_link0", q), atol=1e-12, rtol=0)
+        torch.testing.assert_close(
+            robot.pose(q), reference_fk(text, "panda_link8", "panda_link0", q), atol=1e-12, rtol=0
+        )
     # Rest pose from the file: z = 0.333 + 0.316 + 0.384 - 0.107, x = 0.088.
-    torch.testing.assert_close(robot.position(torch.zeros(7, dtype=torch.float64)),
-                               torch.tensor([0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], dtype=torch.float64),
-                               atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        robot.position(torch.zeros(7, dtype=torch.float64)),
+        torch.tensor([0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], dtype=torch.float64),
+        atol=1e-12,
+        rtol=0,
+    )
 
 
 def test_panda_helper_matches_from_urdf():

@@ -5,6 +5,7 @@ gives the placement of every leaf link; ``Robot(path, leaf)`` must reproduce it 
 (Pinocchio's path set through ``robot.coupling``), or refuse the chain with a ValueError that names what it
 lacks (a floating/planar joint, a mimic of a joint that does not exist). Run with ``-s`` for the counts.
 """
+
 import collections
 import math
 

@@ -1,4 +1,5 @@
 """Our lxml URDF reader: ignores non-kinematic elements, explicit parser, clear errors (issue 13 items 5, 6)."""
+
 import math
 
 import pytest
@@ -17,8 +18,10 @@ def urdf(joints, links=("a", "b", "c")):
 
 def joint(name="j1", parent="a", child="b", kind="revolute", origin="", axis="0 0 1", limit='lower="-1" upper="1"'):
     lim = "" if limit is None else f'<limit {limit} effort="1" velocity="1"/>'
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            f'{origin}<axis xyz="{axis}"/>{lim}</joint>')
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'{origin}<axis xyz="{axis}"/>{lim}</joint>'
+    )
 
 
 GOOD = urdf(joint() + joint("j2", "b", "c"))
@@ -31,7 +34,9 @@ def test_non_kinematic_elements_are_ignored_silently(recwarn, capfd):
       <gazebo reference="b"><joint name="fake"/></gazebo>
       <ros2_control name="x"/><sensor name="s"/><foo:bar xmlns:foo="urn:x"/>"""
     text = GOOD.replace("</robot>", extras + "</robot>").replace(
-        '<link name="b"/>', '<link name="b"><visual><geometry><mesh/></geometry><material name="q"><texture/></material></visual></link>')
+        '<link name="b"/>',
+        '<link name="b"><visual><geometry><mesh/></geometry><material name="q"><texture/></material></visual></link>',
+    )
     robot = from_urdf(text, "c", dtype=torch.float64)
     assert robot.joint_names == ["j1", "j2"]
     assert robot.chain.n_joints == 2  # pytorch-kinematics gets the stripped document
@@ -50,8 +55,7 @@ def test_stripped_document_keeps_links_joints_and_inertials():
 def test_urdf_entities_are_not_resolved(tmp_path):
     secret = tmp_path / "secret.txt"
     secret.write_text("0 0 1")
-    text = (f'<?xml version="1.0"?><!DOCTYPE robot [<!ENTITY ax SYSTEM "file://{secret}">]>'
-            + urdf(joint(axis="&ax;")))
+    text = f'<?xml version="1.0"?><!DOCTYPE robot [<!ENTITY ax SYSTEM "file://{secret}">]>' + urdf(joint(axis="&ax;"))
     # resolve_entities=False: an external entity is never read from disk; libxml2 refuses it in an attribute
     with pytest.raises(ValueError, match=r"not well-formed XML: Attribute references external entity 'ax'"):
         from_urdf(text.encode(), "b")
@@ -116,7 +120,9 @@ def test_urdf_rejects_missing_links():
 
 
 def test_urdf_rejects_unknown_joint_type():
-    with pytest.raises(ValueError, match=r"joint 'j1' has type 'hinge'; expected one of revolute, continuous, prismatic"):
+    with pytest.raises(
+        ValueError, match=r"joint 'j1' has type 'hinge'; expected one of revolute, continuous, prismatic"
+    ):
         from_urdf(urdf(joint(kind="hinge")), "b")
 
 
@@ -129,6 +135,6 @@ def test_urdf_needs_a_unique_root_without_root_link():
 
 def test_limit_defaults():
     # <limit> without lower/upper: the URDF default 0; no <limit>: [-pi, pi]; continuous: [-pi, pi]
-    text = urdf(joint(limit='') + joint("j2", "b", "c", limit=None))
+    text = urdf(joint(limit="") + joint("j2", "b", "c", limit=None))
     robot = from_urdf(text, "c", dtype=torch.float64)
     torch.testing.assert_close(robot.joint_limits, torch.tensor([[0.0, 0.0], [-math.pi, math.pi]], dtype=torch.float64))

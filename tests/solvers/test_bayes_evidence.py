@@ -3,6 +3,7 @@
 tolerance and the gradient, which made KBM.fit(method="bayes") depend on the targets' units at the
 1e-3 level (test_reliability_kbm case 11). Evaluated from a reference point, differences of the
 evidence are exact to rounding: checked against 60-digit arithmetic (mpmath)."""
+
 import pytest
 import torch
 
@@ -37,17 +38,21 @@ def mp_log_evidence(stats, hyper, mpmath):
         h = mpmath.matrix(stats.moment[:, o].tolist())
         quad = mpmath.mpf(float(stats.sq[o])) / nz**2 - (h.T * mpmath.lu_solve(a, h))[0] / nz**4
         logdet_prior = p * mpmath.log(s) + sum(mpmath.log(mpmath.mpf(v)) for v in shape)
-        total += -(quad + mpmath.log(mpmath.det(a)) + logdet_prior + stats.count * mpmath.log(2 * mpmath.pi * nz**2)) / 2
+        total += (
+            -(quad + mpmath.log(mpmath.det(a)) + logdet_prior + stats.count * mpmath.log(2 * mpmath.pi * nz**2)) / 2
+        )
     return total
 
 
 def test_reference_form_equals_plain_form_where_that_is_accurate():
     stats = noiseless_statistics()
-    hyper = BayesHyper(torch.tensor([0.7, 1.1], dtype=F64), torch.full((3,), 0.2, dtype=F64),
-                       torch.full((3,), 0.05, dtype=F64))  # noise 5% of the RMS: no cancellation
+    hyper = BayesHyper(
+        torch.tensor([0.7, 1.1], dtype=F64), torch.full((3,), 0.2, dtype=F64), torch.full((3,), 0.05, dtype=F64)
+    )  # noise 5% of the RMS: no cancellation
     ref = evidence_reference(stats, BayesHyper(hyper.ratio, hyper.scale, torch.full((3,), 1e-6, dtype=F64)))
-    torch.testing.assert_close(log_evidence(stats, hyper, reference=ref), log_evidence(stats, hyper),
-                               rtol=1e-12, atol=1e-9)
+    torch.testing.assert_close(
+        log_evidence(stats, hyper, reference=ref), log_evidence(stats, hyper), rtol=1e-12, atol=1e-9
+    )
 
 
 def test_evidence_differences_at_the_noise_floor_are_exact():
@@ -62,7 +67,9 @@ def test_evidence_differences_at_the_noise_floor_are_exact():
     plain = float(log_evidence(stats, other).sum() - log_evidence(stats, base).sum())
     # L-BFGS stops on changes below 1e-2 nats and needs gradients: the evaluation must be far finer
     assert abs(with_ref - exact) < 1e-6, (with_ref, exact)
-    print(f"difference {exact:.3e} nats: with reference off by {abs(with_ref - exact):.1e}, plain by {abs(plain - exact):.1e}")
+    print(
+        f"difference {exact:.3e} nats: with reference off by {abs(with_ref - exact):.1e}, plain by {abs(plain - exact):.1e}"
+    )
 
 
 def test_reference_is_none_when_not_positive_definite():

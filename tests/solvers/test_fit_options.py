@@ -1,6 +1,7 @@
 """KBM fit options from one table (solvers/fit_options.py), against the hand-written sequence of checks
 that KBM.fit ran before (kept here as the slow, obvious reference): every combination of options
 gives the same error (type and message) or the same resolved options."""
+
 import itertools
 import math
 
@@ -11,8 +12,9 @@ from kbm_torch.solvers.fit_options import FIT_OPTIONS, check_fit_options, fit_ro
 from kbm_torch.solvers.robust import check_robust_options
 
 
-def reference_checks(method, ridge, ridge_space, e_max, hyper, prior_mean, symmetry_weight, init, max_iter, tol,
-                     loss, loss_scale):
+def reference_checks(
+    method, ridge, ridge_space, e_max, hyper, prior_mean, symmetry_weight, init, max_iter, tol, loss, loss_scale
+):
     """KBM.fit's checks as they were written out by hand (the model's checks left out)."""
     if method not in ("lstsq", "pls", "bayes", "symmetry"):
         raise ValueError(f"method must be one of {('lstsq', 'pls', 'bayes', 'symmetry')}, got {method!r}")
@@ -22,10 +24,15 @@ def reference_checks(method, ridge, ridge_space, e_max, hyper, prior_mean, symme
         raise ValueError(f"loss={loss!r} applies to method='lstsq' without ridge, got method={method!r}, ridge={ridge}")
     if method == "symmetry":
         if ridge != 0 or e_max is not None or hyper is not None or prior_mean is not None:
-            raise ValueError("method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises")
-        return dict(symmetry_weight=1.0 if symmetry_weight is None else symmetry_weight,
-                    init="lstsq" if init is None else init, max_iter=150 if max_iter is None else max_iter,
-                    tol=1e-10 if tol is None else tol)
+            raise ValueError(
+                "method='symmetry' takes no ridge / e_max / hyper / prior_mean: the symmetry term regularises"
+            )
+        return dict(
+            symmetry_weight=1.0 if symmetry_weight is None else symmetry_weight,
+            init="lstsq" if init is None else init,
+            max_iter=150 if max_iter is None else max_iter,
+            tol=1e-10 if tol is None else tol,
+        )
     options = dict(symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol)
     if robust:
         options = dict(symmetry_weight=symmetry_weight, init=init)
@@ -104,15 +111,18 @@ def test_every_option_is_in_the_table_and_the_signature():
         assert name in doc.split("Args:")[1], f"{name} is not listed under Args"
 
 
-@pytest.mark.parametrize("kw,route", [
-    (dict(method="lstsq", loss="squared", ridge=0.0, n=10, n_parameters=27), "min_norm"),
-    (dict(method="lstsq", loss="squared", ridge=0.0, n=27, n_parameters=27), "refined"),
-    (dict(method="lstsq", loss="squared", ridge=1.0, n=10, n_parameters=27), "statistics"),
-    (dict(method="lstsq", loss="huber", ridge=0.0, n=10, n_parameters=27), "robust"),
-    (dict(method="pls", loss="squared", ridge=0.0, n=100, n_parameters=27), "statistics"),
-    (dict(method="bayes", loss="squared", ridge=0.0, n=5, n_parameters=27), "statistics"),
-    (dict(method="symmetry", loss="squared", ridge=0.0, n=5, n_parameters=27), "symmetry"),
-])
+@pytest.mark.parametrize(
+    "kw,route",
+    [
+        (dict(method="lstsq", loss="squared", ridge=0.0, n=10, n_parameters=27), "min_norm"),
+        (dict(method="lstsq", loss="squared", ridge=0.0, n=27, n_parameters=27), "refined"),
+        (dict(method="lstsq", loss="squared", ridge=1.0, n=10, n_parameters=27), "statistics"),
+        (dict(method="lstsq", loss="huber", ridge=0.0, n=10, n_parameters=27), "robust"),
+        (dict(method="pls", loss="squared", ridge=0.0, n=100, n_parameters=27), "statistics"),
+        (dict(method="bayes", loss="squared", ridge=0.0, n=5, n_parameters=27), "statistics"),
+        (dict(method="symmetry", loss="squared", ridge=0.0, n=5, n_parameters=27), "symmetry"),
+    ],
+)
 def test_fit_route(kw, route):
     method = kw.pop("method")
     assert fit_route(method, **kw) == route

@@ -28,7 +28,9 @@ def nipals_reference(w0, x0, k_max):
 
 def problem(gen, n=80, p=8):
     f = torch.rand(n, p, generator=gen, dtype=torch.float64)
-    x = f @ torch.randn(p, 2, generator=gen, dtype=torch.float64) + 0.1 * torch.randn(n, 2, generator=gen, dtype=torch.float64)
+    x = f @ torch.randn(p, 2, generator=gen, dtype=torch.float64) + 0.1 * torch.randn(
+        n, 2, generator=gen, dtype=torch.float64
+    )
     return f, x
 
 

@@ -4,6 +4,7 @@ Plain exponential forgetting divided the covariance by lambda every sample; afte
 lambda = 0.5 the predictions were NaN, at 0.9 / 6000 updates the predictive std was 1e126 m and the
 smallest posterior variance -7e254. Stabilised forgetting keeps the covariance below the prior's.
 """
+
 import math
 
 import pytest
@@ -107,7 +108,11 @@ def test_rls_no_forgetting_per_sample_and_block_equal_batch(arm_data):
     th, x, _ = arm_data
     hyper = BayesHyper(torch.ones(3, dtype=F64), torch.full((3,), 0.1, dtype=F64), torch.full((3,), 1e-3, dtype=F64))
     batch = KBM(3, 3, dtype=F64).fit(th, x, method="bayes", hyper=hyper)
-    block = KBM(3, 3, dtype=F64).fit(th[:50], x[:50], method="bayes", hyper=hyper).partial_fit(th[50:], x[50:], method="rls")
+    block = (
+        KBM(3, 3, dtype=F64)
+        .fit(th[:50], x[:50], method="bayes", hyper=hyper)
+        .partial_fit(th[50:], x[50:], method="rls")
+    )
     per = KBM(3, 3, dtype=F64).fit(th[:50], x[:50], method="bayes", hyper=hyper)
     for i in range(50, 200, 10):
         per.partial_fit(th[i : i + 10], x[i : i + 10], method="rls")

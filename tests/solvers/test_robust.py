@@ -1,4 +1,5 @@
 """Robust fitting (issue 13): IRLS with Huber / Tukey on streamed statistics, clipped NLMS."""
+
 import math
 import warnings
 
@@ -217,8 +218,9 @@ def test_kbm_fit_huber_and_tukey_resist_outliers(gen):
         assert err(m) < 2 * clean < plain / 10
         assert m.fit_info_.method == "irls" and m.fit_info_.weights.shape == (300,)
     huge = KBM(3, 3, dtype=F64).fit(theta, x, loss="huber", loss_scale=1e9)
-    torch.testing.assert_close(huge.control_points, KBM(3, 3, dtype=F64).fit(theta, x).control_points,
-                               rtol=1e-7, atol=1e-8)
+    torch.testing.assert_close(
+        huge.control_points, KBM(3, 3, dtype=F64).fit(theta, x).control_points, rtol=1e-7, atol=1e-8
+    )
 
 
 def test_kbm_fit_robust_chunked_equals_one_chunk(gen, monkeypatch):

@@ -13,7 +13,7 @@ def test_matches_lstsq_for_any_chunking(gen):
     for step in (1, 6, 33, 100):
         qr = StreamingQR(7, 2)
         for s in range(0, 100, step):
-            qr.update(f[s:s + step], x[s:s + step])
+            qr.update(f[s : s + step], x[s : s + step])
         w, info = qr.solve()
         assert info.method == "qr"
         assert torch.allclose(w, want, atol=1e-12)
@@ -96,7 +96,7 @@ def test_buffered_blocks_equal_one_factorisation(gen):
     for block in (1, 7, 64, 1000):
         qr = StreamingQR(8, 1, block_rows=block)
         for s in range(0, 300, 25):
-            qr.update(f[s:s + 25], x[s:s + 25])
+            qr.update(f[s : s + 25], x[s : s + 25])
         w, info = qr.solve()
         torch.testing.assert_close(w, want, atol=1e-12, rtol=0)
         torch.testing.assert_close(info.rms_residual, info_want.rms_residual, atol=1e-12, rtol=0)

@@ -1,4 +1,5 @@
 """Symmetry solver (thesis ch. 4.4): triangle index rule, residuals, Jacobian, LM steps."""
+
 import math
 
 import pytest
@@ -8,7 +9,13 @@ from kbm_torch import KBM, basis
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import from_dh, thesis_arm
 from kbm_torch.solvers import NormalEquations, SymmetryInfo, symmetry_fit, symmetry_objective
-from kbm_torch.solvers.symmetry import isosceles_triangles, net_triangles, shift_control_points, triangle_residual_jacobian, triangle_residuals
+from kbm_torch.solvers.symmetry import (
+    isosceles_triangles,
+    net_triangles,
+    shift_control_points,
+    triangle_residual_jacobian,
+    triangle_residuals,
+)
 
 F64 = torch.float64
 
@@ -57,7 +64,7 @@ def test_isosceles_triangle_count(dof):
     tri, joint = isosceles_triangles(dof)
     assert tri.shape == (3**dof - 2**dof, 3) and joint.shape == (3**dof - 2**dof,)
     # every triangle steps along its own joint's digit: b = a + 3**j, c = a + 2 * 3**j
-    step = 3 ** joints
+    step = 3**joints
     assert torch.equal(points[:, 1] - points[:, 0], step) and torch.equal(points[:, 2] - points[:, 1], step)
 
 

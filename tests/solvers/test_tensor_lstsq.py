@@ -1,6 +1,7 @@
 """The KBM's least-squares routes as pure functions (solvers/tensor_lstsq.py, design.py, whitening.py),
 each against an obvious reference: torch.linalg.lstsq / pinv, the unchunked loop, the (P, P) normal
 equations. The basis comes in as a callable, as a model passes it (``KBM._joint_basis``)."""
+
 import math
 import warnings
 
@@ -10,9 +11,17 @@ import torch
 from kbm_torch import basis
 from kbm_torch.exceptions import FitStatus, UnderdeterminedWarning
 from kbm_torch.robots import thesis_arm
-from kbm_torch.solvers import NormalEquations, StreamingQR, TensorDesign, min_norm_lstsq, refined_lstsq, solve_qr, solve_statistics
-from kbm_torch.solvers.whitening import circle_maps, whitening_maps
+from kbm_torch.solvers import (
+    NormalEquations,
+    StreamingQR,
+    TensorDesign,
+    min_norm_lstsq,
+    refined_lstsq,
+    solve_qr,
+    solve_statistics,
+)
 from kbm_torch.solvers.tensor_lstsq import coordinates_to_control_points, linear_init
+from kbm_torch.solvers.whitening import circle_maps, whitening_maps
 
 F64 = torch.float64
 
@@ -97,8 +106,15 @@ def test_qr_and_normal_equation_routes_agree(gen, ridge, space):
     design = TensorDesign(theta, x, joint_basis, 27)
     qr = design.accumulate(circle_maps(3), StreamingQR(27, 3, dtype=F64))
     v_qr, c_qr, info_qr = solve_qr(qr, ridge=ridge, ridge_space=space, matrices=mats, feature_map=wmap)
-    v_ne, c_ne, info_ne = solve_statistics(stats_of(design, wmap), method="lstsq", ridge=ridge, ridge_space=space,
-                                           e_max=None, matrices=mats, feature_map=wmap)
+    v_ne, c_ne, info_ne = solve_statistics(
+        stats_of(design, wmap),
+        method="lstsq",
+        ridge=ridge,
+        ridge_space=space,
+        e_max=None,
+        matrices=mats,
+        feature_map=wmap,
+    )
     cp_qr = coordinates_to_control_points(v_qr, c_qr, mats)
     cp_ne = coordinates_to_control_points(v_ne, c_ne, mats)
     torch.testing.assert_close(cp_qr, cp_ne, rtol=0, atol=1e-6 * float(cp_ne.abs().max()))

@@ -1,5 +1,6 @@
 """Every notebook's code cells run top to bottom (outputs are not stored, so nothing can go stale), and
 each notebook's numbers say what its text says."""
+
 import glob
 import importlib.util
 import json
@@ -104,8 +105,11 @@ def check_dynamics(scope, out):
         assert e[-1] < 1e-4
     assert "against torques of about 50 N m" in text and 40 < tau_max[-1] < 65
     assert "From s = 1.5 on, the serial DBM" in text and "has the smallest error of the three" in text
-    assert all(err["serial DBM"][i] < min(err["thesis DBM"][i], err["Lagrangian DBM"][i])
-               for i, s in enumerate(factors) if s >= 1.5)
+    assert all(
+        err["serial DBM"][i] < min(err["thesis DBM"][i], err["Lagrangian DBM"][i])
+        for i, s in enumerate(factors)
+        if s >= 1.5
+    )
     assert "from s = 2.5 on its worst error is more than 40 % of the largest torque" in text
     assert all(err["MLP 2x128"][i] > 0.4 * tau_max[i] for i, s in enumerate(factors) if s >= 2.5)
     assert scope["ax_s"].get_yscale() == "log" and len(scope["ax_s"].lines) == 5

@@ -1,4 +1,5 @@
 """The main job runs end to end and its numbers say what the README says they say."""
+
 import json
 import math
 import os
@@ -67,8 +68,14 @@ def test_readme_quickstart_has_two_single_line_bash_commands():
 
 def test_train_wrapper_runs_the_packaged_main_job(tmp_path):
     """``python train/quickstart.py`` from a clone is the same program as ``kbm quickstart``, from any directory."""
-    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "quickstart.py"), "--help"], cwd=tmp_path,
-                         capture_output=True, text=True, check=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "train", "quickstart.py"), "--help"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
     assert res.stdout.startswith("usage: kbm quickstart") and "--mlp-seconds" in res.stdout
 
 

@@ -9,6 +9,7 @@ thesis's own statements about the figure) and ``<out>/<name>.png``::
 ``train/make_results.py`` turns the JSON files into ``train/RESULTS.md`` with :func:`compare`.
 matplotlib is imported only to draw the figures.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -33,15 +34,39 @@ EXPERIMENTS = {
     "fig6_7a": ("fig6_7", "LLMS vs PLS-1 (e_max = 0 and 38 mm) vs samples, sigma = 3 deg"),
     "fig6_7b": ("fig6_7", "PLS-1 with e_max from the data vs joint noise, delta = 45 deg"),
     "fig6_8": ("fig6_8", "NLMS adapting the tool-less model to a 200 mm tool, several delta, and mini-batches"),
-    "fig6_9a": ("fig6_9", "DBM(4) LLMS on the PUMA-560: torque error vs samples, 5 % torque noise, interpolation and extrapolation"),
+    "fig6_9a": (
+        "fig6_9",
+        "DBM(4) LLMS on the PUMA-560: torque error vs samples, 5 % torque noise, interpolation and extrapolation",
+    ),
     "fig6_9b": ("fig6_9", "DBM(4) LLMS on the PUMA-560: torque error vs torque noise (0-5 %) for fixed sample counts"),
-    "fig6_10": ("fig6_10", "NLMS adapting the tool-less DBM(4) to a 2.5 kg tool along the figure-eight trajectory, four learn rates"),
-    "fig6_11": ("fig6_11", "Table 6.1: samples for given precisions with and without the (4, 4) decomposition, 8-dof arm, KBM and PSOM"),
-    "fig6_13": ("fig6_13", "12-dof arm with a triple decomposition (4, 4, 4): KBM and PSOM parts, a single KBM not fittable"),
-    "fig6_15": ("fig6_15", "NLMS adaptation of a (4, 4) decomposition vs a single KBM to a 400 mm last link and a +10 deg joint shift; only n1 / only n2"),
-    "dbm_structures": ("dbm_structures", "Beyond the thesis: full (Table 3.1), serial and Lagrangian DBM structures on the Fig. 6.9a setup, error vs samples at 0 and 5 % noise, parameter counts dof 1-7"),
-    "icub_decomposition": ("icub_decomposition", "iCub torso + arm (10 dof, URDF) learned from end-effector poses by a (3, 3, 4) decomposition"),
-    "reaching": ("reaching", "Beyond the thesis: Panda reaching targets by IK on its learned model, updated after every reach, with an unknown 150 mm tool (+3 deg joint offsets)"),
+    "fig6_10": (
+        "fig6_10",
+        "NLMS adapting the tool-less DBM(4) to a 2.5 kg tool along the figure-eight trajectory, four learn rates",
+    ),
+    "fig6_11": (
+        "fig6_11",
+        "Table 6.1: samples for given precisions with and without the (4, 4) decomposition, 8-dof arm, KBM and PSOM",
+    ),
+    "fig6_13": (
+        "fig6_13",
+        "12-dof arm with a triple decomposition (4, 4, 4): KBM and PSOM parts, a single KBM not fittable",
+    ),
+    "fig6_15": (
+        "fig6_15",
+        "NLMS adaptation of a (4, 4) decomposition vs a single KBM to a 400 mm last link and a +10 deg joint shift; only n1 / only n2",
+    ),
+    "dbm_structures": (
+        "dbm_structures",
+        "Beyond the thesis: full (Table 3.1), serial and Lagrangian DBM structures on the Fig. 6.9a setup, error vs samples at 0 and 5 % noise, parameter counts dof 1-7",
+    ),
+    "icub_decomposition": (
+        "icub_decomposition",
+        "iCub torso + arm (10 dof, URDF) learned from end-effector poses by a (3, 3, 4) decomposition",
+    ),
+    "reaching": (
+        "reaching",
+        "Beyond the thesis: Panda reaching targets by IK on its learned model, updated after every reach, with an unknown 150 mm tool (+3 deg joint offsets)",
+    ),
 }
 DEFAULT_OUT = os.path.join("train", "results")
 
@@ -53,7 +78,9 @@ def names() -> list[str]:
 
 def _module(name: str):
     if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)} (kbm reproduce --list)")
+        raise ValueError(
+            f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)} (kbm reproduce --list)"
+        )
     return importlib.import_module(f".{EXPERIMENTS[name][0]}", __name__)
 
 
@@ -163,10 +190,20 @@ def _environment() -> dict:
     # working tree); a kbm_torch installed outside this checkout is not asked about
     top = git("rev-parse", "--show-toplevel").strip()
     paths = [p for p in (library, here) if top and os.path.commonpath([top, os.path.realpath(p)]) == top]
-    dirty = [line[3:] for line in git("status", "--porcelain", "--", *paths).splitlines()
-             if line[3:].endswith(".py")] if commit and paths else []
-    return {"kbm_torch": kbm_torch.__version__, "git_commit": commit, "uncommitted_changes": dirty, "torch": torch.__version__,
-            "torch_threads": 1, "dtype": "float64", "device": "cpu"}
+    dirty = (
+        [line[3:] for line in git("status", "--porcelain", "--", *paths).splitlines() if line[3:].endswith(".py")]
+        if commit and paths
+        else []
+    )
+    return {
+        "kbm_torch": kbm_torch.__version__,
+        "git_commit": commit,
+        "uncommitted_changes": dirty,
+        "torch": torch.__version__,
+        "torch_threads": 1,
+        "dtype": "float64",
+        "device": "cpu",
+    }
 
 
 __all__ = ["EXPERIMENTS", "DEFAULT_OUT", "names", "run", "replot", "compare", "command_line"]

@@ -7,6 +7,7 @@ only (eq. 6.4: the learner sees ``theta``, the positions are ``f(theta + e)``), 
 from ``Theta_intra(delta)`` (interpolation) and ``Theta_extra(delta)`` (eq. 6.5, extrapolation).
 Everything is float64 on the CPU.
 """
+
 from __future__ import annotations
 
 import json
@@ -146,7 +147,9 @@ def quiet_fit(model, theta: torch.Tensor, x: torch.Tensor, **kwargs) -> dict:
         warnings.simplefilter("always", RankDeficientWarning)
         model.fit(theta, x, **kwargs)
     info = getattr(model, "fit_info_", None)
-    kinds = sorted({w.category.__name__ for w in caught if issubclass(w.category, (UnderdeterminedWarning, RankDeficientWarning))})
+    kinds = sorted(
+        {w.category.__name__ for w in caught if issubclass(w.category, (UnderdeterminedWarning, RankDeficientWarning))}
+    )
     for w in caught:  # anything else is not ours to swallow
         if not issubclass(w.category, (UnderdeterminedWarning, RankDeficientWarning)):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
@@ -215,8 +218,17 @@ def save_figure(fig, path: str, *, rect=(0, 0, 1, 1)) -> None:
 SAMPLE_TICKS = (100, 200, 500, 729, 1000, 2000, 5000, 10000)
 
 
-def finish_axes(ax, *, xlabel: str, ylabel: str, title: str, logx: bool = False, logy: bool = True,
-                sample_ticks: bool = False, legend: bool = True) -> None:
+def finish_axes(
+    ax,
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    logx: bool = False,
+    logy: bool = True,
+    sample_ticks: bool = False,
+    legend: bool = True,
+) -> None:
     """Axis labels, log scales, grid and a compact legend; ``sample_ticks`` labels a log axis of
     sample counts at round numbers and 729 = 3^6."""
     if logx:

@@ -24,6 +24,7 @@ alone decides ``M``. The model's parts are projected onto SO(3) before composing
 update, when every part learns, :meth:`rigidify` therefore moves the parts to the rigid member of
 their family, which changes no prediction of the unprojected product.
 """
+
 from __future__ import annotations
 
 import torch
@@ -63,9 +64,13 @@ class CompositeGaussian:
         self.model = model
         m = model.n_parts
         eye = torch.eye(4, dtype=model.gauge_left.dtype, device=model.gauge_left.device)
-        if not (torch.equal(model.gauge_left, eye.expand_as(model.gauge_left))
-                and torch.equal(model.gauge_right, eye.expand_as(model.gauge_right))):
-            raise ValueError("CompositeGaussian needs the identity gauge (as after fit_independent): call model.reset_gauge()")
+        if not (
+            torch.equal(model.gauge_left, eye.expand_as(model.gauge_left))
+            and torch.equal(model.gauge_right, eye.expand_as(model.gauge_right))
+        ):
+            raise ValueError(
+                "CompositeGaussian needs the identity gauge (as after fit_independent): call model.reset_gauge()"
+            )
         self.parts = tuple(range(m)) if parts is None else tuple(p % m for p in parts)
         ref = model.reference
         self.blocks, coeffs, variances, start = [], [], [], 0
@@ -136,7 +141,9 @@ class CompositeGaussian:
         the current parts (for linear measurements, the RLS update of the Bayesian KBM)."""
         self.observe(theta, pose)
         pred, terms = self.predict_and_jacobian(theta.reshape(1, -1))
-        h = torch.cat([(t[0][None, :, None] * g[0][:, None, :]).reshape(FEATURES, -1) for t, g in terms], dim=1)  # (12, nx)
+        h = torch.cat(
+            [(t[0][None, :, None] * g[0][:, None, :]).reshape(FEATURES, -1) for t, g in terms], dim=1
+        )  # (12, nx)
         ph = self.cov @ h.T  # (nx, 12)
         s = h @ ph + torch.diag(self.noise_var)
         gain = torch.linalg.solve(s, ph.T).T  # (nx, 12)
@@ -169,7 +176,9 @@ class CompositeGaussian:
             left = torch.kron(mat, torch.eye(4, dtype=mat.dtype, device=mat.device))  # features of M [F | p]
             right = torch.eye(4, dtype=mat.dtype, device=mat.device)
             right[:3, :3] = inv
-            right = torch.kron(torch.eye(3, dtype=mat.dtype, device=mat.device), right.T.contiguous())  # of [F | p] diag(M^-1, 1)
+            right = torch.kron(
+                torch.eye(3, dtype=mat.dtype, device=mat.device), right.T.contiguous()
+            )  # of [F | p] diag(M^-1, 1)
             for j, a in ((i, left), (i - 1, right)):
                 sj, pj = blocks[j]
                 self.x[sj] = (self.x[sj].reshape(pj, FEATURES) @ a.T).reshape(-1)
@@ -178,7 +187,9 @@ class CompositeGaussian:
             for i, si, pi in self.blocks:
                 for j, sj, pj in self.blocks:
                     block = self.cov[si, sj].reshape(pi, FEATURES, pj, FEATURES)
-                    self.cov[si, sj] = torch.einsum("ab,pbqc,dc->paqd", maps[i], block, maps[j]).reshape(pi * FEATURES, pj * FEATURES)
+                    self.cov[si, sj] = torch.einsum("ab,pbqc,dc->paqd", maps[i], block, maps[j]).reshape(
+                        pi * FEATURES, pj * FEATURES
+                    )
 
     @torch.no_grad()
     def refit(self, iterations: int = 2) -> float:

@@ -3,9 +3,10 @@
 ``info`` holds JSON-able scalars only: the solver used, the warnings it raised (minimum-norm fits
 below the interpolation threshold), components or iterations, and the fit time in seconds.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from kbm_torch.models import KBM
 
@@ -54,9 +55,13 @@ def symmetry(*, weight: float, init: str, max_iter: int = 150):
         model = new_model()
         info = quiet_fit(model, ts.theta, ts.x, method="symmetry", symmetry_weight=weight, init=init, max_iter=max_iter)
         fi = model.fit_info_
-        info.update(iterations=int(getattr(fi, "iterations", -1)), converged=bool(getattr(fi, "converged", False)),
-                    reason=str(getattr(fi, "reason", "")), data_term=_scalar(getattr(fi, "data_term", None)),
-                    symmetry_term=_scalar(getattr(fi, "symmetry_term", None)))
+        info.update(
+            iterations=int(getattr(fi, "iterations", -1)),
+            converged=bool(getattr(fi, "converged", False)),
+            reason=str(getattr(fi, "reason", "")),
+            data_term=_scalar(getattr(fi, "data_term", None)),
+            symmetry_term=_scalar(getattr(fi, "symmetry_term", None)),
+        )
         history = list(getattr(fi, "history", []) or [])
         if history:
             info.update(objective_start=_scalar(history[0]), objective_end=_scalar(history[-1]))

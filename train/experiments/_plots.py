@@ -1,4 +1,5 @@
 """Plot pieces shared by the figures (matplotlib is imported by the caller via ``_common.pyplot``)."""
+
 from __future__ import annotations
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -6,8 +7,12 @@ COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:b
 
 def line_pair(ax, x, curves: dict, *, color, label: str, stat: str = "mean", marker: str = ".") -> None:
     """Interpolation (solid) and extrapolation (dashed) curves of one statistic."""
-    ax.plot(x, curves["interpolation"][stat], color=color, ls="-", marker=marker, ms=4, lw=1.4, label=f"{label}, interp.")
-    ax.plot(x, curves["extrapolation"][stat], color=color, ls="--", marker=marker, ms=4, lw=1.4, label=f"{label}, extrap.")
+    ax.plot(
+        x, curves["interpolation"][stat], color=color, ls="-", marker=marker, ms=4, lw=1.4, label=f"{label}, interp."
+    )
+    ax.plot(
+        x, curves["extrapolation"][stat], color=color, ls="--", marker=marker, ms=4, lw=1.4, label=f"{label}, extrap."
+    )
 
 
 def rep_band(ax, x, curve: dict, *, color, alpha: float = 0.15) -> None:
@@ -39,11 +44,19 @@ def noise_sweep_panels(plt, result: dict, learners: dict, *, title: str):
             curves = result["learners"][key][str(m)]
             shown = {t: {"mean": [curves[t]["mean"][i] for i in keep]} for t in ("interpolation", "extrapolation")}
             line_pair(ax, xs, shown, color=COLORS[j % len(COLORS)], label=f"m={m}")
-            zero += [curves[t]["mean"][i] for t in ("interpolation", "extrapolation") for i, s in enumerate(sig) if s == 0]
+            zero += [
+                curves[t]["mean"][i] for t in ("interpolation", "extrapolation") for i, s in enumerate(sig) if s == 0
+            ]
         noise_line(ax, xs, [result["noise"]["mean"][i] for i in keep])
         if zero:
-            ax.text(0.02, 0.97, f"sigma = 0 (not drawn): mean errors <= {max(zero):.1g} mm", transform=ax.transAxes,
-                    fontsize=7, va="top")
+            ax.text(
+                0.02,
+                0.97,
+                f"sigma = 0 (not drawn): mean errors <= {max(zero):.1g} mm",
+                transform=ax.transAxes,
+                fontsize=7,
+                va="top",
+            )
         ax.set_yscale("log")
         ax.set_xlabel("joint noise sigma [deg]")
         ax.set_title(panel, fontsize=10)

@@ -4,9 +4,10 @@
 A *learner* is a callable ``learner(ts: TrainingSet) -> (model, info)``: it fits a fresh model to
 the training set and returns it with a dict of JSON-able scalars (solver, components, iterations...).
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -67,8 +68,10 @@ def sample_sweep(
             curves[name]["fit_info"].append(infos[name])
         for k, v in noise_summary(torch.cat(noise)).items():
             noise_curve.setdefault(k, []).append(v)
-        brief = ", ".join(f"{n}: {curves[n]['interpolation']['mean'][-1]:.4g}/{curves[n]['extrapolation']['mean'][-1]:.4g}"
-                          for n in learners)
+        brief = ", ".join(
+            f"{n}: {curves[n]['interpolation']['mean'][-1]:.4g}/{curves[n]['extrapolation']['mean'][-1]:.4g}"
+            for n in learners
+        )
         progress.step(f"m={m}: mean error interp/extrap [mm] {brief}")
     return {"m": list(ms), "noise": noise_curve, "learners": curves}
 

@@ -27,6 +27,7 @@ interpolation threshold); ``m`` at which a structure is determined: the largest 
 for the DBMs, ``ceil(410 / 4) = 103`` samples (410 torque equations) for the Lagrangian model.
 Fit times are wall seconds of one ``fit`` on one thread (indicative only; the machine is shared).
 """
+
 from __future__ import annotations
 
 import math
@@ -66,8 +67,12 @@ THESIS = {
 }
 
 SETTINGS = {
-    "full": {"ms": [52, 103, 155, 206, 310, 410, 620, 820, 1070, 1400, 1831, 2747, 3662, 5493, 7324, 9155],
-             "reps": 3, "n_test": 2000, "noise": [0.0, 0.05]},
+    "full": {
+        "ms": [52, 103, 155, 206, 310, 410, 620, 820, 1070, 1400, 1831, 2747, 3662, 5493, 7324, 9155],
+        "reps": 3,
+        "n_test": 2000,
+        "noise": [0.0, 0.05],
+    },
     "quick": {"ms": [60, 206, 620, 2400], "reps": 1, "n_test": 300, "noise": [0.0, 0.05]},
 }
 
@@ -130,8 +135,10 @@ def fit(structure: str, q, qd, qdd, tau) -> tuple[object, dict]:
     for w in caught:
         if not issubclass(w.category, ours):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return model, {"warnings": sorted({w.category.__name__ for w in caught if issubclass(w.category, ours)}),
-                   "seconds": seconds}
+    return model, {
+        "warnings": sorted({w.category.__name__ for w in caught if issubclass(w.category, ours)}),
+        "seconds": seconds,
+    }
 
 
 # ---------------------------------------------------------------- run
@@ -175,7 +182,8 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     counts = {s: parameter_counts(DOF, s) for s in STRUCTURES}
     built = {s: new_model(s) for s in STRUCTURES}  # the layouts the counts come from are the models'
     if built["lagrangian"].n_parameters != counts["lagrangian"]["total"] or any(
-            built[s].n_parameters_per_torque != counts[s]["per_torque"] for s in ("full", "serial")):
+        built[s].n_parameters_per_torque != counts[s]["per_torque"] for s in ("full", "serial")
+    ):
         raise RuntimeError("parameter_counts disagrees with the models' own counts")
     ranges = fig6_9.torque_ranges(seed)  # (4,)
     tests = []
@@ -191,23 +199,30 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
             for level in levels:
                 curves[s][str(level)][str(m)] = _aggregate([p[s][str(level)] for p in per_rep])
         top = str(max(levels))
-        progress.step(f"m={m}, noise {100 * max(levels):g} %: interp. RMSE [N m] "
-                      + ", ".join(f"{s} {curves[s][top][str(m)]['interpolation']['rmse']['mean']:.3g}"
-                                  for s in STRUCTURES))
+        progress.step(
+            f"m={m}, noise {100 * max(levels):g} %: interp. RMSE [N m] "
+            + ", ".join(f"{s} {curves[s][top][str(m)]['interpolation']['rmse']['mean']:.3g}" for s in STRUCTURES)
+        )
     noise = {str(level): {**fig6_9.noise_reference(level * ranges, tests[0]), "level": level} for level in levels}
     setup = {
         "robot": "puma560(dof=4), rigid-body dynamics only (as fig6_9a)",
         "structures": "; ".join(
-            f"{s}: " + (f"{'/'.join(map(str, counts[s]['per_torque']))} parameters per torque, "
-                        if counts[s]["per_torque"] else "shared by all torques, ")
+            f"{s}: "
+            + (
+                f"{'/'.join(map(str, counts[s]['per_torque']))} parameters per torque, "
+                if counts[s]["per_torque"]
+                else "shared by all torques, "
+            )
             + f"{counts[s]['total']} in all, determined from {counts[s]['samples_to_determine']} samples"
-            for s in STRUCTURES),
+            for s in STRUCTURES
+        ),
         "learners": "full, serial: DBM(4, structure=...).fit(method='lstsq'); lagrangian: LagrangianDBM(4).fit("
         "torque_scale = per-joint std of the noisy training torques); all LLMS by streamed QR, minimum norm when "
         "underdetermined",
         "training": f"as fig6_9a: q in Theta_intra({fig6_9.Q_DEG:g} deg), qd in [-{fig6_9.QD}, {fig6_9.QD}]^4 rad/s, "
         f"qdd in [-{fig6_9.QDD:g}, {fig6_9.QDD:g}]^4 rad/s^2; fig6_9's generator keys (same data as fig6_9a)",
-        "noise": "tau + N(0, (level * range_j)^2), fig6_9.torque_ranges [N m]: " + ", ".join(f"{v:.3f}" for v in ranges),
+        "noise": "tau + N(0, (level * range_j)^2), fig6_9.torque_ranges [N m]: "
+        + ", ".join(f"{v:.3f}" for v in ranges),
         "noise_levels": levels,
         "common_random_numbers": "within one (m, repetition) every structure and noise level sees the same inputs and "
         "the same standard-normal noise vector",
@@ -219,9 +234,16 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "repetitions (spread: min-max); torque equations = samples x 4",
         "fit_seconds": "wall time of one fit on one thread of a shared machine (indicative)",
     }
-    results = {"dof": DOF, "ms": cfg["ms"], "noise_levels": levels, "parameters": counts,
-               "parameter_table": parameter_table(), "torque_range_per_joint": [float(v) for v in ranges],
-               "noise": noise, "curves": curves}
+    results = {
+        "dof": DOF,
+        "ms": cfg["ms"],
+        "noise_levels": levels,
+        "parameters": counts,
+        "parameter_table": parameter_table(),
+        "torque_range_per_joint": [float(v) for v in ranges],
+        "noise": noise,
+        "curves": curves,
+    }
     return {"setup": setup, "results": results}
 
 
@@ -264,10 +286,18 @@ def plot(record: dict, path: str) -> bool:
                 for t, ls in _STYLE.items():
                     pts = [res["curves"][s][str(level)][str(m)][t][stat] for m in ms]
                     if t == "interpolation":
-                        ax.fill_between(ms, [v["min"] for v in pts], [v["max"] for v in pts], color=color[s], alpha=0.12,
-                                        lw=0)
-                    ax.plot(ms, [v["mean"] for v in pts], color=color[s], ls=ls, marker=".", lw=1.4,
-                            label=f"{LABELS[s]}, {t[:6]}.")
+                        ax.fill_between(
+                            ms, [v["min"] for v in pts], [v["max"] for v in pts], color=color[s], alpha=0.12, lw=0
+                        )
+                    ax.plot(
+                        ms,
+                        [v["mean"] for v in pts],
+                        color=color[s],
+                        ls=ls,
+                        marker=".",
+                        lw=1.4,
+                        label=f"{LABELS[s]}, {t[:6]}.",
+                    )
                 p = res["parameters"][s]
                 ax.axvline(p["samples_to_determine"], color=color[s], ls=":", lw=1.2)
             if level > 0:
@@ -275,17 +305,27 @@ def plot(record: dict, path: str) -> bool:
                 ax.axhline(ref, color="k", ls="-.", lw=1, label=f"torque noise ({ref:.3g})")
             top = ax.secondary_xaxis("top", functions=(lambda x: x * dof, lambda x: x / dof))
             top.set_xlabel(f"torque equations (samples x {dof})", fontsize=8)
-            finish_axes(ax, xlabel="training samples m (dotted: samples that determine each structure)", logx=True,
-                        ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
-                        title=f"{100 * level:g} % noise: {'RMSE' if stat == 'rmse' else 'nMSE'} (band: min-max of reps)",
-                        legend=(level == max(levels) and stat == "rmse"))
+            finish_axes(
+                ax,
+                xlabel="training samples m (dotted: samples that determine each structure)",
+                logx=True,
+                ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
+                title=f"{100 * level:g} % noise: {'RMSE' if stat == 'rmse' else 'nMSE'} (band: min-max of reps)",
+                legend=(level == max(levels) and stat == "rmse"),
+            )
     ax = axes[0][2]
     top = str(max(levels))
     for s in STRUCTURES:
-        ax.plot(ms, [statistics.median(res["curves"][s][top][str(m)]["fit_seconds"]) for m in ms], color=color[s],
-                marker=".", label=LABELS[s])
-    finish_axes(ax, xlabel="training samples m", ylabel="fit time [s] (median of reps, 1 thread)", logx=True,
-                title="fit time")
+        ax.plot(
+            ms,
+            [statistics.median(res["curves"][s][top][str(m)]["fit_seconds"]) for m in ms],
+            color=color[s],
+            marker=".",
+            label=LABELS[s],
+        )
+    finish_axes(
+        ax, xlabel="training samples m", ylabel="fit time [s] (median of reps, 1 thread)", logx=True, title="fit time"
+    )
     ax = axes[-1][2] if len(levels) > 1 else None
     if ax is not None:
         table = res["parameter_table"]
@@ -293,13 +333,25 @@ def plot(record: dict, path: str) -> bool:
         for s in STRUCTURES:
             ax.plot(dofs, [r[s]["total"] for r in table], color=color[s], marker="o", label=f"{LABELS[s]}, all torques")
             if s != "lagrangian":
-                ax.plot(dofs, [r[s]["samples_to_determine"] for r in table], color=color[s], marker="x", ls="--",
-                        label=f"{LABELS[s]}, largest torque")
+                ax.plot(
+                    dofs,
+                    [r[s]["samples_to_determine"] for r in table],
+                    color=color[s],
+                    marker="x",
+                    ls="--",
+                    label=f"{LABELS[s]}, largest torque",
+                )
         for r in table:
             if r["dof"] == dof:
                 for s in STRUCTURES:
-                    ax.annotate(f"{r[s]['total']}", (dof, r[s]["total"]), fontsize=7, color=color[s],
-                                xytext=(4, -8), textcoords="offset points")
+                    ax.annotate(
+                        f"{r[s]['total']}",
+                        (dof, r[s]["total"]),
+                        fontsize=7,
+                        color=color[s],
+                        xytext=(4, -8),
+                        textcoords="offset points",
+                    )
         finish_axes(ax, xlabel="degrees of freedom", ylabel="parameters", title="parameter counts (computed)")
     fig.suptitle("DBM structures on the PUMA-560 (4 dof, Fig. 6.9a setup): full vs serial vs Lagrangian", fontsize=11)
     save_figure(fig, path)
@@ -317,117 +369,235 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     table = res["parameter_table"]
     thesis_counts = THESIS["dbm_structures"]["numbers"]["table_3_1"]
     full_per = [r["full"]["per_torque"][0] for r in table]
-    rows.append(row(
-        "parameter counts, dof 1..7 (per torque for the DBMs' largest torque / all torques)", "Table 3.1: "
-        + ", ".join(f"{v:,}" for v in thesis_counts),
-        "; ".join(f"dof {r['dof']}: full {r['full']['samples_to_determine']:,}/{r['full']['total']:,}, serial "
-                  f"{r['serial']['samples_to_determine']:,}/{r['serial']['total']:,}, Lagrangian {r['lagrangian']['total']:,}"
-                  for r in table),
-        full_per == thesis_counts[:len(full_per)],
-        "decided as: the full structure's per-torque count equals Table 3.1 at every dof; the smaller counts are "
-        "computed from the same layouts"))
-    rows.append(row(
-        f"parameters at dof {dof}", "1,831 per torque",
-        "; ".join(f"{s}: " + ("/".join(map(str, counts[s]["per_torque"])) + " per torque, " if counts[s]["per_torque"]
-                              else "shared, ") + f"{counts[s]['total']} in all" for s in STRUCTURES),
-        None, f"the Lagrangian model has {counts['full']['total'] / counts['lagrangian']['total']:.1f}x fewer parameters "
-        "than the full DBM in all"))
+    rows.append(
+        row(
+            "parameter counts, dof 1..7 (per torque for the DBMs' largest torque / all torques)",
+            "Table 3.1: " + ", ".join(f"{v:,}" for v in thesis_counts),
+            "; ".join(
+                f"dof {r['dof']}: full {r['full']['samples_to_determine']:,}/{r['full']['total']:,}, serial "
+                f"{r['serial']['samples_to_determine']:,}/{r['serial']['total']:,}, Lagrangian {r['lagrangian']['total']:,}"
+                for r in table
+            ),
+            full_per == thesis_counts[: len(full_per)],
+            "decided as: the full structure's per-torque count equals Table 3.1 at every dof; the smaller counts are "
+            "computed from the same layouts",
+        )
+    )
+    rows.append(
+        row(
+            f"parameters at dof {dof}",
+            "1,831 per torque",
+            "; ".join(
+                f"{s}: "
+                + (
+                    "/".join(map(str, counts[s]["per_torque"])) + " per torque, "
+                    if counts[s]["per_torque"]
+                    else "shared, "
+                )
+                + f"{counts[s]['total']} in all"
+                for s in STRUCTURES
+            ),
+            None,
+            f"the Lagrangian model has {counts['full']['total'] / counts['lagrangian']['total']:.1f}x fewer parameters "
+            "than the full DBM in all",
+        )
+    )
     if 0.0 in levels:
         exact = {s: first_m_exact(res, s) for s in STRUCTURES}
-        worst = {s: max(res["curves"][s]["0.0"][str(m)][t]["nmse"]["max"] for m in ms
-                        if m >= 2 * counts[s]["samples_to_determine"] for t in TEST_SETS)
-                 if any(m >= 2 * counts[s]["samples_to_determine"] for m in ms) else None for s in STRUCTURES}
+        worst = {
+            s: max(
+                res["curves"][s]["0.0"][str(m)][t]["nmse"]["max"]
+                for m in ms
+                if m >= 2 * counts[s]["samples_to_determine"]
+                for t in TEST_SETS
+            )
+            if any(m >= 2 * counts[s]["samples_to_determine"] for m in ms)
+            else None
+            for s in STRUCTURES
+        }
         ok = all(w is not None and w < EXACT_NMSE for w in worst.values())
-        rows.append(row(
-            "noise-free: all three structures are exact (extrapolation too)", "(the full DBM: implied, ch. 3.2.2)",
-            "; ".join(f"{s}: nMSE <= {worst[s]:.1e} for m >= 2 x {counts[s]['samples_to_determine']}, exact from m = "
-                      f"{exact[s]}" if worst[s] is not None else f"{s}: no m >= 2 x determined" for s in STRUCTURES),
-            ok if all(w is not None for w in worst.values()) else None,
-            f"decided as: nMSE < {EXACT_NMSE:g} on every test set at every m >= 2 x the samples that determine the "
-            "structure"))
+        rows.append(
+            row(
+                "noise-free: all three structures are exact (extrapolation too)",
+                "(the full DBM: implied, ch. 3.2.2)",
+                "; ".join(
+                    f"{s}: nMSE <= {worst[s]:.1e} for m >= 2 x {counts[s]['samples_to_determine']}, exact from m = "
+                    f"{exact[s]}"
+                    if worst[s] is not None
+                    else f"{s}: no m >= 2 x determined"
+                    for s in STRUCTURES
+                ),
+                ok if all(w is not None for w in worst.values()) else None,
+                f"decided as: nMSE < {EXACT_NMSE:g} on every test set at every m >= 2 x the samples that determine the "
+                "structure",
+            )
+        )
     if noisy > 0:
         ref = res["noise"][str(noisy)]["rms"]
         below = {s: first_m_below(res, s, noisy) for s in STRUCTURES}
         big = float("inf")
-        text = "; ".join(f"{s}: " + (f"m = {below[s]} ({below[s] * dof} equations, {below[s] / counts[s]['samples_to_determine']:.1f}"
-                                     f" x determined)" if below[s] else f"not by m = {ms[-1]}") for s in STRUCTURES)
+        text = "; ".join(
+            f"{s}: "
+            + (
+                f"m = {below[s]} ({below[s] * dof} equations, {below[s] / counts[s]['samples_to_determine']:.1f}"
+                f" x determined)"
+                if below[s]
+                else f"not by m = {ms[-1]}"
+            )
+            for s in STRUCTURES
+        )
         for s, other in (("lagrangian", "full"), ("serial", "full"), ("lagrangian", "serial")):
             ok = below[s] is not None and (below[s] or big) < (below[other] or big)
-            rows.append(row(f"{100 * noisy:g} % noise: {s} gets below the noise with fewer samples than {other}", "-",
-                            text if s == "lagrangian" and other == "full" else
-                            f"{s} m = {below[s]}, {other} m = {below[other]}", ok,
-                            f"interp. RMSE below the noise RMS {ref:.3f} N m from that m on (None: not within the grid)"))
+            rows.append(
+                row(
+                    f"{100 * noisy:g} % noise: {s} gets below the noise with fewer samples than {other}",
+                    "-",
+                    text
+                    if s == "lagrangian" and other == "full"
+                    else f"{s} m = {below[s]}, {other} m = {below[other]}",
+                    ok,
+                    f"interp. RMSE below the noise RMS {ref:.3f} N m from that m on (None: not within the grid)",
+                )
+            )
         worse = {}
         for a, b in (("lagrangian", "serial"), ("serial", "full")):
             worse[(a, b)] = [m for m in ms if _rmse(res, a, noisy, m) > _rmse(res, b, noisy, m)]
-        rows.append(row(
-            f"{100 * noisy:g} % noise, equal m: Lagrangian <= serial <= full at every m (interp.)", "-",
-            "; ".join(f"{a} worse than {b} at m = {w if w else 'none'}" for (a, b), w in worse.items()),
-            not any(worse.values()), "mean interp. RMSE over the repetitions"))
-        for m in [m for m in (counts["full"]["samples_to_determine"], 2 * counts["full"]["samples_to_determine"])
-                  if m in ms] + [ms[-1]]:
+        rows.append(
+            row(
+                f"{100 * noisy:g} % noise, equal m: Lagrangian <= serial <= full at every m (interp.)",
+                "-",
+                "; ".join(f"{a} worse than {b} at m = {w if w else 'none'}" for (a, b), w in worse.items()),
+                not any(worse.values()),
+                "mean interp. RMSE over the repetitions",
+            )
+        )
+        for m in [
+            m for m in (counts["full"]["samples_to_determine"], 2 * counts["full"]["samples_to_determine"]) if m in ms
+        ] + [ms[-1]]:
             r = {s: _rmse(res, s, noisy, m) for s in STRUCTURES}
-            rows.append(row(
-                f"{100 * noisy:g} % noise, m = {m}: errors (interp. / extrap. / extrap. 90 deg) in N m", "-",
-                "; ".join(f"{s} " + " / ".join(f"{_rmse(res, s, noisy, m, t):.3g}" for t in TEST_SETS) for s in STRUCTURES),
-                None, f"full / Lagrangian interp. RMSE ratio {r['full'] / r['lagrangian']:.2f}, serial / Lagrangian "
-                f"{r['serial'] / r['lagrangian']:.2f}; noise RMS {ref:.3f} N m"))
+            rows.append(
+                row(
+                    f"{100 * noisy:g} % noise, m = {m}: errors (interp. / extrap. / extrap. 90 deg) in N m",
+                    "-",
+                    "; ".join(
+                        f"{s} " + " / ".join(f"{_rmse(res, s, noisy, m, t):.3g}" for t in TEST_SETS) for s in STRUCTURES
+                    ),
+                    None,
+                    f"full / Lagrangian interp. RMSE ratio {r['full'] / r['lagrangian']:.2f}, serial / Lagrangian "
+                    f"{r['serial'] / r['lagrangian']:.2f}; noise RMS {ref:.3f} N m",
+                )
+            )
         big_ms = [m for m in ms if m >= 2 * counts["full"]["samples_to_determine"]]
         if big_ms:
             gain = [_rmse(res, "full", noisy, m) / _rmse(res, "lagrangian", noisy, m) for m in big_ms]
             # least squares: prediction MSE ~ sigma^2 P / (equations per parameter set); the full DBM fits
             # each torque from m equations with P_full parameters, the Lagrangian model all from dof * m
             asymptote = math.sqrt(counts["full"]["samples_to_determine"] * dof / counts["lagrangian"]["total"])
-            rows.append(row(
-                "the Lagrangian model's advantage over the full DBM shrinks as m grows (m >= 2 x 1,831)", "-",
-                "full / Lagrangian interp. RMSE: " + ", ".join(f"{g:.1f} at m = {m}" for g, m in zip(gain, big_ms)),
-                all(a > b for a, b in zip(gain, gain[1:])),
-                f"decided as: the ratio falls at every step; least-squares variance alone would give "
-                f"sqrt(1831 x {dof} / {counts['lagrangian']['total']}) = {asymptote:.1f} for large m"))
-        small = [m for m in ms if m < counts["full"]["samples_to_determine"]
-                 and _rmse(res, "lagrangian", noisy, m) > min(_rmse(res, s, noisy, m) for s in ("full", "serial"))]
-        rows.append(row(
-            "where the smaller models do not help (1): below its own threshold a structure's minimum-norm fit is worse",
-            "-", f"Lagrangian worse than a DBM at m = {small or 'none'}; serial worse than full at m = "
-            f"{worse[('serial', 'full')] or 'none'}; every structure's interp. RMSE peaks at its threshold: "
-            + ", ".join(f"{s} at m = {max(ms, key=lambda m: _rmse(res, s, noisy, m))}" for s in STRUCTURES),
-            None, "the double-descent peak sits at each structure's own parameter count (serial: a peak per torque, "
-            f"{'/'.join(map(str, counts['serial']['per_torque']))}); at those m "
-            + ("neither DBM is" if all(_rmse(res, s, noisy, m) > ref for m in set(small) | set(worse[("serial", "full")])
-                                       for s in ("full", "serial")) else "a DBM is sometimes") + " below the noise"))
+            rows.append(
+                row(
+                    "the Lagrangian model's advantage over the full DBM shrinks as m grows (m >= 2 x 1,831)",
+                    "-",
+                    "full / Lagrangian interp. RMSE: " + ", ".join(f"{g:.1f} at m = {m}" for g, m in zip(gain, big_ms)),
+                    all(a > b for a, b in zip(gain, gain[1:])),
+                    f"decided as: the ratio falls at every step; least-squares variance alone would give "
+                    f"sqrt(1831 x {dof} / {counts['lagrangian']['total']}) = {asymptote:.1f} for large m",
+                )
+            )
+        small = [
+            m
+            for m in ms
+            if m < counts["full"]["samples_to_determine"]
+            and _rmse(res, "lagrangian", noisy, m) > min(_rmse(res, s, noisy, m) for s in ("full", "serial"))
+        ]
+        rows.append(
+            row(
+                "where the smaller models do not help (1): below its own threshold a structure's minimum-norm fit is worse",
+                "-",
+                f"Lagrangian worse than a DBM at m = {small or 'none'}; serial worse than full at m = "
+                f"{worse[('serial', 'full')] or 'none'}; every structure's interp. RMSE peaks at its threshold: "
+                + ", ".join(f"{s} at m = {max(ms, key=lambda m: _rmse(res, s, noisy, m))}" for s in STRUCTURES),
+                None,
+                "the double-descent peak sits at each structure's own parameter count (serial: a peak per torque, "
+                f"{'/'.join(map(str, counts['serial']['per_torque']))}); at those m "
+                + (
+                    "neither DBM is"
+                    if all(
+                        _rmse(res, s, noisy, m) > ref
+                        for m in set(small) | set(worse[("serial", "full")])
+                        for s in ("full", "serial")
+                    )
+                    else "a DBM is sometimes"
+                )
+                + " below the noise",
+            )
+        )
         far = {s: _rmse(res, s, noisy, ms[-1], "extrapolation_90") / ref for s in STRUCTURES}
         near = {s: _rmse(res, s, noisy, ms[-1], "extrapolation") / ref for s in STRUCTURES}
-        rows.append(row(
-            f"where the smaller models do not help (2): extrapolation stays above the noise at m = {ms[-1]}", "-",
-            "extrap. / extrap. 90 deg RMSE in noise RMS: " + "; ".join(f"{s} {near[s]:.2g} / {far[s]:.2g}"
-                                                                      for s in STRUCTURES),
-            all(v > 1 for v in far.values()) and all(v > 1 for v in near.values()),
-            "decided as: every structure's extrapolation RMSE above the torque noise RMS; noise-free all three "
-            "extrapolate exactly (row above), so this is the noise amplified outside the training box"))
+        rows.append(
+            row(
+                f"where the smaller models do not help (2): extrapolation stays above the noise at m = {ms[-1]}",
+                "-",
+                "extrap. / extrap. 90 deg RMSE in noise RMS: "
+                + "; ".join(f"{s} {near[s]:.2g} / {far[s]:.2g}" for s in STRUCTURES),
+                all(v > 1 for v in far.values()) and all(v > 1 for v in near.values()),
+                "decided as: every structure's extrapolation RMSE above the torque noise RMS; noise-free all three "
+                "extrapolate exactly (row above), so this is the noise amplified outside the training box",
+            )
+        )
         last = res["curves"]
-        joints = [[last[s][str(noisy)][str(ms[-1])]["interpolation"]["nmse_per_joint"][j] for j in range(dof)]
-                  for s in ("lagrangian", "full")]
-        rows.append(row(
-            f"shared parameters do not hurt any joint: Lagrangian per-joint nMSE <= full's at m = {ms[-1]}", "-",
-            "per joint Lagrangian / full nMSE: " + ", ".join(f"{a / b:.2f}" for a, b in zip(*joints)),
-            all(a <= b for a, b in zip(*joints)), f"{100 * noisy:g} % noise, interpolation"))
+        joints = [
+            [last[s][str(noisy)][str(ms[-1])]["interpolation"]["nmse_per_joint"][j] for j in range(dof)]
+            for s in ("lagrangian", "full")
+        ]
+        rows.append(
+            row(
+                f"shared parameters do not hurt any joint: Lagrangian per-joint nMSE <= full's at m = {ms[-1]}",
+                "-",
+                "per joint Lagrangian / full nMSE: " + ", ".join(f"{a / b:.2f}" for a, b in zip(*joints)),
+                all(a <= b for a, b in zip(*joints)),
+                f"{100 * noisy:g} % noise, interpolation",
+            )
+        )
         t_last = {s: statistics.median(last[s][str(noisy)][str(ms[-1])]["fit_seconds"]) for s in STRUCTURES}
-        rows.append(row(
-            f"fit time at m = {ms[-1]}: Lagrangian < serial < full", "(thesis: learning the dynamics is slow)",
-            ", ".join(f"{s} {t_last[s]:.2f} s" for s in STRUCTURES),
-            t_last["lagrangian"] < t_last["serial"] < t_last["full"],
-            f"full / Lagrangian time {t_last['full'] / t_last['lagrangian']:.1f}x for "
-            f"{counts['full']['total'] / counts['lagrangian']['total']:.1f}x the parameters (the Lagrangian rows carry "
-            "derivatives of the basis and dof equations per sample); median of the repetitions, one thread, shared "
-            "machine: indicative"))
+        rows.append(
+            row(
+                f"fit time at m = {ms[-1]}: Lagrangian < serial < full",
+                "(thesis: learning the dynamics is slow)",
+                ", ".join(f"{s} {t_last[s]:.2f} s" for s in STRUCTURES),
+                t_last["lagrangian"] < t_last["serial"] < t_last["full"],
+                f"full / Lagrangian time {t_last['full'] / t_last['lagrangian']:.1f}x for "
+                f"{counts['full']['total'] / counts['lagrangian']['total']:.1f}x the parameters (the Lagrangian rows carry "
+                "derivatives of the basis and dof equations per sample); median of the repetitions, one thread, shared "
+                "machine: indicative",
+            )
+        )
         ref_rec = (others or {}).get("fig6_9a")
-        shared = [m for m in ms if ref_rec and str(m) in ref_rec["results"]["curves"]
-                  and ref_rec["results"]["noise_levels"] == [noisy]]
-        if shared and ref_rec["setup"].get("repetitions") == record["setup"]["repetitions"] and \
-                ref_rec["setup"].get("n_test_per_set_and_repetition") == record["setup"]["n_test_per_set_and_repetition"]:
-            dev = max(abs(_rmse(res, "full", noisy, m) / ref_rec["results"]["curves"][str(m)][0]["interpolation"]["rmse"]["mean"]
-                          - 1) for m in shared)
-            rows.append(row("cross-check: the full DBM here reproduces fig6_9a at the shared m (same data)", "-",
-                            f"largest relative deviation of the interp. RMSE {dev:.1e} at m = {', '.join(map(str, shared))}",
-                            dev < 1e-6, "same generator keys, so the same training and test data"))
+        shared = [
+            m
+            for m in ms
+            if ref_rec and str(m) in ref_rec["results"]["curves"] and ref_rec["results"]["noise_levels"] == [noisy]
+        ]
+        if (
+            shared
+            and ref_rec["setup"].get("repetitions") == record["setup"]["repetitions"]
+            and ref_rec["setup"].get("n_test_per_set_and_repetition")
+            == record["setup"]["n_test_per_set_and_repetition"]
+        ):
+            dev = max(
+                abs(
+                    _rmse(res, "full", noisy, m)
+                    / ref_rec["results"]["curves"][str(m)][0]["interpolation"]["rmse"]["mean"]
+                    - 1
+                )
+                for m in shared
+            )
+            rows.append(
+                row(
+                    "cross-check: the full DBM here reproduces fig6_9a at the shared m (same data)",
+                    "-",
+                    f"largest relative deviation of the interp. RMSE {dev:.1e} at m = {', '.join(map(str, shared))}",
+                    dev < 1e-6,
+                    "same generator keys, so the same training and test data",
+                )
+            )
     return rows

@@ -27,6 +27,7 @@ Setup:
 
 Everything is float64 on the CPU.
 """
+
 from __future__ import annotations
 
 import copy
@@ -72,8 +73,15 @@ THESIS = {
             "The similarity of the training samples also explains why a lower adaptation rate initially leads to better "
             "results while higher rates show a mild effect of overfitting.",
         ],
-        "numbers": {"tool_mass_kg_printed": 25.0, "tool_mass_kg_used": TOOL_MASS_KG, "tool_length_m": TOOL_LENGTH_M,
-                    "period_s": PERIOD_S, "samples_per_period": SAMPLES_PER_PERIOD, "periods": 3, "n_learn_rates": 4},
+        "numbers": {
+            "tool_mass_kg_printed": 25.0,
+            "tool_mass_kg_used": TOOL_MASS_KG,
+            "tool_length_m": TOOL_LENGTH_M,
+            "period_s": PERIOD_S,
+            "samples_per_period": SAMPLES_PER_PERIOD,
+            "periods": 3,
+            "n_learn_rates": 4,
+        },
     },
 }
 SETTINGS = {
@@ -88,8 +96,10 @@ def robots():
     """``(tool-less, with tool)`` 4-dof PUMA-560 models, float64."""
     from kbm_torch.robots import puma560
 
-    return (puma560(dof=DOF, dtype=DTYPE),
-            puma560(dof=DOF, tool_mass=TOOL_MASS_KG, tool_offset=(0.0, 0.0, TOOL_LENGTH_M), dtype=DTYPE))
+    return (
+        puma560(dof=DOF, dtype=DTYPE),
+        puma560(dof=DOF, tool_mass=TOOL_MASS_KG, tool_offset=(0.0, 0.0, TOOL_LENGTH_M), dtype=DTYPE),
+    )
 
 
 def figure_eight(a: torch.Tensor, origin=(0.0, 0.0, 0.0)) -> torch.Tensor:
@@ -106,8 +116,17 @@ def figure_eight(a: torch.Tensor, origin=(0.0, 0.0, 0.0)) -> torch.Tensor:
     return torch.stack([0.4 * torch.sin(a), torch.full_like(a, -0.5), 0.4 * torch.cos(a / 2) + 0.2], dim=-1) + o
 
 
-def ik_path(position, jacobian, targets: torch.Tensor, q0: torch.Tensor, *, stride: int = 1, damping: float = 1e-3,
-            tol: float = 1e-12, max_iter: int = 100) -> torch.Tensor:
+def ik_path(
+    position,
+    jacobian,
+    targets: torch.Tensor,
+    q0: torch.Tensor,
+    *,
+    stride: int = 1,
+    damping: float = 1e-3,
+    tol: float = 1e-12,
+    max_iter: int = 100,
+) -> torch.Tensor:
     """Joint path through a sequence of positions: on each target the posture nearest to a rest posture.
 
     Per target ``x`` the path solves ``min |q - rest|^2`` subject to ``position(q) = x`` (with as many
@@ -182,8 +201,10 @@ def _nearest_posture(position, jacobian, targets, q, rest, tol, max_iter, fd_ste
         jac = jacobian(q)  # (B, 3, dof)
         # least-squares multipliers for the current point (keeps Newton local and warm-start free)
         lam = -torch.linalg.solve(jac @ jac.mT, (jac @ (q - rest)[..., None]))[..., 0]  # (B, 3)
-        d2 = torch.stack([(jacobian(q + fd_step * eye[j]) - jacobian(q - fd_step * eye[j])) / (2 * fd_step)
-                          for j in range(dof)], dim=-1)  # (B, 3, dof, dof): d J[:, i, k] / d q_j
+        d2 = torch.stack(
+            [(jacobian(q + fd_step * eye[j]) - jacobian(q - fd_step * eye[j])) / (2 * fd_step) for j in range(dof)],
+            dim=-1,
+        )  # (B, 3, dof, dof): d J[:, i, k] / d q_j
         hess = eye + torch.einsum("bi,bikj->bkj", lam, d2)
         kkt = torch.cat([torch.cat([hess, jac.mT], dim=2), torch.cat([jac, zeros], dim=2)], dim=1)  # (B, dof+3, dof+3)
         rhs = -torch.cat([(q - rest) + (jac.mT @ lam[..., None])[..., 0], e], dim=1)
@@ -197,9 +218,11 @@ def _nearest_posture(position, jacobian, targets, q, rest, tol, max_iter, fd_ste
 def _not_reached(targets: torch.Tensor, reached: torch.Tensor, iters: int):
     err = (targets - reached).norm(dim=-1)
     k = int(err.argmax())
-    raise RuntimeError(f"IK did not converge: position error {float(err[k]):.3g} m at target {targets[k].tolist()} after "
-                       f"{iters} iterations; the target may be out of reach or near a singularity (move the trajectory "
-                       "or pick another start posture q0)")
+    raise RuntimeError(
+        f"IK did not converge: position error {float(err[k]):.3g} m at target {targets[k].tolist()} after "
+        f"{iters} iterations; the target may be out of reach or near a singularity (move the trajectory "
+        "or pick another start posture q0)"
+    )
 
 
 def spectral_derivatives(q: torch.Tensor, period: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -240,8 +263,9 @@ def recorded_motion(periods: int) -> dict:
     n_fine = SAMPLES_PER_PERIOD * FINE
     t_fine = torch.arange(n_fine + 1, dtype=DTYPE) * (PERIOD_S / n_fine)  # one period, both ends
     targets = figure_eight(-2 * math.pi + 4 * math.pi * t_fine / PERIOD_S, SHOULDER)  # (n_fine + 1, 3)
-    q_fine = ik_path(robot.position, lambda q: robot.position_jacobian(q), targets,
-                     torch.tensor(Q_START, dtype=DTYPE), stride=FINE)
+    q_fine = ik_path(
+        robot.position, lambda q: robot.position_jacobian(q), targets, torch.tensor(Q_START, dtype=DTYPE), stride=FINE
+    )
     gap = float((q_fine[-1] - q_fine[0]).abs().max())
     q_fine = q_fine[:-1]
     qd_fine, qdd_fine = spectral_derivatives(q_fine, PERIOD_S)
@@ -250,8 +274,13 @@ def recorded_motion(periods: int) -> dict:
     phase = pick[k % SAMPLES_PER_PERIOD]
     return {
         "t": k.to(DTYPE) * (PERIOD_S / SAMPLES_PER_PERIOD),
-        "x": targets[phase], "q": q_fine[phase], "qd": qd_fine[phase], "qdd": qdd_fine[phase],
-        "train": k % 2 == 0, "closing_gap": gap, "fine_points": n_fine,
+        "x": targets[phase],
+        "q": q_fine[phase],
+        "qd": qd_fine[phase],
+        "qdd": qdd_fine[phase],
+        "train": k % 2 == 0,
+        "closing_gap": gap,
+        "fine_points": n_fine,
     }
 
 
@@ -278,8 +307,11 @@ def _errors(model, q, qd, qdd, tau) -> tuple[float, float, list[float]]:
     pred = model.predict(q, qd, qdd)
     mse = (pred - tau).pow(2).mean(dim=0)  # (4,)
     moving = tau.var(dim=0) > 0  # (4,)
-    return (float(mse.mean().sqrt()), float(metrics.nmse(pred[:, moving], tau[:, moving], correction=1).mean()),
-            [float(v) for v in mse.sqrt()])
+    return (
+        float(mse.mean().sqrt()),
+        float(metrics.nmse(pred[:, moving], tau[:, moving], correction=1).mean()),
+        [float(v) for v in mse.sqrt()],
+    )
 
 
 def learning_curve(prior, motion: dict, tau: torch.Tensor, lr: float) -> dict:
@@ -353,16 +385,26 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "noise": "none (thesis)",
     }
     results = {
-        "t": [float(v) for v in motion["t"]], "x": motion["x"].tolist(), "q": motion["q"].tolist(),
+        "t": [float(v) for v in motion["t"]],
+        "x": motion["x"].tolist(),
+        "q": motion["q"].tolist(),
         "qd_max": [float(v) for v in motion["qd"].abs().max(dim=0).values],
         "qdd_max": [float(v) for v in motion["qdd"].abs().max(dim=0).values],
-        "train": [bool(v) for v in motion["train"]], "closing_gap_rad": motion["closing_gap"],
+        "train": [bool(v) for v in motion["train"]],
+        "closing_gap_rad": motion["closing_gap"],
         "tau_rms_tool": float(tau_tool[:SAMPLES_PER_PERIOD][test].pow(2).mean().sqrt()),
         "tool_effect_rms": float((tau_tool - tau_plain).pow(2).mean().sqrt()),
         "tool_effect_per_joint_rms": [float(v) for v in (tau_tool - tau_plain).pow(2).mean(dim=0).sqrt()],
-        "prior": {**prior_info, "rmse_on_motion": prior_err[0], "max_abs_on_motion":
-                  float((prior.predict(motion["q"], motion["qd"], motion["qdd"]) - tau_plain).abs().max())},
-        "learn_rates": cfg["lrs"], "train_per_period": SAMPLES_PER_PERIOD // 2, "curves": curves,
+        "prior": {
+            **prior_info,
+            "rmse_on_motion": prior_err[0],
+            "max_abs_on_motion": float(
+                (prior.predict(motion["q"], motion["qd"], motion["qdd"]) - tau_plain).abs().max()
+            ),
+        },
+        "learn_rates": cfg["lrs"],
+        "train_per_period": SAMPLES_PER_PERIOD // 2,
+        "curves": curves,
     }
     return {"setup": setup, "results": results}
 
@@ -381,8 +423,12 @@ def plot(record: dict, path: str) -> bool:
     n_period = 2 * res["train_per_period"]
     ax = axes[0]
     ax.plot(x[:n_period, 0], x[:n_period, 2], color="0.6", lw=0.8)
-    ax.scatter(x[:n_period][train[:n_period], 0], x[:n_period][train[:n_period], 2], s=14, color="tab:red", label="train")
-    ax.scatter(x[:n_period][~train[:n_period], 0], x[:n_period][~train[:n_period], 2], s=14, color="tab:blue", label="test")
+    ax.scatter(
+        x[:n_period][train[:n_period], 0], x[:n_period][train[:n_period], 2], s=14, color="tab:red", label="train"
+    )
+    ax.scatter(
+        x[:n_period][~train[:n_period], 0], x[:n_period][~train[:n_period], 2], s=14, color="tab:blue", label="test"
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m] (base frame)")
@@ -398,10 +444,18 @@ def plot(record: dict, path: str) -> bool:
     for k in range(1, len(res["curves"][str(res["learn_rates"][0])]["rmse"]) // per + 1):
         axes[1].axvline(k * per, color="0.7", lw=0.8)
         axes[2].axvline(k * 10.0, color="0.7", lw=0.8)
-    finish_axes(axes[1], xlabel="training samples seen (grey: period ends)", ylabel="RMS torque error [N m]",
-                title="(c) error on the 21 test states after each update")
-    finish_axes(axes[2], xlabel="time [s]", ylabel="RMS torque error [N m]",
-                title="online: error of each test sample when recorded")
+    finish_axes(
+        axes[1],
+        xlabel="training samples seen (grey: period ends)",
+        ylabel="RMS torque error [N m]",
+        title="(c) error on the 21 test states after each update",
+    )
+    finish_axes(
+        axes[2],
+        xlabel="time [s]",
+        ylabel="RMS torque error [N m]",
+        title="online: error of each test sample when recorded",
+    )
     fig.suptitle("Fig. 6.10 (ours): NLMS adapting the tool-less DBM(4) to a 2.5 kg tool on the PUMA-560", fontsize=11)
     save_figure(fig, path)
     return True
@@ -420,26 +474,44 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     lo, hi = min(lrs), max(lrs)
     prior = res["prior"]
     rows = [
-        row("a perfect model of the tool-less dynamics by batch learning", "perfect",
-            f"max |error| {prior['max_abs_on_motion']:.1e} N m on the motion", prior["max_abs_on_motion"] < 1e-6,
-            f"LLMS on {prior['n_samples']} noise-free samples; decided as: below 1e-6 N m"),
-        row("the tool influences the dynamics greatly", "greatly",
+        row(
+            "a perfect model of the tool-less dynamics by batch learning",
+            "perfect",
+            f"max |error| {prior['max_abs_on_motion']:.1e} N m on the motion",
+            prior["max_abs_on_motion"] < 1e-6,
+            f"LLMS on {prior['n_samples']} noise-free samples; decided as: below 1e-6 N m",
+        ),
+        row(
+            "the tool influences the dynamics greatly",
+            "greatly",
             f"tool-less model on the tool arm: RMSE {start:.3g} N m (torque RMS {res['tau_rms_tool']:.3g} N m; per joint "
-            + ", ".join(f"{v:.3g}" for v in res["tool_effect_per_joint_rms"]) + ")",
-            start > 0.1 * res["tau_rms_tool"], "decided as: start error above 10 % of the torque RMS"),
-        row("the error reduces quickly, already during the first repetition", "within period 1",
+            + ", ".join(f"{v:.3g}" for v in res["tool_effect_per_joint_rms"])
+            + ")",
+            start > 0.1 * res["tau_rms_tool"],
+            "decided as: start error above 10 % of the torque RMS",
+        ),
+        row(
+            "the error reduces quickly, already during the first repetition",
+            "within period 1",
             ", ".join(f"nu = {lr:g}: {100 * after1[lr] / start:.0f} %" for lr in lrs) + " of the start after 1 period",
-            all(after1[lr] < 0.5 * start for lr in lrs), f"after the first {per} training samples; decided as: below "
-            "half the start error for every rate"),
-        row("lower adaptation rates initially lead to better adaptation", "lower nu better early",
+            all(after1[lr] < 0.5 * start for lr in lrs),
+            f"after the first {per} training samples; decided as: below half the start error for every rate",
+        ),
+        row(
+            "lower adaptation rates initially lead to better adaptation",
+            "lower nu better early",
             ", ".join(f"nu = {lr:g}: {early[lr]:.3g}" for lr in lrs) + " N m mean over period 1",
             all(early[a] <= early[b] for a, b in zip(lrs, lrs[1:])),
-            "mean test RMSE over the first period's updates; decided as: non-decreasing in nu"),
-        row("... this advantage decreases in the long term (higher rates: mild overfitting)", "advantage shrinks",
+            "mean test RMSE over the first period's updates; decided as: non-decreasing in nu",
+        ),
+        row(
+            "... this advantage decreases in the long term (higher rates: mild overfitting)",
+            "advantage shrinks",
             f"error(nu = {lo:g}) / error(nu = {hi:g}): {early[lo] / early[hi]:.2f} in period 1, {end[lo] / end[hi]:.2f} "
             f"at the end; final: " + ", ".join(f"{end[lr]:.3g}" for lr in lrs) + " N m",
             end[lo] / end[hi] > early[lo] / early[hi] if early[lo] < early[hi] else None,
             "decided as: the ratio of the lowest to the highest rate's error is below 1 in period 1 and grows towards the "
-            "end; n/a when the lowest rate has no advantage in period 1"),
+            "end; n/a when the lowest rate has no advantage in period 1",
+        ),
     ]
     return rows

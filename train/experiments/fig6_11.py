@@ -20,6 +20,7 @@ and the thesis's ratio ``ln(n_s) / ln(n_d / 2)`` (and ``ln(n_s) / ln(n_d)``).
   arm): ``make_baseline("gmr")`` (component count chosen on a validation split per size), random
   exploration / uniform samples as for the KBM.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,9 +39,19 @@ from ._common import DTYPE, Progress, finish_axes, generator, pyplot, quiet_fit,
 
 # Thesis Table 6.1 (PSOM; precision mm, n_s single, n_d decomposition, ln(n_s)/ln(n_d/2)) -- the one place.
 THESIS_TABLE = [
-    (1100, 1, 2, None), (760, 16, 10, 1.72), (520, 576, 32, 2.29), (390, 864, 40, 2.26), (270, 1296, 52, 2.2),
-    (140, 2916, 105, 2.01), (40, 8748, 162, 2.07), (30, 11664, 225, 1.98), (20, 20736, 300, 1.98),
-    (10, 36864, 400, 1.98), (4.2, 65536, 512, 2.00), (1.3, 200000, 945, 1.98), (0.3, 390625, 1250, 2.00),
+    (1100, 1, 2, None),
+    (760, 16, 10, 1.72),
+    (520, 576, 32, 2.29),
+    (390, 864, 40, 2.26),
+    (270, 1296, 52, 2.2),
+    (140, 2916, 105, 2.01),
+    (40, 8748, 162, 2.07),
+    (30, 11664, 225, 1.98),
+    (20, 20736, 300, 1.98),
+    (10, 36864, 400, 1.98),
+    (4.2, 65536, 512, 2.00),
+    (1.3, 200000, 945, 1.98),
+    (0.3, 390625, 1250, 2.00),
 ]
 THESIS = {
     "fig6_11": {
@@ -56,18 +67,37 @@ THESIS = {
             "It is obvious that the partial kinematics can be represented and learned with zero prediction error by "
             "KBM models as noise is neglected in these experiments.",
         ],
-        "numbers": {"dof": 8, "delta_deg": 45.0, "splits": [4, 4], "log_ratio": 2.0,
-                    "table_6_1": [{"precision_mm": p, "n_single": s, "n_decomposed": d, "ratio": r}
-                                  for p, s, d, r in THESIS_TABLE]},
+        "numbers": {
+            "dof": 8,
+            "delta_deg": 45.0,
+            "splits": [4, 4],
+            "log_ratio": 2.0,
+            "table_6_1": [
+                {"precision_mm": p, "n_single": s, "n_decomposed": d, "ratio": r} for p, s, d, r in THESIS_TABLE
+            ],
+        },
     },
 }
 
 SETTINGS = {
-    "full": {"kbm_per_part": [20, 40, 60, 70, 78, 81, 90, 120], "kbm_single": [500, 1000, 2000, 4000, 6000, 6561, 13122],
-             "psom_grid_dec": [2, 3, 4, 5], "psom_grid_single": [2, 3], "gmr_per_part": [200, 500, 1000, 2000],
-             "gmr_single": [500, 1000, 4000], "n_test": 2000},
-    "quick": {"kbm_per_part": [40, 81, 90], "kbm_single": [1000, 6561], "psom_grid_dec": [2, 3, 4],
-              "psom_grid_single": [2], "gmr_per_part": [200], "gmr_single": [], "n_test": 300},
+    "full": {
+        "kbm_per_part": [20, 40, 60, 70, 78, 81, 90, 120],
+        "kbm_single": [500, 1000, 2000, 4000, 6000, 6561, 13122],
+        "psom_grid_dec": [2, 3, 4, 5],
+        "psom_grid_single": [2, 3],
+        "gmr_per_part": [200, 500, 1000, 2000],
+        "gmr_single": [500, 1000, 4000],
+        "n_test": 2000,
+    },
+    "quick": {
+        "kbm_per_part": [40, 81, 90],
+        "kbm_single": [1000, 6561],
+        "psom_grid_dec": [2, 3, 4],
+        "psom_grid_single": [2],
+        "gmr_per_part": [200],
+        "gmr_single": [],
+        "n_test": 300,
+    },
 }
 PRECISIONS_MM = (500.0, 100.0, 50.0, 10.0, 1.0, 0.1)
 TEST_SETS = ("inside", "outside")
@@ -108,8 +138,10 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     num = THESIS[name]["numbers"]
     robot, delta = _arm(), math.radians(num["delta_deg"])
     gen = generator(seed, "test")
-    tests = {"inside": sample_intra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE),
-             "outside": sample_extra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE)}
+    tests = {
+        "inside": sample_intra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE),
+        "outside": sample_extra(cfg["n_test"], 8, delta, generator=gen, dtype=DTYPE),
+    }
     tests = {t: (th, robot.position(th)) for t, th in tests.items()}
     total = sum(len(cfg[k]) for k in SWEEPS)
     progress = Progress(name, total)
@@ -173,13 +205,22 @@ def _needed(curves: dict, stat: str) -> dict:
         for learner in LEARNERS:
             rows = []
             for p in PRECISIONS_MM:
-                n = {kind: min((c["n_samples"] for c in curves[f"{learner} {kind}"] if c[t][stat] <= p), default=None)
-                     for kind in ("decomposition", "single")}
+                n = {
+                    kind: min((c["n_samples"] for c in curves[f"{learner} {kind}"] if c[t][stat] <= p), default=None)
+                    for kind in ("decomposition", "single")
+                }
                 ns, nd = n["single"], n["decomposition"]
                 ratio = math.log(ns) / math.log(nd / 2) if ns and nd and nd > 2 else None
                 ratio_plain = math.log(ns) / math.log(nd) if ns and nd and nd > 1 else None
-                rows.append({"precision_mm": p, "n_single": ns, "n_decomposed": nd,
-                             "ratio_ln_ns_over_ln_half_nd": ratio, "ratio_ln_ns_over_ln_nd": ratio_plain})
+                rows.append(
+                    {
+                        "precision_mm": p,
+                        "n_single": ns,
+                        "n_decomposed": nd,
+                        "ratio_ln_ns_over_ln_half_nd": ratio,
+                        "ratio_ln_ns_over_ln_nd": ratio_plain,
+                    }
+                )
             per[learner] = rows
         out[t] = per
     return out
@@ -192,24 +233,61 @@ def plot(record: dict, path: str) -> bool:
         return False
     curves = record["results"]["curves"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
-    styles = dict(zip(CURVES, (("C0", "-", "o"), ("C0", "--", "s"), ("C1", "-", "o"), ("C1", "--", "s"),
-                               ("C2", "-", "o"), ("C2", "--", "s"))))
+    styles = dict(
+        zip(
+            CURVES,
+            (
+                ("C0", "-", "o"),
+                ("C0", "--", "s"),
+                ("C1", "-", "o"),
+                ("C1", "--", "s"),
+                ("C2", "-", "o"),
+                ("C2", "--", "s"),
+            ),
+        )
+    )
     for ax, t in zip(axes, TEST_SETS):
         for c in CURVES:
             pts = curves.get(c, [])
             if not pts:
                 continue
             color, ls, mk = styles[c]
-            ax.plot([p["n_samples"] for p in pts], [max(p[t]["mean"], 1e-9) for p in pts], color=color, ls=ls,
-                    marker=mk, ms=4, label=f"{c} (mean)")
+            ax.plot(
+                [p["n_samples"] for p in pts],
+                [max(p[t]["mean"], 1e-9) for p in pts],
+                color=color,
+                ls=ls,
+                marker=mk,
+                ms=4,
+                label=f"{c} (mean)",
+            )
         table = record["thesis"]["numbers"]["table_6_1"]
         if t == "inside":
-            ax.plot([r["n_decomposed"] for r in table], [r["precision_mm"] for r in table], "k:", marker="x", ms=4,
-                    lw=0.8, label="thesis PSOM decomposition")
-            ax.plot([r["n_single"] for r in table], [r["precision_mm"] for r in table], "k-.", marker="+", ms=4,
-                    lw=0.8, label="thesis single PSOM")
-        finish_axes(ax, xlabel="training samples (poses)", ylabel="mean position error [mm]", logx=True,
-                    title=f"8-dof arm, test {t} Theta(45 deg)")
+            ax.plot(
+                [r["n_decomposed"] for r in table],
+                [r["precision_mm"] for r in table],
+                "k:",
+                marker="x",
+                ms=4,
+                lw=0.8,
+                label="thesis PSOM decomposition",
+            )
+            ax.plot(
+                [r["n_single"] for r in table],
+                [r["precision_mm"] for r in table],
+                "k-.",
+                marker="+",
+                ms=4,
+                lw=0.8,
+                label="thesis single PSOM",
+            )
+        finish_axes(
+            ax,
+            xlabel="training samples (poses)",
+            ylabel="mean position error [mm]",
+            logx=True,
+            title=f"8-dof arm, test {t} Theta(45 deg)",
+        )
     fig.suptitle("Table 6.1 / Fig. 6.11-6.12 (ours): decomposition (4, 4) vs single model", fontsize=11)
     save_figure(fig, path)
     return True
@@ -222,25 +300,45 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     rows = []
     for learner in (n for n in LEARNERS if n in need):
         ratios = [r["ratio_ln_ns_over_ln_half_nd"] for r in need[learner] if r["ratio_ln_ns_over_ln_half_nd"]]
-        text = "; ".join(f"<= {r['precision_mm']:g} mm: n_s = {r['n_single'] or '> sweep'}, n_d = "
-                         f"{r['n_decomposed'] or '> sweep'}" for r in need[learner])
+        text = "; ".join(
+            f"<= {r['precision_mm']:g} mm: n_s = {r['n_single'] or '> sweep'}, n_d = {r['n_decomposed'] or '> sweep'}"
+            for r in need[learner]
+        )
         ok = None if not ratios else all(1.5 <= q <= 2.5 for q in ratios)
-        rows.append(row(f"{learner}: ln(n_single) / ln(n_decomposed / 2) ~ 2", f"~{num['log_ratio']:g} (Table 6.1: "
-                        "1.98-2.29)", text + ("; ratios " + ", ".join(f"{q:.2f}" for q in ratios) if ratios else ""),
-                        ok, "mean error inside; fewest samples of our sweep reaching each precision; n/a when a "
-                        "single model reaches none within the sweep; decided as: every ratio in [1.5, 2.5]"))
+        rows.append(
+            row(
+                f"{learner}: ln(n_single) / ln(n_decomposed / 2) ~ 2",
+                f"~{num['log_ratio']:g} (Table 6.1: 1.98-2.29)",
+                text + ("; ratios " + ", ".join(f"{q:.2f}" for q in ratios) if ratios else ""),
+                ok,
+                "mean error inside; fewest samples of our sweep reaching each precision; n/a when a "
+                "single model reaches none within the sweep; decided as: every ratio in [1.5, 2.5]",
+            )
+        )
     dec = res["curves"]["KBM decomposition"]
     exact = [c for c in dec if c["inside"]["max"] < 1e-2 and c["outside"]["max"] < 1e-2]
     first = min((c["n_samples"] for c in exact), default=None)
-    rows.append(row("KBM sub-models learn the partial kinematics with zero error (noise-free)", "zero error",
-                    f"max error inside and outside < 0.01 mm from {first} poses (2 * 3^4 + 1 = 163)" if first else
-                    "never below 0.01 mm in the sweep", first is not None and first <= 163,
-                    "exact from 3^4 = 81 configurations per part; outside the region too (it is the kinematics itself)"))
+    rows.append(
+        row(
+            "KBM sub-models learn the partial kinematics with zero error (noise-free)",
+            "zero error",
+            f"max error inside and outside < 0.01 mm from {first} poses (2 * 3^4 + 1 = 163)"
+            if first
+            else "never below 0.01 mm in the sweep",
+            first is not None and first <= 163,
+            "exact from 3^4 = 81 configurations per part; outside the region too (it is the kinematics itself)",
+        )
+    )
     psom = {c["n_samples"]: c["inside"]["mean"] for c in res["curves"]["PSOM decomposition"]}
     thesis_d = {r["n_decomposed"]: r["precision_mm"] for r in num["table_6_1"]}
     common = sorted(set(thesis_d) & {n - 1 for n in psom})
-    rows.append(row("PSOM decomposition: precision per sample count", ", ".join(
-        f"{n}: {thesis_d[n]:g} mm" for n in common) or "-", ", ".join(f"{n + 1}: {psom[n + 1]:.3g} mm" for n in common)
-        or "-", bool(common) and all(thesis_d[n] / 3 <= psom[n + 1] <= 3 * thesis_d[n] for n in common),
-        "our counts include the shared reference pose (+1); decided as: within a factor 3 of the thesis"))
+    rows.append(
+        row(
+            "PSOM decomposition: precision per sample count",
+            ", ".join(f"{n}: {thesis_d[n]:g} mm" for n in common) or "-",
+            ", ".join(f"{n + 1}: {psom[n + 1]:.3g} mm" for n in common) or "-",
+            bool(common) and all(thesis_d[n] / 3 <= psom[n + 1] <= 3 * thesis_d[n] for n in common),
+            "our counts include the shared reference pose (+1); decided as: within a factor 3 of the thesis",
+        )
+    )
     return rows

@@ -12,6 +12,7 @@ normal matrix alone would be ``531441^2`` float64 numbers (about 2.3 TB). As the
 reference we fit a single PSOM on the ``2^12 = 4096``-node grid (the smallest lattice, 2 knots per
 joint) and report at which decomposition size that precision is reached.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,13 +39,23 @@ THESIS = {
             "The same precision obtained by a single network after learning 1 * 10^6 samples is reached with the "
             "triple decomposition already after 110 examples",
         ],
-        "numbers": {"dof": DOF, "splits": [4, 4, 4], "delta_deg": 45.0, "n_decomposed": 110, "n_single": 1_000_000,
-                    "kbm_single_parameters": 3**DOF},
+        "numbers": {
+            "dof": DOF,
+            "splits": [4, 4, 4],
+            "delta_deg": 45.0,
+            "n_decomposed": 110,
+            "n_single": 1_000_000,
+            "kbm_single_parameters": 3**DOF,
+        },
     },
 }
 SETTINGS = {
-    "full": {"kbm_per_part": [20, 40, 60, 78, 81, 90], "psom_grid_dec": [2, 3, 4, 5], "psom_grid_single": [2],
-             "n_test": 2000},
+    "full": {
+        "kbm_per_part": [20, 40, 60, 78, 81, 90],
+        "psom_grid_dec": [2, 3, 4, 5],
+        "psom_grid_single": [2],
+        "n_test": 2000,
+    },
     "quick": {"kbm_per_part": [40, 81], "psom_grid_dec": [2, 3], "psom_grid_single": [], "n_test": 300},
 }
 CURVES = ("KBM decomposition", "PSOM decomposition", "PSOM single")
@@ -57,8 +68,10 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     num = THESIS[name]["numbers"]
     robot, delta = thesis_arm(DOF, dtype=DTYPE), math.radians(num["delta_deg"])
     gen = generator(seed, "test")
-    tests = {"inside": sample_intra(cfg["n_test"], DOF, delta, generator=gen, dtype=DTYPE),
-             "outside": sample_extra(cfg["n_test"], DOF, delta, generator=gen, dtype=DTYPE)}
+    tests = {
+        "inside": sample_intra(cfg["n_test"], DOF, delta, generator=gen, dtype=DTYPE),
+        "outside": sample_extra(cfg["n_test"], DOF, delta, generator=gen, dtype=DTYPE),
+    }
     tests = {t: (th, robot.position(th)) for t, th in tests.items()}
     progress = Progress(name, sum(len(cfg[k]) for k in ("kbm_per_part", "psom_grid_dec", "psom_grid_single")))
     curves = {c: [] for c in CURVES}
@@ -107,14 +120,30 @@ def plot(record: dict, path: str) -> bool:
         for c in CURVES:
             pts = curves[c]
             color, ls, mk = styles[c]
-            ax.errorbar([p["n_samples"] for p in pts], [max(p[t]["mean"], 1e-9) for p in pts],
-                        yerr=[min(p[t]["std"], 0.9 * max(p[t]["mean"], 1e-9)) for p in pts], color=color, ls=ls,
-                        marker=mk, ms=4, capsize=2, label=f"{c} (mean +- std)")
+            ax.errorbar(
+                [p["n_samples"] for p in pts],
+                [max(p[t]["mean"], 1e-9) for p in pts],
+                yerr=[min(p[t]["std"], 0.9 * max(p[t]["mean"], 1e-9)) for p in pts],
+                color=color,
+                ls=ls,
+                marker=mk,
+                ms=4,
+                capsize=2,
+                label=f"{c} (mean +- std)",
+            )
         ax.axvline(num["n_decomposed"], color="k", ls=":", lw=0.8, label=f"thesis: {num['n_decomposed']} samples")
-        finish_axes(ax, xlabel="training samples (poses)", ylabel="mean position error [mm]", logx=True,
-                    title=f"12-dof arm, test {t} Theta(45 deg)")
-    fig.suptitle("Fig. 6.13 (ours): triple decomposition (4, 4, 4); a single KBM(12, 3) needs 3^12 = 531441 "
-                 "samples (not fitted)", fontsize=10)
+        finish_axes(
+            ax,
+            xlabel="training samples (poses)",
+            ylabel="mean position error [mm]",
+            logx=True,
+            title=f"12-dof arm, test {t} Theta(45 deg)",
+        )
+    fig.suptitle(
+        "Fig. 6.13 (ours): triple decomposition (4, 4, 4); a single KBM(12, 3) needs 3^12 = 531441 "
+        "samples (not fitted)",
+        fontsize=10,
+    )
     save_figure(fig, path)
     return True
 
@@ -124,22 +153,34 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     curves, num = record["results"]["curves"], record["thesis"]["numbers"]
     dec = curves["KBM decomposition"]
     exact = min((c["n_samples"] for c in dec if c["inside"]["max"] < 1e-2 and c["outside"]["max"] < 1e-2), default=None)
-    rows = [row("triple KBM decomposition learns the 12-dof kinematics", f"{num['n_decomposed']} samples (PSOM) vs "
-                f"{num['n_single']:.0e} for a single network",
-                f"max error inside and outside < 0.01 mm from {exact} poses (3 * 3^4 + 1 = 244); a single KBM needs "
-                f"3^12 = {num['kbm_single_parameters']} (not fitted)" if exact else "never below 0.01 mm in the sweep",
-                exact is not None and exact <= 3 * 81 + 1,
-                "KBM parts are exact from 3^4 = 81 configurations each; ln(3^12) / ln(3^4) = "
-                f"{math.log(3**DOF) / math.log(81):.2f} (= 3, the number of parts)")]
+    rows = [
+        row(
+            "triple KBM decomposition learns the 12-dof kinematics",
+            f"{num['n_decomposed']} samples (PSOM) vs {num['n_single']:.0e} for a single network",
+            f"max error inside and outside < 0.01 mm from {exact} poses (3 * 3^4 + 1 = 244); a single KBM needs "
+            f"3^12 = {num['kbm_single_parameters']} (not fitted)"
+            if exact
+            else "never below 0.01 mm in the sweep",
+            exact is not None and exact <= 3 * 81 + 1,
+            "KBM parts are exact from 3^4 = 81 configurations each; ln(3^12) / ln(3^4) = "
+            f"{math.log(3**DOF) / math.log(81):.2f} (= 3, the number of parts)",
+        )
+    ]
     single = curves["PSOM single"]
     if single:
         s = single[-1]
-        reach = min((c["n_samples"] for c in curves["PSOM decomposition"] if c["inside"]["mean"] <= s["inside"]["mean"]),
-                    default=None)
-        rows.append(row("decomposition reaches a single PSOM's precision from far fewer samples",
-                        f"{num['n_decomposed']} vs {num['n_single']:.0e}",
-                        f"single PSOM, {s['n_samples']} samples: {s['inside']['mean']:.3g} mm; PSOM decomposition "
-                        f"reaches it with {reach if reach else '> sweep'} samples",
-                        None if reach is None else reach < s["n_samples"] / 10,
-                        "mean error inside; decided as: at least 10x fewer samples"))
+        reach = min(
+            (c["n_samples"] for c in curves["PSOM decomposition"] if c["inside"]["mean"] <= s["inside"]["mean"]),
+            default=None,
+        )
+        rows.append(
+            row(
+                "decomposition reaches a single PSOM's precision from far fewer samples",
+                f"{num['n_decomposed']} vs {num['n_single']:.0e}",
+                f"single PSOM, {s['n_samples']} samples: {s['inside']['mean']:.3g} mm; PSOM decomposition "
+                f"reaches it with {reach if reach else '> sweep'} samples",
+                None if reach is None else reach < s["n_samples"] / 10,
+                "mean error inside; decided as: at least 10x fewer samples",
+            )
+        )
     return rows

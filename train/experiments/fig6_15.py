@@ -15,6 +15,7 @@ n2 (the distal part, ``parts=[-1]``) or only n1 (``parts=[0]``) from poses; the 
 positions (``KBM.partial_fit``). Errors: mean (and std) Euclidean position error on a noise-free test
 set of the deformed arm in ``Theta_intra(45 deg)`` after given numbers of samples seen.
 """
+
 from __future__ import annotations
 
 import math
@@ -92,26 +93,55 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         for r in range(cfg["reps"]):
             theta = sample_intra(n_max, 8, delta, generator=generator(seed, scenario, r), dtype=DTYPE)
             poses = fk(theta)
-            test_theta = sample_intra(cfg["n_test"], 8, delta, generator=generator(seed, scenario, "test", r), dtype=DTYPE)
+            test_theta = sample_intra(
+                cfg["n_test"], 8, delta, generator=generator(seed, scenario, "test", r), dtype=DTYPE
+            )
             tests = (test_theta, fk(test_theta)[..., :3, 3])
             for v, parts in VARIANTS.items():
                 model = ComposedKBM(8, num["splits"], dtype=DTYPE)
                 model.load_state_dict(dec0.state_dict())
-                runs[v].append(_curve(model, lambda m, t, p, parts=parts: m.partial_fit(t, p, lr=lr, parts=parts),
-                                      theta, poses, tests, cfg["checkpoints"]))
+                runs[v].append(
+                    _curve(
+                        model,
+                        lambda m, t, p, parts=parts: m.partial_fit(t, p, lr=lr, parts=parts),
+                        theta,
+                        poses,
+                        tests,
+                        cfg["checkpoints"],
+                    )
+                )
             model = KBM(8, 3, dtype=DTYPE)
             model.load_state_dict(single0.state_dict())
-            runs[SINGLE].append(_curve(model, lambda m, t, p: m.partial_fit(t, p[..., :3, 3], lr=lr), theta, poses,
-                                       tests, cfg["checkpoints"]))
-            progress.step(f"{scenario}, rep {r + 1}/{cfg['reps']}: mean error after {n_max} samples "
-                          + ", ".join(f"{v} {c[-1][-1]['mean']:.3g} mm" for v, c in runs.items()))
-        results[scenario] = {v: [{"mean": mean_and_spread([c[k]["mean"] for c in curves]),
-                                  "std": mean_and_spread([c[k]["std"] for c in curves])}
-                                 for k in range(len(cfg["checkpoints"]))] for v, curves in runs.items()}
+            runs[SINGLE].append(
+                _curve(
+                    model,
+                    lambda m, t, p: m.partial_fit(t, p[..., :3, 3], lr=lr),
+                    theta,
+                    poses,
+                    tests,
+                    cfg["checkpoints"],
+                )
+            )
+            progress.step(
+                f"{scenario}, rep {r + 1}/{cfg['reps']}: mean error after {n_max} samples "
+                + ", ".join(f"{v} {c[-1][-1]['mean']:.3g} mm" for v, c in runs.items())
+            )
+        results[scenario] = {
+            v: [
+                {
+                    "mean": mean_and_spread([c[k]["mean"] for c in curves]),
+                    "std": mean_and_spread([c[k]["std"] for c in curves]),
+                }
+                for k in range(len(cfg["checkpoints"]))
+            ]
+            for v, curves in runs.items()
+        }
     setup = {
         "robot": "thesis_arm(8): a_i = 200 mm, alpha_i = 90 deg (eq. 6.1, 8 joints), noise-free; Theta_intra(45 deg)",
-        "deformations": {"tool": "thesis_arm(8, tool=0.2): a_8 = 400 mm (eq. 6.6)",
-                         "shift": "f(theta + 10 deg) on every joint"},
+        "deformations": {
+            "tool": "thesis_arm(8, tool=0.2): a_8 = 400 mm (eq. 6.6)",
+            "shift": "f(theta + 10 deg) on every joint",
+        },
         "initial_models": "ComposedKBM(8, (4, 4)).fit_independent(arm, grid=3, delta=45 deg) (163 poses, exact) and "
         "KBM(8, 3).init_from(arm.position) (exact), both of the nominal arm",
         "learners": f"ComposedKBM.partial_fit(theta, poses, lr={lr:g}, ratio='auto', parts=None | [-1] | [0]) and "
@@ -138,10 +168,16 @@ def plot(record: dict, path: str) -> bool:
             err = [min(p["std"]["mean"], 0.9 * y) for p, y in zip(pts, ys)]
             ax.errorbar(x, ys, yerr=err, color=f"C{j}", marker="o", ms=3, capsize=2, lw=1.3, label=v)
         title = "tool: last link 400 mm" if scenario == "tool" else "shift: +10 deg on every joint"
-        finish_axes(ax, xlabel="samples seen (0 drawn at 1)", ylabel="mean position error [mm]", logx=True,
-                    title=f"8-dof arm, {title}")
-    fig.suptitle("Fig. 6.15-6.17 (ours): NLMS (learn rate 1) of a (4, 4) KBM decomposition vs a single KBM(8, 3)",
-                 fontsize=11)
+        finish_axes(
+            ax,
+            xlabel="samples seen (0 drawn at 1)",
+            ylabel="mean position error [mm]",
+            logx=True,
+            title=f"8-dof arm, {title}",
+        )
+    fig.suptitle(
+        "Fig. 6.15-6.17 (ours): NLMS (learn rate 1) of a (4, 4) KBM decomposition vs a single KBM(8, 3)", fontsize=11
+    )
     save_figure(fig, path)
     return True
 
@@ -156,16 +192,30 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     tool, shift = "tool", "shift"
     b, n2, n1 = "decomposition, both", "decomposition, only n2", "decomposition, only n1"
     rows = [
-        _quicker(res, tool, "tool: the decomposition's error drops much quicker than a single network's", "much quicker"),
-        row("tool: adapting only n2 is faster than both", "much faster",
+        _quicker(
+            res, tool, "tool: the decomposition's error drops much quicker than a single network's", "much quicker"
+        ),
+        row(
+            "tool: adapting only n2 is faster than both",
+            "much faster",
             f"after {cps[k]} samples: only n2 {at(tool, n2):.3g} mm, both {at(tool, b):.3g} mm",
-            at(tool, n2) < at(tool, b), "decided as: lower mean error at that checkpoint"),
-        row("tool: adapting only n1 cannot compensate the tool", "not at all",
+            at(tool, n2) < at(tool, b),
+            "decided as: lower mean error at that checkpoint",
+        ),
+        row(
+            "tool: adapting only n1 cannot compensate the tool",
+            "not at all",
             f"after {cps[-1]} samples: only n1 {at(tool, n1, -1):.3g} mm vs start {start(tool):.0f} mm; only n2 "
-            f"{at(tool, n2, -1):.3g} mm", at(tool, n1, -1) > 10 * at(tool, n2, -1) and at(tool, n1, -1) > 0.1 * start(tool),
-            "decided as: stays above 10 % of the start and 10x above only-n2"),
-        _quicker(res, shift, "shift: the decomposition absorbs the error much more quickly than a single network",
-                 "much more quickly"),
+            f"{at(tool, n2, -1):.3g} mm",
+            at(tool, n1, -1) > 10 * at(tool, n2, -1) and at(tool, n1, -1) > 0.1 * start(tool),
+            "decided as: stays above 10 % of the start and 10x above only-n2",
+        ),
+        _quicker(
+            res,
+            shift,
+            "shift: the decomposition absorbs the error much more quickly than a single network",
+            "much more quickly",
+        ),
     ]
     return rows
 
@@ -174,16 +224,25 @@ def _quicker(res: dict, scenario: str, claim: str, thesis: str) -> dict:
     """Samples seen until the mean error first falls below 10 % of its start, both parts vs a single KBM."""
     cps, curves = res["checkpoints"], res["scenarios"][scenario]
     start = curves[SINGLE][0]["mean"]["mean"]
-    reach = {v: next((c for c, p in zip(cps, curves[v]) if p["mean"]["mean"] < 0.1 * start), None)
-             for v in ("decomposition, both", SINGLE)}
+    reach = {
+        v: next((c for c, p in zip(cps, curves[v]) if p["mean"]["mean"] < 0.1 * start), None)
+        for v in ("decomposition, both", SINGLE)
+    }
     dec, single = reach["decomposition, both"], reach[SINGLE]
     k = next((i for i, c in enumerate(cps) if c >= 50), len(cps) - 1)
-    early = (f"; after {cps[k]} samples {curves['decomposition, both'][k]['mean']['mean']:.3g} vs "
-             f"{curves[SINGLE][k]['mean']['mean']:.3g} mm, after {cps[-1]} {curves['decomposition, both'][-1]['mean']['mean']:.3g} "
-             f"vs {curves[SINGLE][-1]['mean']['mean']:.3g} mm")
+    early = (
+        f"; after {cps[k]} samples {curves['decomposition, both'][k]['mean']['mean']:.3g} vs "
+        f"{curves[SINGLE][k]['mean']['mean']:.3g} mm, after {cps[-1]} {curves['decomposition, both'][-1]['mean']['mean']:.3g} "
+        f"vs {curves[SINGLE][-1]['mean']['mean']:.3g} mm"
+    )
     ok = None if dec is None else (single is None or 2 * dec <= single)
     fmt = lambda n: str(n) if n is not None else f"> {cps[-1]}"  # noqa: E731
-    return row(claim, thesis, f"samples to 10 % of the start ({start:.0f} mm): decomposition (both) {fmt(dec)}, "
-               f"single KBM {fmt(single)}" + early, ok,
-               "decided as: the decomposition reaches 10 % of the start error with at most half the samples "
-               "(n/a if it does not within the run)")
+    return row(
+        claim,
+        thesis,
+        f"samples to 10 % of the start ({start:.0f} mm): decomposition (both) {fmt(dec)}, "
+        f"single KBM {fmt(single)}" + early,
+        ok,
+        "decided as: the decomposition reaches 10 % of the start error with at most half the samples "
+        "(n/a if it does not within the run)",
+    )

@@ -5,6 +5,7 @@
 - ``fig6_3b``: sigma = 2 deg, m >= 729; mean, median, std and IQR of the error; the noise-induced
   position error as the reference.
 """
+
 from __future__ import annotations
 
 from ._common import Progress, finish_axes, pyplot, row, save_figure
@@ -39,19 +40,53 @@ THESIS = {
             "the mean and median of the prediction error do not coincide. This means that the error is not normally "
             "distributed. Furthermore only few outliers with high prediction errors occur.",
         ],
-        "numbers": {"sigma_deg": 2.0, "delta_deg": 45.0, "n_test": 3000, "noise_error_mm": 63.8, "below_noise_from_m": 2187},
+        "numbers": {
+            "sigma_deg": 2.0,
+            "delta_deg": 45.0,
+            "n_test": 3000,
+            "noise_error_mm": 63.8,
+            "below_noise_from_m": 2187,
+        },
     },
 }
 
 SETTINGS = {
     "fig6_3a": {
-        "full": {"ms": [100, 150, 200, 300, 400, 500, 600, 650, 700, 729, 760, 800, 900, 1000, 1200, 1500, 2000, 3000,
-                        5000, 7000, 10000], "reps": 5, "n_test": 500},
+        "full": {
+            "ms": [
+                100,
+                150,
+                200,
+                300,
+                400,
+                500,
+                600,
+                650,
+                700,
+                729,
+                760,
+                800,
+                900,
+                1000,
+                1200,
+                1500,
+                2000,
+                3000,
+                5000,
+                7000,
+                10000,
+            ],
+            "reps": 5,
+            "n_test": 500,
+        },
         "quick": {"ms": [400, 700, 729, 760, 1500], "reps": 2, "n_test": 200},
     },
     "fig6_3b": {
-        "full": {"ms": [729, 800, 900, 1000, 1200, 1458, 1800, 2187, 2700, 3500, 4374, 6561, 8000, 10000], "reps": 3,
-                 "n_test": 3000},
+        "full": {
+            "ms": [729, 800, 900, 1000, 1200, 1458, 1800, 2187, 2700, 3500, 4374, 6561, 8000, 10000],
+            "reps": 3,
+            "n_test": 3000,
+        },
         "quick": {"ms": [729, 1000, 2187, 4374], "reps": 1, "n_test": 1000},
     },
 }
@@ -74,8 +109,16 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         + ("min-max of the repetition means" if name == "fig6_3a" else "mean +- std (light) and IQR (dark)"),
     }
     progress = Progress(name, len(cfg["ms"]))
-    results = sample_sweep({"LLMS": llms}, cfg["ms"], delta_deg=numbers["delta_deg"], sigma_deg=numbers["sigma_deg"],
-                           reps=cfg["reps"], n_test=cfg["n_test"], seed=seed, progress=progress)
+    results = sample_sweep(
+        {"LLMS": llms},
+        cfg["ms"],
+        delta_deg=numbers["delta_deg"],
+        sigma_deg=numbers["sigma_deg"],
+        reps=cfg["reps"],
+        n_test=cfg["n_test"],
+        seed=seed,
+        progress=progress,
+    )
     return {"setup": setup, "results": results}
 
 
@@ -92,11 +135,25 @@ def plot(record: dict, path: str) -> bool:
     fig, ax = plt.subplots(figsize=(7.2, 4.6))
     for t, color, ls in (("interpolation", "tab:blue", "-"), ("extrapolation", "tab:red", "--")):
         rep_band(ax, ms, curves[t], color=color)
-        ax.plot(ms, curves[t]["mean"], color=color, ls=ls, marker=".", lw=1.6, label=f"LLMS {t} (mean; band: min-max of reps)")
+        ax.plot(
+            ms,
+            curves[t]["mean"],
+            color=color,
+            ls=ls,
+            marker=".",
+            lw=1.6,
+            label=f"LLMS {t} (mean; band: min-max of reps)",
+        )
     noise_line(ax, ms, res["noise"]["mean"], label=f"noise-induced error ({res['noise']['mean'][0]:.1f} mm)")
     ax.axvline(729, color="0.6", lw=0.8)
-    finish_axes(ax, xlabel="training samples m", ylabel="mean position error [mm]", logx=True, sample_ticks=True,
-                title=f"Fig. 6.3a (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)")
+    finish_axes(
+        ax,
+        xlabel="training samples m",
+        ylabel="mean position error [mm]",
+        logx=True,
+        sample_ticks=True,
+        title=f"Fig. 6.3a (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)",
+    )
     save_figure(fig, path)
     return True
 
@@ -120,10 +177,19 @@ def _plot_b(plt, record: dict, path: str) -> None:
         noise_line(ax, ms, nu, label=f"noise-induced error, ours ({sum(nu) / len(nu):.1f} mm)")
         tail = [q for m, q in zip(ms, c["q75"]) if m >= 3 * 729] or c["q75"]
         top = 6 * max(nu) if t == "interpolation" else 1.6 * max(tail)
-        finish_axes(ax, xlabel="training samples m", ylabel="position error [mm]", logx=True, sample_ticks=True, logy=False,
-                    title=f"{t} (noise-free test set)")
+        finish_axes(
+            ax,
+            xlabel="training samples m",
+            ylabel="position error [mm]",
+            logx=True,
+            sample_ticks=True,
+            logy=False,
+            title=f"{t} (noise-free test set)",
+        )
         ax.set_ylim(0, top)
-    fig.suptitle(f"Fig. 6.3b (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)", fontsize=11)
+    fig.suptitle(
+        f"Fig. 6.3b (ours): LLMS, sigma = {record['setup']['sigma_deg']:g} deg, Theta_intra(45 deg)", fontsize=11
+    )
     save_figure(fig, path)
 
 
@@ -143,22 +209,35 @@ def _compare_a(record: dict) -> list[dict]:
     for t in ("interpolation", "extrapolation"):
         peak = _argmax(ms, c[t]["mean"])
         top = max(c[t]["mean"])
-        rows.append(row(f"{t} error peaks at m = 3^6 = 729", "peak at 729", f"argmax m = {peak} ({top:.3g} mm)", peak == 729))
+        rows.append(
+            row(f"{t} error peaks at m = 3^6 = 729", "peak at 729", f"argmax m = {peak} ({top:.3g} mm)", peak == 729)
+        )
     after = [i for i, m in enumerate(ms) if m >= 729]
     for t in ("interpolation", "extrapolation"):
         ys = [c[t]["mean"][i] for i in after]
         drops = sum(b < a for a, b in zip(ys, ys[1:]))
-        rows.append(row(f"{t} error drops continuously for m > 729", "monotone decrease",
-                        f"{drops} of {len(ys) - 1} steps decrease; {ys[0]:.3g} -> {ys[-1]:.3g} mm (m = {ms[after[-1]]})",
-                        drops == len(ys) - 1))
+        rows.append(
+            row(
+                f"{t} error drops continuously for m > 729",
+                "monotone decrease",
+                f"{drops} of {len(ys) - 1} steps decrease; {ys[0]:.3g} -> {ys[-1]:.3g} mm (m = {ms[after[-1]]})",
+                drops == len(ys) - 1,
+            )
+        )
     acceptable = [m for m, e in zip(ms, c["interpolation"]["mean"]) if m > 3 * 729]
     noise = res["noise"]["mean"][0]
     if acceptable:
         i = ms.index(acceptable[0])
-        rows.append(row("acceptable error for m > 3 * 3^6", "(no number given)",
-                        f"interp. mean {c['interpolation']['mean'][i]:.1f} mm at m = {ms[i]}; noise-induced error "
-                        f"{noise:.1f} mm", c["interpolation"]["mean"][i] < noise,
-                        "'acceptable' read as: below the noise-induced error"))
+        rows.append(
+            row(
+                "acceptable error for m > 3 * 3^6",
+                "(no number given)",
+                f"interp. mean {c['interpolation']['mean'][i]:.1f} mm at m = {ms[i]}; noise-induced error "
+                f"{noise:.1f} mm",
+                c["interpolation"]["mean"][i] < noise,
+                "'acceptable' read as: below the noise-induced error",
+            )
+        )
     return rows
 
 
@@ -168,21 +247,44 @@ def _compare_b(record: dict) -> list[dict]:
     noise = res["noise"]
     nu_mean = sum(noise["mean"]) / len(noise["mean"])
     nu_rms = sum(noise["rms"]) / len(noise["rms"])
-    rows = [row("noise-induced position error nu (2 deg joint noise)", f"{thesis['noise_error_mm']} mm",
-                f"{nu_mean:.1f} mm mean, {nu_rms:.1f} mm RMS", abs(nu_mean - thesis["noise_error_mm"]) < 0.05 * thesis["noise_error_mm"],
-                "we measure less than the thesis (KBM_NOTES §5): with 2 deg the quoted 63.8 mm is not reached; "
-                "the rows below use our nu")]
+    rows = [
+        row(
+            "noise-induced position error nu (2 deg joint noise)",
+            f"{thesis['noise_error_mm']} mm",
+            f"{nu_mean:.1f} mm mean, {nu_rms:.1f} mm RMS",
+            abs(nu_mean - thesis["noise_error_mm"]) < 0.05 * thesis["noise_error_mm"],
+            "we measure less than the thesis (KBM_NOTES §5): with 2 deg the quoted 63.8 mm is not reached; "
+            "the rows below use our nu",
+        )
+    ]
     interp = c["interpolation"]["mean"]
     first = next((m for i, m in enumerate(ms) if all(v < nu_mean for v in interp[i:])), None)
     at = ms.index(2187) if 2187 in ms else None
     if at is not None:
-        rows.append(row("interp. mean below nu from 3 * 3^6 = 2187 samples", "from m = 2187",
-                        f"at m = 2187: {interp[at]:.1f} mm vs nu {nu_mean:.1f} mm; below from m = {first}",
-                        interp[at] < nu_mean and first is not None and first <= 2187))
-        rows.append(row("... against the thesis's nu = 63.8 mm", "from m = 2187",
-                        f"at m = 2187: {interp[at]:.1f} mm", interp[at] < thesis["noise_error_mm"]))
+        rows.append(
+            row(
+                "interp. mean below nu from 3 * 3^6 = 2187 samples",
+                "from m = 2187",
+                f"at m = 2187: {interp[at]:.1f} mm vs nu {nu_mean:.1f} mm; below from m = {first}",
+                interp[at] < nu_mean and first is not None and first <= 2187,
+            )
+        )
+        rows.append(
+            row(
+                "... against the thesis's nu = 63.8 mm",
+                "from m = 2187",
+                f"at m = 2187: {interp[at]:.1f} mm",
+                interp[at] < thesis["noise_error_mm"],
+            )
+        )
     ratio = [mean / med for mean, med in zip(interp, c["interpolation"]["median"])]
-    rows.append(row("mean and median do not coincide (error not normal)", "mean != median",
-                    f"interp. mean / median = {min(ratio):.2f} .. {max(ratio):.2f}", min(ratio) > 1.05,
-                    "decided as: mean exceeds the median by > 5 % at every m"))
+    rows.append(
+        row(
+            "mean and median do not coincide (error not normal)",
+            "mean != median",
+            f"interp. mean / median = {min(ratio):.2f} .. {max(ratio):.2f}",
+            min(ratio) > 1.05,
+            "decided as: mean exceeds the median by > 5 % at every m",
+        )
+    )
     return rows

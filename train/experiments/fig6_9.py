@@ -27,6 +27,7 @@ Setup (thesis ch. 6.2.1-6.2.2):
 
 Everything is float64 on the CPU.
 """
+
 from __future__ import annotations
 
 import math
@@ -85,20 +86,33 @@ THESIS = {
             "the sensors. Further, the extrapolation of the models allows then predictions for unexplored "
             "configurations with an acceptable error.",
         ],
-        "numbers": {"noise_fractions": [0.0, 0.05], "n_parameters": 1831, "n_test": 2000, "more_accurate_from_factor": 3},
+        "numbers": {
+            "noise_fractions": [0.0, 0.05],
+            "n_parameters": 1831,
+            "n_test": 2000,
+            "more_accurate_from_factor": 3,
+        },
     },
 }
 
 SETTINGS = {
     "fig6_9a": {
         # m around the interpolation threshold P = 1831 and up to 10 P
-        "full": {"ms": [1000, 1500, 1831, 2200, 2747, 3662, 4578, 5493, 7324, 9155, 12817, 18310], "reps": 3,
-                 "n_test": 2000, "noise": 0.05},
+        "full": {
+            "ms": [1000, 1500, 1831, 2200, 2747, 3662, 4578, 5493, 7324, 9155, 12817, 18310],
+            "reps": 3,
+            "n_test": 2000,
+            "noise": 0.05,
+        },
         "quick": {"ms": [1000, 1831, 3662, 7324], "reps": 1, "n_test": 500, "noise": 0.05},
     },
     "fig6_9b": {
-        "full": {"noise": [0.0, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05], "ms": [3662, 5493, 7324, 9155], "reps": 3,
-                 "n_test": 2000},
+        "full": {
+            "noise": [0.0, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05],
+            "ms": [3662, 5493, 7324, 9155],
+            "reps": 3,
+            "n_test": 2000,
+        },
         "quick": {"noise": [0.0, 0.01, 0.05], "ms": [5493], "reps": 1, "n_test": 500},
     },
 }
@@ -137,12 +151,18 @@ def sample_states(n: int, region: str, gen: torch.Generator) -> tuple[torch.Tens
     """
     kw = dict(generator=gen, dtype=DTYPE)
     if region == "interpolation":
-        return (sample_intra(n, DOF, math.radians(Q_DEG), **kw), sample_intra(n, DOF, QD, **kw),
-                sample_intra(n, DOF, QDD, **kw))
+        return (
+            sample_intra(n, DOF, math.radians(Q_DEG), **kw),
+            sample_intra(n, DOF, QD, **kw),
+            sample_intra(n, DOF, QDD, **kw),
+        )
     if region in ("extrapolation", "extrapolation_90"):
         q_deg = Q_DEG if region == "extrapolation" else 90.0
-        return (sample_extra(n, DOF, math.radians(q_deg), **kw), sample_extra(n, DOF, QD, **kw),
-                sample_extra(n, DOF, QDD, **kw))
+        return (
+            sample_extra(n, DOF, math.radians(q_deg), **kw),
+            sample_extra(n, DOF, QD, **kw),
+            sample_extra(n, DOF, QDD, **kw),
+        )
     if region in PARTIAL_SETS:
         inside, outside = sample_states(n, "interpolation", gen), sample_states(n, "extrapolation", gen)
         which = PARTIAL_SETS.index(region)
@@ -276,8 +296,10 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
             per_rep = [_condition(m, level, r, seed, ranges, tests[r]) for r in range(cfg["reps"])]
             point = _aggregate(per_rep)
             curves.setdefault(str(m), []).append(point)
-            progress.step(f"m={m}, noise {100 * level:g} %: RMSE interp/extrap/extrap90 [N m] "
-                          + "/".join(f"{point[t]['rmse']['mean']:.3g}" for t in TEST_SETS))
+            progress.step(
+                f"m={m}, noise {100 * level:g} %: RMSE interp/extrap/extrap90 [N m] "
+                + "/".join(f"{point[t]['rmse']['mean']:.3g}" for t in TEST_SETS)
+            )
     noise = {str(level): {**noise_reference(level * ranges, tests[0]), "level": level} for level in levels}
     setup = {
         "robot": "puma560(dof=4): roboticstoolbox-python's PUMA-560, first four joints, rigid-body dynamics only "
@@ -302,8 +324,14 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "errors": "RMSE in N m pooled over the 4 joints (mean over repetitions; spread: min-max of the repetitions); "
         "nMSE = mean over joints of MSE_j / Var(tau_j) of the test set",
     }
-    results = {"n_parameters": n_params, "ms": cfg["ms"], "noise_levels": levels,
-               "torque_range_per_joint": [float(v) for v in ranges], "noise": noise, "curves": curves}
+    results = {
+        "n_parameters": n_params,
+        "ms": cfg["ms"],
+        "noise_levels": levels,
+        "torque_range_per_joint": [float(v) for v in ranges],
+        "noise": noise,
+        "curves": curves,
+    }
     return {"setup": setup, "results": results}
 
 
@@ -344,9 +372,13 @@ def _plot_a(axes, res: dict) -> None:
         ax.axhline(ref, color="k", ls="-.", lw=1, label=f"torque noise ({ref:.3g})")
         for k in (1, 3, 4):
             ax.axvline(k * p, color="0.6", lw=0.8)
-        finish_axes(ax, xlabel=f"training samples m (grey: 1, 3, 4 x {p})", logx=True,
-                    ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
-                    title=f"{'RMSE' if stat == 'rmse' else 'nMSE'} on noise-free test sets (band: min-max of reps)")
+        finish_axes(
+            ax,
+            xlabel=f"training samples m (grey: 1, 3, 4 x {p})",
+            logx=True,
+            ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
+            title=f"{'RMSE' if stat == 'rmse' else 'nMSE'} on noise-free test sets (band: min-max of reps)",
+        )
 
 
 def _plot_b(axes, res: dict) -> None:
@@ -358,17 +390,34 @@ def _plot_b(axes, res: dict) -> None:
         for j, m in enumerate(res["ms"]):
             pts = res["curves"][str(m)]
             for t in TEST_SETS:
-                ax.plot(xs, [pts[i][t][stat]["mean"] for i in keep], color=COLORS[j % len(COLORS)], ls=_STYLE[t],
-                        marker=".", lw=1.4, label=f"m={m}, {t}")
+                ax.plot(
+                    xs,
+                    [pts[i][t][stat]["mean"] for i in keep],
+                    color=COLORS[j % len(COLORS)],
+                    ls=_STYLE[t],
+                    marker=".",
+                    lw=1.4,
+                    label=f"m={m}, {t}",
+                )
                 zero += [pts[i][t][stat]["max"] for i in range(len(levels)) if levels[i] == 0]
         key = "rms" if stat == "rmse" else "nmse_interpolation"
         ax.plot(xs, [res["noise"][str(levels[i])][key] for i in keep], color="k", ls="-.", lw=1.2, label="torque noise")
         if zero:
-            ax.text(0.02, 0.97, f"noise 0 (not drawn): {stat} <= {max(zero):.1g}", transform=ax.transAxes, fontsize=7,
-                    va="top")
-        finish_axes(ax, xlabel="torque noise [% of each joint's torque range]",
-                    ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
-                    title=f"{'RMSE' if stat == 'rmse' else 'nMSE'} on noise-free test sets", legend=False)
+            ax.text(
+                0.02,
+                0.97,
+                f"noise 0 (not drawn): {stat} <= {max(zero):.1g}",
+                transform=ax.transAxes,
+                fontsize=7,
+                va="top",
+            )
+        finish_axes(
+            ax,
+            xlabel="torque noise [% of each joint's torque range]",
+            ylabel="RMS torque error [N m]" if stat == "rmse" else "nMSE (mean over joints)",
+            title=f"{'RMSE' if stat == 'rmse' else 'nMSE'} on noise-free test sets",
+            legend=False,
+        )
     handles, labels = axes[0].get_legend_handles_labels()
     axes[0].figure.legend(handles, labels, loc="lower center", ncol=5, fontsize=7)
 
@@ -393,21 +442,34 @@ def _compare_a(record: dict) -> list[dict]:
     peak = ms[max(range(len(ms)), key=lambda i: rmse["interpolation"][i])]
     big = [m for m in ms if m > 4 * p]  # "more redundant" than the 3-4 P of the sentence before
     rows = [
-        row("noise absorbed (interp. RMSE below the torque noise) once m exceeds 3-4 x 1,831", "from m = 5,493-7,324",
+        row(
+            "noise absorbed (interp. RMSE below the torque noise) once m exceeds 3-4 x 1,831",
+            "from m = 5,493-7,324",
             f"below from m = {first} ({first / p:.2f} x {p})" if first else f"not below up to m = {ms[-1]}",
             first is not None and first <= 4 * p,
             f"decided as: below the noise from m <= 4 x P on; torque noise RMS {noise['rms']:.3f} N m (5 % of the ranges, "
             "pooled over joints); interp. RMSE / noise "
-            + ", ".join(f"{rmse['interpolation'][ms.index(k * p)] / noise['rms']:.2f} at {k} x P" for k in (2, 3, 4)
-                        if k * p in ms)),
-        row("for more redundant data the error falls below the sensor error", "below the noise",
+            + ", ".join(
+                f"{rmse['interpolation'][ms.index(k * p)] / noise['rms']:.2f} at {k} x P"
+                for k in (2, 3, 4)
+                if k * p in ms
+            ),
+        ),
+        row(
+            "for more redundant data the error falls below the sensor error",
+            "below the noise",
             ", ".join(f"m = {m}: {rmse['interpolation'][ms.index(m)] / noise['rms']:.2f} x noise" for m in big)
             or f"no m > 4 x P in this run (largest {ms[-1]})",
             all(rmse["interpolation"][ms.index(m)] < noise["rms"] for m in big) if big else None,
-            "ratio of the interp. RMSE to the noise RMS for every m > 4 x P"),
-        row("LLMS error peaks at m = P (minimum-norm fit below)", "(not stated; as Fig. 6.3a)",
-            f"argmax m = {peak} ({max(rmse['interpolation']):.3g} N m)", peak == p if p in ms else None,
-            "the double-descent peak of the kinematics experiments, checked here for the DBM"),
+            "ratio of the interp. RMSE to the noise RMS for every m > 4 x P",
+        ),
+        row(
+            "LLMS error peaks at m = P (minimum-norm fit below)",
+            "(not stated; as Fig. 6.3a)",
+            f"argmax m = {peak} ({max(rmse['interpolation']):.3g} N m)",
+            peak == p if p in ms else None,
+            "the double-descent peak of the kinematics experiments, checked here for the DBM",
+        ),
     ]
     return rows
 
@@ -421,35 +483,64 @@ def _compare_b(record: dict) -> list[dict]:
         i0 = levels.index(0.0)
         worst = {t: max(res["curves"][str(m)][i0][t]["nmse"]["max"] for m in ms) for t in TEST_SETS}
         rmse0 = max(res["curves"][str(m)][i0][t]["max_abs"] for m in ms for t in TEST_SETS)
-        rows.append(row("noise-free: the DBM represents the rigid-body dynamics exactly", "(implied, ch. 3.2.2)",
-                        f"nMSE <= {max(worst.values()):.1e}, max |error| {rmse0:.1e} N m (all test sets)",
-                        max(worst.values()) < 1e-12, "decided as: nMSE < 1e-12 on every test set, extrapolation too"))
+        rows.append(
+            row(
+                "noise-free: the DBM represents the rigid-body dynamics exactly",
+                "(implied, ch. 3.2.2)",
+                f"nMSE <= {max(worst.values()):.1e}, max |error| {rmse0:.1e} N m (all test sets)",
+                max(worst.values()) < 1e-12,
+                "decided as: nMSE < 1e-12 on every test set, extrapolation too",
+            )
+        )
     for m in ms:
         if m < 3 * p:
             continue
-        ratio = [res["curves"][str(m)][i]["interpolation"]["rmse"]["mean"] / res["noise"][str(levels[i])]["rms"]
-                 for i in pos]
-        rows.append(row(f"m = {m} ({m / p:.1f} x P): more accurate than the sensors at every noise level",
-                        "below the noise for m > 3 x 1,831", f"interp. RMSE / noise RMS = {min(ratio):.2f} .. {max(ratio):.2f}",
-                        all(r < 1 for r in ratio)))
+        ratio = [
+            res["curves"][str(m)][i]["interpolation"]["rmse"]["mean"] / res["noise"][str(levels[i])]["rms"] for i in pos
+        ]
+        rows.append(
+            row(
+                f"m = {m} ({m / p:.1f} x P): more accurate than the sensors at every noise level",
+                "below the noise for m > 3 x 1,831",
+                f"interp. RMSE / noise RMS = {min(ratio):.2f} .. {max(ratio):.2f}",
+                all(r < 1 for r in ratio),
+            )
+        )
     top = levels.index(max(levels))
     for t in ("extrapolation", "extrapolation_90"):
         ratio = {m: res["curves"][str(m)][top][t]["rmse"]["mean"] / res["noise"][str(levels[top])]["rms"] for m in ms}
         nmse = {m: res["curves"][str(m)][top][t]["nmse"]["mean"] for m in ms}
         m_big = ms[-1]
-        rows.append(row(f"{t}: acceptable error", "acceptable",
-                        ", ".join(f"m = {m}: {ratio[m]:.2f} x noise (nMSE {nmse[m]:.1e})" for m in ms),
-                        ratio[m_big] < 1, f"at {100 * levels[top]:g} % noise; 'acceptable' read as: RMSE below the "
-                        f"torque noise RMS at the largest m ({m_big})"))
+        rows.append(
+            row(
+                f"{t}: acceptable error",
+                "acceptable",
+                ", ".join(f"m = {m}: {ratio[m]:.2f} x noise (nMSE {nmse[m]:.1e})" for m in ms),
+                ratio[m_big] < 1,
+                f"at {100 * levels[top]:g} % noise; 'acceptable' read as: RMSE below the "
+                f"torque noise RMS at the largest m ({m_big})",
+            )
+        )
     point = res["curves"][str(ms[-1])][top]
     if all(t in point for t in PARTIAL_SETS):
-        rows.append(row("which input's extrapolation costs most (diagnostic, beyond the thesis)", "-",
-                        ", ".join(f"{t.split('_')[1]} only: {point[t]['rmse']['mean']:.3g}" for t in PARTIAL_SETS)
-                        + f" N m (interp. {point['interpolation']['rmse']['mean']:.3g})", None,
-                        f"m = {ms[-1]}, {100 * levels[top]:g} % noise: one input in its eq. 6.5 shell, the others inside"))
+        rows.append(
+            row(
+                "which input's extrapolation costs most (diagnostic, beyond the thesis)",
+                "-",
+                ", ".join(f"{t.split('_')[1]} only: {point[t]['rmse']['mean']:.3g}" for t in PARTIAL_SETS)
+                + f" N m (interp. {point['interpolation']['rmse']['mean']:.3g})",
+                None,
+                f"m = {ms[-1]}, {100 * levels[top]:g} % noise: one input in its eq. 6.5 shell, the others inside",
+            )
+        )
     lin = [res["curves"][str(ms[-1])][i]["interpolation"]["rmse"]["mean"] / levels[i] for i in pos]
-    rows.append(row("error grows linearly with the noise (LLMS is linear in the targets)", "(grows)",
-                    f"interp. RMSE / noise level at m = {ms[-1]}: {min(lin):.4g} .. {max(lin):.4g} N m",
-                    max(lin) < 1.01 * min(lin) if lin else None,
-                    "same inputs and noise draws at every level, so exactly proportional up to the noise-free error"))
+    rows.append(
+        row(
+            "error grows linearly with the noise (LLMS is linear in the targets)",
+            "(grows)",
+            f"interp. RMSE / noise level at m = {ms[-1]}: {min(lin):.4g} .. {max(lin):.4g} N m",
+            max(lin) < 1.01 * min(lin) if lin else None,
+            "same inputs and noise draws at every level, so exactly proportional up to the noise-free error",
+        )
+    )
     return rows

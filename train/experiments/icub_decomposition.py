@@ -20,6 +20,7 @@ the ``(3, 4)`` decomposition of the same sub-chain. Errors are measured on poses
 noise the exploration poses are measured at ``theta + N(0, sigma)`` while the model sees the
 commanded ``theta``.
 """
+
 from __future__ import annotations
 
 import math
@@ -58,10 +59,24 @@ BOX_DEG = 30.0
 REFERENCE_VISITS = 30  # with joint noise: measurements of the reference pose, averaged
 NOISY_RIDGE = 1e-6  # with joint noise: KBM.fit(ridge=) of every model (trig space), for the extrapolation
 SETTINGS = {
-    "full": {"splits": [(3, 3, 4), (5, 5)], "margin": 2, "noise_deg": [0.0, 0.5], "noise_margin": 10, "reps": 3,
-             "n_test": 2000, "single_margin": 2},
-    "quick": {"splits": [(3, 3, 4)], "margin": 2, "noise_deg": [0.0, 0.5], "noise_margin": 4, "reps": 1,
-              "n_test": 200, "single_margin": 1.2},
+    "full": {
+        "splits": [(3, 3, 4), (5, 5)],
+        "margin": 2,
+        "noise_deg": [0.0, 0.5],
+        "noise_margin": 10,
+        "reps": 3,
+        "n_test": 2000,
+        "single_margin": 2,
+    },
+    "quick": {
+        "splits": [(3, 3, 4)],
+        "margin": 2,
+        "noise_deg": [0.0, 0.5],
+        "noise_margin": 4,
+        "reps": 1,
+        "n_test": 200,
+        "single_margin": 1.2,
+    },
 }
 TESTS = ("inside", "outside")
 FLOOR = 1e-13  # plotted in place of smaller errors (log axis)
@@ -95,8 +110,12 @@ def pose_errors(pred: torch.Tensor, truth: torch.Tensor) -> dict:
     """Max / mean position (mm) and orientation (deg) errors of ``(n, 4, 4)`` poses."""
     dp, dr = pose_error(pred, truth)
     dp, dr = dp * 1000, torch.rad2deg(dr)
-    return {"pos_max_mm": float(dp.max()), "pos_mean_mm": float(dp.mean()),
-            "rot_max_deg": float(dr.max()), "rot_mean_deg": float(dr.mean())}
+    return {
+        "pos_max_mm": float(dp.max()),
+        "pos_mean_mm": float(dp.mean()),
+        "rot_max_deg": float(dr.max()),
+        "rot_mean_deg": float(dr.mean()),
+    }
 
 
 def _noisy(robot, theta: torch.Tensor, sigma_deg: float, gen: torch.Generator) -> torch.Tensor:
@@ -149,9 +168,19 @@ def _noise_effect(robot, sigma_deg: float, n: int, gen: torch.Generator) -> dict
     vs the pose at the commanded angles, inside and outside the box (the floor a model from noisy
     poses can approach only by averaging)."""
     tests = evaluation_configurations(robot, n, gen)
-    return {"chain": "10dof", "splits": None, "poses": 0, "control_points_per_output": 0,
-            **{t: {k: mean_and_spread([v]) for k, v in pose_errors(_noisy(robot, th, sigma_deg, gen), robot.pose(th)).items()}
-               for t, th in tests.items()}}
+    return {
+        "chain": "10dof",
+        "splits": None,
+        "poses": 0,
+        "control_points_per_output": 0,
+        **{
+            t: {
+                k: mean_and_spread([v])
+                for k, v in pose_errors(_noisy(robot, th, sigma_deg, gen), robot.pose(th)).items()
+            }
+            for t, th in tests.items()
+        },
+    }
 
 
 def _evaluate(pose_fn, robot, tests: dict) -> dict:
@@ -205,11 +234,17 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
                     model, used = fit_decomposition(rob, splits, margin, sigma, gen)
                     err = _evaluate(model.pose, rob, tests)
                 runs.append(err)
-                progress.step(f"sigma={sigma:g} deg, {label} ({chain}), rep {r + 1}: {used} poses, inside max "
-                              f"{err['inside']['pos_max_mm']:.3g} mm, outside max {err['outside']['pos_max_mm']:.3g} mm")
-            per[f"{label} [{chain}]"] = {"chain": chain, "splits": list(splits) if splits else None, "poses": used,
-                                         "control_points_per_output": sum(3**d for d in splits) if splits
-                                         else 3**rob.dof, **_summarise(runs)}
+                progress.step(
+                    f"sigma={sigma:g} deg, {label} ({chain}), rep {r + 1}: {used} poses, inside max "
+                    f"{err['inside']['pos_max_mm']:.3g} mm, outside max {err['outside']['pos_max_mm']:.3g} mm"
+                )
+            per[f"{label} [{chain}]"] = {
+                "chain": chain,
+                "splits": list(splits) if splits else None,
+                "poses": used,
+                "control_points_per_output": sum(3**d for d in splits) if splits else 3**rob.dof,
+                **_summarise(runs),
+            }
         results[str(sigma)] = per
     mem = _memory_bytes()
     setup = {
@@ -232,8 +267,12 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "at least one joint outside the box (outside), per repetition",
         "repetitions": cfg["reps"],
     }
-    infeasible = {"control_points_per_output": 3**10, "gram_bytes": gram_bytes(10), "machine_memory_bytes": mem,
-                  "fits_in_memory": None if mem is None else gram_bytes(10) < mem}
+    infeasible = {
+        "control_points_per_output": 3**10,
+        "gram_bytes": gram_bytes(10),
+        "machine_memory_bytes": mem,
+        "fits_in_memory": None if mem is None else gram_bytes(10) < mem,
+    }
     return {"setup": setup, "results": {"by_noise": results, "single_kbm_10dof": infeasible}}
 
 
@@ -255,8 +294,13 @@ def plot(record: dict, path: str) -> bool:
                     xs.append(2 * i + k + (j - len(labels) / 2 + 0.5) * width)
                     stat = res[s][label][t][f"{key}_max_{unit}"]
                     ys.append(max(stat["mean"], FLOOR))
-            ax.bar(xs, ys, width=width, color=COLORS[j % len(COLORS)],
-                   label=f"{label}: {res[sigmas[0]][label]['poses']} poses (noise-free)")
+            ax.bar(
+                xs,
+                ys,
+                width=width,
+                color=COLORS[j % len(COLORS)],
+                label=f"{label}: {res[sigmas[0]][label]['poses']} poses (noise-free)",
+            )
             for i, s in enumerate(sigmas):
                 for k, t in enumerate(TESTS):
                     mean = res[s][label][t][f"{key}_mean_{unit}"]["mean"]
@@ -265,13 +309,24 @@ def plot(record: dict, path: str) -> bool:
             floor = res[s].get("noise effect [10dof]")
             for k, t in enumerate(TESTS):
                 if floor is not None:  # what the joint noise itself does to the hand (mean)
-                    ax.hlines(floor[t][f"{key}_mean_{unit}"]["mean"], 2 * i + k - 0.45, 2 * i + k + 0.45,
-                              colors="k", linestyles="--", lw=1, label="noise effect (mean)" if (i, k) == (1, 0) else None)
+                    ax.hlines(
+                        floor[t][f"{key}_mean_{unit}"]["mean"],
+                        2 * i + k - 0.45,
+                        2 * i + k + 0.45,
+                        colors="k",
+                        linestyles="--",
+                        lw=1,
+                        label="noise effect (mean)" if (i, k) == (1, 0) else None,
+                    )
         ax.set_xticks(range(2 * len(sigmas)))
         ax.set_xticklabels([f"{t}\nsigma={s} deg" for s in sigmas for t in TESTS], fontsize=8)
-        finish_axes(ax, xlabel="", ylabel=f"{'position' if key == 'pos' else 'orientation'} error [{unit}]",
-                    title=f"max (bars) and mean (ticks) {'position' if key == 'pos' else 'orientation'} error",
-                    legend=False)
+        finish_axes(
+            ax,
+            xlabel="",
+            ylabel=f"{'position' if key == 'pos' else 'orientation'} error [{unit}]",
+            title=f"max (bars) and mean (ticks) {'position' if key == 'pos' else 'orientation'} error",
+            legend=False,
+        )
     ax = axes[2]
     s0 = res[sigmas[0]]
     counts = [s0[label]["poses"] for label in labels]
@@ -279,14 +334,17 @@ def plot(record: dict, path: str) -> bool:
     ax.axhline(3**10, color="k", ls="--", lw=0.8, label="3^10 = 59049 (single KBM, 10 dof: not fitted)")
     ax.axhline(3**7, color="0.5", ls=":", lw=0.8, label="3^7 = 2187 (single KBM, 7 dof)")
     ax.set_xticks(range(len(labels)))
-    ax.set_xticklabels([label.replace(" [", "\n[").replace("decomposition ", "decomposition\n") for label in labels],
-                       fontsize=7)
+    ax.set_xticklabels(
+        [label.replace(" [", "\n[").replace("decomposition ", "decomposition\n") for label in labels], fontsize=7
+    )
     ax.set_ylim(50, 3e5)
     finish_axes(ax, xlabel="", ylabel="poses used (noise-free)", title="samples", legend=False)
     ax.legend(fontsize=7, loc="upper right")
     handles, lab = axes[0].get_legend_handles_labels()
     fig.legend(handles, lab, loc="lower center", ncol=2, fontsize=8)
-    fig.suptitle("iCub torso + left arm (10 dof) from end-effector poses only: decomposition vs single KBM", fontsize=11)
+    fig.suptitle(
+        "iCub torso + left arm (10 dof) from end-effector poses only: decomposition vs single KBM", fontsize=11
+    )
     save_figure(fig, path, rect=(0, 0.12, 1, 1))
     return True
 
@@ -299,34 +357,57 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     best = min(deco, key=lambda k: deco[k]["poses"])
     d = deco[best]
     inside = d["inside"]["pos_max_mm"]["mean"]
-    rows = [row("10-dof chain learned from end-effector poses by independent learning", "exact from a few poses",
-                f"{best}: {d['poses']} poses, max error inside the box {inside:.2g} mm / "
-                f"{d['inside']['rot_max_deg']['mean']:.2g} deg, outside {d['outside']['pos_max_mm']['mean']:.2g} mm",
-                inside < 1e-3 and d["outside"]["pos_max_mm"]["mean"] < 1e-3,
-                "noise-free; decided as: max position error below 1 um inside and outside the box (the KBM parts are "
-                "exact, so the decomposition extrapolates)")]
+    rows = [
+        row(
+            "10-dof chain learned from end-effector poses by independent learning",
+            "exact from a few poses",
+            f"{best}: {d['poses']} poses, max error inside the box {inside:.2g} mm / "
+            f"{d['inside']['rot_max_deg']['mean']:.2g} deg, outside {d['outside']['pos_max_mm']['mean']:.2g} mm",
+            inside < 1e-3 and d["outside"]["pos_max_mm"]["mean"] < 1e-3,
+            "noise-free; decided as: max position error below 1 um inside and outside the box (the KBM parts are "
+            "exact, so the decomposition extrapolates)",
+        )
+    ]
     single = record["results"]["single_kbm_10dof"]
-    rows.append(row("single KBM of the 10-dof chain", f"{3**10} control points per output",
-                    f"Gram matrix {single['gram_bytes'] / 1e9:.1f} GB vs {((single['machine_memory_bytes'] or 0) / 2**30):.0f} "
-                    "GiB memory: not fitted", None, "computed, not run; the single model is compared on the 7-dof arm"))
+    rows.append(
+        row(
+            "single KBM of the 10-dof chain",
+            f"{3**10} control points per output",
+            f"Gram matrix {single['gram_bytes'] / 1e9:.1f} GB vs {((single['machine_memory_bytes'] or 0) / 2**30):.0f} "
+            "GiB memory: not fitted",
+            None,
+            "computed, not run; the single model is compared on the 7-dof arm",
+        )
+    )
     s7, d7 = clean["single KBM [7dof]"], clean["decomposition (3, 4) [7dof]"]
     ratio = math.log(s7["poses"]) / math.log(d7["poses"])
-    rows.append(row("samples with vs without decomposition (7-dof arm sub-chain)", "ln ratio ~ 2",
-                    f"single KBM {s7['poses']} poses (max inside {s7['inside']['pos_max_mm']['mean']:.2g} mm), "
-                    f"(3, 4) decomposition {d7['poses']} poses (max inside {d7['inside']['pos_max_mm']['mean']:.2g} mm): "
-                    f"ln ratio {ratio:.2f}; minimum poses 3^7 = 2187 vs 1 + 3^3 + 3^4 = 109: ln ratio "
-                    f"{math.log(3**7) / math.log(109):.2f}", 1.3 < ratio < 2.7,
-                    f"margins over the minimum: single {s7['poses'] / 3**7:.2f}x, decomposition {d7['poses'] / 109:.2f}x; "
-                    "decided as: ln ratio in (1.3, 2.7)"))
+    rows.append(
+        row(
+            "samples with vs without decomposition (7-dof arm sub-chain)",
+            "ln ratio ~ 2",
+            f"single KBM {s7['poses']} poses (max inside {s7['inside']['pos_max_mm']['mean']:.2g} mm), "
+            f"(3, 4) decomposition {d7['poses']} poses (max inside {d7['inside']['pos_max_mm']['mean']:.2g} mm): "
+            f"ln ratio {ratio:.2f}; minimum poses 3^7 = 2187 vs 1 + 3^3 + 3^4 = 109: ln ratio "
+            f"{math.log(3**7) / math.log(109):.2f}",
+            1.3 < ratio < 2.7,
+            f"margins over the minimum: single {s7['poses'] / 3**7:.2f}x, decomposition {d7['poses'] / 109:.2f}x; "
+            "decided as: ln ratio in (1.3, 2.7)",
+        )
+    )
     noisy = [s for s in res if s != "0.0"]
     for s in noisy:
         dn, floor = res[s][best], res[s]["noise effect [10dof]"]
         f_in = floor["inside"]["pos_mean_mm"]["mean"]
-        rows.append(row(f"{best} with {s} deg joint noise", "degrades gracefully",
-                        f"{dn['poses']} poses: mean {dn['inside']['pos_mean_mm']['mean']:.2g} mm / "
-                        f"{dn['inside']['rot_mean_deg']['mean']:.2g} deg inside, {dn['outside']['pos_mean_mm']['mean']:.2g} mm / "
-                        f"{dn['outside']['rot_mean_deg']['mean']:.2g} deg outside; the noise itself moves the hand by "
-                        f"{f_in:.2g} mm / {floor['inside']['rot_mean_deg']['mean']:.2g} deg (mean)",
-                        dn["inside"]["pos_mean_mm"]["mean"] < 2 * f_in,
-                        "decided as: mean position error inside the box below twice the noise's own effect"))
+        rows.append(
+            row(
+                f"{best} with {s} deg joint noise",
+                "degrades gracefully",
+                f"{dn['poses']} poses: mean {dn['inside']['pos_mean_mm']['mean']:.2g} mm / "
+                f"{dn['inside']['rot_mean_deg']['mean']:.2g} deg inside, {dn['outside']['pos_mean_mm']['mean']:.2g} mm / "
+                f"{dn['outside']['rot_mean_deg']['mean']:.2g} deg outside; the noise itself moves the hand by "
+                f"{f_in:.2g} mm / {floor['inside']['rot_mean_deg']['mean']:.2g} deg (mean)",
+                dn["inside"]["pos_mean_mm"]["mean"] < 2 * f_in,
+                "decided as: mean position error inside the box below twice the noise's own effect",
+            )
+        )
     return rows

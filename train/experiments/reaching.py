@@ -25,6 +25,7 @@ parts by an extended Kalman filter or a Gauss-Newton MAP refit over all reaches 
 exact for the NOMINAL robot. A second study, without IK, measures each learner's model error on
 random configurations against the number of i.i.d. samples seen (where the learners differ and why).
 """
+
 from __future__ import annotations
 
 import math
@@ -59,8 +60,14 @@ THESIS = {
             "remaining network only.",
             "the decomposition absorbs the error much more quickly than a single network.",
         ],
-        "numbers": {"target_mm": 1.0, "within_reaches": 100, "tool_m": 0.15, "offset_deg": 3.0,
-                    "offset_joints": ["panda_joint2", "panda_joint6"], "splits": [4, 3]},
+        "numbers": {
+            "target_mm": 1.0,
+            "within_reaches": 100,
+            "tool_m": 0.15,
+            "offset_deg": 3.0,
+            "offset_joints": ["panda_joint2", "panda_joint6"],
+            "splits": [4, 3],
+        },
     },
 }
 
@@ -132,20 +139,38 @@ SETTINGS = {
         "scenarios": {
             "tool": list(CONDITIONS),
             "tool+offsets": list(CONDITIONS),
-            "tool+offsets, noisy": ["no learning", "KBM, NLMS", "(4, 3), RLS n2", "(4, 3), EKF both",
-                                    "(4, 3), GN refit both", "exact model"],
+            "tool+offsets, noisy": [
+                "no learning",
+                "KBM, NLMS",
+                "(4, 3), RLS n2",
+                "(4, 3), EKF both",
+                "(4, 3), GN refit both",
+                "exact model",
+            ],
         },
-        "reaches": 150, "reps": 3,
-        "study": {"scenarios": ["tool", "tool+offsets"], "samples": 200,
-                  "checkpoints": [0, 10, 25, 50, 75, 100, 150, 200], "n_test": 300,
-                  "learners": [c for c in CONDITIONS if c not in ("no learning", "exact model")] + list(STUDY_EXTRA),
-                  "replay_samples": 100},
+        "reaches": 150,
+        "reps": 3,
+        "study": {
+            "scenarios": ["tool", "tool+offsets"],
+            "samples": 200,
+            "checkpoints": [0, 10, 25, 50, 75, 100, 150, 200],
+            "n_test": 300,
+            "learners": [c for c in CONDITIONS if c not in ("no learning", "exact model")] + list(STUDY_EXTRA),
+            "replay_samples": 100,
+        },
     },
     "quick": {
         "scenarios": {"tool": ["no learning", "KBM, NLMS", "(4, 3), RLS n2", "exact model"]},
-        "reaches": 35, "reps": 1,
-        "study": {"scenarios": ["tool"], "samples": 40, "checkpoints": [0, 20, 40], "n_test": 100,
-                  "learners": ["KBM, NLMS", "(4, 3), NLMS n2", "(4, 3), RLS n2"], "replay_samples": 0},
+        "reaches": 35,
+        "reps": 1,
+        "study": {
+            "scenarios": ["tool"],
+            "samples": 40,
+            "checkpoints": [0, 20, 40],
+            "n_test": 100,
+            "learners": ["KBM, NLMS", "(4, 3), NLMS n2", "(4, 3), RLS n2"],
+            "replay_samples": 0,
+        },
     },
 }
 RECENT = 10  # the "final" error: median over the last RECENT reaches and the repetitions
@@ -254,15 +279,21 @@ class Nominal:
         lim = self.robot.joint_limits
         if variant not in self._single:
             self._single[variant] = KBM(7, 12, variant=variant, joint_limits=lim, dtype=DTYPE).init_from(
-                lambda t: pose_to_features(self.robot.pose(t)))
+                lambda t: pose_to_features(self.robot.pose(t))
+            )
         model = KBM(7, 12, variant=variant, joint_limits=lim, dtype=DTYPE)
         model.load_state_dict(self._single[variant].state_dict())
         return model
 
     def decomposition(self, variant: str = "spline", part=KBM) -> ComposedKBM:
         """``ComposedKBM(7, (4, 3))`` of ``part(d, 12, variant=variant)`` sub-models, exact for the nominal robot."""
-        model = ComposedKBM(7, SPLITS, joint_limits=self.robot.joint_limits, dtype=DTYPE,
-                            submodel=lambda d: part(d, 12, variant=variant, dtype=DTYPE))
+        model = ComposedKBM(
+            7,
+            SPLITS,
+            joint_limits=self.robot.joint_limits,
+            dtype=DTYPE,
+            submodel=lambda d: part(d, 12, variant=variant, dtype=DTYPE),
+        )
         return model.fit_independent(self.robot, grid=3)
 
 
@@ -301,8 +332,9 @@ LEARNERS = {
 }
 
 
-def make_learner(condition: str, nominal: Nominal, truth: DeformedRobot, noise: tuple[float, float],
-                 samples: list | None = None) -> Learner:
+def make_learner(
+    condition: str, nominal: Nominal, truth: DeformedRobot, noise: tuple[float, float], samples: list | None = None
+) -> Learner:
     """The learner of a condition (:data:`LEARNERS`), starting from the nominal models.
 
     Args:
@@ -330,16 +362,18 @@ def make_learner(condition: str, nominal: Nominal, truth: DeformedRobot, noise: 
     if how == "nlms":
         model = nominal.decomposition(variant)
         if spec.get("replay"):
+
             def replay(t, p):
                 model.partial_fit(t[None], p[None], lr=lr, parts=parts)
-                model.partial_fit(torch.stack([x[0] for x in samples]), torch.stack([x[1] for x in samples]),
-                                  lr=lr, parts=parts)
+                model.partial_fit(
+                    torch.stack([x[0] for x in samples]), torch.stack([x[1] for x in samples]), lr=lr, parts=parts
+                )
 
             return Learner(model, replay)
         return Learner(model, lambda t, p: model.partial_fit(t[None], p[None], lr=lr, parts=parts))
     if how == "rls":
         model = nominal.decomposition(variant, part=_RLSPart)
-        for i in ([len(SPLITS) - 1] if parts else range(len(SPLITS))):
+        for i in [len(SPLITS) - 1] if parts else range(len(SPLITS)):
             model.parts[i].set_prior(_hyper(SPLITS[i], sigma_n, ratio))
         return Learner(model, lambda t, p: model.partial_fit(t[None], p[None], parts=parts))
     model = nominal.decomposition(variant)
@@ -361,9 +395,17 @@ def target_configurations(n: int, limits: torch.Tensor, gen: torch.Generator) ->
     return limits[:, 0] + u * (limits[:, 1] - limits[:, 0])
 
 
-def reach_sequence(learner: Learner, truth: DeformedRobot, targets: torch.Tensor, *, noise=(0.0, 0.0),
-                   gen_ik: torch.Generator, gen_noise: torch.Generator, samples: list | None = None,
-                   start: torch.Tensor | None = None) -> dict:
+def reach_sequence(
+    learner: Learner,
+    truth: DeformedRobot,
+    targets: torch.Tensor,
+    *,
+    noise=(0.0, 0.0),
+    gen_ik: torch.Generator,
+    gen_noise: torch.Generator,
+    samples: list | None = None,
+    start: torch.Tensor | None = None,
+) -> dict:
     """Reach ``targets (n, 4, 4)`` one after the other, updating the learner after each reach.
 
     Returns:
@@ -373,7 +415,14 @@ def reach_sequence(learner: Learner, truth: DeformedRobot, targets: torch.Tensor
     """
     lim = truth.joint_limits
     prev = lim.mean(dim=1) if start is None else start
-    out = {"position_mm": [], "rotation_deg": [], "model_residual_mm": [], "converged": [], "iterations": [], "theta": []}
+    out = {
+        "position_mm": [],
+        "rotation_deg": [],
+        "model_residual_mm": [],
+        "converged": [],
+        "iterations": [],
+        "theta": [],
+    }
     t_ik = t_up = 0.0
     for target in targets:
         t0 = time.perf_counter()
@@ -463,8 +512,14 @@ def _compact(run: dict) -> dict:
 
 
 # ---------------------------------------------------------------- the study without IK
-def learning_curve(condition: str, nominal: Nominal, truth: DeformedRobot, theta: torch.Tensor,
-                   test_theta: torch.Tensor, checkpoints: list[int]) -> dict:
+def learning_curve(
+    condition: str,
+    nominal: Nominal,
+    truth: DeformedRobot,
+    theta: torch.Tensor,
+    test_theta: torch.Tensor,
+    checkpoints: list[int],
+) -> dict:
     """Model error (median and mean over ``test_theta``, position mm / rotation deg) of the true robot
     after each checkpoint's number of i.i.d. noise-free samples ``theta (n, dof)``."""
     samples: list = []
@@ -494,8 +549,11 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
     nominal = Nominal()
     lim = nominal.robot.joint_limits
     n, reps = cfg["reaches"], cfg["reps"]
-    progress = Progress(name, sum(len(c) for c in cfg["scenarios"].values()) * reps
-                        + len(cfg["study"]["scenarios"]) * len(cfg["study"]["learners"]))
+    progress = Progress(
+        name,
+        sum(len(c) for c in cfg["scenarios"].values()) * reps
+        + len(cfg["study"]["scenarios"]) * len(cfg["study"]["learners"]),
+    )
     reaching = {}
     for scenario, conditions in cfg["scenarios"].items():
         truth = true_robot(scenario, nominal.robot)
@@ -505,16 +563,29 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
             targets = truth.pose(target_configurations(n, lim, generator(seed, "targets", r)))
             for c in conditions:
                 learner = make_learner(c, nominal, truth, noise)
-                res = reach_sequence(learner, truth, targets, noise=noise, gen_ik=generator(seed, "ik", scenario, c, r),
-                                     gen_noise=generator(seed, "noise", scenario, c, r))
+                res = reach_sequence(
+                    learner,
+                    truth,
+                    targets,
+                    noise=noise,
+                    gen_ik=generator(seed, "ik", scenario, c, r),
+                    gen_noise=generator(seed, "noise", scenario, c, r),
+                )
                 per_cond[c].append(res)
-                progress.step(f"{scenario}, {c}, rep {r + 1}/{reps}: {res['position_mm'][0]:.3g} -> "
-                              f"{_median(res['position_mm'][-RECENT:]):.3g} mm (median of the last {RECENT}), "
-                              f"IK {res['ik_seconds']:.0f} s, updates {res['update_seconds']:.0f} s")
+                progress.step(
+                    f"{scenario}, {c}, rep {r + 1}/{reps}: {res['position_mm'][0]:.3g} -> "
+                    f"{_median(res['position_mm'][-RECENT:]):.3g} mm (median of the last {RECENT}), "
+                    f"IK {res['ik_seconds']:.0f} s, updates {res['update_seconds']:.0f} s"
+                )
         reaching[scenario] = {
             "noise": {"position_m": noise[0], "rotation_rad": noise[1]},
-            "conditions": {c: {"summary": summarise(runs, target_mm=num["target_mm"], within=num["within_reaches"]),
-                               "reps": [_compact(x) for x in runs]} for c, runs in per_cond.items()},
+            "conditions": {
+                c: {
+                    "summary": summarise(runs, target_mm=num["target_mm"], within=num["within_reaches"]),
+                    "reps": [_compact(x) for x in runs],
+                }
+                for c, runs in per_cond.items()
+            },
         }
     study = _study(cfg["study"], nominal, seed, progress)
     setup = {
@@ -553,8 +624,15 @@ def run(name: str, *, quick: bool, seed: int) -> dict:
         "study": "model error on test configurations uniform in the limits after i.i.d. noise-free samples uniform in "
         "the limits, no IK; median over the test set",
     }
-    return {"setup": setup, "results": {"reaching": reaching, "study": study, "target_mm": num["target_mm"],
-                                        "within_reaches": num["within_reaches"]}}
+    return {
+        "setup": setup,
+        "results": {
+            "reaching": reaching,
+            "study": study,
+            "target_mm": num["target_mm"],
+            "within_reaches": num["within_reaches"],
+        },
+    }
 
 
 def _study(cfg: dict, nominal: Nominal, seed: int, progress: Progress) -> dict:
@@ -573,9 +651,11 @@ def _study(cfg: dict, nominal: Nominal, seed: int, progress: Progress) -> dict:
                     continue
             curves[c] = learning_curve(c, nominal, truth, theta, test, cps)
             curves[c]["checkpoints"] = cps
-            progress.step(f"study {scenario}, {c}: {curves[c]['position_mm_median'][0]:.3g} -> "
-                          f"{curves[c]['position_mm_median'][-1]:.3g} mm after {cps[-1]} samples "
-                          f"({curves[c]['seconds']:.0f} s)")
+            progress.step(
+                f"study {scenario}, {c}: {curves[c]['position_mm_median'][0]:.3g} -> "
+                f"{curves[c]['position_mm_median'][-1]:.3g} mm after {cps[-1]} samples "
+                f"({curves[c]['seconds']:.0f} s)"
+            )
         out["scenarios"][scenario] = curves
     return out
 
@@ -607,13 +687,14 @@ def plot(record: dict, path: str) -> bool:
             continue
         scenario = scenarios[col]
         conds = res["reaching"][scenario]["conditions"]
-        for key, row_ax, unit in (("median_position_mm", axes[0][col], "position error [mm]"),
-                                  ("median_rotation_deg", axes[1][col], "rotation error [deg]")):
+        for key, row_ax, unit in (
+            ("median_position_mm", axes[0][col], "position error [mm]"),
+            ("median_rotation_deg", axes[1][col], "rotation error [deg]"),
+        ):
             for c, d in conds.items():
                 ys = [max(v, 1e-7) for v in smooth(d["summary"][key])]
                 xs = list(range(1, len(ys) + 1))
-                label = c if key == "median_rotation_deg" else (
-                    f"{c} ({d['summary']['reaches_to_target'] or '-'})")
+                label = c if key == "median_rotation_deg" else (f"{c} ({d['summary']['reaches_to_target'] or '-'})")
                 row_ax.plot(xs, ys, label=label, **_style(c, names.index(c)))
             if key == "median_position_mm":
                 row_ax.axhline(res["target_mm"], color="r", lw=0.8, ls="-.")
@@ -637,7 +718,9 @@ def plot(record: dict, path: str) -> bool:
                     lines.append(f"\n{scenario}:")
                     for c, d in res["reaching"][scenario]["conditions"].items():
                         sm = d["summary"]
-                        lines.append(f"  {c:22s} {str(sm['reaches_to_target'] or '-'):>4s}  {sm['final_position_mm']:9.3g} mm")
+                        lines.append(
+                            f"  {c:22s} {str(sm['reaches_to_target'] or '-'):>4s}  {sm['final_position_mm']:9.3g} mm"
+                        )
                 ax.text(0.0, 1.0, "\n".join(lines), family="monospace", fontsize=6.5, va="top", transform=ax.transAxes)
             continue
         scenario = list(study)[col]
@@ -650,8 +733,14 @@ def plot(record: dict, path: str) -> bool:
                 k = variants[base] = variants.get(base, -1) + 1
                 style = {**_style(base, names.index(base)), "ls": ("--", "-.", ":")[k % 3], "lw": 1.0}
                 marker = "x"
-            ax.plot([max(k, 1) for k in d["checkpoints"]], [max(v, 1e-7) for v in d["position_mm_median"]],
-                    marker=marker, ms=4, label=c, **style)
+            ax.plot(
+                [max(k, 1) for k in d["checkpoints"]],
+                [max(v, 1e-7) for v in d["position_mm_median"]],
+                marker=marker,
+                ms=4,
+                label=c,
+                **style,
+            )
         ax.axhline(res["target_mm"], color="r", lw=0.8, ls="-.")
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -660,8 +749,11 @@ def plot(record: dict, path: str) -> bool:
         ax.set_title(f"study without IK, {scenario}: model error on random configurations", fontsize=9)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=5.5, ncol=2)
-    fig.suptitle(f"Reaching with a learned Panda model: unknown {TOOL_M * 1000:g} mm tool\n(+{OFFSET_DEG:g} deg on joints "
-                 "2 and 6); IK on the model, one update per reach", fontsize=11)
+    fig.suptitle(
+        f"Reaching with a learned Panda model: unknown {TOOL_M * 1000:g} mm tool\n(+{OFFSET_DEG:g} deg on joints "
+        "2 and 6); IK on the model, one update per reach",
+        fontsize=11,
+    )
     save_figure(fig, path)
     return True
 
@@ -675,35 +767,61 @@ def compare(record: dict, others: dict | None = None) -> list[dict]:
     for scenario, d in res["reaching"].items():
         conds = d["conditions"]
         learned = {c: v["summary"] for c, v in conds.items() if c not in ("no learning", "exact model")}
-        fmt = lambda s: (str(s["reaches_to_target"]) if s["reaches_to_target"] else f"not within {len(s['median_position_mm'])}")  # noqa: E731
+        fmt = lambda s: (
+            str(s["reaches_to_target"]) if s["reaches_to_target"] else f"not within {len(s['median_position_mm'])}"
+        )  # noqa: E731
         ours = "; ".join(f"{c}: {fmt(s)} ({s['final_position_mm']:.3g} mm at the end)" for c, s in learned.items())
         ok = [c for c, s in learned.items() if s["holds"]]
         reached = {c: s["reaches_to_target"] for c, s in learned.items() if s["reaches_to_target"]}
         best = min(reached, key=reached.get) if reached else None
-        why = ("learning both parts identifies 108 x 12 trigonometric coefficients from 12 numbers per reach "
-               "(about 107 reaches up to the gauge); n2 alone cannot absorb the offset of joint 2 (in n1), nor a "
-               "single KBM 2187 x 12 coefficients")
-        rows.append(row(f"{scenario}: the error on the true robot falls below {target:g} mm within {within} reaches",
-                        f"< {target:g} mm within {within} reaches (issue)", ours, bool(ok),
-                        ("holds for " + ", ".join(ok)) if ok else
-                        (f"no learner within {within}; " + (f"the first is {best} at {reached[best]}; " if best else
-                                                            "none within the run; ") + why)
-                        + "; decided on the median over the repetitions, which must stay below to the end of the run"))
+        why = (
+            "learning both parts identifies 108 x 12 trigonometric coefficients from 12 numbers per reach "
+            "(about 107 reaches up to the gauge); n2 alone cannot absorb the offset of joint 2 (in n1), nor a "
+            "single KBM 2187 x 12 coefficients"
+        )
+        rows.append(
+            row(
+                f"{scenario}: the error on the true robot falls below {target:g} mm within {within} reaches",
+                f"< {target:g} mm within {within} reaches (issue)",
+                ours,
+                bool(ok),
+                ("holds for " + ", ".join(ok))
+                if ok
+                else (
+                    f"no learner within {within}; "
+                    + (f"the first is {best} at {reached[best]}; " if best else "none within the run; ")
+                    + why
+                )
+                + "; decided on the median over the repetitions, which must stay below to the end of the run",
+            )
+        )
     first = next(iter(res["reaching"].values()))["conditions"]
     if "no learning" in first and "exact model" in first:
         none, exact = first["no learning"]["summary"], first["exact model"]["summary"]
-        rows.append(row("without learning the error is the tool's size; IK on the true robot is exact",
-                        "(sanity)", f"no learning {none['final_position_mm']:.3g} mm; exact model "
-                        f"{exact['final_position_mm']:.2g} mm", none["final_position_mm"] > 50 and exact["final_position_mm"] < 0.01,
-                        "decided as: no learning > 50 mm, exact < 0.01 mm (median of the last reaches)"))
-    single = [s for s in res["reaching"].values() if "KBM, NLMS" in s["conditions"] and "(4, 3), RLS n2" in s["conditions"]]
+        rows.append(
+            row(
+                "without learning the error is the tool's size; IK on the true robot is exact",
+                "(sanity)",
+                f"no learning {none['final_position_mm']:.3g} mm; exact model {exact['final_position_mm']:.2g} mm",
+                none["final_position_mm"] > 50 and exact["final_position_mm"] < 0.01,
+                "decided as: no learning > 50 mm, exact < 0.01 mm (median of the last reaches)",
+            )
+        )
+    single = [
+        s for s in res["reaching"].values() if "KBM, NLMS" in s["conditions"] and "(4, 3), RLS n2" in s["conditions"]
+    ]
     if single:
         c = single[0]["conditions"]
         k, dn = c["KBM, NLMS"]["summary"], c["(4, 3), RLS n2"]["summary"]
-        rows.append(row("a single KBM (2187 coefficients per output) cannot learn the tool from ~100 reaches; the "
-                        "(4, 3) decomposition's last part (27) can", "decomposition much quicker (thesis ch. 6.3.2)",
-                        f"{next(iter(res['reaching']))}: KBM NLMS {k['position_mm_at_within']:.3g} mm, (4, 3) RLS n2 "
-                        f"{dn['position_mm_at_within']:.3g} mm at reaches {within - 9}-{within}",
-                        k["position_mm_at_within"] > 10 * max(dn["position_mm_at_within"], target / 10),
-                        "decided as: the single KBM's error at least 10x the decomposition's (or 10x below 1 mm)"))
+        rows.append(
+            row(
+                "a single KBM (2187 coefficients per output) cannot learn the tool from ~100 reaches; the "
+                "(4, 3) decomposition's last part (27) can",
+                "decomposition much quicker (thesis ch. 6.3.2)",
+                f"{next(iter(res['reaching']))}: KBM NLMS {k['position_mm_at_within']:.3g} mm, (4, 3) RLS n2 "
+                f"{dn['position_mm_at_within']:.3g} mm at reaches {within - 9}-{within}",
+                k["position_mm_at_within"] > 10 * max(dn["position_mm_at_within"], target / 10),
+                "decided as: the single KBM's error at least 10x the decomposition's (or 10x below 1 mm)",
+            )
+        )
     return rows

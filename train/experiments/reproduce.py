@@ -6,6 +6,7 @@
 
 (``python train/reproduce.py ...`` from a clone runs the same.)
 """
+
 from __future__ import annotations
 
 import argparse
