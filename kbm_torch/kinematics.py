@@ -111,7 +111,9 @@ def check_joint_limits(
     """
     if limits is None:
         return default_joint_limits(dof, dtype=dtype, device=device)
-    lim = torch.as_tensor(limits).to(dtype=dtype or torch.get_default_dtype(), device=device)
+    # non-tensors through float64, so that Python floats are not rounded to the default dtype first
+    raw = limits if isinstance(limits, torch.Tensor) else torch.as_tensor(limits, dtype=torch.float64)
+    lim = raw.to(dtype=dtype or torch.get_default_dtype(), device=device)
     if lim.shape != (dof, 2):
         raise ValueError(
             f"expected joint_limits of shape ({dof}, 2) ([lower, upper] per joint), got {tuple(lim.shape)}"

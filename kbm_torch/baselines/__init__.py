@@ -11,6 +11,7 @@ torques through Pinocchio's regressor, ``[dynamics]``) and :class:`TorchGPRegres
 GP, ``[gp]``); ``MLPRegressor`` takes any ``(n, in) -> (n, out)`` data.
 """
 
+from .._deprecation import moved_names
 from .base import BaselineRegressor, Regressor
 from .calibration import DHCalibration, perturbed
 from .dh_kinematics import PANDA_MODIFIED_DH, dh_positions
@@ -38,3 +39,16 @@ __all__ = [
     "PANDA_MODIFIED_DH",
     "dh_positions",
 ]
+
+# names that left the public API in the architecture step (issue 14): still importable, with a warning
+__getattr__ = moved_names(
+    __name__,
+    {
+        "curvature_penalty": "kbm_torch.baselines.psom",
+        "dh_link_transforms": "kbm_torch.baselines.dh_kinematics",
+        "friction_columns": "kbm_torch.baselines.dynamics_id",
+        "lagrange_basis": "kbm_torch.baselines.psom",
+        "lagrange_second_derivatives": "kbm_torch.baselines.psom",
+        "require": "kbm_torch.baselines.base",
+    },
+)

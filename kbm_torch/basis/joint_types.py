@@ -105,7 +105,8 @@ def check_stroke(stroke: ArrayLike | None, joint_types: Sequence[str]) -> torch.
     if stroke is None:
         s = torch.tensor(DEFAULT_STROKE, dtype=torch.float64).expand(n_p, 2)
     else:
-        s = torch.as_tensor(stroke).detach().to("cpu", torch.float64)
+        # float64 from the start: Python floats must not pass through the default (float32) dtype
+        s = torch.as_tensor(stroke, dtype=torch.float64).detach().cpu()
         if s.shape == (2,):
             s = s.expand(n_p, 2)
         elif s.shape == (dof, 2):

@@ -7,6 +7,7 @@ Fit options are checked from one table per model (``name -> check``) by :func:`c
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -49,13 +50,14 @@ def check_ridge(ridge: float) -> float:
 
 
 def check_lr(lr: float) -> float:
-    if not (isinstance(lr, (int, float)) and 0 < lr <= 1):
+    if not (isinstance(lr, numbers.Real) and not isinstance(lr, bool) and 0 < lr <= 1):
         raise ValueError(f"lr must be in (0, 1], got {lr!r}")
     return lr
 
 
 def check_max_memory(max_memory: float) -> float:
-    if not (isinstance(max_memory, (int, float)) and not isinstance(max_memory, bool) and max_memory > 0):
+    # numbers.Real: numpy integers and floats too, as before the options table
+    if not (isinstance(max_memory, numbers.Real) and not isinstance(max_memory, bool) and max_memory > 0):
         raise ValueError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     return max_memory
 

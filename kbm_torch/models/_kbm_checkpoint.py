@@ -39,6 +39,15 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
                 f"corrupt or mismatched checkpoint: {name} has shape {tuple(value.shape)}, expected "
                 f"{tuple(current.shape)} for this KBM"
             )
+    stroke = state_dict.get(prefix + "stroke")
+    if (
+        stroke is not None
+        and model.has_prismatic
+        and not bool(
+            (stroke[model.prismatic.to(stroke.device), 1] > stroke[model.prismatic.to(stroke.device), 0]).all()
+        )
+    ):
+        raise ValueError("corrupt checkpoint: a prismatic joint's stroke has low >= high")
     alpha, mats = state_dict.get(prefix + "alpha"), state_dict.get(prefix + "matrices")
     if alpha is None or mats is None:
         return  # strict loading reports the missing key
@@ -54,15 +63,6 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
     else:
         expected = basis.spline_matrix(dtype=torch.float64).expand(model.dof, 3, 3)
     expected = basis.joint_type_matrices(expected, model.prismatic.cpu())  # Bernstein rows of prismatic joints
-    stroke = state_dict.get(prefix + "stroke")
-    if (
-        stroke is not None
-        and model.has_prismatic
-        and not bool(
-            (stroke[model.prismatic.to(stroke.device), 1] > stroke[model.prismatic.to(stroke.device), 0]).all()
-        )
-    ):
-        raise ValueError("corrupt checkpoint: a prismatic joint's stroke has low >= high")
     # rounding of the stored alpha and matrices: ~eps of their dtype (float16: 1e-3), amplified a little
     tol = max(1e-10, 64 * torch.finfo(mats.dtype).eps)
     if model.variant == "spline" and not torch.allclose(

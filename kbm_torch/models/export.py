@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -118,6 +118,18 @@ class KBMInference(nn.Module):
 
     def extra_repr(self) -> str:
         return f"dof={self.dof}, out_features={self.out_features}"
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
+        # state dicts from before joint types: all-revolute defaults; the prismatic branch follows the
+        # loaded mask (a plain flag, so that TorchScript / export see no data-dependent branch)
+        mask = state_dict.get(prefix + "prismatic")
+        if mask is None:
+            state_dict[prefix + "prismatic"] = torch.zeros_like(self.prismatic)
+            state_dict.setdefault(prefix + "stroke_centre", torch.zeros_like(self.stroke_centre))
+            state_dict.setdefault(prefix + "stroke_half", torch.ones_like(self.stroke_half))
+        elif isinstance(mask, torch.Tensor) and mask.shape == self.prismatic.shape:
+            self.has_prismatic = bool(mask.any())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, theta: torch.Tensor) -> torch.Tensor:
         """Predict the KBM output.

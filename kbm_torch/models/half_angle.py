@@ -445,6 +445,16 @@ class HalfAngleFitInfo:
     position_rms: float | None = None
     method: str = "lstsq"
 
+    # the record was a dict before it had a status like every other fit_info_: keep item access working
+    def __getitem__(self, key: str) -> Any:
+        try:
+            return getattr(self, key)
+        except AttributeError:
+            raise KeyError(key) from None
+
+    def __contains__(self, key: object) -> bool:
+        return isinstance(key, str) and key in self.__dataclass_fields__ and getattr(self, key) is not None
+
 
 def _check_rotations(rot: torch.Tensor) -> None:
     if not rot.numel():

@@ -7,6 +7,7 @@ iterative solvers (``symmetry`` + ``symmetry_samples``, ``robust``, ``bayes``) a
 updates (``nlms``, ``rls``). Every info record has a ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
 """
 
+from .._deprecation import moved_names
 from .bayes import BayesHyper, BayesInfo, fit_posterior, log_evidence, optimise_evidence, posterior
 from .design import TensorDesign
 from .kernel import KernelSolveInfo, solve_kernel
@@ -54,3 +55,31 @@ __all__ = [
     "symmetry_fit",
     "symmetry_objective",
 ]
+
+# names that left the public API in the architecture step (issue 14): still importable, with a warning
+__getattr__ = moved_names(
+    __name__,
+    {
+        "EvidenceReference": "kbm_torch.solvers.bayes",
+        "box_nodes": "kbm_torch.solvers.whitening",
+        "circle_maps": "kbm_torch.solvers.whitening",
+        "coordinates_to_control_points": "kbm_torch.solvers.tensor_lstsq",
+        "default_rtol": "kbm_torch.solvers.normal_equations",
+        "evidence_reference": "kbm_torch.solvers.bayes",
+        "isosceles_triangles": "kbm_torch.solvers.symmetry",
+        "kron_transformed": "kbm_torch.solvers.normal_equations",
+        "linear_init": "kbm_torch.solvers.tensor_lstsq",
+        "net_triangles": "kbm_torch.solvers.symmetry",
+        "pinv_eigh_apply": "kbm_torch.solvers.normal_equations",
+        "prior_shape": "kbm_torch.solvers.bayes",
+        "prior_variances": "kbm_torch.solvers.bayes",
+        "residual_statistics": "kbm_torch.solvers.bayes",
+        "scaled_statistics": "kbm_torch.solvers.bayes",
+        "shift_control_points": "kbm_torch.solvers.symmetry",
+        "symmetry_fit_samples": "kbm_torch.solvers.symmetry_samples",
+        "triangle_residual_jacobian": "kbm_torch.solvers.symmetry",
+        "triangle_residuals": "kbm_torch.solvers.symmetry",
+        "warn_underdetermined": "kbm_torch.solvers.normal_equations",
+        "whitening_maps": "kbm_torch.solvers.whitening",
+    },
+)

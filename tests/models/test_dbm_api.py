@@ -322,3 +322,15 @@ def test_kernel_terms_of_an_older_checkpoint_load():
     sd["_extra_state"] = {"kernel_terms": [[], []]}
     with pytest.raises(ValueError, match="groups of torques"):
         DBM(2, dtype=torch.float64).load_state_dict(sd)
+
+
+def test_max_memory_and_lr_take_numpy_numbers():
+    # review: the options table refused numpy integers the old checks accepted
+    import numpy as np
+
+    from kbm_torch.models._dynamics_checks import check_lr, check_max_memory
+
+    assert check_max_memory(np.int64(2**33)) == 2**33
+    assert check_lr(np.float64(0.5)) == 0.5
+    with pytest.raises(ValueError, match="max_memory"):
+        check_max_memory(True)

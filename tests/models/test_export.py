@@ -151,3 +151,22 @@ def test_bad_arguments():
         export_program(model, example_batch=torch.zeros(1, 2, dtype=torch.float64))
     with pytest.raises(ValueError, match=r"control_points of shape \(9, out_features\)"):
         KBMInference(torch.zeros(8, 3), torch.zeros(2, 3, 3))
+
+
+def test_inference_state_dict_carries_the_joint_kinds():
+    # review: a revolute-built KBMInference took a prismatic state dict and ignored its mask
+    from kbm_torch.models.export import KBMInference, to_inference
+
+    g = torch.Generator().manual_seed(0)
+    m = KBM(2, 3, joint_types=["prismatic", "revolute"], stroke=(0.2, 0.6), dtype=torch.float64)
+    th = torch.rand(40, 2, generator=g, dtype=torch.float64)
+    th[:, 0] = 0.2 + 0.4 * th[:, 0]
+    m.fit(th, torch.randn(40, 3, generator=g, dtype=torch.float64))
+    fresh = KBMInference(torch.zeros_like(m.control_points), m.matrices.clone())
+    fresh.load_state_dict(to_inference(m).state_dict())
+    torch.testing.assert_close(fresh(th), m.predict(th), rtol=1e-12, atol=1e-12)
+    # and a state dict from before joint types (no mask, no stroke) still loads strictly
+    old = {"control_points": m.control_points.clone(), "matrices": m.matrices.clone()}
+    revolute = KBMInference(torch.zeros_like(m.control_points), m.matrices.clone())
+    revolute.load_state_dict(old)
+    assert not revolute.has_prismatic and not bool(revolute.prismatic.any())

@@ -243,3 +243,16 @@ def test_sign_rule_one_joint_apart_by_more_than_pi():
     signed = consistent_quaternion_signs(theta, q)
     assert float(signed[0, 0]) >= 0
     assert float((signed[0] * signed[1]).sum()) == pytest.approx(math.cos(0.75 * math.pi), abs=1e-12)
+
+
+def test_fit_info_keeps_item_access_of_the_old_dict():
+    model = HalfAngleKBM(1, position=False, dtype=torch.float64)
+    t = torch.linspace(-3, 3, 9, dtype=torch.float64)[:, None]
+    half = t[:, 0] / 2
+    q = torch.stack((torch.cos(half), torch.zeros_like(half), torch.zeros_like(half), torch.sin(half)), -1)
+    model.fit(t, quaternions=q)
+    info = model.fit_info_
+    assert info["sign_flips"] == info.sign_flips and info["n_samples"] == 9
+    assert "rank_quaternion" in info and "rank_position" not in info  # no position part
+    with pytest.raises(KeyError):
+        info["no_such_key"]

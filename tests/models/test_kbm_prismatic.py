@@ -386,3 +386,17 @@ def test_batch_shapes_and_dtypes(dtype, batch):
     assert float((model.predict(test) - _polar(test)).abs().max()) < tol
     ref = torch.func.jacrev(_polar)(test.reshape(-1, 2)).diagonal(dim1=0, dim2=2).permute(2, 0, 1)
     assert float((model.jacobian(test).reshape(-1, 3, 2) - ref).abs().max()) < 10 * tol
+
+
+def test_stroke_and_limits_given_as_python_floats_stay_float64_exact():
+    # review: Python floats went through the default float32 dtype (0.1 -> 0.10000000149)
+    m = KBM(
+        2,
+        3,
+        joint_types=["revolute", "prismatic"],
+        stroke=(0.1, 0.7),
+        joint_limits=[[-3.0, 3.0], [0.1, 0.7]],
+        dtype=torch.float64,
+    )
+    assert m.stroke[1].tolist() == [0.1, 0.7]
+    assert m.joint_limits[1].tolist() == [0.1, 0.7]
