@@ -8,18 +8,26 @@ from collections.abc import Callable
 from typing import Any
 
 
-def moved_names(package: str, moved: dict[str, str]) -> Callable[[str], Any]:
-    """A ``__getattr__`` for ``package`` that still resolves each name in ``moved`` (name -> the
-    absolute module that defines it), with a :class:`DeprecationWarning` naming the new import."""
+def moved_names(package: str, moved: dict[str, str | tuple[str, str]]) -> Callable[[str], Any]:
+    """A ``__getattr__`` for ``package`` that still resolves each old name in ``moved``, with a
+    :class:`DeprecationWarning` naming the new import.
+
+    Args:
+        package: the module's ``__name__``.
+        moved: old name -> the absolute module that now defines it (same name), or
+            ``(module, new_name)`` for a renamed one.
+    """
 
     def __getattr__(name: str) -> Any:
         if name in moved:
+            where = moved[name]
+            module, new = (where, name) if isinstance(where, str) else where
             warnings.warn(
-                f"{package}.{name} is no longer part of {package}'s public API: import it from {moved[name]}",
+                f"{package}.{name} is deprecated: use {new}, i.e. {module}.{new} (import it from {module})",
                 DeprecationWarning,
                 stacklevel=2,
             )
-            return getattr(importlib.import_module(moved[name]), name)
+            return getattr(importlib.import_module(module), new)
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
     return __getattr__

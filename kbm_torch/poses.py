@@ -6,17 +6,8 @@ rotation; the name now resolves to the stable :func:`kbm_torch.transforms.projec
 
 from __future__ import annotations
 
-import warnings
+from ._deprecation import moved_names
 
-from . import transforms as _transforms
-
-_MOVED = ("features_to_pose", "pose_to_features", "project_to_so3")
-
-
-def __getattr__(name: str):
-    if name in _MOVED:
-        warnings.warn(
-            f"kbm_torch.poses is deprecated: use kbm_torch.transforms.{name}", DeprecationWarning, stacklevel=2
-        )
-        return getattr(_transforms, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(
+    __name__, {name: "kbm_torch.transforms" for name in ("features_to_pose", "pose_to_features", "project_to_so3")}
+)

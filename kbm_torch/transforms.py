@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 
+from ._deprecation import moved_names
 from ._validation import check_finite
 
 FEATURES = 12  # rows of [R | p], row-major (pose_to_features)
@@ -414,19 +415,12 @@ def quaternion_distance(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.minimum((q - target).norm(dim=-1), (q + target).norm(dim=-1))
 
 
-_RENAMED = {
-    "features_to_se3": "features_to_pose",
-    "features_to_se3_derivatives": "features_to_pose_derivatives",
-    "se3_to_features": "pose_to_features",
-}
-
-
-def __getattr__(name: str):
-    """Old names of this module's functions: a DeprecationWarning, then the one current function."""
-    if name in _RENAMED:
-        import warnings
-
-        new = _RENAMED[name]
-        warnings.warn(f"kbm_torch.transforms.{name} is deprecated: use {new}", DeprecationWarning, stacklevel=2)
-        return globals()[new]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# the old names of three functions: a DeprecationWarning, then the one current function
+__getattr__ = moved_names(
+    __name__,
+    {
+        "features_to_se3": (__name__, "features_to_pose"),
+        "features_to_se3_derivatives": (__name__, "features_to_pose_derivatives"),
+        "se3_to_features": (__name__, "pose_to_features"),
+    },
+)

@@ -21,7 +21,7 @@ __getattr__ = moved_names(
     __name__,
     {
         "check_poses": "kbm_torch.transforms",
-        "features_to_se3": "kbm_torch.transforms",
+        "features_to_se3": ("kbm_torch.transforms", "features_to_pose"),
         "inverse_se3": "kbm_torch.transforms",
         "pose_error": "kbm_torch.transforms",
         "project_to_so3": "kbm_torch.transforms",

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 import torch
 
 from .. import basis
+from .._chunks import CHUNK_ELEMENTS as _CHUNK_ELEMENTS
+from .._chunks import chunk_rows
 from .._typing import ArrayLike
 from ..basis.subdivision import bisect_control_points_stacked, rounding_bound, subdivide_control_points
 from ..exceptions import IncompleteSubdivisionWarning
@@ -38,8 +40,8 @@ if TYPE_CHECKING:
 # Start boxes are cut into equal pieces no wider than this: the box basis needs width < pi, and a
 # quarter circle keeps the net's middle points close (their distance grows like 1 / cos(width / 2)).
 START_WIDTH = math.pi / 2
-# Bound on the elements of the nets computed at once: 2**23 float64 = 64 MiB.
-CHUNK_ELEMENTS = 2**23
+# Bound on the elements of the nets computed at once: the package's one chunk size (64 MiB of float64).
+CHUNK_ELEMENTS = _CHUNK_ELEMENTS
 # Nets kept from one level to the next (children then cost one joint axis, not dof): 2**24 float64 = 128 MiB.
 NET_BUDGET = 2**24
 # A joint whose limits coincide (locked) gets a box of this half-width around its value.
@@ -344,7 +346,7 @@ class _Survivors:
 
 
 def _chunk(points: int) -> int:
-    return max(1, CHUNK_ELEMENTS // (points * 3 * 2))
+    return chunk_rows(points * 3 * 2, elements=CHUNK_ELEMENTS)
 
 
 def _start_level(cp, mats, x, low, high, tolerance, steps, kinds):
