@@ -40,9 +40,15 @@ def map_rows(
         per_row: intermediate elements ``fn`` needs per row.
         empty: the result for zero rows (its trailing shape, dtype and device).
 
-    A batch that fits one chunk is evaluated with one call and no copy.
+    A batch that fits one chunk is evaluated with one call and no copy. So is every batch while
+    ``torch.compile`` / ``torch.export`` trace (``torch.compiler.is_compiling()``) or when its size is
+    symbolic: branching on the size would put a guard on the batch size into the graph (a recompile
+    per size above the chunk size, a constraint violation for a dynamic export), so a traced program
+    evaluates its batch in one piece, without the memory bound of eager mode.
     """
     n = tensors[0].shape[0]
+    if torch.compiler.is_compiling() or isinstance(n, torch.SymInt):
+        return fn(*tensors)
     if n == 0:
         return empty
     if n <= chunk_rows(per_row, elements=elements):

@@ -81,7 +81,41 @@ def as_tensor(
         raise
 
 
+def _vmapped(x: torch.Tensor) -> bool:
+    """Whether ``x`` is batched by ``torch.func.vmap`` at some functorch level (then its values cannot be
+    read); the gradient transforms (``grad``, ``jacrev``, ``jacfwd``) alone leave them readable."""
+    functorch = torch._C._functorch
+    while functorch.is_functorch_wrapped_tensor(x):
+        if functorch.is_batchedtensor(x):
+            return True
+        x = functorch.get_unwrapped(x)
+    return False
+
+
+def host_readable(x: torch.Tensor) -> bool:
+    """Whether the values of ``x`` can be read on the host now, so that a check may branch on them.
+
+    False while a graph is traced or values are batched: ``torch.compile`` and ``torch.export``
+    (``torch.compiler.is_compiling()``), ``torch.jit.trace``, ``torch.func.vmap`` (``x`` batched at
+    some functorch level), and fake or meta tensors. There a ``bool(...)`` of data would break the
+    graph, fail (vmap) or bake one trace's answer into the program, so the value checks of the public
+    boundary (:func:`check_finite`, the models' fitted flags) skip themselves. Under ``torch.func.grad``,
+    ``jacrev`` and ``jacfwd`` without ``vmap`` the values are readable and the checks run.
+    """
+    return not (
+        torch.compiler.is_compiling()  # first: under dynamo the calls below would break the graph
+        or torch.jit.is_tracing()
+        or _vmapped(x)
+        or isinstance(x, torch._subclasses.FakeTensor)
+        or x.is_meta
+    )
+
+
 def check_finite(x: torch.Tensor, name: str) -> None:
+    """Refuse NaN / inf in ``x`` (a ``ValueError`` with the count); skipped where the values cannot be
+    read (:func:`host_readable`: compile, export, vmap)."""
+    if not host_readable(x):
+        return
     if not bool(torch.isfinite(x).all()):
         n_bad = int((~torch.isfinite(x)).sum())
         raise ValueError(

@@ -89,5 +89,5 @@ def kron_rows(factors: list[torch.Tensor]) -> torch.Tensor:
     """
     out = factors[0]
     for f in factors[1:]:
-        out = (f[:, :, None] * out[:, None, :]).reshape(out.shape[0], -1)
+        out = (f[:, :, None] * out[:, None, :]).flatten(1)  # not reshape(n, -1): n may be 0
     return out

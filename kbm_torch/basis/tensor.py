@@ -29,7 +29,7 @@ def tensor_product_rows(phi: torch.Tensor) -> torch.Tensor:
     for j in range(1, dof):
         # joint j is the more significant digit: put it on the slow axis, so the long axis of the
         # broadcast product stays contiguous
-        rows = (phi[:, j, :, None] * rows[:, None, :]).reshape(n, -1)
+        rows = (phi[:, j, :, None] * rows[:, None, :]).flatten(1)  # flatten, not reshape(n, -1): n may be 0
     return rows
 
 

@@ -121,7 +121,7 @@ def apply_weights(
         values = (
             w.sum(0, keepdim=True).expand(n, -1, -1)
             if basis is None
-            else (basis @ w.reshape(w.shape[0], -1)).reshape(n, len(members), -1)
+            else (basis @ w.reshape(w.shape[0], -1)).reshape(n, len(members), w.shape[-1])
         )
         scalars = torch.stack([block_scalars(group.blocks[b], qd, qdd, coulomb_width) for b in members], dim=1)
         out = out + (values * scalars[..., None]).sum(1)

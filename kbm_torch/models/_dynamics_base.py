@@ -20,7 +20,7 @@ from torch import nn
 
 from .._locks import atomic
 from .._typing import ArrayLike
-from .._validation import check_target_scale
+from .._validation import check_target_scale, host_readable
 from ..dynamics import unit_columns
 from ..exceptions import FitStatus, NotFittedError
 from ._dynamics_checks import joint_states
@@ -148,7 +148,9 @@ class DynamicsEstimator(nn.Module):
         return joint_states(arrays, names, like=self._like, dof=self.dof)
 
     def _require_fitted(self) -> None:
-        if not bool(self.fitted):
+        """Raise :class:`NotFittedError` for an unfitted model; skipped while compiling or exporting, where
+        the buffer's value cannot be read (:func:`~kbm_torch._validation.host_readable`)."""
+        if host_readable(self.fitted) and not bool(self.fitted):
             raise NotFittedError(
                 f"{type(self).__name__} is not fitted yet: call fit(), partial_fit() or trainable() first"
             )

@@ -448,7 +448,8 @@ class DBM(DynamicsEstimator):
             blocks = sorted(selected - held)
             part = q.new_zeros(n, len(group.outputs))
             if blocks:
-                weights, width = self._weights(g), 4 * max(group.blocks[b].size for b in blocks)
+                # block sizes from the offsets, in a list: torch.compile traces no generator into max()
+                weights, width = self._weights(g), 4 * max([group.offsets[b + 1] - group.offsets[b] for b in blocks])
                 fn = functools.partial(reg.apply_weights, group, blocks, weights, coulomb_width=self.coulomb_width)
                 part = part + map_rows(fn, q, qd, qdd, per_row=width, empty=part)
             for i, term in enumerate(self.kernel_terms[g]):

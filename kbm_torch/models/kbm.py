@@ -25,6 +25,7 @@ from .._validation import (
     check_model_dtype,
     check_same_batch,
     check_target_scale,
+    host_readable,
 )
 from ..exceptions import NotFittedError
 from ..kinematics import check_joint_limits
@@ -292,7 +293,9 @@ class KBM(BayesMixin, nn.Module):
         return x
 
     def _require_fitted(self) -> None:
-        if not bool(self.fitted):
+        """Raise :class:`NotFittedError` for an unfitted model; skipped while compiling or exporting, where
+        the buffer's value cannot be read (:func:`~kbm_torch._validation.host_readable`)."""
+        if host_readable(self.fitted) and not bool(self.fitted):
             raise NotFittedError("KBM is not fitted yet: call fit(), partial_fit(), init_linear() or init_from() first")
 
     def _contraction_width(self) -> int:
