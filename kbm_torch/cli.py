@@ -120,7 +120,7 @@ def _lightning_cli(command: str, args: list[str] | None) -> None:
         raise SystemExit(f"kbm {command}: needs Lightning: pip install 'kbm_torch[lightning]' ({err})") from err
     if not getattr(lightning_cli, "_JSONARGPARSE_SIGNATURES_AVAILABLE", True):
         raise SystemExit("kbm: Lightning's CLI needs jsonargparse[signatures]: pip install 'kbm_torch[lightning]'")
-    from . import lightning as _tasks  # noqa: F401 - registers the short class names (KBMBatchFit, ...)
+    from . import lightning as _tasks  # registers the short class names (KBMBatchFit, ...); FinalErrors
 
     class KBMLightningCLI(lightning_cli.LightningCLI):
         def add_arguments_to_parser(self, parser):
@@ -131,6 +131,13 @@ def _lightning_cli(command: str, args: list[str] | None) -> None:
                 "trainer.logger.init_args.save_dir",
                 compute_fn=lambda root: os.getcwd() if root is None else root,
             )
+
+        def instantiate_trainer(self, **kwargs):
+            trainer = super().instantiate_trainer(**kwargs)
+            # print the final validation errors (mm for positions) at the end, once
+            if self.subcommand == "fit" and not any(isinstance(cb, _tasks.FinalErrors) for cb in trainer.callbacks):
+                trainer.callbacks.append(_tasks.FinalErrors())
+            return trainer
 
     KBMLightningCLI(
         L.LightningModule,

@@ -103,7 +103,15 @@ class SimulatedRobotDataModule(L.LightningDataModule):
             :meth:`cache_key`), so an edited URDF regenerates.
         streaming: generate training batches on the fly (:class:`StreamingRobotDataset`).
         shuffle: shuffle training samples (keep False for the thesis's in-order NLMS).
+
+    Attributes:
+        robot: the simulated robot (with the tool); nominal_robot: the same without the tool (the
+            start of ``KBMIncremental(init="robot")``).
+        split_names: names of the validation / test sets in the logged metrics (``val/interp_error``, ...).
     """
+
+    split_names = ("interp", "extrap")
+    error_unit = ("mm", 1000.0)  # positions in metres, final errors printed in mm
 
     def __init__(
         self,
@@ -131,6 +139,7 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         self.save_hyperparameters()
         self.robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype], tool)
         check_kbm_representable(self.robot)  # the tasks learn it with order-1 KBMs: refuse chains they cannot
+        self.nominal_robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype]) if tool else self.robot
         self.delta = math.radians(delta_deg)
         self.noise = math.radians(noise_deg)
 
@@ -296,6 +305,9 @@ def _read_array(path: str, ext: str, key: str | None):
 class FileDataModule(L.LightningDataModule):
     """Input / target columns of a table on disk, split into train / validation by a seeded permutation.
 
+    The validation set is a random share of the rows, logged as ``val/random_error``
+    (:attr:`split_names`): it is neither an interpolation nor an extrapolation set by construction.
+
     Args:
         path: ``.npz`` / ``.npy`` / ``.csv`` / ``.txt`` / ``.mat`` file.
         inputs, targets: column indices (e.g. joint angles and end-effector coordinates).
@@ -303,6 +315,9 @@ class FileDataModule(L.LightningDataModule):
         val_fraction: share of rows held out (validation dataloader 0).
         input_scale: multiplies the inputs (e.g. ``pi / 180`` for degrees).
     """
+
+    split_names = ("random",)
+    error_unit = ("target units", 1.0)  # a file's targets: printed as logged
 
     def __init__(
         self,

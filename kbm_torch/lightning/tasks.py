@@ -1,28 +1,29 @@
 """LightningModules that train a KBM: closed-form batch fit, incremental NLMS / RLS, gradient mode.
 
-Validation / test dataloader 0 is interpolation, 1 extrapolation (as in
-:class:`~kbm_torch.lightning.SimulatedRobotDataModule`); the logged error is the mean Euclidean
-distance between prediction and target (metres for positions).
+The logged error ``{stage}/{split}_error`` is the mean Euclidean distance between prediction and
+target (metres for positions) on each validation / test set, named by the datamodule's
+``split_names`` (:class:`~kbm_torch.lightning.SimulatedRobotDataModule`: ``interp``, ``extrap``;
+:class:`~kbm_torch.lightning.FileDataModule`: ``random``); see :mod:`kbm_torch.lightning._base`.
 """
 
 from __future__ import annotations
 
 import math
 
-import lightning as L
 import torch
 from torch import nn
 
 from ..models import KBM
 from ..solvers import NormalEquations, StreamingQR
-from ..solvers.streaming_qr import merge_gathered
+from ._base import SPLITS, TaskBase, UpdateCounting, require_validation_at_epoch_end
+from ._dist import merge_statistics
 from .data import DTYPES
 
-SPLITS = ("interp", "extrap")
+__all__ = ["SPLITS", "KBMBatchFit", "KBMIncremental", "KBMResidualNet"]
 
 
-class _KBMTask(L.LightningModule):
-    """Shared construction, evaluation and logging."""
+class _KBMTask(TaskBase):
+    """A KBM task: construction, evaluation (mean Euclidean distance, metres for positions)."""
 
     def __init__(
         self,
@@ -43,44 +44,16 @@ class _KBMTask(L.LightningModule):
     def _error(self, theta, x):
         return (self.model(theta) - x).norm(dim=-1).mean()
 
-    def _eval_step(self, batch, dataloader_idx, stage):
-        if not bool(self.model.fitted):
-            return None  # e.g. Lightning's sanity check before the first fit
+    def _batch_error(self, batch):
         theta, x = batch
-        name = SPLITS[dataloader_idx] if dataloader_idx < len(SPLITS) else f"set{dataloader_idx}"
-        err = self._error(theta, x)
-        self.log(f"{stage}/{name}_error", err, add_dataloader_idx=False, batch_size=theta.shape[0], sync_dist=True)
-        return err
-
-    def validation_step(self, batch, batch_idx, dataloader_idx=0):
-        return self._eval_step(batch, dataloader_idx, "val")
-
-    def test_step(self, batch, batch_idx, dataloader_idx=0):
-        return self._eval_step(batch, dataloader_idx, "test")
+        return self._error(theta, x), theta.shape[0]
 
     def predict_step(self, batch, batch_idx, dataloader_idx=0):
         return self.model.predict(batch[0])
 
 
-class _UpdateCountingTask(_KBMTask):
-    """Base of the tasks that learn without gradients (manual optimization).
-
-    Each training step is one update of the model; it is reported to Lightning through the no-op
-    optimizer of an empty parameter, so ``trainer.global_step``, ``max_steps`` and
-    ``ModelCheckpoint`` behave as for any other run. The empty parameter also lets torch's
-    DistributedDataParallel wrap the task (it refuses modules without a trainable parameter).
-    """
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.automatic_optimization = False
-        self._update_anchor = nn.Parameter(torch.zeros(0))
-
-    def configure_optimizers(self):
-        return torch.optim.SGD([self._update_anchor], lr=0.0)
-
-    def _count_update(self):
-        self.optimizers().step()
+class _UpdateCountingTask(UpdateCounting, _KBMTask):
+    """A KBM task that learns without gradients (see :class:`~kbm_torch.lightning._base.UpdateCounting`)."""
 
 
 class KBMBatchFit(_UpdateCountingTask):
@@ -119,6 +92,7 @@ class KBMBatchFit(_UpdateCountingTask):
         self._fitted_on = 0
 
     def on_train_epoch_start(self):
+        require_validation_at_epoch_end(self.trainer, "KBMBatchFit")
         box = self.hparams.feature_box
         if box is None and self.trainer.datamodule is not None:
             box = getattr(self.trainer.datamodule, "joint_box", None)
@@ -146,17 +120,7 @@ class KBMBatchFit(_UpdateCountingTask):
             return
         self._pending = False
         shape = (self.model.n_parameters, self.model.out_features)
-        if self._solver == "qr":
-            stats = self._stats or StreamingQR(*shape, device=self.device)
-            if self.trainer.world_size > 1:  # factors do not sum: gather them all and refactorise
-                factors, counts = (self.trainer.strategy.all_gather(t) for t in stats.tensors())
-                total = merge_gathered(factors, counts, stats.n_features)
-            else:
-                total = stats
-        else:
-            stats = self._stats or NormalEquations(*shape, device=self.device)
-            reduced = [self.trainer.strategy.reduce(t.clone(), reduce_op="sum") for t in stats.tensors()]
-            total = NormalEquations(*shape, dtype=stats.gram.dtype, device=stats.gram.device).load_tensors(reduced)
+        total = merge_statistics(self.trainer, self._stats, shape, self._solver, self.device)
         h = self.hparams
         self.model.fit_from_statistics(total, method=h.method, ridge=h.ridge, ridge_space=h.ridge_space, e_max=h.e_max)
         self._fitted_on = total.count
@@ -173,7 +137,11 @@ class KBMIncremental(_UpdateCountingTask):
     Args:
         lr, passes: NLMS step size and sweeps per batch.
         method: ``"nlms"`` or ``"rls"``; forgetting: RLS forgetting factor.
-        init: ``"zeros"`` or ``"thesis_arm"`` (start from the ideal thesis arm, e.g. for tool adaptation).
+        init: where the model starts: ``"zeros"``; ``"robot"``: the datamodule's nominal kinematics
+            (its ``nominal_robot``, e.g. :class:`~kbm_torch.lightning.SimulatedRobotDataModule`'s robot
+            without the ``tool``, else its ``robot``), set when ``fit`` starts on an unfitted model,
+            e.g. to adapt the ideal model to a tool (thesis Fig. 6.8) for any robot the datamodule
+            simulates; ``"thesis_arm"``: the ideal thesis arm with ``dof`` joints, whatever the data.
     """
 
     def __init__(
@@ -198,8 +166,31 @@ class KBMIncremental(_UpdateCountingTask):
             from ..robots import thesis_arm
 
             self.model.init_from(thesis_arm(dof, dtype=self.model.control_points.dtype).position)
-        elif init != "zeros":
-            raise ValueError(f"init must be 'zeros' or 'thesis_arm', got {init!r}")
+        elif init not in ("zeros", "robot"):
+            raise ValueError(f"init must be 'zeros', 'robot' or 'thesis_arm', got {init!r}")
+
+    def setup(self, stage: str) -> None:
+        # before Lightning restores a checkpoint (fit(ckpt_path=...)), which then overwrites this start
+        if stage == "fit" and self.hparams.init == "robot" and not bool(self.model.fitted):
+            robot = self._init_robot()
+            self.model.init_from(lambda t: robot.position(t.to(robot.dtype)).to(t.dtype))
+
+    def _init_robot(self):
+        dm = self.trainer.datamodule
+        robot = getattr(dm, "nominal_robot", None)
+        robot = getattr(dm, "robot", None) if robot is None else robot
+        if robot is None:
+            raise ValueError(
+                "KBMIncremental(init='robot') starts from the datamodule's robot, but the fit has no datamodule "
+                f"with a robot ({type(dm).__name__ if dm is not None else 'no datamodule'}): use a "
+                "SimulatedRobotDataModule, or init='thesis_arm' / 'zeros'"
+            )
+        if robot.dof != self.hparams.dof:
+            raise ValueError(
+                f"KBMIncremental(init='robot'): the model has dof={self.hparams.dof} but the datamodule's robot has "
+                f"{robot.dof} joints; set the model's dof to {robot.dof}"
+            )
+        return robot
 
     def on_train_start(self):
         if self.trainer.world_size > 1:

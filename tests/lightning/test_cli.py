@@ -68,6 +68,14 @@ def metrics(run_dir):
     return cols
 
 
+def printed_errors(stdout, unit="mm"):
+    """The table ``kbm fit`` prints at the end: {metric: value in unit}."""
+    head = f"final validation errors ({unit}):"
+    assert head in stdout, stdout[-2000:]
+    rows = [r.split() for r in stdout.split(head, 1)[1].splitlines()]
+    return {r[0]: float(r[1]) for r in rows if r and r[0].startswith("val/")}
+
+
 @needs_lightning
 def test_help_lists_the_commands(tmp_path):
     top = ok(kbm("--help", cwd=tmp_path)).stdout
@@ -82,7 +90,7 @@ def test_help_lists_the_commands(tmp_path):
 
 @needs_lightning
 def test_fit_quickstart_config_then_validate_from_checkpoint(tmp_path):
-    fit("quickstart.yaml", tmp_path)
+    res = fit("quickstart.yaml", tmp_path)
     run = tmp_path / "quickstart" / "version_0"
     m = metrics(run)
     assert m["train/total_samples"][-1][1] == 2187
@@ -90,8 +98,11 @@ def test_fit_quickstart_config_then_validate_from_checkpoint(tmp_path):
     # 2 deg joint noise causes ~51 mm mean position error (KBM_NOTES sec. 5); ridge learns through it
     assert 0 < interp < 0.030, interp
     assert interp < extrap < 0.15, extrap
+    assert printed_errors(res.stdout) == pytest.approx(
+        {"val/interp_error": 1000 * interp, "val/extrap_error": 1000 * extrap}, abs=1e-4
+    )
+    assert os.listdir(run / "checkpoints") == ["last.ckpt"]  # one checkpoint per run
     ckpt = run / "checkpoints" / "last.ckpt"
-    assert ckpt.exists()
 
     res = fit("quickstart.yaml", tmp_path, "--ckpt_path", str(ckpt), command="validate")
     v = metrics(tmp_path / "quickstart" / "version_1")
@@ -167,10 +178,83 @@ def test_fit_ddp_config_two_processes_equal_one(tmp_path):
     torch.testing.assert_close(ddp, task.model.control_points, atol=1e-10, rtol=0)
 
 
-def test_quickstart_command_runs_without_lightning(tmp_path):
+def one_process(cfg, **trainer_kw):
+    """Fit a config's model on its data in this process (devices=1), the reference of the DDP runs."""
+    import lightning as L
+
+    from kbm_torch import lightning as kl
+
+    model = getattr(kl, cfg["model"]["class_path"].rsplit(".", 1)[1])(**cfg["model"]["init_args"])
+    data = getattr(kl, cfg["data"]["class_path"].rsplit(".", 1)[1])(**cfg["data"]["init_args"])
+    opts = dict(
+        accelerator="cpu",
+        devices=1,
+        max_epochs=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
+    L.Trainer(**{**opts, **trainer_kw}).fit(model, data)
+    return model
+
+
+def config(name, **data):
+    import yaml
+
+    cfg = yaml.safe_load(open(os.path.join(CONFIGS, name)))
+    cfg["data"]["init_args"].update(data)
+    return cfg
+
+
+@needs_lightning
+def test_fit_composed_config_ddp_equals_one_process(tmp_path):
+    """composed_thesis.yaml (fewer samples) on 2 gloo processes: the independent phase splits the
+    exploration (batches 3 + 2), the concurrent epoch runs on every process; the parts equal a
+    one-process fit, and the concurrent epoch lowers the error of the noisy independent fit."""
+    small = ["--data.init_args.train_size", "200", "--data.init_args.val_size", "100"]
+    ddp = ["--trainer.strategy", "ddp", "--trainer.devices", "2"]
+    res = fit("composed_thesis.yaml", tmp_path, *small, *ddp)
+    run = tmp_path / "composed_thesis" / "version_0"
+    m = metrics(run)
+    assert m["train/exploration_samples"][-1][1] == 1 + 2 * 243
+    curve = [e for _, e in m["val/interp_error"]]  # after the independent fit, after the concurrent epoch
+    assert len(curve) == 2 and curve[1] < curve[0] < 0.05, curve
+    assert "train/prequential_error_epoch" in m
+    assert printed_errors(res.stdout)["val/interp_error"] == pytest.approx(1000 * curve[1], abs=1e-4)
+    state = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    cfg = config("composed_thesis.yaml", train_size=200, val_size=100)
+    ref = one_process(cfg, max_epochs=2, reload_dataloaders_every_n_epochs=1).model
+    for i, part in enumerate(ref.parts):
+        torch.testing.assert_close(state[f"model.parts.{i}.control_points"], part.control_points, atol=1e-9, rtol=0)
+
+
+@needs_lightning
+def test_fit_dbm_config_two_processes_equal_one(tmp_path):
+    """dbm_batch.yaml for 3 joints on 2 gloo processes (801 samples: batches 4 + 3): the samples are
+    gathered and both processes solve the one-process fit; kbm fit prints the torque errors in N m."""
+    pytest.importorskip("pinocchio")
+    pytest.importorskip("roboticstoolbox")
+    small = ["--model.init_args.dof", "3", "--data.init_args.dof", "3", "--data.init_args.train_size", "801"]
+    small += ["--data.init_args.batch_size", "128", "--data.init_args.val_size", "200"]
+    res = fit("dbm_batch.yaml", tmp_path, *small, "--trainer.strategy", "ddp", "--trainer.devices", "2")
+    run = tmp_path / "dbm_batch" / "version_0"
+    m = metrics(run)
+    assert m["train/total_samples"][-1][1] == 801
+    assert m["val/interp_error"][-1][1] < 1e-8 and m["val/extrap_error"][-1][1] < 1e-7  # rigid-body: exact
+    assert set(printed_errors(res.stdout, "N m")) == {"val/interp_error", "val/extrap_error"}
+    state = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    cfg = config("dbm_batch.yaml", dof=3, train_size=801, batch_size=128, val_size=200)
+    cfg["model"]["init_args"]["dof"] = 3
+    ref = one_process(cfg).model
+    torch.testing.assert_close(state["model.weights_0"], ref.weights_0, atol=1e-8, rtol=1e-8)
+
+
+def test_quickstart_command_runs_without_lightning_and_without_gpytorch(tmp_path):
     blocked = (
         "import sys\n"
-        "sys.modules['lightning'] = sys.modules['pytorch_lightning'] = None\n"
+        "sys.modules['lightning'] = sys.modules['pytorch_lightning'] = sys.modules['gpytorch'] = None\n"
         "from kbm_torch.cli import main\n"
         "sys.exit(main())\n"
     )

@@ -170,7 +170,9 @@ def test_file_datamodule(tmp_path, ext):
     task = KBMBatchFit(3)
     t = trainer()
     t.fit(task, dm)
-    assert float(t.callback_metrics["val/interp_error"]) < 1e-8
+    # a random share of the rows: named as such, not as an interpolation set
+    assert float(t.callback_metrics["val/random_error"]) < 1e-8
+    assert "val/interp_error" not in t.callback_metrics
     with pytest.raises(ValueError, match="out of range"):
         FileDataModule(str(path), inputs=[0, 9], targets=[3]).setup()
 
@@ -213,3 +215,50 @@ def test_default_model_checkpoint_saves_and_steps_count(tmp_path):
         max_steps=2,
     ).fit(limited, dm)
     assert limited.trainer.global_step == 2
+
+
+def test_incremental_init_robot_starts_from_the_datamodules_robot_without_its_tool():
+    from kbm_torch import KBM
+    from kbm_torch.robots import thesis_arm
+
+    dm = SimulatedRobotDataModule(dof=3, tool=0.2, train_size=100, val_size=50, test_size=50, noise_deg=0.0)
+    task = KBMIncremental(3, init="robot")
+    assert not bool(task.model.fitted)  # nothing to start from before the fit knows the datamodule
+    trainer(max_epochs=0).fit(task, dm)  # setup only
+    nominal = KBM(3, 3, dtype=torch.float64).init_from(thesis_arm(3, dtype=torch.float64).position)
+    torch.testing.assert_close(task.model.control_points, nominal.control_points, atol=1e-12, rtol=0)
+    # then it adapts to the 200 mm tool
+    t = trainer(num_sanity_val_steps=0)
+    t.validate(task, dm, verbose=False)
+    before = float(t.callback_metrics["val/interp_error"])
+    assert before == pytest.approx(0.2, rel=1e-6)  # the nominal model misses the tool everywhere
+    t.fit(task, dm)
+    assert float(t.callback_metrics["val/interp_error"]) < 0.5 * before
+    with pytest.raises(ValueError, match="robot has 3 joints"):
+        trainer(max_epochs=0).fit(KBMIncremental(4, init="robot"), dm)
+
+
+def test_model_summary_counts_the_control_points():
+    from lightning.pytorch.callbacks import ModelSummary
+
+    from kbm_torch.lightning import CoefficientSummary
+    from kbm_torch.lightning.callbacks import _CoefficientModelSummary
+
+    dm = SimulatedRobotDataModule(dof=3, train_size=100, val_size=50, test_size=50)
+    task = KBMBatchFit(3)
+    assert _CoefficientModelSummary(task, max_depth=1).total_parameters == 27 * 3  # Lightning's own: 0
+    t = trainer(enable_model_summary=True)
+    t.fit(task, dm)
+    summaries = [cb for cb in t.callbacks if isinstance(cb, ModelSummary)]
+    assert len(summaries) == 1 and type(summaries[0]) is CoefficientSummary
+    t = trainer()  # enable_model_summary=False: no summary at all
+    t.fit(KBMBatchFit(3), dm)
+    assert not [cb for cb in t.callbacks if isinstance(cb, ModelSummary)]
+
+
+def test_final_errors_table_in_mm():
+    from kbm_torch.lightning.callbacks import final_errors_table
+
+    table = final_errors_table({"val/interp_error": torch.tensor(0.0125), "train/mse": 1.0}, ("mm", 1000.0))
+    assert table.splitlines() == ["final validation errors (mm):", "  val/interp_error       12.5000 mm"]
+    assert "none logged" in final_errors_table({}, ("mm", 1000.0))

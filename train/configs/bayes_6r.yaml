@@ -13,9 +13,11 @@ trainer:
   num_sanity_val_steps: 0
   default_root_dir: runs
   callbacks:
-    # every training step counts as one update (global_step); save_last also writes checkpoints/last.ckpt
+    # one checkpoint per run, checkpoints/last.ckpt (save_top_k: 0 keeps no epoch=...-step=....ckpt besides it);
+    # every training step counts as one update (global_step)
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
+        save_top_k: 0
         save_last: true
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger

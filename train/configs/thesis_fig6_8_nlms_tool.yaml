@@ -1,6 +1,6 @@
 # Thesis Fig. 6.8: incremental learning (delta rule / NLMS, eq. 4.9, step 0.5) adapts the ideal model
-# of the 6R arm (init: thesis_arm, the exact nominal KBM) to a 200 mm tool (last link a6 = 400 mm,
-# eq. 6.6). Samples arrive in order in Theta_intra(45 deg), 50 per step, learned sample by sample; the
+# of the 6R arm (init: robot, the exact KBM of the datamodule's arm without its tool) to a 200 mm
+# tool (last link a6 = 400 mm, eq. 6.6). Samples arrive in order in Theta_intra(45 deg), 50 per step, learned sample by sample; the
 # validation error on the tool arm (val/interp_error, val/extrap_error) is logged every 10 steps, so
 # metrics.csv holds the learning curve; train/prequential_error is the error on each batch before it
 # is learned. Noise 0 here; the thesis adds 2 deg (--data.init_args.noise_deg 2) and varies delta
@@ -17,9 +17,11 @@ trainer:
   num_sanity_val_steps: 0
   default_root_dir: runs
   callbacks:
-    # every training step counts as one update (global_step); save_last also writes checkpoints/last.ckpt
+    # one checkpoint per run, checkpoints/last.ckpt (save_top_k: 0 keeps no epoch=...-step=....ckpt besides it);
+    # every training step counts as one update (global_step)
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
+        save_top_k: 0
         save_last: true
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
@@ -32,7 +34,7 @@ model:
     method: nlms
     lr: 0.5
     passes: 1
-    init: thesis_arm
+    init: robot   # start from the datamodule's robot without the tool
 data:
   class_path: kbm_torch.lightning.SimulatedRobotDataModule
   init_args:
