@@ -1,5 +1,6 @@
 """The ``kbm`` command: the main job, and Lightning's ``fit`` / ``validate`` / ``test`` / ``predict``.
 
+    kbm --version                                                          # kbm_torch <version>
     kbm quickstart [--mlp-seconds 5] [--no-plot] [--out out/quickstart]   # needs no Lightning
     kbm reproduce fig6_3a [--quick] [--out train/results] [--seed 0]      # thesis ch. 6, from a checkout; --list
     kbm fit --config train/configs/quickstart.yaml [--trainer.max_epochs 1 ...]
@@ -30,7 +31,7 @@ LIGHTNING_COMMANDS = {
     "test": "evaluate on the test sets",
     "predict": "predict on the datamodule's predict sets",
 }
-USAGE = "usage: kbm {quickstart,reproduce,fit,validate,test,predict} [options]"
+USAGE = "usage: kbm [-h] [-V] {quickstart,reproduce,fit,validate,test,predict} [options]"
 NOT_A_CHECKOUT = (
     "kbm reproduce runs the thesis reproductions from a source checkout: cd into the kbm_torch "
     "repository (the directory with train/experiments/) and run it there; the installed package holds "
@@ -40,13 +41,21 @@ NOT_A_CHECKOUT = (
 
 def _help() -> str:
     rows = [
-        ("quickstart", "the main job: the thesis's 6R arm from 2187 noisy samples, KBM vs MLP (no Lightning)"),
+        (
+            "quickstart",
+            "the main job: the thesis's 6R arm from 2187 noise-free and noisy samples, KBM vs MLP and GP "
+            "(no Lightning)",
+        ),
         ("reproduce", "the thesis's experiments, ch. 6, as JSON + PNG, from a source checkout (kbm reproduce --list)"),
     ]
     rows += list(LIGHTNING_COMMANDS.items())
     lines = [USAGE, "", "Kinematic Bezier Maps: learn a robot's forward kinematics.", "", "commands:"]
     lines += [f"  {name:11s} {text}" for name, text in rows]
     lines += [
+        "",
+        "options:",
+        "  -h, --help     show this help and exit",
+        "  -V, --version  print the version (kbm_torch <version>) and exit",
         "",
         "Run 'kbm <command> --help' for a command's options. fit / validate / test / predict are",
         "Lightning's CLI (pip install 'kbm_torch[lightning]'); configs are in train/configs/, e.g.",
@@ -61,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args or args[0] in ("-h", "--help"):
         print(_help(), file=sys.stdout if args else sys.stderr)
         return 0 if args else 2
+    if args[0] in ("-V", "--version"):
+        print(version())
+        return 0
     command = args[0]
     if command == "quickstart":
         from .quickstart import main as quickstart
@@ -74,6 +86,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"{USAGE}\nkbm: error: unknown command {command!r} (run 'kbm --help')", file=sys.stderr)
     return 2
+
+
+def version() -> str:
+    """``kbm_torch <version>``, what ``kbm --version`` prints."""
+    from . import __version__
+
+    return f"kbm_torch {__version__}"
 
 
 def checkout_root() -> str | None:

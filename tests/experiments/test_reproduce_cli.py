@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from train.experiments import EXPERIMENTS, command_line, run
-from train.experiments.reproduce import main
+from train.experiments.reproduce import expected_seconds, format_seconds, list_experiments, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -18,9 +18,16 @@ def python(*args, cwd):
     return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
+def listed_rows(out: str) -> list[str]:
+    """The experiment rows of ``kbm reproduce --list``: between the header and the blank line."""
+    lines = out.splitlines()
+    assert lines[0].split() == ["name", "run", "time", "what", "it", "shows"]
+    return lines[1 : lines.index("")]
+
+
 def test_list_names_every_experiment(capsys):
     assert main(["--list"]) == 0
-    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    listed = [line.split()[0] for line in listed_rows(capsys.readouterr().out)]
     assert listed == list(EXPERIMENTS)
     assert {
         "fig6_3a",
@@ -34,6 +41,34 @@ def test_list_names_every_experiment(capsys):
         "fig6_7b",
         "fig6_8",
     } <= set(listed)
+
+
+def test_list_shows_the_run_time_of_each_committed_full_run(capsys):
+    assert main(["--list"]) == 0
+    out = capsys.readouterr().out
+    results = os.path.join(ROOT, "train", "results")
+    for row in listed_rows(out):
+        name = row.split()[0]
+        with open(os.path.join(results, f"{name}.json")) as f:
+            record = json.load(f)
+        assert not record["quick"]
+        assert row.split()[1:3] == format_seconds(record["wall_seconds"]).split(), row
+    assert "run time: the wall time of the full run committed in train/results/<name>.json" in out
+    assert format_seconds(5.48) == "5.5 s" and format_seconds(188.4) == "3.1 min" and format_seconds(7200) == "2.0 h"
+
+
+def test_list_shows_a_question_mark_where_no_full_run_is_committed(tmp_path):
+    (tmp_path / "fig6_3a.json").write_text(json.dumps({"name": "fig6_3a", "quick": False, "wall_seconds": 65.0}))
+    (tmp_path / "fig6_3b.json").write_text(json.dumps({"name": "fig6_3b", "quick": True, "wall_seconds": 1.0}))
+    (tmp_path / "fig6_4a.json").write_text(json.dumps({"name": "fig6_4a", "quick": False}))  # no time
+    (tmp_path / "fig6_4b.json").write_text("{not json")
+    assert expected_seconds("fig6_3a", str(tmp_path)) == 65.0
+    assert [expected_seconds(n, str(tmp_path)) for n in ("fig6_3b", "fig6_4a", "fig6_4b", "fig6_8")] == [None] * 4
+    lines = list_experiments(str(tmp_path))
+    rows = {line.split()[0]: line.split()[1] for line in lines[1 : lines.index("")]}
+    assert rows["fig6_3a"] == "1.1" and lines[1].split()[1:3] == ["1.1", "min"]
+    assert all(rows[n] == "?" for n in EXPERIMENTS if n != "fig6_3a")
+    assert lines[-1].endswith("; ? where none is committed: " + ", ".join(n for n in EXPERIMENTS if n != "fig6_3a"))
 
 
 def test_bad_arguments_are_refused_with_the_valid_names(capsys):
@@ -166,4 +201,4 @@ def test_kbm_reproduce_list_through_the_kbm_command(capsys):
     from kbm_torch import cli
 
     assert cli.main(["reproduce", "--list"]) == 0
-    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()] == list(EXPERIMENTS)
+    assert [line.split()[0] for line in listed_rows(capsys.readouterr().out)] == list(EXPERIMENTS)

@@ -262,7 +262,7 @@ def test_quickstart_command_runs_without_lightning_and_without_gpytorch(tmp_path
         kbm(
             "quickstart",
             "--mlp-seconds",
-            "2",
+            "1",
             "--no-plot",
             "--out",
             str(tmp_path / "qs"),
@@ -270,11 +270,15 @@ def test_quickstart_command_runs_without_lightning_and_without_gpytorch(tmp_path
             python=("-c", blocked),
         )
     )
-    assert "position error caused by the noise itself" in res.stdout
+    assert "(b) skipped GP (GPyTorch, ARD RBF): it needs gpytorch: pip install 'kbm_torch[gp]'" in res.stdout
     summary = json.loads((tmp_path / "qs.json").read_text())
-    noise = summary["noise_induced_error_mm"]["mean"]
-    assert summary["learners"]["KBM ridge (trig, 1e-4)"]["interpolation"]["mean"] < 0.5 * noise
-    assert not glob.glob(str(tmp_path / "*.png"))
+    assert summary["noise_free"]["learners"]["KBM LLMS (thesis)"]["extrapolation"]["max"] < 1e-3  # mm
+    noisy = summary["noisy"]
+    assert "skipped" in noisy["learners"]["GP (GPyTorch, ARD RBF)"]
+    assert {v["baseline"] for v in noisy["verdicts"]} == {"MLP 2x128"}  # only what ran is compared
+    noise = noisy["noise_induced_error_mm"]["mean"]
+    assert noisy["learners"]["KBM ridge (trig, 1e-4)"]["interpolation"]["mean"] < 0.5 * noise
+    assert "one_joint_sweep_mean_error_mm" not in noisy and not glob.glob(str(tmp_path / "*.png"))
 
 
 def test_lightning_commands_say_how_to_install_the_extra(tmp_path):
