@@ -1,16 +1,24 @@
-"""Every notebook's code cells run top to bottom (outputs are not stored, so nothing can go stale), and
-each notebook's numbers say what its text says."""
+"""Every notebook's code cells run top to bottom here (a fresh run with exec: the stored outputs play no part in
+it), each notebook's numbers say what its text says, and the committed notebooks hold the outputs of a
+top-to-bottom run of exactly their code by notebooks/execute.py: printed text where a cell prints, a PNG where it
+plots, no errors (regenerate them with `python notebooks/execute.py [names...]`, see notebooks/README.md)."""
 
+import copy
 import glob
 import importlib.util
 import json
+import logging
 import os
+import warnings
 
 import pytest
 import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 NOTEBOOKS = sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb")))
+_spec = importlib.util.spec_from_file_location("notebooks_execute", os.path.join(ROOT, "notebooks", "execute.py"))
+EXECUTE = importlib.util.module_from_spec(_spec)  # notebooks/execute.py: output_kinds, committed_problems
+_spec.loader.exec_module(EXECUTE)
 
 
 def check_tour(scope, out):
@@ -199,13 +207,59 @@ def test_notebook_runs(path, capsys):
     for module in needs:
         if importlib.util.find_spec(module) is None:
             pytest.skip(f"{os.path.basename(path)} needs {module}")
-    nb = json.load(open(path))
+    with open(path) as f:
+        cells = EXECUTE.code_cells(json.load(f))
     scope: dict = {}
+    out, shown = [], []  # per code cell: what it printed, and whether it made a figure
+    lightning_logger = logging.getLogger("lightning.pytorch")
+    level = lightning_logger.level
     try:
-        for cell in nb["cells"]:
-            if cell["cell_type"] == "code":
-                assert not cell.get("outputs"), "commit notebooks without outputs"
+        with warnings.catch_warnings():  # the notebooks' warning filters (and log level, below) stay theirs
+            for cell in cells:
                 exec(compile("".join(cell["source"]), path, "exec"), scope)
+                out.append(capsys.readouterr().out)
+                shown.append(bool(plt.get_fignums()))
+                plt.close("all")  # as the inline backend does at the end of a cell
     finally:
         plt.close("all")
-    check(scope, capsys.readouterr().out)
+        lightning_logger.setLevel(level)
+    check(scope, "".join(out))
+    # the committed outputs are those of this code: printed text where it prints, a figure where it plots
+    for i, (cell, printed, plotted) in enumerate(zip(cells, out, shown)):
+        kinds = EXECUTE.output_kinds(cell)
+        assert ("stdout" in kinds) == bool(printed), f"code cell {i}: committed {kinds}, printed {printed[:200]!r}"
+        assert ("image/png" in kinds) == plotted, f"code cell {i}: committed {kinds}, made a figure: {plotted}"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
+def test_committed_notebook_has_the_outputs_of_its_code(path):
+    """Executed by notebooks/execute.py from exactly this code, top to bottom, without errors; with a figure;
+    small enough to browse."""
+    with open(path) as f:
+        nb = json.load(f)
+    problems = EXECUTE.committed_problems(nb)
+    name = os.path.basename(path)
+    assert not problems, f"{name}: " + "; ".join(problems) + f" -- run `python notebooks/execute.py {name}`"
+    cells = EXECUTE.code_cells(nb)
+    assert any(c["outputs"] for c in cells)
+    assert any("image/png" in EXECUTE.output_kinds(c) for c in cells), "every notebook here plots"
+    assert os.path.getsize(path) < 400_000, f"{name}: {os.path.getsize(path)} bytes, keep the figures small"
+
+
+def test_committed_problems_finds_stale_and_broken_outputs():
+    """The check above is not vacuous: it finds edited code, a cell run out of order, errors and paths."""
+    with open(os.path.join(ROOT, "notebooks", "tour.ipynb")) as f:
+        nb = json.load(f)
+    assert EXECUTE.committed_problems(nb) == []
+    edited = copy.deepcopy(nb)
+    EXECUTE.code_cells(edited)[1]["source"].append("\nprint(1)")
+    assert any("code changed" in p for p in EXECUTE.committed_problems(edited))
+    rerun = copy.deepcopy(nb)
+    EXECUTE.code_cells(rerun)[0]["execution_count"] = len(EXECUTE.code_cells(nb)) + 1
+    assert any("execution counts" in p for p in EXECUTE.committed_problems(rerun))
+    broken = copy.deepcopy(nb)
+    outputs = EXECUTE.code_cells(broken)[1]["outputs"]
+    outputs.append({"output_type": "error", "ename": "ValueError", "evalue": "x", "traceback": ["ValueError: x"]})
+    outputs.append({"output_type": "stream", "name": "stdout", "text": [f"wrote {ROOT}/x.csv\n"]})
+    found = EXECUTE.committed_problems(broken)
+    assert any("error output" in p for p in found) and any("absolute path" in p for p in found)
