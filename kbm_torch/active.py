@@ -29,6 +29,20 @@ def propose_next(
 
     Returns:
         ``(n, dof)`` configurations, in the order they were picked.
+
+    Example:
+        >>> import torch
+        >>> from kbm_torch import KBM
+        >>> from kbm_torch.active import propose_next
+        >>> from kbm_torch.robots import thesis_arm
+        >>> arm = thesis_arm(2, dtype=torch.float64)
+        >>> gen = torch.Generator().manual_seed(0)
+        >>> theta = 0.5 * (2 * torch.rand(20, 2, generator=gen, dtype=torch.float64) - 1)  # +-0.5 rad
+        >>> model = KBM(2, 3, dtype=torch.float64).fit(theta, arm.position(theta), method="bayes")
+        >>> low, high = arm.joint_limits[:, 0], arm.joint_limits[:, 1]
+        >>> proposed = propose_next(model, 4, low, high, generator=gen)  # the most uncertain candidates
+        >>> proposed.shape, bool((proposed.abs() > 0.5).any())
+        (torch.Size([4, 2]), True)
     """
     if not getattr(model, "has_posterior", False):
         raise RuntimeError("propose_next needs a Bayesian KBM: fit(method='bayes') or set_prior() first")

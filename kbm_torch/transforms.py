@@ -85,6 +85,16 @@ def project_to_so3(m: torch.Tensor) -> torch.Tensor:
 
     Returns:
         ``(..., 3, 3)`` rotations; autograd (reverse and forward mode) uses the closed form above.
+
+    Example:
+        >>> import torch
+        >>> from kbm_torch import project_to_so3
+        >>> m = torch.tensor([[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9]], dtype=torch.float64)
+        >>> rot = project_to_so3(m)
+        >>> bool(torch.allclose(rot @ rot.mT, torch.eye(3, dtype=torch.float64)))
+        True
+        >>> round(float(torch.linalg.det(rot)), 12)
+        1.0
     """
     return _ProjectSO3.apply(m)[0]
 
@@ -117,7 +127,22 @@ def project_to_so3_jvp(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor,
 
 def features_to_pose(features: torch.Tensor) -> torch.Tensor:
     """``(..., 12)`` rows of ``[R | p]`` -> proper ``(..., 4, 4)`` poses, the rotation projected by
-    :func:`project_to_so3` (differentiable, also at exact rotations)."""
+    :func:`project_to_so3` (differentiable, also at exact rotations).
+
+    Example:
+        >>> import torch
+        >>> from kbm_torch import features_to_pose, pose_to_features
+        >>> pose = torch.eye(4, dtype=torch.float64)
+        >>> pose[:3, 3] = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)
+        >>> features = pose_to_features(pose)  # rows of [R | p]
+        >>> features.shape
+        torch.Size([12])
+        >>> features[1] += 0.05  # a learned model's rotation entries are close to, not on, SO(3)
+        >>> projected = features_to_pose(features)
+        >>> rot = projected[:3, :3]
+        >>> bool(torch.allclose(rot @ rot.T, torch.eye(3, dtype=torch.float64))), projected[:3, 3].tolist()
+        (True, [0.1, 0.2, 0.3])
+    """
     if features.shape[-1:] != (FEATURES,):
         raise ValueError(f"expected pose features of shape (..., 12) (rows of [R | p]), got {tuple(features.shape)}")
     m = features.reshape(*features.shape[:-1], 3, 4)

@@ -15,8 +15,8 @@ import warnings
 
 import pytest
 import torch
-from conftest import BATCH_SHAPES, DTYPES
 
+from conftest import BATCH_SHAPES, DTYPES
 from kbm_torch import DBM, LagrangianDBM, NotFittedError
 from kbm_torch.dynamics import DynamicsModel, torques_from_terms
 

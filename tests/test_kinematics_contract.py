@@ -10,8 +10,8 @@ import math
 
 import pytest
 import torch
-from conftest import BATCH_SHAPES, DTYPES
 
+from conftest import BATCH_SHAPES, DTYPES
 from kbm_torch import KBM
 from kbm_torch.decomposition import ComposedKBM
 from kbm_torch.kinematics import KinematicsModel, check_joint_limits

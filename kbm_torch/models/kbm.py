@@ -207,7 +207,16 @@ class KBM(BayesMixin, nn.Module):
             kwargs: ``alpha``, ``variant``, ``dtype`` (default the robot's), ``device`` (default the robot's).
 
         Example:
-            >>> model = KBM.for_robot(robot, 12).fit(theta, robot_features)  # doctest: +SKIP
+            >>> import torch
+            >>> from kbm_torch import KBM
+            >>> from kbm_torch.robots import dh_to_urdf, from_urdf
+            >>> from kbm_torch.transforms import pose_to_features
+            >>> robot = from_urdf(dh_to_urdf([0.2, 0.2], [0.0, 0.0], [0.0, 0.0]), "ee_link", dtype=torch.float64)
+            >>> theta = 2 * torch.rand(20, robot.dof, dtype=torch.float64) - 1
+            >>> model = KBM.for_robot(robot, 12).fit(theta, pose_to_features(robot.pose(theta)))
+            >>> far = torch.tensor([[3.0, -3.0]], dtype=torch.float64)  # outside the training box
+            >>> bool((model.pose(far) - robot.pose(far)).abs().max() < 1e-9)
+            True
         """
         from ..robots.coupling import check_kbm_representable, kbm_joint_types
 
@@ -698,6 +707,20 @@ class KBM(BayesMixin, nn.Module):
             ``self``; ``fit_info_`` says what the solve did: a :class:`~kbm_torch.solvers.SolveInfo`,
             ``PLSInfo``, ``BayesInfo``, ``SymmetryInfo`` or ``RobustInfo``, each with ``method`` and
             ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
+
+        Example:
+            >>> import math, torch
+            >>> from kbm_torch import KBM
+            >>> from kbm_torch.data import sample_intra
+            >>> from kbm_torch.robots import thesis_arm
+            >>> arm = thesis_arm(4, dtype=torch.float64)  # the thesis's arm, 4 joints
+            >>> theta = sample_intra(2 * 3**4, 4, math.radians(45), dtype=torch.float64)  # inside +-45 deg
+            >>> model = KBM(4, 3, dtype=torch.float64).fit(theta, arm.position(theta))
+            >>> model.fit_info_.status.ok
+            True
+            >>> far = torch.full((1, 4), math.radians(150), dtype=torch.float64)  # far outside the box
+            >>> bool((model.predict(far) - arm.position(far)).abs().max() < 1e-9)
+            True
         """
         theta = self._theta(theta)
         x = self._targets(theta, x)

@@ -30,6 +30,11 @@ def from_urdf(
         FileNotFoundError: a pathlib.Path that does not exist.
 
     Example:
-        >>> robot = from_urdf(urdf_text, "ee_link", "base_link", dtype=torch.float64)  # doctest: +SKIP
+        >>> import torch
+        >>> from kbm_torch.robots import dh_to_urdf, from_urdf
+        >>> urdf_text = dh_to_urdf([0.2, 0.2], [0.0, 0.0], [0.0, 0.0])  # a planar 2R arm as URDF
+        >>> robot = from_urdf(urdf_text, "ee_link", "base_link", dtype=torch.float64)
+        >>> robot.dof, robot.position(torch.zeros(2, dtype=torch.float64)).tolist()
+        (2, [0.4, 0.0, 0.0])
     """
     return Robot(urdf, end_link, root_link, dtype=dtype, device=device)

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 import torch
-from conftest import DTYPES
 
+from conftest import DTYPES
 from kbm_torch import NotFittedError
 from kbm_torch.baselines import BASELINES, Regressor, make_baseline, perturbed
 from kbm_torch.baselines.base import require

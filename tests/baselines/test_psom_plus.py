@@ -5,8 +5,8 @@ import math
 
 import pytest
 import torch
-from conftest import DTYPES
 
+from conftest import DTYPES
 from kbm_torch import KBM
 from kbm_torch.baselines import PSOMPlusRegressor
 from kbm_torch.baselines.base import validation_split

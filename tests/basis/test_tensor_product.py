@@ -3,8 +3,8 @@ import math
 
 import pytest
 import torch
-from conftest import DTYPES, tol
 
+from conftest import DTYPES, tol
 from kbm_torch import basis
 
 

@@ -5,6 +5,7 @@ import math
 import pathlib
 
 import pytest
+
 from conftest import load_benchmark
 
 REPO = pathlib.Path(__file__).resolve().parents[2]

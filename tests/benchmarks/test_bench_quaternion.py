@@ -4,6 +4,7 @@ import importlib
 import json
 
 import pytest
+
 from conftest import load_benchmark
 
 

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+
 from conftest import load_benchmark
 
 REPO = pathlib.Path(__file__).resolve().parents[2]

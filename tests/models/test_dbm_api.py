@@ -5,8 +5,8 @@ import warnings
 
 import pytest
 import torch
-from conftest import BATCH_SHAPES, DTYPES
 
+from conftest import BATCH_SHAPES, DTYPES
 from kbm_torch import DBM, NotFittedError, UnderdeterminedWarning
 from kbm_torch.exceptions import FitStatus
 from kbm_torch.models import _dbm_regressors as reg

@@ -2,8 +2,8 @@ import math
 
 import pytest
 import torch
-from conftest import BATCH_SHAPES, DTYPES, tol
 
+from conftest import BATCH_SHAPES, DTYPES, tol
 from kbm_torch import KBM, NotFittedError, UnderdeterminedWarning
 from kbm_torch.data import joint_noise, sample_intra
 from kbm_torch.robots import thesis_arm

@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+
 from conftest import BATCH_SHAPES, DTYPES, tol, uniform
 
 pin = pytest.importorskip("pinocchio")

@@ -5,8 +5,8 @@ import sys
 
 import pytest
 import torch
-from conftest import DTYPES, tol
 
+from conftest import DTYPES, tol
 from kbm_torch.robots import example_robot_data_path, icub_arm, icub_urdf_bytes
 from kbm_torch.robots._urdf_parse import parse_urdf
 
