@@ -53,12 +53,14 @@ class DHCalibration(BaselineRegressor):
 
     Args:
         nominal: the nominal (datasheet) parameters: a :class:`~kbm_torch.robots.Robot` built by
-            ``from_dh`` / ``thesis_arm`` (its ``robot.dh``), a dict with ``(dof,)`` sequences
-            ``a, alpha, d`` and optionally ``offset``, or ``"panda"`` (:data:`PANDA_MODIFIED_DH`:
+            ``from_dh`` / ``thesis_arm`` (its ``robot.dh``, with its convention, base and tool point), a
+            dict with ``(dof,)`` sequences ``a, alpha, d`` and optionally ``offset`` (and ``convention``,
+            ``tool``, ``base``), or ``"panda"`` (:data:`PANDA_MODIFIED_DH`:
             modified convention and the flange as tool point).
         convention: ``"standard"`` or ``"modified"``; None: ``"modified"`` for ``"panda"`` or a dict
             that says so under ``"convention"``, else ``"standard"``.
-        base: nominal ``(4, 4)`` world-to-base transform; None: identity.
+        base: nominal ``(4, 4)`` world-to-base transform; None: the nominal's (a ``from_dh`` robot's
+            ``dh_base``), else identity.
         tool: nominal ``(3,)`` tool point in the last frame; None: the origin (or the dict's ``"tool"``).
         fit_base: identify a base correction (translation and rotation vector, 6 unknowns).
         fit_tool: identify the tool point (3 unknowns).
@@ -96,10 +98,10 @@ class DHCalibration(BaselineRegressor):
                 "DH calibration starts from nominal parameters: pass nominal= a Robot from from_dh()/"
                 "thesis_arm(), a dict with a, alpha, d (, offset) lists, or 'panda'"
             )
-        dh, conv, tool_from_nominal = _nominal_dh(nominal)
+        dh, conv, tool_from_nominal, base_from_nominal = _nominal_dh(nominal)
         self.convention = check_choice(convention or conv, CONVENTIONS, "convention")
         self.nominal_ = dict(dh)
-        self.nominal_["base"] = _matrix(base, "base")
+        self.nominal_["base"] = _matrix(base_from_nominal if base is None else base, "base")
         tool = tool_from_nominal if tool is None else tool
         self.nominal_["tool"] = _vector3(tool, "tool")
         self.fit_base, self.fit_tool = bool(fit_base), bool(fit_tool)
@@ -279,7 +281,7 @@ class DHCalibration(BaselineRegressor):
         )
 
 
-def _nominal_dh(nominal) -> tuple[dict, str, object]:
+def _nominal_dh(nominal) -> tuple[dict, str, object, object]:
     if isinstance(nominal, str):
         if nominal.lower() != "panda":
             raise ValueError(f"the only named nominal model is 'panda', got {nominal!r}")
@@ -290,7 +292,15 @@ def _nominal_dh(nominal) -> tuple[dict, str, object]:
                 "this Robot has no DH parameters (robot.dh is None: it was not built by from_dh); "
                 "pass nominal= a dict with a, alpha, d, offset"
             )
-        nominal = {k: v for k, v in nominal.dh.items()}
+        robot = nominal
+        nominal = {k: v for k, v in robot.dh.items()}
+        # from_dh keeps the convention and the base / tool transforms beside robot.dh
+        if getattr(robot, "dh_convention", None) is not None:
+            nominal["convention"] = robot.dh_convention
+        if getattr(robot, "dh_base", None) is not None:
+            nominal["base"] = robot.dh_base
+        if getattr(robot, "dh_tool", None) is not None:
+            nominal["tool"] = robot.dh_tool[:3, 3]  # positions: the tool point in the flange frame
     if not isinstance(nominal, dict):
         raise TypeError(f"expected nominal as a Robot with .dh, a dict or 'panda', got {type(nominal).__name__}")
     missing = [k for k in ("a", "alpha", "d") if k not in nominal]
@@ -308,7 +318,7 @@ def _nominal_dh(nominal) -> tuple[dict, str, object]:
     lengths = {k: v.numel() for k, v in out.items()}
     if len(set(lengths.values())) != 1 or lengths["a"] == 0:
         raise ValueError(f"expected nominal a, alpha, d, offset of one common length dof >= 1, got lengths {lengths}")
-    return out, nominal.get("convention", "standard"), nominal.get("tool")
+    return out, nominal.get("convention", "standard"), nominal.get("tool"), nominal.get("base")
 
 
 def _matrix(value, name: str) -> torch.Tensor:

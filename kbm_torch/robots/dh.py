@@ -1,4 +1,5 @@
-"""Standard (distal) Denavit-Hartenberg arms as URDF, and the thesis' simulated arm (eq. 6.1)."""
+"""Denavit-Hartenberg arms (standard or modified, with base and tool transforms) as URDF, and the thesis'
+simulated arm (eq. 6.1)."""
 
 from __future__ import annotations
 
@@ -43,38 +44,132 @@ def _fmt(values) -> str:
     return " ".join(repr(float(v) + 0.0) for v in values)
 
 
+CONVENTIONS = ("standard", "modified")
+
+
+def _transform(value: ArrayLike | None, name: str) -> list[list[float]] | None:
+    """A base / tool transform as float64 rows: a ``(4, 4)`` rigid transform, or (a tool) a ``(3,)`` point."""
+    if value is None:
+        return None
+    m = torch.as_tensor(value, dtype=torch.float64).detach().cpu()
+    if m.shape == (3,):
+        m = torch.cat((torch.eye(4, dtype=torch.float64)[:, :3], torch.cat((m, m.new_ones(1)))[:, None]), dim=1)
+    if m.shape != (4, 4):
+        raise ValueError(
+            f"expected {name} as a (4, 4) homogeneous transform or a (3,) point in metres, got shape {tuple(m.shape)}"
+        )
+    if not bool(torch.isfinite(m).all()):
+        raise ValueError(f"{name} contains NaN or inf")
+    r = m[:3, :3]
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)
+    if (
+        float((r.T @ r - torch.eye(3, dtype=torch.float64)).abs().max()) > 1e-9
+        or float(torch.linalg.det(r)) < 0
+        or not bool((m[3] == bottom).all())
+    ):
+        raise ValueError(
+            f"{name} is not a rigid transform: expected [[R, t], [0, 0, 0, 1]] with R orthonormal and det(R) = +1 "
+            "(to 1e-9); re-orthonormalise R, e.g. with kbm_torch.transforms.project_to_so3"
+        )
+    return m.tolist()
+
+
+def _rpy(r: list[list[float]]) -> tuple[float, float, float]:
+    """URDF ``rpy`` of a rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)``, including the gimbal-lock case."""
+    pitch = math.atan2(-r[2][0], math.hypot(r[0][0], r[1][0]))
+    if math.hypot(r[0][0], r[1][0]) > 1e-12:
+        return math.atan2(r[2][1], r[2][2]), pitch, math.atan2(r[1][0], r[0][0])
+    return 0.0, pitch, math.atan2(-r[0][1], r[1][1])  # cos(pitch) = 0: only yaw -/+ roll is defined
+
+
+def _fixed_joint(name: str, parent: str, child: str, origin: str) -> list[str]:
+    return [
+        f'  <joint name="{name}" type="fixed">',
+        f'    <parent link="{parent}"/>',
+        f'    <child link="{child}"/>',
+        f"    {origin}",
+        "  </joint>",
+    ]
+
+
+def _matrix_origin(m: list[list[float]]) -> str:
+    return f'<origin xyz="{_fmt([m[0][3], m[1][3], m[2][3]])}" rpy="{_fmt(_rpy(m))}"/>'
+
+
 def dh_to_urdf(
-    a: ArrayLike, alpha: ArrayLike, d: ArrayLike, offset: ArrayLike | None = None, *, name: str = "dh_arm"
+    a: ArrayLike,
+    alpha: ArrayLike,
+    d: ArrayLike,
+    offset: ArrayLike | None = None,
+    *,
+    convention: str = "standard",
+    base: ArrayLike | None = None,
+    tool: ArrayLike | None = None,
+    name: str = "dh_arm",
 ) -> str:
-    """URDF text of a standard-DH arm, ``T_i = Rz(theta_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
+    """URDF text of a Denavit-Hartenberg arm, ``base @ T_1 ... T_n @ tool``.
+
+    - ``"standard"`` (distal): ``T_i = Rz(theta_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
+    - ``"modified"`` (proximal, Craig): ``T_i = Rx(alpha_i) Tx(a_i) Rz(theta_i + offset_i) Tz(d_i)``, where
+      row ``i`` holds Craig's ``(alpha_{i-1}, a_{i-1}, d_i, theta_i)``: the twist and length *before*
+      joint ``i`` (the convention of :mod:`kbm_torch.baselines.dh_kinematics`).
 
     Links ``base_link, link_1 .. link_n, ee_link``. Revolute joint ``joint_i`` (axis z, limits
-    ``[-pi, pi]``) sits at ``F_{i-1} = Rz(offset_{i-1}) Tz(d_{i-1}) Tx(a_{i-1}) Rx(alpha_{i-1})``
-    (identity for i = 1); the fixed ``ee_joint`` to ``ee_link`` carries ``F_n``. Numbers are
-    written with ``repr`` so the file is float64-exact.
+    ``[-pi, pi]``). Standard: ``joint_i`` sits at ``F_{i-1} = Rz(offset_{i-1}) Tz(d_{i-1}) Tx(a_{i-1})
+    Rx(alpha_{i-1})`` (identity for i = 1) and the fixed ``ee_joint`` carries ``F_n``. Modified: a fixed
+    ``twist_i`` joint to a link ``frame_i`` carries ``Rx(alpha_i) Tx(a_i)``, then ``joint_i`` sits at
+    ``Tz(d_i) Rz(offset_i)`` (both exact as URDF origins, no conversion), and ``ee_joint`` is the
+    identity. A ``base`` adds the fixed ``base_joint`` from ``base_link`` to ``dh_base`` first, a ``tool``
+    the fixed ``tool_joint`` from ``flange_link`` to ``ee_link`` last (their rotations as URDF ``rpy``,
+    exact to float64 rounding). Numbers are written with ``repr`` so the file is float64-exact.
 
     Args:
         a: ``(dof,)`` link lengths in metres.
         alpha: ``(dof,)`` link twists in radians.
         d: ``(dof,)`` link offsets in metres.
         offset: ``(dof,)`` joint angle offsets in radians; None means zeros.
+        convention: ``"standard"`` or ``"modified"``.
+        base: ``(4, 4)`` rigid transform from ``base_link`` (the world, or the measurement frame) to the
+            DH base frame; None: identity.
+        tool: ``(4, 4)`` rigid transform from the last DH frame (the flange) to the end effector, or a
+            ``(3,)`` tool point in the flange frame; None: the flange itself.
         name: the robot name in the URDF.
 
     Returns:
         The URDF as a str.
     """
+    if convention not in CONVENTIONS:
+        raise ValueError(f"expected convention as one of {CONVENTIONS}, got {convention!r}")
     if offset is None:
         offset = [0.0] * len(torch.as_tensor(a).reshape(-1))
     p = _dh_floats(a, alpha, d, offset)
+    base_m, tool_m = _transform(base, "base"), _transform(tool, "tool")
     n = len(p["a"])
     step = [tuple(p[k][i] for k in _DH_NAMES) for i in range(n)]
+    root = "dh_base" if base_m is not None else "base_link"
+    last = "flange_link" if tool_m is not None else "ee_link"
     lines = [f'<robot name="{name}">', '  <link name="base_link"/>']
+    if base_m is not None:
+        lines.append('  <link name="dh_base"/>')
     lines += [f'  <link name="link_{i}"/>' for i in range(1, n + 1)]
+    if convention == "modified":
+        lines += [f'  <link name="frame_{i}"/>' for i in range(1, n + 1)]
+    if tool_m is not None:
+        lines.append('  <link name="flange_link"/>')
     lines.append('  <link name="ee_link"/>')
+    if base_m is not None:
+        lines += _fixed_joint("base_joint", "base_link", "dh_base", _matrix_origin(base_m))
     pi = repr(math.pi)
     for i in range(1, n + 1):
-        parent = "base_link" if i == 1 else f"link_{i - 1}"
-        origin = _origin(0.0, 0.0, 0.0, 0.0) if i == 1 else _origin(*step[i - 2])
+        parent = root if i == 1 else f"link_{i - 1}"
+        if convention == "standard":
+            origin = _origin(0.0, 0.0, 0.0, 0.0) if i == 1 else _origin(*step[i - 2])
+        else:
+            a_i, alpha_i, d_i, offset_i = step[i - 1]
+            twist = f'<origin xyz="{_fmt((a_i, 0.0, 0.0))}" rpy="{_fmt((alpha_i, 0.0, 0.0))}"/>'  # Tx(a) Rx(alpha)
+            lines += _fixed_joint(f"twist_{i}", parent, f"frame_{i}", twist)
+            parent = f"frame_{i}"
+            origin = f'<origin xyz="{_fmt((0.0, 0.0, d_i))}" rpy="{_fmt((0.0, 0.0, offset_i))}"/>'  # Tz(d) Rz(offset)
         lines += [
             f'  <joint name="joint_{i}" type="revolute">',
             f'    <parent link="{parent}"/>',
@@ -84,14 +179,11 @@ def dh_to_urdf(
             f'    <limit lower="-{pi}" upper="{pi}" effort="0" velocity="0"/>',
             "  </joint>",
         ]
-    lines += [
-        '  <joint name="ee_joint" type="fixed">',
-        f'    <parent link="link_{n}"/>',
-        '    <child link="ee_link"/>',
-        f"    {_origin(*step[n - 1])}",
-        "  </joint>",
-        "</robot>",
-    ]
+    flange = _origin(*step[n - 1]) if convention == "standard" else _origin(0.0, 0.0, 0.0, 0.0)
+    lines += _fixed_joint("ee_joint", f"link_{n}", last, flange)
+    if tool_m is not None:
+        lines += _fixed_joint("tool_joint", "flange_link", "ee_link", _matrix_origin(tool_m))
+    lines.append("</robot>")
     return "\n".join(lines) + "\n"
 
 
@@ -101,17 +193,26 @@ def from_dh(
     d: ArrayLike,
     offset: ArrayLike | None = None,
     *,
+    convention: str = "standard",
+    base: ArrayLike | None = None,
+    tool: ArrayLike | None = None,
     dtype: DType = None,
     device: Device = None,
     name: str = "dh_arm",
 ) -> Robot:
-    """A :class:`Robot` from standard DH parameters (see :func:`dh_to_urdf`).
+    """A :class:`Robot` from DH parameters, standard or modified, with base and tool transforms (see
+    :func:`dh_to_urdf`).
 
     The parameters are kept on the robot as ``robot.dh``, a dict of ``(dof,)`` tensors with keys
-    ``a, alpha, d, offset``.
+    ``a, alpha, d, offset``; ``robot.dh_convention``, ``robot.dh_base`` ``(4, 4)`` and ``robot.dh_tool``
+    ``(4, 4)`` (float64) complete them, so :class:`~kbm_torch.baselines.DHCalibration` can start from the
+    robot.
 
     Args:
         a, alpha, d, offset: ``(dof,)`` each (metres / radians); offset None means zeros.
+        convention: ``"standard"`` (distal) or ``"modified"`` (proximal, Craig).
+        base: ``(4, 4)`` transform from ``base_link`` to the DH base frame; None: identity.
+        tool: ``(4, 4)`` transform from the last DH frame to the end effector, or a ``(3,)`` tool point.
         dtype, device: of the robot; default ``torch.get_default_dtype()``, CPU.
 
     Returns:
@@ -121,12 +222,21 @@ def from_dh(
         >>> robot = from_dh([0.2, 0.2], [0.0, 0.0], [0.0, 0.0])
         >>> robot.position(torch.zeros(2))
         tensor([0.4000, 0.0000, 0.0000])
+        >>> craig = from_dh([0.0, 0.2], [0.0, 0.0], [0.0, 0.0], convention="modified", tool=[0.2, 0.0, 0.0])
+        >>> craig.position(torch.zeros(2))
+        tensor([0.4000, 0.0000, 0.0000])
     """
     if offset is None:
         offset = [0.0] * len(torch.as_tensor(a).reshape(-1))
     p = _dh_floats(a, alpha, d, offset)
-    robot = Robot(dh_to_urdf(a, alpha, d, offset, name=name), "ee_link", "base_link", dtype=dtype, device=device)
+    urdf = dh_to_urdf(a, alpha, d, offset, convention=convention, base=base, tool=tool, name=name)
+    robot = Robot(urdf, "ee_link", "base_link", dtype=dtype, device=device)
     robot._dh64 = {k: torch.tensor(v, dtype=torch.float64) for k, v in p.items()}
+    robot.dh_convention = convention
+    eye = torch.eye(4, dtype=torch.float64)
+    base_m, tool_m = _transform(base, "base"), _transform(tool, "tool")
+    robot.dh_base = eye if base_m is None else torch.tensor(base_m, dtype=torch.float64)
+    robot.dh_tool = eye if tool_m is None else torch.tensor(tool_m, dtype=torch.float64)
     return robot.to()
 
 

@@ -102,6 +102,10 @@ class Robot(PoseKinematics):
         self._chain: Any = None  # pytorch-kinematics SerialChain, built on first use
         self.dh: dict[str, torch.Tensor] | None = None
         self._dh64: dict[str, torch.Tensor] | None = None
+        # set by from_dh: the convention and the base / tool transforms (float64) of robot.dh
+        self.dh_convention: str | None = None
+        self.dh_base: torch.Tensor | None = None
+        self.dh_tool: torch.Tensor | None = None
         self.dtype = torch.get_default_dtype()
         self.device = torch.device("cpu")
         self.to(dtype=dtype or self.dtype, device=device or self.device)
