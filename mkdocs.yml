@@ -77,6 +77,7 @@ nav:
       - decomposition: api/decomposition.md
       - robots: api/robots.md
       - ik: api/ik.md
+      - calibration: api/calibration.md
       - dynamics, metrics, transforms: api/contracts.md
       - baselines: api/baselines.md
       - datasets: api/datasets.md
