@@ -77,7 +77,42 @@ def test_mislabelled_samples_do_not_bias_a_robust_registration(loss):
     err = lambda r: float((r.apply(robot.pose(theta)) - seen).norm(dim=-1).max())
     assert err(robust) < 3 * sigma * math.sqrt(3)  # the clean truth, recovered to the noise
     assert err(plain) > 5 * err(robust)  # where least squares is pulled off
-    assert bool((robust.weights[bad] < 0.5).all()) if loss == "tukey" else True
+    if loss == "tukey":
+        assert bool((robust.weights[bad] == 0).all())  # rejected
+    else:
+        assert float(robust.weights[bad].max()) < 0.05  # Huber: weight c / |r| of decimetre errors
+
+
+def test_outliers_a_few_sigma_off_are_rejected_by_tukey():
+    """4 mm errors at 0.5 mm noise (8 sigma per axis): the noise scale must be the per-axis sigma (the
+    median distance / 1.5382), or the threshold would sit above the outliers."""
+    robot, theta, base, marker, seen, g = setup(300, seed=4)
+    sigma = 0.5e-3
+    noisy = seen + sigma * torch.randn(seen.shape, generator=g, dtype=F64)
+    bad = torch.arange(0, 300, 10)  # 10 %
+    direction = torch.randn(bad.numel(), 3, generator=g, dtype=F64)
+    noisy[bad] += 4e-3 * direction / direction.norm(dim=-1, keepdim=True)
+    reg = register(robot, theta, noisy, loss="tukey")
+    assert bool((reg.weights[bad] < 0.5).all())
+    assert reg.rms == pytest.approx(sigma * math.sqrt(3), rel=0.2)  # the inliers' noise
+
+
+def test_a_given_loss_scale_at_the_noise_level_works():
+    robot, theta, base, marker, seen, g = setup(100, seed=5)
+    noisy = seen + 0.5e-3 * torch.randn(seen.shape, generator=g, dtype=F64)
+    reg = register(robot, theta, noisy, loss="tukey", loss_scale=0.5e-3)  # a 6 cm marker: far from the start
+    assert float((reg.marker - marker).abs().max()) < 3e-3
+    with pytest.raises(ValueError, match="raise loss_scale"):
+        register(robot, theta, noisy + 1.0 * (torch.arange(100)[:, None] % 2), loss="tukey", loss_scale=1e-9)
+
+
+def test_a_far_marker_converges_from_the_alternating_start():
+    robot, theta, base, _, _, _ = setup(80, seed=6)
+    marker = torch.tensor([0.6, -0.5, 0.8], dtype=F64)  # 1.1 m from the flange
+    seen = (base @ robot.pose(theta) @ torch.cat([marker, torch.ones(1, dtype=F64)]))[:, :3]
+    reg = register(robot, theta, seen)
+    assert reg.status == FitStatus.CONVERGED and reg.rms < 1e-10
+    assert float((reg.marker - marker).abs().max()) < 1e-10
 
 
 def test_without_the_marker_needs_positions_only():
@@ -108,8 +143,10 @@ def test_clear_errors():
     one_joint = theta.clone()
     one_joint[:, 1:] = 0.3
     one_joint[:, 0] = 0.0
-    with pytest.raises(ValueError, match="collinear|do not determine"):
+    with pytest.raises(ValueError, match="do not determine"):  # one pose repeated: nothing to align
         register(robot, one_joint, seen)
+    with pytest.raises(ValueError, match="collinear"):
+        register(robot, one_joint, seen, marker=False)
     with pytest.raises(ValueError, match="loss"):
         register(robot, theta, seen, loss="l1")
 

@@ -8,11 +8,12 @@ frame to the tracker's, and the marker's position ``marker`` in the end-effector
     measured_i = base @ pose(theta_i) @ [marker, 1]    (+ noise),
 
 9 unknowns (rotation vector, translation, marker). :func:`register` starts from the closed-form
-Kabsch / Umeyama alignment of the nominal end-effector positions (the marker at the flange) and
-refines all nine by Gauss-Newton with Levenberg damping on the SO(3) manifold (left perturbations
-``R <- exp([dr]) R``), each step an exact linear least-squares solve of the 9 x 9 normal equations.
-With ``loss="huber"`` or ``"tukey"`` the steps are iteratively reweighted (scale by the MAD of the
-residual distances), so a few mislabelled samples do not bias the frame.
+Kabsch alignment of the nominal end-effector positions, alternated with the linear least-squares
+solve for the translation and the marker at fixed rotation, and refines all nine by Gauss-Newton with
+Levenberg damping on the SO(3) manifold (left perturbations ``R <- exp([dr]) R``), each step an exact
+solve of the 9 x 9 normal equations. With ``loss="huber"`` or ``"tukey"`` the least-squares result is
+then refined by iteratively reweighted steps (the noise scale from the median residual distance), so
+a few mislabelled samples do not bias the frame.
 """
 
 from __future__ import annotations
@@ -24,10 +25,13 @@ import torch
 
 from .._validation import check_finite
 from ..exceptions import FitStatus
-from ..solvers.robust import check_robust_options, mad_scale, robust_weights, tuning_constant
+from ..solvers.robust import check_robust_options, robust_weights, tuning_constant
 from ..transforms import skew, so3_exp
 
 __all__ = ["Registration", "register", "kabsch"]
+
+CHI3_MEDIAN = 1.5382  # median of a chi-3 variable: |3-D Gaussian noise| / sigma
+OUTLIER_SIGMAS = 5.0  # robust fits: residual distances beyond 5 sigma (chi-3 tail < 1e-4) are outliers
 
 
 @dataclass
@@ -39,7 +43,8 @@ class Registration:
         marker: ``(3,)`` marker position in the end-effector frame (zeros when not estimated).
         residuals: ``(n,)`` distances between the registered nominal and the measured positions.
         weights: ``(n,)`` final IRLS weights (ones for ``loss="squared"``): near 0 marks an outlier.
-        rms: RMS of the residual distances over the samples with weight > 0.5.
+        rms: RMS of the residual distances; for a robust loss over the samples within 5 sigma (the others
+            count as outliers).
         n_iter: Gauss-Newton iterations.
         status: :attr:`FitStatus.CONVERGED` or :attr:`FitStatus.MAX_ITERATIONS`.
     """
@@ -104,7 +109,10 @@ def register(
         marker: estimate the marker offset (needs end-effector orientations that vary); False: the
             marker is the end-effector origin.
         loss: ``"squared"``, or ``"huber"`` / ``"tukey"`` for data with mislabelled samples.
-        loss_scale: the robust loss's scale in metres (None: 1.4826 x the median residual distance).
+        loss_scale: the noise standard deviation per axis in metres, ``sigma``, whose multiple is the
+            robust loss's threshold (1.345 sigma Huber, 4.685 sigma Tukey); None: estimated from the
+            median residual distance of the least-squares registration (median / 1.5382, the median
+            of a chi-3 variable).
         max_iter: most Gauss-Newton iterations.
         tol: stop when a step changes the predicted positions by less than this (metres).
 
@@ -142,7 +150,8 @@ def register(
     need = 6 if marker else 3
     if measured.shape[0] < need:
         raise ValueError(
-            f"registration needs at least {need} samples ({'with' if marker else 'without'} the marker), got {measured.shape[0]}"
+            f"registration needs at least {need} samples ({'with' if marker else 'without'} the marker), "
+            f"got {measured.shape[0]}"
         )
     f64 = dict(dtype=torch.float64, device=measured.device)
     with torch.no_grad():
@@ -154,63 +163,113 @@ def register(
             pose[:, :3, 3] = where.to(**f64)
     m = measured.to(**f64)
     p = pose[:, :3, 3]
-    spread = torch.linalg.svdvals(p - p.mean(0))
-    if float(spread[1]) <= 1e-9 * max(float(spread[0]), 1e-300):
+    if not marker:
+        spread = torch.linalg.svdvals(p - p.mean(0))
+        if float(spread[1]) <= 1e-9 * max(float(spread[0]), 1e-300):
+            raise ValueError(
+                "the nominal end-effector positions are collinear: they do not determine the rotation "
+                "of the measurement frame; measure poses spread in space"
+            )
+    rot, trans, u = _start(pose, m, marker)
+    ones = torch.ones(m.shape[0], **f64)
+    ev = torch.linalg.eigvalsh(_normal_matrix(pose, rot, u, marker, ones)[0])  # geometry only: unweighted
+    if float(ev[0]) <= 1e-10 * float(ev[-1]):
         raise ValueError(
-            "the nominal end-effector positions are collinear: they do not determine the rotation "
-            "of the measurement frame; measure poses spread in space"
+            "the measurements do not determine the registration (its normal equations are singular: "
+            f"eigenvalues {ev.tolist()}); measure poses spread in space and, for the marker offset, with "
+            "end-effector orientations that vary (or pass marker=False)"
         )
-    rot, trans = kabsch(p, m)
-    u = torch.zeros(3, **f64)
-    weights = torch.ones(m.shape[0], **f64)
-    lam, status, it = 1e-9, FitStatus.MAX_ITERATIONS, 0
+    # least squares first: the robust weights are computed from a good fit, not from the start
+    rot, trans, u, it, status = _gauss_newton(pose, m, rot, trans, u, marker, None, max_iter, tol)
+    sigma = None
+    if loss != "squared":
+        threshold = tuning_constant(loss)
 
-    def residuals(rot, trans, u):
-        return _predict(rot, trans, u, pose) - m  # (n, 3)
-
-    for it in range(1, max_iter + 1):
-        e = residuals(rot, trans, u)
-        dist = e.norm(dim=-1)
-        if loss != "squared":
-            scale = float(loss_scale) if loss_scale is not None else max(mad_scale(dist), 1e-12)
-            weights = robust_weights(dist, loss, tuning_constant(loss) * scale)
-        q = (rot @ (pose[:, :3, :3] @ u + p)[..., None])[..., 0]  # R (P_i + Q_i u), (n, 3)
-        jac = [-skew(q), torch.eye(3, **f64).expand(m.shape[0], 3, 3)]  # d/d(dr), d/dt
-        if marker:
-            jac.append(rot @ pose[:, :3, :3])  # d/du
-        j = torch.cat(jac, dim=-1)  # (n, 3, k)
-        jw = j * weights[:, None, None]
-        a = torch.einsum("nik,nil->kl", jw, j)
-        g = torch.einsum("nik,ni->k", jw, e)
-        if it == 1:
-            ev = torch.linalg.eigvalsh(a)
-            if float(ev[0]) <= 1e-10 * float(ev[-1]):
+        def weights_of(dist):
+            nonlocal sigma
+            sigma = float(loss_scale) if loss_scale is not None else max(_sigma(dist), 1e-15)
+            w = robust_weights(dist, loss, threshold * sigma)
+            if float(w.sum()) <= 1e-12 * w.numel():
                 raise ValueError(
-                    "the measurements do not determine the registration (its normal equations are singular: "
-                    f"eigenvalues {ev.tolist()}); for the marker offset, measure with end-effector orientations "
-                    "that vary (or pass marker=False)"
+                    f"every sample has (almost) zero weight with loss={loss!r} at scale {sigma:.3g} m: the "
+                    "registration's residuals are far larger; raise loss_scale (the noise std per axis, "
+                    "metres) or pass None to estimate it"
                 )
+            return w
+
+        rot, trans, u, it2, status = _gauss_newton(pose, m, rot, trans, u, marker, weights_of, max_iter, tol)
+        it += it2
+    dist = (_predict(rot, trans, u, pose) - m).norm(dim=-1)
+    if sigma is None:
+        weights, keep = ones, torch.ones_like(ones, dtype=torch.bool)
+    else:
+        weights = robust_weights(dist, loss, tuning_constant(loss) * sigma)
+        keep = dist <= OUTLIER_SIGMAS * sigma
+    base = torch.eye(4, **f64)
+    base[:3, :3], base[:3, 3] = rot, trans
+    rms = float(dist[keep].pow(2).mean().sqrt()) if bool(keep.any()) else math.nan
+    return Registration(base, u, dist, weights, rms, it, status)
+
+
+def _sigma(dist: torch.Tensor) -> float:
+    """Noise std per axis from 3-D residual distances: for Gaussian noise the distance is ``sigma`` times
+    a chi-3 variable, whose median is 1.5382 (robust to a minority of outliers)."""
+    return float(dist.median()) / CHI3_MEDIAN
+
+
+def _normal_matrix(pose, rot, u, marker, weights):
+    q = (rot @ (pose[:, :3, :3] @ u + pose[:, :3, 3])[..., None])[..., 0]  # R (P_i + Q_i u), (n, 3)
+    jac = [-skew(q), torch.eye(3, dtype=q.dtype, device=q.device).expand(q.shape[0], 3, 3)]  # d/d(dr), d/dt
+    if marker:
+        jac.append(rot @ pose[:, :3, :3])  # d/du
+    j = torch.cat(jac, dim=-1)  # (n, 3, k)
+    return torch.einsum("nik,nil->kl", j * weights[:, None, None], j), j
+
+
+def _start(pose, m, marker, rounds: int = 20):
+    """A starting point: Kabsch of the flange positions, then (with the marker) alternating linear
+    least squares for ``(t, u)`` at fixed ``R`` and Kabsch for ``(R, t)`` at fixed ``u``."""
+    p, q = pose[:, :3, 3], pose[:, :3, :3]
+    rot, trans = kabsch(p, m)
+    u = torch.zeros(3, dtype=m.dtype, device=m.device)
+    if not marker:
+        return rot, trans, u
+    eye = torch.eye(3, dtype=m.dtype, device=m.device).expand(m.shape[0], 3, 3)
+    for _ in range(rounds):
+        a = torch.cat((eye, rot @ q), dim=-1).reshape(-1, 6)  # m_i - R p_i = t + R Q_i u
+        b = (m - p @ rot.T).reshape(-1)
+        sol = torch.linalg.lstsq(a, b[:, None]).solution[:, 0]
+        u = sol[3:]
+        rot, trans = kabsch((q @ u) + p, m)
+    return rot, trans, u
+
+
+def _gauss_newton(pose, m, rot, trans, u, marker, weights_of, max_iter, tol):
+    """Levenberg-damped Gauss-Newton on ``(R, t, u)`` (left perturbations of ``R``); ``weights_of(dist)``
+    gives IRLS weights per iteration (None: least squares). Returns the point, iterations and status."""
+    lam, status, it = 1e-9, FitStatus.MAX_ITERATIONS, 0
+    ones = torch.ones(m.shape[0], dtype=m.dtype, device=m.device)
+    for it in range(1, max_iter + 1):
+        e = _predict(rot, trans, u, pose) - m
+        dist = e.norm(dim=-1)
+        weights = ones if weights_of is None else weights_of(dist)
+        a, j = _normal_matrix(pose, rot, u, marker, weights)
+        g = torch.einsum("nik,ni->k", j * weights[:, None, None], e)
         cost = float((weights * dist**2).sum())
         while True:
             step = torch.linalg.solve(a + lam * torch.diag(a.diagonal()), -g)
             r_new = so3_exp(step[:3]) @ rot
             t_new, u_new = trans + step[3:6], (u + step[6:9]) if marker else u
-            d_new = residuals(r_new, t_new, u_new).norm(dim=-1)
-            if float((weights * d_new**2).sum()) <= cost or lam > 1e12:
+            d_new = (_predict(r_new, t_new, u_new, pose) - m).norm(dim=-1)
+            if float((weights * d_new**2).sum()) <= cost:
                 break
             lam *= 10.0
+            if lam > 1e12:  # no descent direction left: at a minimum of this weighting
+                return rot, trans, u, it, FitStatus.CONVERGED
         moved = float((_predict(r_new, t_new, u_new, pose) - _predict(rot, trans, u, pose)).norm(dim=-1).max())
         rot, trans, u = r_new, t_new, u_new
         lam = max(lam / 10.0, 1e-12)
         if moved < tol:
             status = FitStatus.CONVERGED
             break
-    dist = residuals(rot, trans, u).norm(dim=-1)
-    if loss != "squared":
-        scale = float(loss_scale) if loss_scale is not None else max(mad_scale(dist), 1e-12)
-        weights = robust_weights(dist, loss, tuning_constant(loss) * scale)
-    inlier = weights > 0.5
-    base = torch.eye(4, **f64)
-    base[:3, :3], base[:3, 3] = rot, trans
-    rms = float(dist[inlier].pow(2).mean().sqrt()) if bool(inlier.any()) else math.nan
-    return Registration(base, u, dist, weights, rms, it, status)
+    return rot, trans, u, it, status

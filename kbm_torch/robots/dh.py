@@ -8,6 +8,7 @@ import math
 import torch
 
 from .._typing import ArrayLike, Device, DType
+from ..transforms import project_to_so3
 from .robot import Robot
 
 _DH_NAMES = ("a", "alpha", "d", "offset")
@@ -71,15 +72,29 @@ def _transform(value: ArrayLike | None, name: str) -> list[list[float]] | None:
             f"{name} is not a rigid transform: expected [[R, t], [0, 0, 0, 1]] with R orthonormal and det(R) = +1 "
             "(to 1e-9); re-orthonormalise R, e.g. with kbm_torch.transforms.project_to_so3"
         )
+    m = m.clone()
+    m[:3, :3] = project_to_so3(r)  # the rotation the URDF will hold: exactly orthonormal (rpy needs it)
     return m.tolist()
 
 
 def _rpy(r: list[list[float]]) -> tuple[float, float, float]:
-    """URDF ``rpy`` of a rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)``, including the gimbal-lock case."""
+    """URDF ``rpy`` of a rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)``, with no gimbal-lock threshold.
+
+    Yaw and pitch come from the first column; roll from what is left, ``M = (Rz(yaw) Ry(pitch))^T R``,
+    a rotation about x: stable for every pitch (at +-90 deg yaw takes what the first column gives and
+    roll the rest).
+    """
+    yaw = math.atan2(r[1][0], r[0][0])
     pitch = math.atan2(-r[2][0], math.hypot(r[0][0], r[1][0]))
-    if math.hypot(r[0][0], r[1][0]) > 1e-12:
-        return math.atan2(r[2][1], r[2][2]), pitch, math.atan2(r[1][0], r[0][0])
-    return 0.0, pitch, math.atan2(-r[0][1], r[1][1])  # cos(pitch) = 0: only yaw -/+ roll is defined
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    # rows 1, 2 of (Rz(yaw) Ry(pitch))^T: (-sy, cy, 0) and (sp cy, sp sy, cp)
+    row1 = (-sy, cy, 0.0)
+    row2 = (sp * cy, sp * sy, cp)
+    col = lambda j: (r[0][j], r[1][j], r[2][j])
+    dot = lambda a, b: a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    m11, m12 = dot(row1, col(1)), dot(row1, col(2))
+    m21, m22 = dot(row2, col(1)), dot(row2, col(2))
+    return math.atan2(m21 - m12, m11 + m22), pitch, yaw
 
 
 def _fixed_joint(name: str, parent: str, child: str, origin: str) -> list[str]:

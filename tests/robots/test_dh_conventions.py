@@ -53,7 +53,8 @@ def test_pose_equals_the_dh_product_with_base_and_tool(convention):
     origins += 6 if convention == "modified" else 0
     reach = float(want[:, :3, 3].norm(dim=-1).max())
     assert float((pk - want).abs().max()) < origins * 2.0**-24 * (1 + reach) * 2
-    assert robot.dh_convention == convention and torch.equal(robot.dh_base, base) and torch.equal(robot.dh_tool, tool)
+    assert robot.dh_convention == convention
+    assert float((robot.dh_base - base).abs().max()) < 1e-15 and float((robot.dh_tool - tool).abs().max()) < 1e-15
 
 
 def test_modified_table_of_the_panda_equals_its_urdf():
@@ -81,19 +82,25 @@ def test_a_tool_point_is_a_translation():
     assert float((with_point.position(theta) - moved).abs().max()) < 1e-14
 
 
-@pytest.mark.parametrize("pitch", [math.pi / 2, -math.pi / 2])
-def test_gimbal_lock_rotations_are_written_exactly(pitch):
-    """rpy of a rotation with cos(pitch) = 0 (only yaw -/+ roll defined) still gives the same rotation."""
+@pytest.mark.parametrize("pitch", [math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-7, -math.pi / 2 + 1e-5])
+@pytest.mark.parametrize("noise", [0.0, 3e-10])
+def test_gimbal_lock_rotations_are_written_exactly(pitch, noise):
+    """rpy at and near cos(pitch) = 0 (only yaw -/+ roll defined) still gives the same rotation, also for a
+    rotation that is orthonormal only to the accepted 1e-9 (the robot holds its projection)."""
     cy, sy, cp, sp = math.cos(0.7), math.sin(0.7), math.cos(pitch), math.sin(pitch)
     rz = torch.tensor([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]], dtype=F64)
     ry = torch.tensor([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]], dtype=F64)
     rx = torch.tensor([[1, 0, 0], [0, math.cos(0.3), -math.sin(0.3)], [0, math.sin(0.3), math.cos(0.3)]], dtype=F64)
     base = torch.eye(4, dtype=F64)
     base[:3, :3] = rz @ ry @ rx
-    robot = from_dh([0.2], [0.0], [0.0], base=base, dtype=F64)
+    noisy = base.clone()
+    noisy[:3, :3] += noise * torch.randn(3, 3, generator=torch.Generator().manual_seed(9), dtype=F64)
+    robot = from_dh([0.2], [0.0], [0.0], base=noisy, dtype=F64)
     zero = torch.zeros(1, 1, dtype=F64)
     want = base @ dh_pose(zero, *(torch.tensor([v], dtype=F64) for v in (0.2, 0.0, 0.0, 0.0)), "standard")[0]
-    assert float((robot.pose(zero)[0] - want).abs().max()) < 1e-15
+    assert float((robot.pose(zero)[0] - want).abs().max()) < 1e-15 + 10 * noise
+    held = robot.dh_base[:3, :3]
+    assert float((held.T @ held - torch.eye(3, dtype=F64)).abs().max()) < 10 * torch.finfo(F64).eps  # projected
 
 
 def test_the_calibration_starts_from_a_modified_robot_with_base_and_tool():
@@ -105,7 +112,8 @@ def test_the_calibration_starts_from_a_modified_robot_with_base_and_tool():
     robot = from_dh(a, alpha, d, offset, convention="modified", base=base, tool=tool, dtype=F64)
     cal = DHCalibration(robot)
     assert cal.convention == "modified"
-    assert torch.equal(cal.nominal_["base"], base) and torch.equal(cal.nominal_["tool"], tool[:3, 3])
+    assert float((cal.nominal_["base"] - base).abs().max()) < 1e-15
+    assert float((cal.nominal_["tool"] - tool[:3, 3]).abs().max()) < 1e-15
     theta = torch.rand(30, 4, dtype=F64)
     p0 = cal._initial_vector()
     assert float((cal._positions(theta, p0) - robot.position(theta)).abs().max()) < 1e-13
