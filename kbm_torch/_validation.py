@@ -8,6 +8,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+#: the model dtypes by the names configs and estimators use
+DTYPE_NAMES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def dtype_from_name(name, *, note: str = "") -> torch.dtype:
+    """The torch dtype named ``"float32"`` or ``"float64"`` (a ``ValueError`` naming the choices otherwise;
+    ``note`` is appended to the choices in the message)."""
+    if isinstance(name, str) and name in DTYPE_NAMES:
+        return DTYPE_NAMES[name]
+    raise ValueError(f"dtype must be one of {list(DTYPE_NAMES)}{note}, got {name!r}")
+
 
 def _complex_error(name: str, dtype) -> TypeError:
     return TypeError(

@@ -23,6 +23,7 @@ import torch
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted
 
+from ._validation import DTYPE_NAMES, dtype_from_name
 from .models import DBM, KBM
 from .models._dynamics_checks import MEMORY_BUDGET
 
@@ -36,16 +37,12 @@ except ImportError:  # pragma: no cover - depends on the installed scikit-learn
 
 __all__ = ["KBMRegressor", "DBMRegressor"]
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
 
 def _torch_dtype(dtype: str | torch.dtype) -> torch.dtype:
     """The model dtype from ``"float32"`` / ``"float64"`` (or the torch dtype itself)."""
-    if isinstance(dtype, torch.dtype) and dtype in DTYPES.values():
+    if isinstance(dtype, torch.dtype) and dtype in DTYPE_NAMES.values():
         return dtype
-    if isinstance(dtype, str) and dtype in DTYPES:
-        return DTYPES[dtype]
-    raise ValueError(f"dtype must be one of {tuple(DTYPES)} (or the torch dtype), got {dtype!r}")
+    return dtype_from_name(dtype, note=" (or the torch dtype)")
 
 
 class _TorchRegressor(RegressorMixin, BaseEstimator):

@@ -13,11 +13,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, TensorDataset
 
+from .._validation import dtype_from_name
 from ..data import joint_noise, sample_extra, sample_intra
 from ..robots import Robot, check_kbm_representable, from_urdf, thesis_arm
 from ._sampling import training_loader
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 # Bump when the generated data change for the same options (sampling, noise model, file layout).
 CACHE_VERSION = 2
 # Options that do not change the generated sets (the URDF path is replaced by the URDF's content).
@@ -134,12 +134,11 @@ class SimulatedRobotDataModule(L.LightningDataModule):
         tool: float = 0.0,
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        dt = dtype_from_name(dtype)
         self.save_hyperparameters()
-        self.robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype], tool)
+        self.robot = make_robot(robot, dof, urdf, end_link, root_link, dt, tool)
         check_kbm_representable(self.robot)  # the tasks learn it with order-1 KBMs: refuse chains they cannot
-        self.nominal_robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype]) if tool else self.robot
+        self.nominal_robot = make_robot(robot, dof, urdf, end_link, root_link, dt) if tool else self.robot
         self.delta = math.radians(delta_deg)
         self.noise = math.radians(noise_deg)
 
@@ -336,7 +335,7 @@ class FileDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
-        table = torch.from_numpy(load_table(h.path, h.key)).to(DTYPES[h.dtype])
+        table = torch.from_numpy(load_table(h.path, h.key)).to(dtype_from_name(h.dtype))
         ncol = table.shape[1]
         for c in list(h.inputs) + list(h.targets):
             if not -ncol <= c < ncol:

@@ -8,11 +8,12 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
+from .._validation import dtype_from_name
 from ..data import joint_noise, sample_extra, sample_intra
 from ..decomposition import exploration_sets
 from ..robots import check_kbm_representable
 from ._sampling import training_loader
-from .data import DTYPES, make_robot
+from .data import make_robot
 
 
 class ComposedRobotDataModule(L.LightningDataModule):
@@ -73,10 +74,9 @@ class ComposedRobotDataModule(L.LightningDataModule):
         dtype: str = "float64",
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        dt = dtype_from_name(dtype)
         self.save_hyperparameters()
-        self.robot = make_robot(robot, dof, urdf, end_link, root_link, DTYPES[dtype], tool)
+        self.robot = make_robot(robot, dof, urdf, end_link, root_link, dt, tool)
         check_kbm_representable(self.robot)
         self.delta, self.noise = math.radians(delta_deg), math.radians(noise_deg)
         n = None if grid is not None else n_per_part

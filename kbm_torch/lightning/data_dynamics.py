@@ -8,10 +8,10 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
+from .._validation import dtype_from_name
 from ..data import sample_extra, sample_intra
 from ..robots import Robot, from_urdf
 from ._sampling import training_loader
-from .data import DTYPES
 
 
 def make_dynamics_robot(
@@ -77,12 +77,11 @@ class SimulatedDynamicsDataModule(L.LightningDataModule):
         dtype: str = "float64",
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        dt = dtype_from_name(dtype)
         if not (noise >= 0 and math.isfinite(noise)):
             raise ValueError(f"expected noise as a fraction >= 0 of each joint's torque range, got {noise!r}")
         self.save_hyperparameters()
-        self.robot = make_dynamics_robot(robot, dof, urdf, end_link, DTYPES[dtype])
+        self.robot = make_dynamics_robot(robot, dof, urdf, end_link, dt)
         self._sets = None
 
     def _states(self, n: int, sample, g: torch.Generator):

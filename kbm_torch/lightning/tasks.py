@@ -13,11 +13,11 @@ import math
 import torch
 from torch import nn
 
+from .._validation import dtype_from_name
 from ..models import KBM
 from ..solvers import NormalEquations, StreamingQR
 from ._base import SPLITS, TaskBase, UpdateCounting, require_validation_at_epoch_end
 from ._dist import merge_statistics
-from .data import DTYPES
 
 __all__ = ["SPLITS", "KBMBatchFit", "KBMIncremental", "KBMResidualNet"]
 
@@ -34,9 +34,8 @@ class _KBMTask(TaskBase):
         dtype: str = "float64",
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
-        self.model = KBM(dof, out_features, alpha=alpha, variant=variant, dtype=DTYPES[dtype])
+        dt = dtype_from_name(dtype)
+        self.model = KBM(dof, out_features, alpha=alpha, variant=variant, dtype=dt)
 
     def forward(self, theta):
         return self.model(theta)
@@ -246,7 +245,7 @@ class KBMResidualNet(_KBMTask):
         super().__init__(dof, out_features, alpha, variant, dtype)
         self.save_hyperparameters()
         self.model.trainable()
-        dt = DTYPES[dtype]
+        dt = dtype_from_name(dtype)
         self.residual = (
             nn.Sequential(nn.Linear(dof, hidden, dtype=dt), nn.Tanh(), nn.Linear(hidden, out_features, dtype=dt))
             if hidden > 0

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 
+from .._validation import dtype_from_name
 from ..decomposition import ComposedKBM
 from ..models import KBM
 from ..transforms import inverse_se3, pose_to_features
 from ._base import UpdateCounting, require_validation_at_epoch_end
 from ._dist import merge_statistics
-from .data import DTYPES
 
 
 class ComposedKBMFit(UpdateCounting):
@@ -51,10 +51,9 @@ class ComposedKBMFit(UpdateCounting):
         chunk: int = 1,
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        dt = dtype_from_name(dtype)
         self.save_hyperparameters()
-        self.model = ComposedKBM(dof, splits, alpha=alpha, dtype=DTYPES[dtype])
+        self.model = ComposedKBM(dof, splits, alpha=alpha, dtype=dt)
         self._solver = "qr" if method == "lstsq" and ridge == 0 else "normal"
         self._stats: list = []
         self._pending = False

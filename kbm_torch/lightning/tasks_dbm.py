@@ -6,10 +6,10 @@ import math
 
 import torch
 
+from .._validation import dtype_from_name
 from ..models import DBM
 from ._base import UpdateCounting, require_validation_at_epoch_end
 from ._dist import gather_rows
-from .data import DTYPES
 
 
 class DBMBatchFit(UpdateCounting):
@@ -39,10 +39,9 @@ class DBMBatchFit(UpdateCounting):
         e_max: float | None = None,
     ):
         super().__init__()
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {list(DTYPES)}, got {dtype!r}")
+        dt = dtype_from_name(dtype)
         self.save_hyperparameters()
-        self.model = DBM(dof, structure=structure, friction=friction, alpha=alpha, dtype=DTYPES[dtype])
+        self.model = DBM(dof, structure=structure, friction=friction, alpha=alpha, dtype=dt)
         self._batches: list[torch.Tensor] = []
         self._pending = False
         self._fitted_on = 0
