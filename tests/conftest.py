@@ -9,6 +9,23 @@ DTYPES = [torch.float32, torch.float64]
 BATCH_SHAPES = [(), (10,), (4, 5)]
 
 
+def quiet_trainer(**kw):
+    """A one-process CPU Lightning trainer for the tests: no logger, checkpoints, progress bar or model
+    summary, one epoch; ``kw`` overrides or adds trainer options."""
+    import lightning as L
+
+    opts = dict(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        max_epochs=1,
+    )
+    return L.Trainer(**{**opts, **kw})
+
+
 def tol(dtype, f64=1e-10, f32=1e-4):
     return f64 if dtype == torch.float64 else f32
 

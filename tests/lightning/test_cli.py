@@ -12,6 +12,8 @@ import sys
 import pytest
 import torch
 
+from conftest import quiet_trainer
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CONFIGS = os.path.join(ROOT, "train", "configs")
 needs_lightning = pytest.mark.skipif(importlib.util.find_spec("lightning") is None, reason="needs the lightning extra")
@@ -153,7 +155,6 @@ def test_fit_nlms_tool_config_logs_a_decreasing_learning_curve(tmp_path):
 @needs_lightning
 def test_fit_ddp_config_two_processes_equal_one(tmp_path):
     """2 gloo processes (streamed batches 3 + 2, padded to equal steps) give the control points of one."""
-    import lightning as L
     import yaml
 
     from kbm_torch.lightning import KBMBatchFit, SimulatedRobotDataModule
@@ -165,38 +166,18 @@ def test_fit_ddp_config_two_processes_equal_one(tmp_path):
 
     cfg = yaml.safe_load(open(os.path.join(CONFIGS, "ddp_cpu_2proc.yaml")))
     task = KBMBatchFit(**cfg["model"]["init_args"])
-    L.Trainer(
-        accelerator="cpu",
-        devices=1,
-        max_epochs=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-    ).fit(task, SimulatedRobotDataModule(**cfg["data"]["init_args"]))
+    quiet_trainer(num_sanity_val_steps=0).fit(task, SimulatedRobotDataModule(**cfg["data"]["init_args"]))
     torch.testing.assert_close(ddp, task.model.control_points, atol=1e-10, rtol=0)
 
 
 def one_process(cfg, **trainer_kw):
     """Fit a config's model on its data in this process (devices=1), the reference of the DDP runs."""
-    import lightning as L
 
     from kbm_torch import lightning as kl
 
     model = getattr(kl, cfg["model"]["class_path"].rsplit(".", 1)[1])(**cfg["model"]["init_args"])
     data = getattr(kl, cfg["data"]["class_path"].rsplit(".", 1)[1])(**cfg["data"]["init_args"])
-    opts = dict(
-        accelerator="cpu",
-        devices=1,
-        max_epochs=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-    )
-    L.Trainer(**{**opts, **trainer_kw}).fit(model, data)
+    quiet_trainer(**{"num_sanity_val_steps": 0, **trainer_kw}).fit(model, data)
     return model
 
 

@@ -5,6 +5,8 @@ import warnings
 import pytest
 import torch
 
+from conftest import quiet_trainer
+
 L = pytest.importorskip("lightning")
 
 from kbm_torch.decomposition import ComposedKBM  # noqa: E402
@@ -12,18 +14,7 @@ from kbm_torch.lightning import ComposedKBMFit, ComposedRobotDataModule  # noqa:
 
 
 def trainer(**kw):
-    opts = dict(
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        max_epochs=1,
-    )
-    opts.update(kw)
-    return L.Trainer(**opts)
+    return quiet_trainer(**{"num_sanity_val_steps": 0, **kw})
 
 
 class Record(L.Callback):

@@ -3,6 +3,8 @@
 import pytest
 import torch
 
+from conftest import quiet_trainer
+
 L = pytest.importorskip("lightning")
 pytest.importorskip("pinocchio")
 pytest.importorskip("roboticstoolbox")
@@ -14,15 +16,7 @@ from kbm_torch.lightning import DBMBatchFit, SimulatedDynamicsDataModule  # noqa
 def test_batch_fit_equals_dbm_fit_and_checkpoint_restores(tmp_path):
     dm = SimulatedDynamicsDataModule(dof=3, train_size=600, val_size=200, test_size=100, batch_size=128)
     task = DBMBatchFit(3)
-    t = L.Trainer(
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        max_epochs=1,
-    )
+    t = quiet_trainer()
     t.fit(task, dm)
     m = t.callback_metrics
     assert float(m["train/total_samples"]) == 600
@@ -54,23 +48,10 @@ def test_torque_noise_is_a_fraction_of_the_torque_range():
         SimulatedDynamicsDataModule(dof=2, noise=-1.0)
 
 
-def _trainer(**kw):
-    return L.Trainer(
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        max_epochs=1,
-        **kw,
-    )
-
-
 def test_float32_task_fits_on_float32_data():
     dm = SimulatedDynamicsDataModule(dof=2, train_size=300, val_size=50, test_size=10, batch_size=100, dtype="float32")
     task = DBMBatchFit(2, dtype="float32")
-    _trainer().fit(task, dm)
+    quiet_trainer().fit(task, dm)
     q, qd, qdd, tau = dm._sets["train"]
     assert q.dtype == torch.float32
     pred = task.model.predict(q, qd, qdd)
@@ -82,4 +63,4 @@ def test_validation_in_the_middle_of_the_epoch_is_refused():
     """The closed-form fit is solved once per epoch: a mid-epoch validation would fit part of the data."""
     dm = SimulatedDynamicsDataModule(dof=2, train_size=600, val_size=50, test_size=10, batch_size=100)
     with pytest.raises(ValueError, match="val_check_interval to 1.0"):
-        _trainer(val_check_interval=0.5).fit(DBMBatchFit(2), dm)
+        quiet_trainer(val_check_interval=0.5).fit(DBMBatchFit(2), dm)

@@ -5,6 +5,8 @@ import sys
 import pytest
 import torch
 
+from conftest import quiet_trainer
+
 L = pytest.importorskip("lightning")
 
 from kbm_torch.lightning import FileDataModule, KBMBatchFit, KBMIncremental, KBMResidualNet, SimulatedRobotDataModule  # noqa: E402
@@ -12,18 +14,7 @@ from kbm_torch.lightning import FileDataModule, KBMBatchFit, KBMIncremental, KBM
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def trainer(**kw):
-    opts = dict(
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        max_epochs=1,
-    )
-    opts.update(kw)
-    return L.Trainer(**opts)
+trainer = quiet_trainer
 
 
 def _ddp_fit(tmp_path, devices, *extra):
