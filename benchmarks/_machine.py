@@ -1,6 +1,9 @@
 """Machine facts shared by the benchmark scripts."""
 
+import json
 import platform
+import subprocess
+from pathlib import Path
 
 
 def cpu_name() -> str:
@@ -12,3 +15,28 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def git(*args: str) -> str:
+    """``git <args>`` in the checkout (its stripped stdout; "" where git or the checkout is missing)."""
+    try:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
+    except Exception:  # noqa: BLE001 - informational only
+        return ""
+
+
+def write_record(record: dict, out: Path, markdown: str) -> tuple[Path, Path]:
+    """Write ``record`` to ``out + ".json"`` and ``markdown`` to ``out + ".md"``; returns both paths."""
+    json_path, md_path = out.with_name(out.name + ".json"), out.with_name(out.name + ".md")
+    json_path.write_text(json.dumps(record, indent=1) + "\n")
+    md_path.write_text(markdown)
+    return json_path, md_path
+
+
+def log_checks(checks: list[dict], log, ok: str = "OK  ") -> None:
+    """One line per target: ``ok`` (default "OK  ") or "MISS", the target and what was measured."""
+    for c in checks:
+        log(f"{ok if c['ok'] else 'MISS'} {c['target']}: {c['measured']}")

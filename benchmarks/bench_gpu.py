@@ -41,12 +41,10 @@ Sections:
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,7 +59,7 @@ from kbm_torch.solvers import BayesHyper
 from kbm_torch.transforms import pose_error
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import cpu_name  # noqa: E402
+from _machine import cpu_name, git, log_checks, write_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "benchmarks" / "results"
@@ -383,12 +381,6 @@ def bench_dbm(cfg, device, gen, log) -> dict:
 
 # ---------------------------------------------------------------------------- record
 def environment(device: torch.device) -> dict:
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
-        except Exception:  # noqa: BLE001 - informational only
-            return ""
-
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -561,11 +553,8 @@ def main(argv=None) -> dict:
         record[name] = fn(cfg, device, gen, log)
     record["checks"] = checks(record)
     record["total_s"] = time.perf_counter() - start
-    json_path, md_path = out.with_name(out.name + ".json"), out.with_name(out.name + ".md")
-    json_path.write_text(json.dumps(record, indent=1) + "\n")
-    md_path.write_text(markdown(record))
-    for c in record["checks"]:
-        log(f"{'OK  ' if c['ok'] else 'MISS'} {c['target']}: {c['measured']}")
+    json_path, md_path = write_record(record, out, markdown(record))
+    log_checks(record["checks"], log)
     log(f"wrote {json_path} and {md_path} ({record['total_s']:.0f} s)")
     return record
 

@@ -41,12 +41,10 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import math
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,7 +59,7 @@ from kbm_torch.robots import panda
 from kbm_torch.transforms import pose_error
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import cpu_name  # noqa: E402
+from _machine import cpu_name, git, write_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "ik"
@@ -301,12 +299,6 @@ def fit_models(robot, cfg, gen, log) -> list[dict]:
 
 # ---------------------------------------------------------------------------- environment
 def environment(device: torch.device) -> dict:
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
-        except Exception:  # noqa: BLE001 - informational only
-            return ""
-
     try:
         from importlib.metadata import version
 
@@ -683,9 +675,7 @@ def main(argv=None) -> dict:
     record["checks"] = checks(record)
     record["total_s"] = time.perf_counter() - start
     record["loadavg_end"] = _loadavg()
-    json_path, md_path = out.with_name(out.name + ".json"), out.with_name(out.name + ".md")
-    json_path.write_text(json.dumps(record, indent=1) + "\n")
-    md_path.write_text(markdown(record))
+    json_path, md_path = write_record(record, out, markdown(record))
     print()
     print_table(record)
     log(f"wrote {json_path} and {md_path} ({record['total_s']:.0f} s)")
