@@ -918,13 +918,26 @@ class KBM(BayesMixin, nn.Module):
     def init_from(self, fn: Callable[[torch.Tensor], torch.Tensor], *, theta: ArrayLike | None = None) -> KBM:
         """Fit a prior model exactly, e.g. a robot's nominal forward kinematics.
 
+        On a tensor grid of 3 nodes per joint (the default, or a ``theta`` that is one, rows in any
+        order) the interpolation is solved joint by joint (:func:`~kbm_torch.solvers.interpolate_on_grid`,
+        ``O(dof 3**dof)``, seconds at dof 10; ``fit_info_.method == "grid"``). Any other ``theta`` goes
+        to :meth:`fit`, which needs ``n >= 3**dof`` points and ``(3**dof)**2`` normal equations.
+
         Args:
-            fn: maps ``(n, dof)`` joint angles to ``(n, out_features)`` targets (e.g. ``robot.position``).
-            theta: where to sample ``fn``; default the tensor grid ``{-2pi/3, 0, 2pi/3}^dof`` (low,
+            fn: maps ``(n, dof)`` joint angles to ``(n, out_features)`` finite targets (e.g. ``robot.position``).
+            theta: ``(..., dof)`` where to sample ``fn``; default the tensor grid ``{-2pi/3, 0, 2pi/3}^dof`` (low,
                 centre and high of the stroke for prismatic joints)
                 (3**dof points, a perfectly conditioned interpolation: exact for any ``fn`` in the
                 KBM space, i.e. any revolute serial chain's position or rotation entries).
+
+        Raises:
+            ValueError: fewer than ``3**dof`` points; no grid and normal equations over 2 GiB (dof >= 9);
+                a grid whose nodes coincide (modulo 2 pi); ``fn`` returning another shape or NaN / inf.
+            TypeError: ``fn`` returning no tensor.
         """
+        from ..solvers.grid_interpolation import FALLBACK_GRAM_BYTES, interpolate_on_grid, tensor_grid_index
+        from ..solvers.normal_equations import SolveInfo
+
         owner = getattr(fn, "__self__", None)  # e.g. robot.position: refuse robots no KBM can represent
         if owner is not None and hasattr(owner, "coupling"):
             from ..robots.coupling import check_kbm_representable
@@ -938,11 +951,51 @@ class KBM(BayesMixin, nn.Module):
             if self.has_prismatic:  # prismatic joints: low, centre and high of the stroke
                 lo, hi = self.stroke[:, 0], self.stroke[:, 1]
                 theta = torch.where(self.prismatic, (lo + hi) / 2 + (hi - lo) / 2 * torch.sign(theta), theta)
-        theta = self._theta(theta)
-        x = fn(theta)
-        if not isinstance(x, torch.Tensor):
-            raise TypeError(f"fn must return a tensor, got {type(x).__name__}")
-        return self.fit(theta, x.to(self.control_points))
+        flat = self._theta(theta).reshape(-1, self.dof)
+        n, p = flat.shape[0], self.n_parameters
+        grid = tensor_grid_index(flat)  # (nodes (dof, 3), grid index of each row) or None
+        if grid is None and n < p:
+            raise ValueError(
+                f"init_from got theta with {n} points, but the KBM has {p} = 3**{self.dof} control points per "
+                f"output, so fewer points leave it underdetermined: pass theta=None (the exact tensor grid), a full "
+                f"tensor grid of 3 nodes per joint or >= {p} points; to start from a prior with few points use "
+                "fit(theta, x, method='bayes', prior_mean=...)"
+            )
+        if grid is None and p * p * 8 > FALLBACK_GRAM_BYTES:
+            raise ValueError(
+                f"theta ({n} points) is no tensor grid of 3 nodes per joint, so init_from would fit it by least "
+                f"squares with {p} x {p} float64 normal equations ({p * p * 8 / 1e9:.1f} GB): pass theta=None (the "
+                "default grid, solved joint by joint without them) or a full tensor grid of 3 distinct nodes per joint"
+            )
+        x = fn(flat)
+        if not isinstance(x, torch.Tensor) or x.is_complex():
+            raise TypeError(f"fn must return a real tensor, got {type(x).__name__} {getattr(x, 'dtype', '')}".rstrip())
+        if tuple(x.shape) != (n, self.out_features):
+            raise ValueError(
+                f"fn must map theta of shape ({n}, {self.dof}) to targets of shape ({n}, {self.out_features}) "
+                f"(one row per point, out_features columns), got {tuple(x.shape)}"
+            )
+        check_target_scale(x, "fn(theta)")  # NaN / inf
+        if grid is None:
+            return self.fit(flat, x.to(self.control_points))
+        nodes, index = grid
+        x = x.to(device=flat.device, dtype=torch.float64)
+        values = torch.empty_like(x).index_copy_(0, index, x)  # (P, out) in grid order
+        node_basis = self._joint_basis(nodes.T.double(), self.matrices.double()).transpose(0, 1)  # (dof, 3, 3) Phi_j
+        cp = interpolate_on_grid(values, node_basis)  # kron_j(Phi_j^-1) F
+        cast = cp.to(self.control_points)
+        if not bool(torch.isfinite(cast).all()):
+            raise ValueError(
+                f"fn's values give control points beyond {self.control_points.dtype} (largest "
+                f"{float(cp.abs().amax()):.3g}): rescale fn's outputs or use a float64 model"
+            )
+        rms = (basis.kron_apply(node_basis, cp) - values).square().mean(0).sqrt()  # (out,)
+        self._set_feature_map(flat)  # as fit() on the same points
+        self._clear_posterior()
+        self.control_points.copy_(cast)
+        self.fitted.fill_(True)
+        self.fit_info_ = SolveInfo("grid", p, n, p, rms)
+        return self
 
 
 _check_options = check_statistics_options  # the old private name

@@ -10,6 +10,7 @@ updates (``nlms``, ``rls``). Every info record has a ``status`` (:class:`~kbm_to
 from .._deprecation import moved_names
 from .bayes import BayesHyper, BayesInfo, fit_posterior, log_evidence, optimise_evidence, posterior
 from .design import TensorDesign
+from .grid_interpolation import interpolate_on_grid
 from .kernel import KernelSolveInfo, solve_kernel
 from .nlms import IncrementalInfo, nlms_sequence, nlms_step
 from .normal_equations import NormalEquations, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
@@ -22,6 +23,7 @@ from .tensor_lstsq import min_norm_lstsq, refined_lstsq, robust_lstsq, solve_qr,
 
 __all__ = [
     "TensorDesign",
+    "interpolate_on_grid",
     "KernelSolveInfo",
     "solve_kernel",
     "solve_statistics",
