@@ -209,3 +209,29 @@ def check_target_scale(x: torch.Tensor, name: str = "x", *, limit: float = 1e100
             f"{name} has entries of magnitude {big:.3g}, beyond {limit:g}: the squared-error statistics of a "
             f"fit would overflow float64; rescale the targets (e.g. x / {big:.0e}) and scale the predictions back"
         )
+
+
+def device_memory_bytes(device: torch.device | str | None) -> int | None:
+    """Total memory of a device: the GPU's for CUDA, the machine's physical memory for the CPU (None if unknown)."""
+    dev = torch.device("cpu" if device is None else device)
+    try:
+        if dev.type == "cuda":
+            return int(torch.cuda.get_device_properties(dev).total_memory)
+        if dev.type == "cpu":
+            import os
+
+            return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError, RuntimeError):
+        return None
+    return None
+
+
+def check_allocation(nbytes: int, *, what: str, device: torch.device | str | None, advice: str) -> None:
+    """Refuse, before allocating, an array larger than the device's whole memory (a clear
+    :class:`MemoryError` instead of an allocator failure or a machine that swaps)."""
+    total = device_memory_bytes(device)
+    if total is not None and nbytes > total:
+        raise MemoryError(
+            f"{what} needs {nbytes / 2**30:.1f} GiB, more than the {total / 2**30:.1f} GiB of {torch.device(device or 'cpu')}: "
+            f"{advice}"
+        )

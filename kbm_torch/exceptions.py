@@ -12,6 +12,7 @@ import enum
 __all__ = [
     "ConvergenceWarning",
     "DataIntegrityWarning",
+    "PriorOutsideSpaceWarning",
     "FitStatus",
     "IncompleteSubdivisionWarning",
     "NotFittedError",
@@ -39,6 +40,10 @@ class ConvergenceWarning(RuntimeWarning):
 class IncompleteSubdivisionWarning(RuntimeWarning):
     """``max_boxes`` stopped the subdivision before the resolution: the boxes still cover every
     solution, but they are coarser and one refinement per box may miss solutions."""
+
+
+class PriorOutsideSpaceWarning(UserWarning):
+    """A prior mean outside a KBM's function space was replaced by its projection (interpolation)."""
 
 
 class DataIntegrityWarning(UserWarning):

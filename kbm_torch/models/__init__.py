@@ -5,6 +5,7 @@ from .dbm import DBM
 from .dbm_lagrangian import LagrangianDBM
 from .half_angle import HalfAngleKBM
 from .kbm import KBM, NotFittedError
+from .kernel_kbm import KernelKBM
 from .quaternion_signs import consistent_quaternion_signs
 
 __all__ = [
@@ -13,6 +14,7 @@ __all__ = [
     "DynamicsFitInfo",
     "FitPart",
     "KBM",
+    "KernelKBM",
     "NotFittedError",
     "HalfAngleKBM",
     "consistent_quaternion_signs",

@@ -29,10 +29,12 @@ from .. import basis
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
 from .._typing import ArrayLike
+from .._validation import check_allocation
 from ..solvers import NormalEquations
 from ..solvers.bayes import BayesHyper, fit_posterior, prior_variances
 from ..solvers.normal_equations import kron_transformed
 from ..solvers.rls import rls_sequence
+from ._kbm_kernel import KERNEL_BUFFERS
 
 POSTERIOR_BUFFERS = ("posterior_mean", "posterior_cov", "noise_std")
 # The prior the posterior came from (trigonometric coordinates): RLS forgetting relaxes to it and is
@@ -76,19 +78,25 @@ class BayesMixin(_ModuleBase):
 
         def _chunk_elements(self) -> int: ...
 
+        def _prior_control_points(self, prior: Any) -> torch.Tensor: ...
+
+        def _kernel_std(self, flat: torch.Tensor, include_noise: bool) -> torch.Tensor: ...
+
     def _init_posterior(self) -> None:
-        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS + KERNEL_BUFFERS:
             self.register_buffer(name, None)
 
     def _clear_posterior(self) -> None:
         buffers = self._buffers
-        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS:
+        for name in POSTERIOR_BUFFERS + PRIOR_BUFFERS + KERNEL_BUFFERS:
             if buffers.get(name) is not None:  # nn.Module.__setattr__ costs ~20 us: only where needed
                 buffers[name] = None
 
     @property
     def has_posterior(self) -> bool:
-        return self.posterior_cov is not None
+        """Whether a posterior is held: in weight space (``posterior_cov``) or in function space
+        (``kernel_chol``, a Bayesian fit of the kernel route)."""
+        return self.posterior_cov is not None or self._buffers.get("kernel_chol") is not None
 
     def _prepare_posterior_load(self, state_dict: Mapping[str, Any], prefix: str) -> None:
         """Make the optional posterior buffers match a checkpoint before it is loaded."""
@@ -99,6 +107,9 @@ class BayesMixin(_ModuleBase):
             "prior_mean": (self.n_parameters, self.out_features),
             "prior_var": (self.out_features, self.n_parameters),
         }
+        self._prepare_kernel_load(state_dict, prefix)
+        if any(prefix + n in state_dict for n in KERNEL_BUFFERS):
+            return
         present = [prefix + n in state_dict for n in POSTERIOR_BUFFERS]
         if any(present) and not all(present):
             raise ValueError("corrupt checkpoint: it holds only part of a KBM posterior " + str(POSTERIOR_BUFFERS))
@@ -126,6 +137,46 @@ class BayesMixin(_ModuleBase):
             else:
                 setattr(self, name, None)
 
+    def _prepare_kernel_load(self, state_dict: Mapping[str, Any], prefix: str) -> None:
+        """Check and allocate the function-space posterior buffers of a checkpoint (shapes from its ``n``)."""
+        present = [prefix + n in state_dict for n in KERNEL_BUFFERS]
+        if not any(present):
+            for name in KERNEL_BUFFERS:
+                setattr(self, name, None)
+            return
+        if not all(present) or prefix + "noise_std" not in state_dict:
+            raise ValueError(
+                "corrupt checkpoint: it holds only part of a KBM kernel posterior "
+                + str(KERNEL_BUFFERS + ("noise_std",))
+            )
+        if any(prefix + n in state_dict for n in ("posterior_mean", "posterior_cov")):
+            raise ValueError("corrupt checkpoint: it holds both a weight-space and a kernel posterior")
+        support = state_dict[prefix + "kernel_support"]
+        n = support.shape[0] if isinstance(support, torch.Tensor) and support.ndim == 2 else -1
+        shapes = {
+            "kernel_support": (n, self.dof),
+            "kernel_chol": (self.out_features, n, n),
+            "kernel_ratio": (self.dof,),
+            "kernel_scale": (self.out_features,),
+            "noise_std": (self.out_features,),
+        }
+        for name, shape in shapes.items():
+            t = state_dict.get(prefix + name)
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or n < 1:
+                raise ValueError(f"corrupt checkpoint: {name} has shape {getattr(t, 'shape', None)}, expected {shape}")
+        chol = state_dict[prefix + "kernel_chol"].double()
+        positive = [state_dict[prefix + k] for k in ("kernel_ratio", "kernel_scale")]
+        if not all(bool((v > 0).all()) for v in positive) or not bool((state_dict[prefix + "noise_std"] >= 0).all()):
+            raise ValueError("corrupt checkpoint: kernel_ratio / kernel_scale must be > 0 and noise_std >= 0")
+        if not bool(torch.equal(chol, chol.tril())) or not bool((chol.diagonal(dim1=-2, dim2=-1) > 0).all()):
+            raise ValueError("corrupt checkpoint: kernel_chol is not a lower-triangular factor with a positive diagonal")
+        dev = self.control_points.device
+        for name, shape in shapes.items():  # float64 as fitted (see models._kbm_kernel), noise in the model's dtype
+            dt = self.control_points.dtype if name == "noise_std" else torch.float64
+            setattr(self, name, torch.empty(shape, dtype=dt, device=dev))
+        for name in POSTERIOR_BUFFERS[:2] + PRIOR_BUFFERS:
+            setattr(self, name, None)
+
     # ------------------------------------------------------------------ coordinates
     def _trig_to_cp(self) -> torch.Tensor:
         """Per-joint maps of ``C = kron_j M_j w``: ``M_j = A_j^-T``."""
@@ -145,18 +196,23 @@ class BayesMixin(_ModuleBase):
         return kron_transformed(stats, torch.linalg.inv(self.feature_map.to(stats.gram)))
 
     # ------------------------------------------------------------------ batch posterior
-    def _fit_bayes(self, stats: NormalEquations, *, hyper: BayesHyper | None, prior_mean: Any) -> Self:
+    def _fit_bayes(
+        self,
+        stats: NormalEquations,
+        *,
+        hyper: BayesHyper | None,
+        prior_mean: Any,
+        max_iter: int = 40,
+        tol: float = 1e-2,
+        stacklevel: int = 4,
+    ) -> Self:
         trig = self.trig_statistics(stats)
         w0 = None
         if prior_mean is not None:
-            cp0 = prior_mean.control_points if hasattr(prior_mean, "control_points") else torch.as_tensor(prior_mean)
-            if tuple(cp0.shape) != (self.n_parameters, self.out_features):
-                raise ValueError(
-                    f"prior_mean must be a KBM of the same size or control points of shape "
-                    f"({self.n_parameters}, {self.out_features}), got {tuple(cp0.shape)}"
-                )
-            w0 = self._trig_coefficients(cp0.to(device=trig.gram.device))
-        mean, cov, hyper, info = fit_posterior(trig, self.dof, hyper=hyper, prior_mean=w0, stacklevel=4)
+            w0 = self._trig_coefficients(self._prior_control_points(prior_mean).to(device=trig.gram.device))
+        mean, cov, hyper, info = fit_posterior(
+            trig, self.dof, hyper=hyper, prior_mean=w0, max_iter=max_iter, tolerance=tol, stacklevel=stacklevel
+        )
         w0 = torch.zeros_like(mean) if w0 is None else w0
         self._store_posterior(mean, cov, hyper.noise, prior=(w0, prior_variances(hyper, mean)))
         self.fit_info_ = info
@@ -171,6 +227,9 @@ class BayesMixin(_ModuleBase):
         prior: tuple[torch.Tensor, torch.Tensor],
     ) -> None:
         """``prior = (w0 (P, out), variances (out, P))``: the diagonal Gaussian prior of this posterior."""
+        for name in KERNEL_BUFFERS:  # a weight-space posterior replaces a function-space one
+            if self._buffers.get(name) is not None:
+                self._buffers[name] = None
         dt, dev = self.control_points.dtype, self.control_points.device
         # copies: RLS updates the posterior in place, and .to() returns the same tensor when nothing
         # changes, so a prior mean passed in as the posterior mean would move with it
@@ -187,6 +246,14 @@ class BayesMixin(_ModuleBase):
         ``method="rls"``. ``prior_mean``: a KBM of the same size (default: the current control points
         if the model is fitted, else zero)."""
         hyper = hyper.to(torch.float64)
+        p = self.n_parameters
+        check_allocation(
+            8 * self.out_features * p * p,
+            what=f"the ({self.out_features}, {p}, {p}) prior covariance of a {self.dof}-joint KBM",
+            device=self.control_points.device,
+            advice="RLS needs the P x P covariance (dof <= 8 in practice): for few samples at high dof use "
+            "fit(method='bayes', prior_mean=...) (the kernel route) or KernelKBM",
+        )
         if (
             hyper.ratio.numel() != self.dof
             or hyper.scale.numel() != self.out_features
@@ -194,7 +261,7 @@ class BayesMixin(_ModuleBase):
         ):
             raise ValueError("hyper must have dof ratios and out_features scales and noises")
         if prior_mean is not None:
-            w0 = self._trig_coefficients(prior_mean.control_points)
+            w0 = self._trig_coefficients(self._prior_control_points(prior_mean))
         elif bool(self.fitted):
             w0 = self._trig_coefficients(self.control_points)
         else:
@@ -221,6 +288,8 @@ class BayesMixin(_ModuleBase):
             raise RuntimeError("no posterior: fit with method='bayes' (or set_prior + partial_fit(method='rls')) first")
         theta = self._theta(theta)
         flat = theta.reshape(-1, self.dof)
+        if self._buffers.get("kernel_chol") is not None:
+            return self._kernel_std(flat, include_noise).reshape(*theta.shape[:-1], self.out_features)
         cov, noise_std = self.posterior_cov, self.noise_std
         assert cov is not None and noise_std is not None  # stored together (has_posterior)
 
@@ -244,6 +313,13 @@ class BayesMixin(_ModuleBase):
         if not self.has_posterior:
             raise RuntimeError(
                 "partial_fit(method='rls') updates a posterior: fit(method='bayes') or set_prior(hyper) first"
+            )
+        if self._buffers.get("kernel_chol") is not None:
+            raise RuntimeError(
+                "partial_fit(method='rls') updates a P x P weight-space posterior, but this one is held in function "
+                "space (the kernel route of fit(method='bayes'), taken for fewer samples than parameters): refit "
+                "with fit(..., method='bayes', route='weight') where P x P fits in memory (dof <= 7), or use "
+                "partial_fit(method='nlms')"
             )
         if not (0 < forgetting <= 1):
             raise ValueError(f"forgetting factor must lie in (0, 1], got {forgetting}")

@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from ._kbm_kernel import KERNEL_BUFFERS
+
 from .. import basis
 
 if TYPE_CHECKING:
@@ -33,6 +35,8 @@ def _check_buffers(model: KBM, state_dict: Mapping[str, Any], prefix: str) -> No
         if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise ValueError(f"corrupt checkpoint: {name} contains NaN or inf")
         current = model._buffers.get(name, model._parameters.get(name))
+        if name in KERNEL_BUFFERS:  # sized by the checkpoint's own samples: checked by _prepare_kernel_load
+            continue
         if isinstance(current, torch.Tensor) and isinstance(value, torch.Tensor) and value.shape != current.shape:
             # torch would copy the other tensors and report this one afterwards: refuse it first
             raise ValueError(

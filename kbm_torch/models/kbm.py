@@ -6,8 +6,9 @@ Thesis ch. 3.2.1; KBM_NOTES §1-2. ``b(theta) = sum_i c_i B_hat_i(theta)`` with 
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, Literal, overload
 
 import torch
@@ -20,6 +21,7 @@ from .._locks import atomic
 from .._typing import ArrayLike, Device
 from .._validation import (
     as_tensor,
+    check_allocation,
     check_finite,
     check_last_dim,
     check_model_dtype,
@@ -70,6 +72,7 @@ from ..solvers.whitening import box_nodes, circle_maps, whitening_maps
 from ..transforms import POSITION_FEATURES, features_to_pose, features_to_pose_derivatives, twist_jacobian
 from ._bayes import BayesMixin
 from ._kbm_checkpoint import check_kbm_checkpoint
+from ._kbm_kernel import KernelRouteMixin
 
 if TYPE_CHECKING:
     from ..robots.robot import Robot
@@ -84,7 +87,7 @@ VARIANTS = ("bezier", "spline")
 CHUNK_ELEMENTS = _DEFAULT_CHUNK_ELEMENTS
 
 
-class KBM(BayesMixin, nn.Module):
+class KBM(KernelRouteMixin, BayesMixin, nn.Module):
     """Kinematic Bézier Map ``(..., dof) -> (..., out_features)``.
 
     Args:
@@ -549,7 +552,15 @@ class KBM(BayesMixin, nn.Module):
 
     def _accumulate(self, theta: torch.Tensor, x: torch.Tensor, stats: Statistics | None) -> Statistics:
         if stats is None:
-            stats = NormalEquations(self.n_parameters, self.out_features, dtype=torch.float64, device=theta.device)
+            p = self.n_parameters
+            check_allocation(
+                8 * p * p,
+                what=f"the {p} x {p} float64 normal equations of a {self.dof}-joint KBM",
+                device=theta.device,
+                advice="with fewer samples than parameters use fit(method='lstsq' | 'bayes') (the n x n kernel route, "
+                "taken automatically), or KernelKBM; otherwise a decomposition (ComposedKBM)",
+            )
+            stats = NormalEquations(p, self.out_features, dtype=torch.float64, device=theta.device)
         elif (stats.n_features, stats.n_outputs) != (self.n_parameters, self.out_features):
             raise ValueError(
                 f"statistics of shape ({stats.n_features}, {stats.n_outputs}) do not fit this model "
@@ -571,7 +582,7 @@ class KBM(BayesMixin, nn.Module):
         ridge_space: str = "trig",
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
-        prior_mean: KBM | ArrayLike | None = None,
+        prior_mean: Any = None,
     ) -> KBM:
         """Set the control points from accumulated statistics (see :meth:`fit` for the options).
 
@@ -653,7 +664,8 @@ class KBM(BayesMixin, nn.Module):
         ridge_space: str = "trig",
         e_max: float | None = None,
         hyper: BayesHyper | None = None,
-        prior_mean: KBM | ArrayLike | None = None,
+        prior_mean: Any = None,
+        route: str = "auto",
         symmetry_weight: float | None = None,
         init: str | None = None,
         max_iter: int | None = None,
@@ -675,7 +687,9 @@ class KBM(BayesMixin, nn.Module):
           Streamed or distributed: :meth:`fit_statistics` + :meth:`fit_from_statistics`.
         - ``"pls"``: PLS-1 per output, stopping once the RMS training residual is <= ``e_max``.
         - ``"bayes"``: the posterior under a Gaussian prior on the trigonometric coefficients (kernel
-          ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``; :func:`~kbm_torch.solvers.fit_posterior`);
+          ``s_o prod_j (1 + r_j cos(theta_j - theta'_j))``; :func:`~kbm_torch.solvers.fit_posterior`,
+          or in function space for fewer samples than parameters:
+          :func:`~kbm_torch.solvers.kernel_bayes.fit_kernel_posterior`), centred on ``prior_mean``;
           ``predict(..., return_std=True)`` gives the predictive spread.
         - ``"symmetry"`` (position models of the Bézier variant, dof <= 7): the mean squared error plus
           the residuals of the isosceles triangles of the control net, by Levenberg-Marquardt
@@ -690,15 +704,26 @@ class KBM(BayesMixin, nn.Module):
                 the better extrapolator, KBM_NOTES §2) or ``"bezier"`` (the control points).
             e_max: RMS residual at which PLS-1 stops (``method="pls"``; default 0: all components = LLMS).
             hyper: prior hyperparameters (``method="bayes"``; None: maximise the evidence).
-            prior_mean: prior mean, a KBM (e.g. a nominal model) or control points (``method="bayes"``).
+            prior_mean: prior mean (``method="bayes"`` or ``"lstsq"``; the fit learns the residual): a
+                :class:`~kbm_torch.robots.Robot` or kinematics model (e.g. the nominal URDF / DH model), a
+                KBM, control points ``(P, out)`` or any callable ``theta (n, dof) -> (n, out)``; anything
+                but control points or a KBM of this basis is interpolated on the tensor grid
+                (:meth:`init_from`), with a :class:`~kbm_torch.exceptions.PriorOutsideSpaceWarning` when
+                it lies outside the KBM's function space.
+            route: ``"auto"`` (default: the ``n x n`` kernel route for ``n < 3**dof`` samples, else the
+                weights), ``"kernel"`` or ``"weight"`` (``method="lstsq"`` with the squared loss and
+                ``method="bayes"``). The kernel route (:mod:`kbm_torch.models._kbm_kernel`) gives the
+                same solution in ``O(n^3)`` without any ``P x P`` matrix, at any dof.
             symmetry_weight: weight nu of the symmetry term (``method="symmetry"``; default 1.0).
             init: start of ``method="symmetry"``: ``"lstsq"`` (default; with a tiny ridge when the
                 normal equations are singular), ``"linear"`` (:meth:`init_linear`) or ``"current"``.
             max_iter: iteration limit: LM trial steps of ``method="symmetry"`` (default 150, as in the
-                thesis) or IRLS iterations of a robust loss (default 50); reaching it warns
+                thesis), IRLS iterations of a robust loss (default 50) or L-BFGS iterations of the
+                evidence optimisation of ``method="bayes"`` (default 40); reaching it warns
                 (:class:`~kbm_torch.exceptions.ConvergenceWarning`).
-            tol: tolerance of ``method="symmetry"`` (default 1e-10) or of a robust loss (default 1e-6,
-                relative change of the coefficients).
+            tol: tolerance of ``method="symmetry"`` (default 1e-10), of a robust loss (default 1e-6,
+                relative change of the coefficients) or of ``method="bayes"`` (default 1e-2 nats of
+                the log evidence).
             loss: ``"squared"`` (default), ``"huber"`` or ``"tukey"`` (``method="lstsq"`` without ridge).
             loss_scale: fixed positive scale ``s`` of the residual norms for a robust loss (None: the MAD
                 ``1.4826 median(|r|)``, re-estimated per iteration).
@@ -731,6 +756,7 @@ class KBM(BayesMixin, nn.Module):
             e_max=e_max,
             hyper=hyper,
             prior_mean=prior_mean,
+            route=route,
             symmetry_weight=symmetry_weight,
             init=init,
             max_iter=max_iter,
@@ -739,7 +765,7 @@ class KBM(BayesMixin, nn.Module):
             loss_scale=loss_scale,
         )
         n = theta.reshape(-1, self.dof).shape[0]
-        route = fit_route(method, loss=loss, ridge=ridge, n=n, n_parameters=self.n_parameters)
+        route = fit_route(method, loss=loss, ridge=ridge, n=n, n_parameters=self.n_parameters, route=opts["route"])
         if route == "symmetry":
             return self._fit_symmetry(
                 theta,
@@ -753,7 +779,99 @@ class KBM(BayesMixin, nn.Module):
             raise ValueError(
                 f"no samples: fit() needs at least one (theta, x) pair, got theta of shape {tuple(theta.shape)}"
             )
+        cp0 = None if prior_mean is None else self._prior_control_points(prior_mean)
+        with self._restored_on_error():
+            return self._fit_routes(route, method, theta, x, opts, cp0, hyper, ridge, ridge_space, e_max, loss)
+
+    @contextlib.contextmanager
+    def _restored_on_error(self) -> Iterator[None]:
+        """Undo a fit that raises: the feature map, control points, fitted flag, posterior and ``fit_info_``
+        come back as they were (the posterior buffers are replaced, never written in place: references
+        suffice; the control points are written in place: a copy)."""
+        names = [n for n in self._buffers if n not in ("control_points", "feature_map", "fitted")]
+        saved = (
+            self.feature_map.clone(),
+            self.control_points.detach().clone(),
+            self.fitted.clone(),
+            {n: self._buffers[n] for n in names},
+            self.fit_info_,
+        )
+        try:
+            yield
+        except BaseException:
+            with torch.no_grad():
+                self.feature_map.copy_(saved[0])
+                self.control_points.copy_(saved[1])
+                self.fitted.copy_(saved[2])
+            self._buffers.update(saved[3])
+            self.fit_info_ = saved[4]
+            raise
+
+    def _fit_routes(
+        self,
+        route: str,
+        method: str,
+        theta: torch.Tensor,
+        x: torch.Tensor,
+        opts: dict[str, Any],
+        cp0: torch.Tensor | None,
+        hyper: BayesHyper | None,
+        ridge: float,
+        ridge_space: str,
+        e_max: float | None,
+        loss: str,
+    ) -> KBM:
+        """The solves of :meth:`fit` after its checks (``cp0``: the prior's control points)."""
         self._set_feature_map(theta)
+        if route == "kernel" and method == "bayes":
+            return self._fit_kernel_bayes(
+                theta, x, hyper=hyper, cp0=cp0, max_iter=opts["max_iter"], tol=opts["tol"], stacklevel=4
+            )
+        if method == "bayes":
+            self._clear_posterior()
+            stats = self._accumulate(theta, x, None)
+            assert isinstance(stats, NormalEquations)  # a new accumulator: the normal equations
+            return self._fit_bayes(
+                stats,
+                hyper=hyper,
+                prior_mean=cp0,
+                max_iter=opts["max_iter"],
+                tol=opts["tol"],
+                stacklevel=5,
+            )
+        if cp0 is not None and method == "lstsq":  # fit the residual of the prior, then add the prior back
+            self._fit_lstsq_routes(
+                route, theta, x - self._evaluate_control_points(cp0, theta), opts, loss, ridge, ridge_space
+            )
+            with torch.no_grad():
+                self.control_points.add_(cp0.to(self.control_points))
+            return self
+        if route == "kernel" or method == "lstsq":
+            return self._fit_lstsq_routes(route, theta, x, opts, loss, ridge, ridge_space)
+        return self.fit_from_statistics(
+            self._accumulate(theta, x, None),
+            method=method,
+            ridge=ridge,
+            ridge_space=ridge_space,
+            e_max=e_max,
+            hyper=hyper,
+            prior_mean=cp0,
+        )
+
+    def _fit_lstsq_routes(
+        self,
+        route: str,
+        theta: torch.Tensor,
+        x: torch.Tensor,
+        opts: dict[str, Any],
+        loss: str,
+        ridge: float,
+        ridge_space: str,
+    ) -> KBM:
+        """The LLMS / ridge routes of :meth:`fit` (after the feature map is set)."""
+        if route == "kernel":
+            self._clear_posterior()
+            return self._set_from_coordinates(*self._fit_kernel_lstsq(theta, x, ridge, ridge_space, stacklevel=5))
         if route in ("robust", "min_norm"):  # min_norm: n < 3**dof, the (n, n) kernel, warned
             design = self._design(theta, x, torch.float64)
             solved = (
@@ -761,13 +879,13 @@ class KBM(BayesMixin, nn.Module):
                     design,
                     self.feature_map,
                     loss=loss,
-                    loss_scale=loss_scale,
+                    loss_scale=opts["loss_scale"],
                     max_iter=opts["max_iter"],
                     tol=opts["tol"],
-                    stacklevel=3,
+                    stacklevel=5,
                 )
                 if route == "robust"
-                else min_norm_lstsq(design, self.feature_map, stacklevel=3)
+                else min_norm_lstsq(design, self.feature_map, stacklevel=5)
             )
             self._clear_posterior()
             return self._set_from_coordinates(*solved)
@@ -778,9 +896,77 @@ class KBM(BayesMixin, nn.Module):
             if refined is not None:
                 self._clear_posterior()
                 return self._set_from_coordinates(*refined)
-        return self.fit_from_statistics(
-            stats, method=method, ridge=ridge, ridge_space=ridge_space, e_max=e_max, hyper=hyper, prior_mean=prior_mean
+        return self.fit_from_statistics(stats, method="lstsq", ridge=ridge, ridge_space=ridge_space)
+
+    def _evaluate_control_points(self, cp: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """This KBM's prediction ``(..., out)`` with control points ``cp`` (float64 ``(P, out)``), in theta's dtype."""
+        flat = theta.reshape(-1, self.dof)
+        out = map_rows(
+            lambda t: basis.contract(cp.to(t), self._joint_basis(t, self.matrices.to(t))),
+            flat,
+            per_row=self._contraction_width(),
+            empty=flat.new_zeros(0, self.out_features),
+            elements=self._chunk_elements(),
         )
+        return out.reshape(*theta.shape[:-1], self.out_features)
+
+    @torch.no_grad()
+    def _prior_control_points(self, prior: Any) -> torch.Tensor:
+        """Float64 control points ``(P, out)`` of a prior mean in this KBM's basis.
+
+        A KBM of the same basis (same size, joint kinds and matrices): its control points; an array
+        ``(P, out)``: control points; a :class:`~kbm_torch.robots.Robot`, kinematics model, another KBM
+        or any callable: interpolated on the tensor grid (:meth:`init_from`; exact for anything in
+        the KBM's function space, e.g. a revolute chain's forward kinematics), with a
+        :class:`~kbm_torch.exceptions.PriorOutsideSpaceWarning` if it differs at random angles
+        (the KBM then starts from its projection: use :class:`~kbm_torch.models.KernelKBM`, which keeps
+        the prior as given).
+        """
+        shape = (self.n_parameters, self.out_features)
+        dev = self.control_points.device
+        if isinstance(prior, KBM):
+            same = (
+                prior.dof == self.dof
+                and prior.out_features == self.out_features
+                and prior.joint_types == self.joint_types
+                and torch.allclose(prior.matrices.double().to(dev), self.matrices.double(), rtol=1e-12, atol=1e-12)
+                and torch.allclose(prior.stroke.double().to(dev), self.stroke.double(), rtol=1e-12, atol=1e-12)
+            )
+            if same:
+                prior._require_fitted()
+                # a copy: the prior may be this very model, whose control points the fit overwrites
+                return prior.control_points.detach().to(device=dev, dtype=torch.float64, copy=True)
+        elif isinstance(prior, (torch.Tensor, list, tuple)) or type(prior).__module__ == "numpy":
+            cp = torch.as_tensor(prior).to(device=dev, dtype=torch.float64, copy=True)
+            if tuple(cp.shape) != shape:
+                raise ValueError(
+                    f"prior_mean as an array must be control points of shape {shape}, got {tuple(cp.shape)}; "
+                    "or pass a KBM, a Robot, a kinematics model or a callable theta -> (n, out_features)"
+                )
+            if not bool(torch.isfinite(cp).all()):
+                raise ValueError("prior_mean holds NaN or inf")
+            return cp
+        from ._priors import prior_function, projection_check
+
+        fn = prior_function(prior, self.dof, self.out_features)
+        if hasattr(prior, "coupling"):  # a robot no KBM can represent is refused, as by init_from
+            from ..robots.coupling import check_kbm_representable
+
+            check_kbm_representable(prior, joint_types=self.joint_types)
+        proj = KBM(  # the same basis in float64, without this model's (possibly large) posterior
+            self.dof,
+            self.out_features,
+            alpha=self.alpha.double().cpu(),
+            variant=self.variant,
+            joint_limits=self.joint_limits.double(),
+            joint_types=self.joint_types,
+            stroke=self.stroke.double(),
+            dtype=torch.float64,
+            device=dev,
+        )
+        proj.init_from(fn)
+        projection_check(proj, fn, stacklevel=5)
+        return proj.control_points.detach().to(device=dev, dtype=torch.float64)
 
     @torch.no_grad()
     def _fit_symmetry(

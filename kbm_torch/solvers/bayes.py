@@ -63,6 +63,8 @@ class BayesInfo:
             :class:`~kbm_torch.exceptions.ConvergenceWarning`).
         n_iter: L-BFGS iterations of the optimisation (0 for given hyperparameters).
         method: ``"bayes"``.
+        route: ``"weight"`` (the ``P x P`` posterior) or ``"kernel"`` (function space, ``n x n``:
+            :mod:`kbm_torch.solvers.kernel_bayes`).
     """
 
     hyper: BayesHyper
@@ -72,6 +74,7 @@ class BayesInfo:
     status: FitStatus = FitStatus.SOLVED
     n_iter: int = 0
     method: str = "bayes"
+    route: str = "weight"
 
 
 def prior_shape(ratio: torch.Tensor) -> torch.Tensor:
@@ -211,6 +214,14 @@ def initial_hyper(stats: NormalEquations, dof: int) -> BayesHyper:
     )
 
 
+def noise_start(stats: NormalEquations, dof: int) -> BayesHyper:
+    """The second start of :func:`optimise_evidence`: the targets mostly noise (90 % of their RMS) and a
+    small function (1 % of :func:`initial_hyper`'s prior variance); see
+    :func:`kbm_torch.solvers.kernel_bayes.noise_start`."""
+    first = initial_hyper(stats, dof)
+    return BayesHyper(first.ratio, first.scale * 0.01, 9 * first.noise)
+
+
 def optimise_evidence(
     stats: NormalEquations,
     dof: int,
@@ -223,10 +234,17 @@ def optimise_evidence(
 ) -> tuple[BayesHyper, BayesInfo]:
     """Choose the hyperparameters by maximising the total log evidence (L-BFGS on log-parameters).
 
+    Without ``init`` two starts are optimised, :func:`initial_hyper` (signal, small noise) and
+    :func:`noise_start` (mostly noise), and the one of larger evidence is kept: the evidence of the
+    residual of a good prior has both basins, and the first start alone can stop in an overfitting
+    one (noise 10x too small). The function-space route
+    (:func:`kbm_torch.solvers.kernel_bayes.optimise_evidence`) does the same, so both routes reach
+    the same optimum.
+
     Args:
         stats: statistics of the trigonometric features (float64 advised).
         dof: number of joints.
-        init: starting point (default :func:`initial_hyper`).
+        init: the one starting point (default: the two above).
         max_iter: cap on L-BFGS iterations.
         tolerance: stop when the negative log evidence changes by less than this (nats): differences
             of a few hundredths of a nat do not matter for the posterior.
@@ -242,7 +260,24 @@ def optimise_evidence(
         :class:`~kbm_torch.exceptions.ConvergenceWarning` when L-BFGS stopped at ``max_iter`` or at
         its evaluation limit, or a step failed).
     """
-    init = initial_hyper(stats, dof) if init is None else init
+    starts = [init] if init is not None else [initial_hyper(stats, dof), noise_start(stats, dof)]
+    runs = [_optimise_from(stats, start, max_iter, tolerance, min_noise) for start in starts]
+    hyper, info, stopped = max(runs, key=lambda r: float(r[1].log_evidence.sum()))
+    if stopped:
+        warnings.warn(
+            f"evidence optimisation stopped {stopped} (max_iter={max_iter} L-BFGS iterations, {len(info.history)} "
+            f"evaluations) before the change of the log evidence fell below tolerance={tolerance:g} nats; the best "
+            "point evaluated is kept (raise max_iter, or pass hyper)",
+            ConvergenceWarning,
+            stacklevel=stacklevel + 1,
+        )
+    return hyper, info
+
+
+def _optimise_from(
+    stats: NormalEquations, init: BayesHyper, max_iter: int, tolerance: float, min_noise: float
+) -> tuple[BayesHyper, BayesInfo, str]:
+    """One L-BFGS run from ``init``; the third result says how it stopped early ("" when converged)."""
     _check(stats, init)
     dt, dev = stats.gram.dtype, stats.gram.device
     rms = (stats.sq / stats.count).sqrt()
@@ -300,20 +335,13 @@ def optimise_evidence(
     state = opt.state[opt.param_groups[0]["params"][0]]
     n_iter = int(state.get("n_iter", 0))
     limit = n_iter >= max_iter or int(state.get("func_evals", 0)) >= opt.param_groups[0]["max_eval"]
-    if failed or limit:
-        warnings.warn(
-            f"evidence optimisation stopped {'on a failed step' if failed else 'at its iteration limit'} "
-            f"(max_iter={max_iter} L-BFGS iterations, {len(history)} evaluations) before the change of the "
-            f"log evidence fell below tolerance={tolerance:g} nats; the best point evaluated is kept "
-            "(raise max_iter, or pass hyper)",
-            ConvergenceWarning,
-            stacklevel=stacklevel + 1,
-        )
+    failed = failed or not math.isfinite(best["loss"])
     with torch.no_grad():
         hyper = unpack(best["params"])
         ev = log_evidence(stats, hyper)
     status = FitStatus.MAX_ITERATIONS if (failed or limit) else FitStatus.CONVERGED
-    return hyper, BayesInfo(hyper, ev, True, history, status=status, n_iter=n_iter)
+    info = BayesInfo(hyper, ev, True, history, status=status, n_iter=n_iter)
+    return hyper, info, "on a failed step" if failed else "at its iteration limit" if limit else ""
 
 
 def scaled_statistics(stats: NormalEquations, unit: torch.Tensor) -> NormalEquations:
@@ -334,6 +362,8 @@ def fit_posterior(
     *,
     hyper: BayesHyper | None = None,
     prior_mean: torch.Tensor | None = None,
+    max_iter: int = 40,
+    tolerance: float = 1e-2,
     stacklevel: int = 2,
 ) -> tuple[torch.Tensor, torch.Tensor, BayesHyper, BayesInfo]:
     """Posterior of the trigonometric coefficients, with the hyperparameters given or maximising the evidence.
@@ -357,7 +387,7 @@ def fit_posterior(
     unit = torch.where((unit > 0) & torch.isfinite(unit), unit, torch.ones_like(unit))
     stats = scaled_statistics(stats, unit)
     if hyper is None:
-        hyper_u, info = optimise_evidence(stats, dof, stacklevel=stacklevel + 1)
+        hyper_u, info = optimise_evidence(stats, dof, max_iter=max_iter, tolerance=tolerance, stacklevel=stacklevel + 1)
     else:
         hyper = hyper.to(stats.gram)
         hyper_u = BayesHyper(hyper.ratio, hyper.scale / unit**2, hyper.noise / unit)

@@ -16,6 +16,9 @@ from .robust import DEFAULT_MAX_ITER as ROBUST_MAX_ITER
 from .robust import DEFAULT_TOL as ROBUST_TOL
 from .robust import check_robust_options
 
+BAYES_MAX_ITER = 40  # L-BFGS iterations of the evidence optimisation (solvers.bayes / kernel_bayes)
+BAYES_TOL = 1e-2  # nats: stop when the negative log evidence changes by less
+
 if TYPE_CHECKING:
     from .bayes import BayesHyper
 
@@ -24,6 +27,7 @@ FIT_METHODS = METHODS + ("symmetry",)  # symmetry needs the samples (normalisati
 INCREMENTAL_METHODS = ("nlms", "rls")
 RIDGE_SPACES = ("trig", "bezier")
 SYMMETRY_INITS = ("lstsq", "linear", "current")
+ROUTES = ("auto", "weight", "kernel")  # of lstsq / bayes: the P x P weights or the n x n kernel
 SOLVERS = ("normal", "qr")  # statistics of fit_statistics: normal equations or a streamed QR factor
 
 # keyword: {route: default}. Routes: the methods, and "robust" = method="lstsq" with a robust loss
@@ -34,11 +38,13 @@ FIT_OPTIONS: dict[str, dict[str, object]] = {
     "ridge_space": {"lstsq": "trig", "pls": "trig", "bayes": "trig", "symmetry": "trig", "robust": "trig"},
     "e_max": {"pls": None},
     "hyper": {"bayes": None},
-    "prior_mean": {"bayes": None},
+    "prior_mean": {"bayes": None, "lstsq": None},
+    "route": {"lstsq": "auto", "bayes": "auto"},
     "symmetry_weight": {"symmetry": 1.0},
     "init": {"symmetry": "lstsq"},
-    "max_iter": {"symmetry": 150, "robust": ROBUST_MAX_ITER},  # symmetry: the thesis's 150 LM steps
-    "tol": {"symmetry": 1e-10, "robust": ROBUST_TOL},
+    # symmetry: the thesis's 150 LM steps; bayes: L-BFGS iterations and nats of the evidence optimisation
+    "max_iter": {"symmetry": 150, "robust": ROBUST_MAX_ITER, "bayes": BAYES_MAX_ITER},
+    "tol": {"symmetry": 1e-10, "robust": ROBUST_TOL, "bayes": BAYES_TOL},
     "loss": {"lstsq": "squared", "robust": None},
     "loss_scale": {"robust": None},
 }
@@ -52,6 +58,17 @@ INCREMENTAL_OPTIONS: dict[str, tuple[str, ...]] = {
     "loss": ("nlms",),
     "loss_scale": ("nlms",),
 }
+
+
+def not_applicable(keys: list[str]) -> str:
+    """The message for options given to a fit they do not apply to, naming where each applies."""
+    names = {"robust": "a robust loss (loss='huber' / 'tukey')"}
+
+    def where(key: str) -> str:
+        routes = [names.get(r, f"method={r!r}") for r in FIT_OPTIONS[key]]
+        return routes[0] if len(routes) == 1 else ", ".join(routes[:-1]) + " and " + routes[-1]
+
+    return "; ".join(f"{k} applies to {where(k)} only" for k in keys)
 
 
 def route_of(method: str, loss: str = "squared") -> str:
@@ -80,6 +97,19 @@ def check_fit_options(method: str, **options: Any) -> dict[str, Any]:
     if robust and (method != "lstsq" or ridge != 0):
         raise ValueError(f"loss={loss!r} applies to method='lstsq' without ridge, got method={method!r}, ridge={ridge}")
     route = route_of(method, loss)
+    if opts["route"] is not None:
+        if opts["route"] not in ROUTES:
+            raise ValueError(f"route must be one of {ROUTES}, got {opts['route']!r}")
+        if route not in FIT_OPTIONS["route"] and opts["route"] != "auto":
+            raise ValueError(
+                f"route={opts['route']!r} applies to method='lstsq' (squared loss) and method='bayes', got method={method!r}"
+                + (f", loss={loss!r}" if robust else "")
+            )
+    if opts["prior_mean"] is not None and route not in FIT_OPTIONS["prior_mean"]:
+        raise ValueError(
+            f"prior_mean applies to method='lstsq' (squared loss) and method='bayes', got method={method!r}"
+            + (f", loss={loss!r}" if robust else "")
+        )
     if method == "symmetry":
         if ridge != 0 or any(opts[k] is not None for k in ("e_max", "hyper", "prior_mean")):
             raise ValueError(
@@ -88,11 +118,23 @@ def check_fit_options(method: str, **options: Any) -> dict[str, Any]:
     else:
         given = [k for k in SYMMETRY_OPTIONS if opts[k] is not None and route not in FIT_OPTIONS[k]]
         if given:
-            raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
-        check_statistics_options(method, ridge, opts["ridge_space"], opts["e_max"], opts["hyper"], opts["prior_mean"])
+            raise ValueError(not_applicable(given))
+        check_statistics_options(
+            method,
+            ridge,
+            opts["ridge_space"],
+            opts["e_max"],
+            opts["hyper"],
+            opts["prior_mean"] if method != "lstsq" else None,
+        )
     for key, defaults in FIT_OPTIONS.items():
         if opts[key] is None and route in defaults:
             opts[key] = defaults[route]
+    if method == "bayes":
+        check_option(
+            opts["max_iter"], "max_iter", low=1, integer=True, what="L-BFGS iterations of the evidence optimisation"
+        )
+        check_option(opts["tol"], "tol", low=0.0, low_open=True, what="nats of the evidence optimisation")
     return opts
 
 
@@ -174,14 +216,17 @@ def check_incremental_options(
     return lr, passes
 
 
-def fit_route(method: str, *, loss: str, ridge: float, n: int, n_parameters: int) -> str:
-    """The solver of a validated fit: ``"symmetry"``, ``"robust"`` (IRLS), ``"min_norm"`` (kernel
-    solve of ``n < P`` samples), ``"refined"`` (exact LLMS) or ``"statistics"`` (ridge, PLS-1,
-    Bayes: a solve of the normal equations)."""
+def fit_route(method: str, *, loss: str, ridge: float, n: int, n_parameters: int, route: str = "auto") -> str:
+    """The solver of a validated fit: ``"symmetry"``, ``"robust"`` (IRLS), ``"kernel"`` (LLMS, ridge
+    or Bayes through the ``n x n`` Gram matrix: ``route="kernel"``, or ``"auto"`` with ``n < P``),
+    ``"min_norm"`` (kernel solve of ``n < P`` samples under ``route="weight"``), ``"refined"``
+    (exact LLMS) or ``"statistics"`` (ridge, PLS-1, Bayes: a solve of the normal equations)."""
     if method == "symmetry":
         return "symmetry"
     if loss != "squared":
         return "robust"
+    if method in ("lstsq", "bayes") and (route == "kernel" or (route == "auto" and 0 < n < n_parameters)):
+        return "kernel"
     if method == "lstsq" and ridge == 0:
         return "min_norm" if 0 < n < n_parameters else "refined"
     return "statistics"

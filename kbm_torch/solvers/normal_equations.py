@@ -225,7 +225,8 @@ def warn_underdetermined(count: int, n_parameters: int, *, stacklevel: int = 2) 
     """Emit the :class:`UnderdeterminedWarning` of a fit with fewer samples than parameters."""
     warnings.warn(
         f"underdetermined fit: {count} samples for {n_parameters} parameters per output; "
-        "returning the minimum-norm solution (add samples or set ridge > 0)",
+        "returning the minimum-norm solution (add samples, set ridge > 0, or fit method='bayes' with "
+        "prior_mean= a nominal model: fewer samples than parameters take the n x n kernel route)",
         UnderdeterminedWarning,
         stacklevel=stacklevel + 1,
     )

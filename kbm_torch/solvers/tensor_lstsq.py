@@ -33,6 +33,7 @@ from .normal_equations import (
     warn_underdetermined,
 )
 from .pls import PLSInfo, pls1
+from .product_kernel import product_gram, weights_from_duals
 from .robust import RobustInfo, irls
 from .streaming_qr import StreamingQR, pinv_svd_apply
 from .whitening import circle_maps
@@ -233,7 +234,7 @@ def min_norm_lstsq(
     The same solution as the ``eigh`` pseudo-inverse of the ``(P, P)`` normal equations that
     :func:`solve_statistics` computes (``v = U^T (U U^T)^+ X`` = ``(U^T U)^+ U^T X``, the same nonzero
     eigenvalues and cut-off ``default_rtol(P)``), in the same preconditioned coordinates, at
-    ``O(n^2 P + n^3)`` instead of ``O(P^3)`` (an 8-joint fit on 181 samples: a second instead of minutes).
+    ``O(n^2 dof + n^3 + n P)`` instead of ``O(P^3)``: :func:`kernel_lstsq` without ridge.
 
     Args:
         design: the samples (float64); feature_map: ``(dof, 3, 3)`` ``W_j``.
@@ -241,16 +242,45 @@ def min_norm_lstsq(
     Returns:
         ``(v (P, out), feature_map coordinates, SolveInfo)``.
     """
+    return kernel_lstsq(design, feature_map.double(), ridge=0.0, stacklevel=stacklevel + 2)
+
+
+@torch.no_grad()
+def kernel_lstsq(
+    design: TensorDesign, coords: torch.Tensor, *, ridge: float = 0.0, stacklevel: int = 2
+) -> tuple[torch.Tensor, torch.Tensor, SolveInfo]:
+    """LLMS (minimum norm) or ridge through the ``(n, n)`` product kernel of the features in ``coords``.
+
+    ``min (1/n) ||U v - X||^2 + ridge ||v||^2`` over the coefficients ``v`` of the features
+    ``U = kron_j U_j phi_j``: ``v = U^T (U U^T + n ridge I)^-1 X`` (pseudo-inverse without ridge). The
+    Gram matrix ``U U^T = prod_j (U_j phi_j)^T (U_j phi_j')`` (:func:`~kbm_torch.solvers.product_kernel.product_gram`)
+    and ``v`` (:func:`~kbm_torch.solvers.product_kernel.weights_from_duals`) are built without any
+    ``(n, P)`` design: ``O(n^2 dof + n^3 + n P)`` time, ``O(n^2 + chunk P)`` memory, any dof.
+
+    Args:
+        design: the samples (float64); coords: ``(dof, 3, 3)`` maps ``U_j`` (the feature map for the
+            minimum-norm LLMS, identity for a trigonometric ridge, the Bézier matrices for a
+            control-point ridge: :func:`lstsq_coordinates`).
+        ridge: penalty per sample (>= 0).
+
+    Returns:
+        ``(v (P, out), coords, SolveInfo)``; ``SolveInfo.rms`` is the training RMS per output.
+    """
     p = design.n_features
-    wmap = feature_map.double()
-    rows = design.rows(wmap)  # (n, P), n < P: smaller than B^T B
-    kernel = rows @ rows.T  # (n, n)
+    coords = coords.to(device=design.theta.device, dtype=torch.float64)
+    feats = design.joint_basis(design.theta, coords)  # (n, dof, 3)
+    kernel = product_gram(feats)  # (n, n)
     coef, kinfo = solve_kernel(
-        kernel, design.x, ridge=0.0, n_parameters=p, rtol=default_rtol(p, kernel.dtype), stacklevel=stacklevel + 2
+        kernel,
+        design.x,
+        ridge=ridge * design.n,
+        n_parameters=p,
+        rtol=default_rtol(p, kernel.dtype),
+        stacklevel=stacklevel + 2,
     )  # + this function and its no_grad wrapper
-    v = rows.T @ coef  # (P, out)
-    rms = (rows @ v - design.x).pow(2).mean(0).sqrt()
-    return v, wmap, SolveInfo(kinfo.method, kinfo.rank, design.n, p, rms, status=kinfo.status)
+    v = weights_from_duals(feats, coef, elements=design.elements)  # (P, out)
+    rms = (kernel @ coef - design.x).pow(2).mean(0).sqrt()
+    return v, coords, SolveInfo(kinfo.method, kinfo.rank, design.n, p, rms, status=kinfo.status)
 
 
 @torch.no_grad()

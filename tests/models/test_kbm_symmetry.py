@@ -144,9 +144,9 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="init must be one of"):
         model.fit(theta, x, method="symmetry", init="zeros")
     for kwargs in (dict(symmetry_weight=1.0), dict(init="lstsq"), dict(max_iter=10), dict(tol=1e-8)):
-        with pytest.raises(ValueError, match="method='symmetry' only"):
+        with pytest.raises(ValueError, match=r"applies to method='symmetry'(,| only)"):
             model.fit(theta, x, **kwargs)  # method="lstsq"
-        with pytest.raises(ValueError, match="method='symmetry' only"):
+        with pytest.raises(ValueError, match=r"applies to method='symmetry'(,| only)"):
             model.fit(theta, x, method="pls", **kwargs)
     with pytest.raises(ValueError, match="takes no ridge"):
         model.fit(theta, x, method="symmetry", ridge=1e-3)

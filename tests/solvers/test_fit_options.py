@@ -8,7 +8,7 @@ import math
 import pytest
 
 from kbm_torch._validation import check_option
-from kbm_torch.solvers.fit_options import FIT_OPTIONS, check_fit_options, fit_route
+from kbm_torch.solvers.fit_options import FIT_OPTIONS, check_fit_options, fit_route, not_applicable
 from kbm_torch.solvers.robust import check_robust_options
 
 
@@ -34,11 +34,11 @@ def reference_checks(
             tol=1e-10 if tol is None else tol,
         )
     options = dict(symmetry_weight=symmetry_weight, init=init, max_iter=max_iter, tol=tol)
-    if robust:
+    if robust or method == "bayes":  # bayes: max_iter / tol of the evidence optimisation (issue 16)
         options = dict(symmetry_weight=symmetry_weight, init=init)
     given = [k for k, v in options.items() if v is not None]
     if given:
-        raise ValueError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to method='symmetry' only")
+        raise ValueError(not_applicable(given))
     if method not in ("lstsq", "pls", "bayes"):
         raise ValueError("unreachable")
     if ridge_space not in ("trig", "bezier"):
@@ -56,6 +56,11 @@ def reference_checks(
         raise ValueError("method='bayes' takes no ridge / e_max: the prior (hyper) regularises")
     if robust:
         return dict(max_iter=50 if max_iter is None else max_iter, tol=1e-6 if tol is None else tol)
+    if method == "bayes":
+        max_iter, tol = 40 if max_iter is None else max_iter, 1e-2 if tol is None else tol
+        check_option(max_iter, "max_iter", low=1, integer=True, what="L-BFGS iterations of the evidence optimisation")
+        check_option(tol, "tol", low=0.0, low_open=True, what="nats of the evidence optimisation")
+        return dict(max_iter=max_iter, tol=tol)
     return {}
 
 
@@ -114,12 +119,19 @@ def test_every_option_is_in_the_table_and_the_signature():
 @pytest.mark.parametrize(
     "kw,route",
     [
-        (dict(method="lstsq", loss="squared", ridge=0.0, n=10, n_parameters=27), "min_norm"),
+        (dict(method="lstsq", loss="squared", ridge=0.0, n=10, n_parameters=27), "kernel"),  # n < P: auto
+        (dict(method="lstsq", loss="squared", ridge=0.0, n=10, n_parameters=27, route="weight"), "min_norm"),
         (dict(method="lstsq", loss="squared", ridge=0.0, n=27, n_parameters=27), "refined"),
-        (dict(method="lstsq", loss="squared", ridge=1.0, n=10, n_parameters=27), "statistics"),
+        (dict(method="lstsq", loss="squared", ridge=0.0, n=27, n_parameters=27, route="kernel"), "kernel"),
+        (dict(method="lstsq", loss="squared", ridge=1.0, n=10, n_parameters=27), "kernel"),
+        (dict(method="lstsq", loss="squared", ridge=1.0, n=10, n_parameters=27, route="weight"), "statistics"),
+        (dict(method="lstsq", loss="squared", ridge=1.0, n=30, n_parameters=27), "statistics"),
         (dict(method="lstsq", loss="huber", ridge=0.0, n=10, n_parameters=27), "robust"),
         (dict(method="pls", loss="squared", ridge=0.0, n=100, n_parameters=27), "statistics"),
-        (dict(method="bayes", loss="squared", ridge=0.0, n=5, n_parameters=27), "statistics"),
+        (dict(method="pls", loss="squared", ridge=0.0, n=5, n_parameters=27), "statistics"),
+        (dict(method="bayes", loss="squared", ridge=0.0, n=5, n_parameters=27), "kernel"),
+        (dict(method="bayes", loss="squared", ridge=0.0, n=5, n_parameters=27, route="weight"), "statistics"),
+        (dict(method="bayes", loss="squared", ridge=0.0, n=50, n_parameters=27), "statistics"),
         (dict(method="symmetry", loss="squared", ridge=0.0, n=5, n_parameters=27), "symmetry"),
     ],
 )
@@ -136,3 +148,10 @@ def test_defaults_are_filled_per_route():
     assert math.isclose(check_fit_options("lstsq", ridge=0.5)["ridge"], 0.5)
     with pytest.raises(TypeError, match="unknown fit option"):
         check_fit_options("lstsq", ridges=1.0)
+
+
+def test_not_applicable_names_every_route_of_an_option():
+    with pytest.raises(ValueError, match="max_iter applies to method='symmetry', a robust loss .* and method='bayes' only"):
+        check_fit_options("pls", max_iter=5)
+    with pytest.raises(ValueError, match="^symmetry_weight applies to method='symmetry' only$"):
+        check_fit_options("lstsq", symmetry_weight=0.5)
