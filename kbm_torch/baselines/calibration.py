@@ -30,6 +30,7 @@ parameters that dominate each null direction.
 from __future__ import annotations
 
 import math
+import numbers
 
 import torch
 
@@ -68,6 +69,11 @@ class DHCalibration(BaselineRegressor):
         method: ``scipy.optimize.least_squares`` method (``"lm"``, ``"trf"`` or ``"dogbox"``).
         max_nfev: most function evaluations.
         rank_rtol: singular values below ``rank_rtol * max`` count as unidentifiable directions.
+
+    Fixed intermediate frames (``robot.dh_fixed``, or the dict's ``"fixed"``: ``{row: (4, 4)}``) and a
+    joint coupling (a coupled ``from_dh`` robot's ``coupling (n, dof)`` / ``coupling_offset (n,)``, or
+    the dict's ``"coupling"`` / ``"coupling_offset"``) are known constants, not identified: ``theta`` is
+    then the ``dof`` independent joints and the DH angles are ``coupling @ theta + coupling_offset``.
 
     Attributes (after fit):
         parameters_: identified ``a, alpha, d, offset`` ``(dof,)``, ``base (4, 4)``, ``tool (3,)``
@@ -114,6 +120,8 @@ class DHCalibration(BaselineRegressor):
             raise ValueError(f"expected rank_rtol in (0, 1), got {rank_rtol!r}")
         self.rank_rtol = float(rank_rtol)
         self.dof = self.nominal_["a"].numel()
+        self.fixed_, self.coupling_, self.coupling_offset_ = _nominal_structure(nominal, self.dof)
+        self.input_dof = self.dof if self.coupling_ is None else self.coupling_.shape[1]
 
     # ---------------------------------------------------------------- parameter vector
     def parameter_names(self) -> list[str]:
@@ -147,10 +155,24 @@ class DHCalibration(BaselineRegressor):
         out["tool"] = p[i : i + 3] if self.fit_tool else self.nominal_["tool"].to(p)
         return out
 
+    def _dh_angles(self, theta: torch.Tensor) -> torch.Tensor:
+        """The DH joint angles ``(n, dof)`` of the independent joints ``theta (n, input_dof)``."""
+        if self.coupling_ is None:
+            return theta
+        return theta @ self.coupling_.T.to(theta) + self.coupling_offset_.to(theta)
+
     def _positions(self, theta: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         q = self._unpack(p)
         return dh_positions(
-            theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention, base=q["base"], tool=q["tool"]
+            self._dh_angles(theta),
+            q["a"],
+            q["alpha"],
+            q["d"],
+            q["offset"],
+            convention=self.convention,
+            base=q["base"],
+            tool=q["tool"],
+            fixed=self.fixed_,
         )
 
     def positions_and_jacobian(self, theta: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -158,7 +180,15 @@ class DHCalibration(BaselineRegressor):
         (order of :meth:`parameter_names`), analytic."""
         q = self._unpack(p)
         pos, jac = dh_positions_and_jacobian(
-            theta, q["a"], q["alpha"], q["d"], q["offset"], convention=self.convention, base=q["base"], tool=q["tool"]
+            self._dh_angles(theta),
+            q["a"],
+            q["alpha"],
+            q["d"],
+            q["offset"],
+            convention=self.convention,
+            base=q["base"],
+            tool=q["tool"],
+            fixed=self.fixed_,
         )
         n4 = 4 * self.dof
         cols = [jac[..., :n4]]
@@ -177,9 +207,10 @@ class DHCalibration(BaselineRegressor):
 
     def _fit(self, theta: torch.Tensor, x: torch.Tensor) -> None:
         optimize = require("scipy.optimize", "the DH calibration baseline (scipy.optimize.least_squares)")
-        if theta.shape[1] != self.dof:
+        if theta.shape[1] != self.input_dof:
             raise ValueError(
-                f"expected theta of shape (n, {self.dof}) (the nominal chain has {self.dof} joints), got {tuple(theta.shape)}"
+                f"expected theta of shape (n, {self.input_dof}) (the nominal chain has {self.input_dof} independent "
+                f"joints), got {tuple(theta.shape)}"
             )
         if x.shape[1] != 3:
             raise ValueError(
@@ -265,16 +296,16 @@ class DHCalibration(BaselineRegressor):
         }
 
     def _predict(self, theta: torch.Tensor) -> torch.Tensor:
-        if theta.shape[1] != self.dof:  # pragma: no cover - caught by the boundary check
-            raise ValueError(f"expected theta of shape (..., {self.dof}), got {tuple(theta.shape)}")
+        if theta.shape[1] != self.input_dof:  # pragma: no cover - caught by the boundary check
+            raise ValueError(f"expected theta of shape (..., {self.input_dof}), got {tuple(theta.shape)}")
         return self._positions(theta.detach().cpu().double(), self._p)
 
     def nominal_positions(self, theta) -> torch.Tensor:
         """Positions ``(..., dof) -> (..., 3)`` of the nominal (uncalibrated) model, in theta's dtype."""
         theta = torch.as_tensor(theta)
-        if theta.ndim == 0 or theta.shape[-1] != self.dof:
-            raise ValueError(f"expected theta of shape (..., {self.dof}), got {tuple(theta.shape)}")
-        flat = theta.reshape(-1, self.dof).detach().cpu().double()
+        if theta.ndim == 0 or theta.shape[-1] != self.input_dof:
+            raise ValueError(f"expected theta of shape (..., {self.input_dof}), got {tuple(theta.shape)}")
+        flat = theta.reshape(-1, self.input_dof).detach().cpu().double()
         out = self._positions(flat, self._initial_vector())
         return out.to(dtype=theta.dtype if theta.is_floating_point() else torch.float64, device=theta.device).reshape(
             *theta.shape[:-1], 3
@@ -318,7 +349,52 @@ def _nominal_dh(nominal) -> tuple[dict, str, object, object]:
     lengths = {k: v.numel() for k, v in out.items()}
     if len(set(lengths.values())) != 1 or lengths["a"] == 0:
         raise ValueError(f"expected nominal a, alpha, d, offset of one common length dof >= 1, got lengths {lengths}")
-    return out, nominal.get("convention", "standard"), nominal.get("tool"), nominal.get("base")
+    tool = nominal.get("tool")
+    if tool is not None and tuple(torch.as_tensor(tool).shape) == (4, 4):  # dh_from_robot's (4, 4) transform
+        tool = torch.as_tensor(tool)[:3, 3]  # positions: the tool point in the flange frame
+    return out, nominal.get("convention", "standard"), tool, nominal.get("base")
+
+
+def _nominal_structure(nominal, dof: int) -> tuple[dict, torch.Tensor | None, torch.Tensor | None]:
+    """The constants of the nominal chain: fixed frames ``{row: (4, 4)}``, coupling ``(dof, m)`` and its
+    offset ``(dof,)`` (None without coupling), from a ``from_dh`` robot or a dict."""
+    if isinstance(nominal, dict):
+        kinds = list(nominal.get("joint_types") or [])
+        if any(k != "revolute" for k in kinds):
+            raise ValueError(
+                f"DH calibration models revolute joints only, but nominal joint_types are {kinds}; "
+                "give a nominal with revolute joints only"
+            )
+        fixed, coupling, offset = nominal.get("fixed"), nominal.get("coupling"), nominal.get("coupling_offset")
+    elif hasattr(nominal, "dh"):
+        kinds = getattr(nominal, "dh_joint_types", None) or []
+        if "prismatic" in kinds:
+            raise ValueError(
+                f"DH calibration models revolute joints only, but this robot's DH joints are {kinds}; "
+                "build the nominal robot with revolute joints"
+            )
+        fixed = getattr(nominal, "dh_fixed", None)
+        coupled = getattr(nominal, "is_coupled", False)
+        coupling = nominal.coupling if coupled else None
+        offset = nominal.coupling_offset if coupled else None
+    else:
+        return {}, None, None
+    frames = {}
+    for k, v in (fixed or {}).items():
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or not 0 <= k < dof:
+            raise ValueError(f"fixed frame keys are 0-based DH rows 0 <= i < {dof} (integers), got {k!r}")
+        frames[int(k)] = _matrix(v, f"fixed[{k}]")
+    if coupling is None:
+        if offset is not None:
+            raise ValueError("nominal has a coupling_offset but no coupling: add coupling (n, dof)")
+        return frames, None, None
+    c = torch.as_tensor(coupling, dtype=torch.float64).detach().cpu().clone()
+    if c.ndim != 2 or c.shape[0] != dof or not bool(torch.isfinite(c).all()):
+        raise ValueError(f"expected a finite coupling of shape ({dof}, n_independent), got shape {tuple(c.shape)}")
+    o = torch.zeros(dof, dtype=torch.float64) if offset is None else torch.as_tensor(offset, dtype=torch.float64)
+    if o.shape != (dof,) or not bool(torch.isfinite(o).all()):
+        raise ValueError(f"expected a finite coupling_offset of shape ({dof},), got shape {tuple(o.shape)}")
+    return frames, c, o.detach().cpu().clone()
 
 
 def _matrix(value, name: str) -> torch.Tensor:

@@ -45,6 +45,7 @@ class SerialPath:
             path joint i (identity without mimic joints).
         coupling_offset: ``(n_path,)`` float64 offsets.
         root_link, end_link: link names.
+        path_limits: ``(n_path, 2)`` float64 ``[lower, upper]`` of each path joint (its own URDF limit).
     """
 
     joint_names: list[str]
@@ -58,6 +59,7 @@ class SerialPath:
     coupling_offset: torch.Tensor
     root_link: str
     end_link: str
+    path_limits: torch.Tensor
 
 
 def read_urdf_source(urdf: UrdfSource) -> tuple[str, bytes]:
@@ -194,7 +196,7 @@ def serial_path(model: UrdfModel, end_link: str, root_link: str | None = None) -
     if root_link is None:
         root_link = _find_root(model)
 
-    path_names, path_types, axes, fixed, rows = [], [], [], [], []
+    path_names, path_types, axes, fixed, rows, path_limits = [], [], [], [], [], []
     sources: dict[str, UrdfJoint] = {}
     acc = torch.eye(4, dtype=torch.float64)
     for joint in _path_joints(model, end_link, root_link):
@@ -215,6 +217,7 @@ def serial_path(model: UrdfModel, end_link: str, root_link: str | None = None) -
         rows.append((source.name, mult, offset))
         path_names.append(joint.name)
         path_types.append(_MOVABLE[joint.type])
+        path_limits.append(_own_limit(joint))
         axes.append(axis / norm)
         fixed.append(acc)
         acc = torch.eye(4, dtype=torch.float64)
@@ -237,4 +240,5 @@ def serial_path(model: UrdfModel, end_link: str, root_link: str | None = None) -
         coupling_offset=torch.tensor([r[2] for r in rows], dtype=torch.float64),
         root_link=root_link,
         end_link=end_link,
+        path_limits=torch.tensor(path_limits, dtype=torch.float64),
     )

@@ -13,17 +13,145 @@ translation is affine in it, so the pose is affine in the vector of prismatic pa
 independent joint that drives prismatic path joints only (any multipliers and offsets) therefore
 enters the pose affinely, and the KBM's prismatic basis (:mod:`kbm_torch.basis.joint_types`) learns
 it exactly; one that drives revolute and prismatic path joints enters as ``q cos q``: not representable.
+
+A general coupling (a joint driven by a linear combination of others, as in parallel-linkage torsos:
+``p_3 = q_2 + q_3``) cannot be written as URDF mimic joints, which take one source each; pass it to
+:class:`~kbm_torch.robots.Robot` as ``coupling=`` (:func:`explicit_coupling`). The rules above are
+per column, and the orders add over the revolute path joints a column drives: through ``p_3 = q_2 + q_3``
+each of ``q_2, q_3`` contributes order 1 (``cos(q_2 + q_3)`` is bilinear in their cos/sin). Neither can
+drive ``p_3`` alone, though: two columns that both drive only ``p_3`` move the chain alike (a
+rank-deficient coupling, refused), so one of them, say ``q_2``, also drives ``p_2`` and is order 2. The order is an upper
+bound: rotations can cancel (``+1`` and ``-1`` on two parallel axes with only a translation between
+them, a parallelogram), which the check does not detect, so it refuses such a robot conservatively.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
 
+from .._typing import ArrayLike
+from ._urdf_parse import SerialPath
+
 if TYPE_CHECKING:
     from .robot import Robot
+
+
+def explicit_coupling(
+    path: SerialPath,
+    coupling: ArrayLike,
+    coupling_offset: ArrayLike | None = None,
+    *,
+    joint_names: Sequence[str] | None = None,
+    joint_limits: ArrayLike | None = None,
+) -> SerialPath:
+    """The same path with its joints driven by an explicit coupling ``p = coupling @ q + coupling_offset``.
+
+    Replaces the URDF's mimic coupling: ``coupling`` covers every movable path joint, mimic ones
+    included, and any matrix of full column rank is allowed (a path joint may combine several
+    independent joints, which URDF mimic cannot say).
+
+    Args:
+        path: the path as parsed (:func:`~kbm_torch.robots._urdf_parse.serial_path`).
+        coupling: ``(n_path, dof)`` multipliers, ``coupling[i, k]`` of independent joint k in path joint i.
+        coupling_offset: ``(n_path,)`` offsets (radians / metres); None means zeros.
+        joint_names: ``dof`` unique names of the independent joints; None: the name of the first path
+            joint each drives, or ``q_1 .. q_dof`` where two would share one.
+        joint_limits: ``(dof, 2)`` ``[lower, upper]`` of the independent joints; None: those the URDF
+            limits of the path joints each drives imply (through multipliers and offsets, intersected).
+
+    Returns:
+        a new :class:`~kbm_torch.robots._urdf_parse.SerialPath`. An independent joint is
+        ``"prismatic"`` when it drives prismatic path joints only, else ``"revolute"``.
+
+    Raises:
+        ValueError: wrong shapes, non-finite values, a zero column or dependent columns (two
+            independent joints that move the chain alike), or bad names / limits.
+    """
+    n_path = len(path.path_joint_names)
+    c = torch.as_tensor(coupling, dtype=torch.float64).detach().cpu()
+    if c.ndim != 2 or c.shape[0] != n_path or c.shape[1] < 1:
+        raise ValueError(
+            f"expected coupling of shape (n_path, dof) = ({n_path}, dof) with one row per movable path joint "
+            f"{path.path_joint_names}, got shape {tuple(c.shape)}"
+        )
+    if not bool(torch.isfinite(c).all()):
+        raise ValueError("coupling contains NaN or inf")
+    dof = c.shape[1]
+    zero = [k for k in range(dof) if not bool(c[:, k].any())]
+    if zero:
+        raise ValueError(f"coupling column(s) {zero} are zero: such an independent joint moves nothing; drop them")
+    rank = int(torch.linalg.matrix_rank(c))
+    if rank < dof:
+        raise ValueError(
+            f"coupling of shape {tuple(c.shape)} has rank {rank} < dof {dof}: some independent joints move the "
+            "chain alike (their Jacobian columns are dependent); merge them into one column"
+        )
+    offset = torch.zeros(n_path, dtype=torch.float64)
+    if coupling_offset is not None:
+        offset = torch.as_tensor(coupling_offset, dtype=torch.float64).detach().cpu().clone()
+        if offset.shape != (n_path,) or not bool(torch.isfinite(offset).all()):
+            raise ValueError(
+                f"expected coupling_offset as a finite ({n_path},) vector, got shape {tuple(offset.shape)}"
+            )
+    first = [int(torch.nonzero(c[:, k])[0]) for k in range(dof)]
+    if joint_names is None:
+        names = [path.path_joint_names[i] for i in first]
+        if len(set(names)) < dof:
+            names = [f"q_{k + 1}" for k in range(dof)]
+    else:
+        names = [str(v) for v in joint_names]
+        if len(names) != dof or len(set(names)) != dof:
+            raise ValueError(f"expected {dof} unique joint_names (one per coupling column), got {list(joint_names)}")
+    if joint_limits is None:
+        limits = _implied_limits(path.path_limits.to(torch.float64), c, offset)
+    else:
+        limits = torch.as_tensor(joint_limits, dtype=torch.float64).detach().cpu().clone()
+        if (
+            limits.shape != (dof, 2)
+            or not bool(torch.isfinite(limits).all())
+            or bool((limits[:, 0] > limits[:, 1]).any())
+        ):
+            raise ValueError(
+                f"expected joint_limits as finite ({dof}, 2) [lower, upper] rows with lower <= upper, "
+                f"got {limits.tolist() if limits.numel() <= 40 else tuple(limits.shape)}"
+            )
+    types = []
+    for k in range(dof):
+        kinds = {path.path_joint_types[i] for i in range(n_path) if float(c[i, k]) != 0.0}
+        types.append("prismatic" if kinds == {"prismatic"} else "revolute")
+    return dataclasses.replace(
+        path, joint_names=names, joint_types=types, limits=limits, coupling=c.clone(), coupling_offset=offset
+    )
+
+
+def _implied_limits(path_limits: torch.Tensor, c: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """``(dof, 2)`` limits of the independent joints implied by the path joints' ``(n_path, 2)`` limits.
+
+    Joint k must keep every path joint it drives within its limits: ``p_i = c_ik q_k + o_i`` in
+    ``[lo_i, hi_i]`` is ``q_k`` in ``sort((lo_i - o_i) / c_ik, (hi_i - o_i) / c_ik)``; the limits are the
+    intersection over the path joints k drives alone (over all it drives, the other sources at zero,
+    where it drives none alone).
+
+    Raises:
+        ValueError: an empty intersection (the path limits admit no common value: pass joint_limits).
+    """
+    out = []
+    for k in range(c.shape[1]):
+        driven = [i for i in range(c.shape[0]) if float(c[i, k]) != 0.0]
+        alone = [i for i in driven if int(torch.count_nonzero(c[i])) == 1] or driven
+        ends = (path_limits[alone] - offset[alone, None]) / c[alone, k, None]  # (len(alone), 2)
+        lo, hi = float(ends.min(-1).values.max()), float(ends.max(-1).values.min())
+        if lo > hi:
+            raise ValueError(
+                f"the limits of the path joints independent joint {k} drives (rows {alone}) admit no common value "
+                f"of it: pass joint_limits ({c.shape[1]}, 2) for the independent joints"
+            )
+        out.append((lo, hi))
+    return torch.tensor(out, dtype=torch.float64)
 
 
 def trig_orders(path_joint_types: Sequence[str], coupling: torch.Tensor) -> list[int | None]:

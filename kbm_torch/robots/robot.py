@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -16,7 +17,7 @@ from ..kinematics import PoseKinematics
 from ._geometry import rodrigues, skew
 from ._urdf_parse import _parse_xml, parse_urdf, read_urdf_source, serial_path
 from ._urdf_xml import stripped_document
-from .coupling import trig_orders
+from .coupling import explicit_coupling, trig_orders
 
 
 class Robot(PoseKinematics):
@@ -38,6 +39,15 @@ class Robot(PoseKinematics):
         root_link: name of the base link; None means the URDF root. Poses are in this frame.
         dtype: floating dtype of the kinematics; default ``torch.get_default_dtype()``.
         device: device of the kinematics; default CPU.
+        coupling: ``(n_path, dof)`` explicit coupling of the path joints, replacing the URDF's mimic
+            coupling: ``p = coupling @ q + coupling_offset``, any matrix of full column rank (a path joint
+            may be a combination of several independent joints, e.g. a parallel-linkage torso; see
+            :func:`kbm_torch.robots.coupling.explicit_coupling`). None: from the URDF.
+        coupling_offset: ``(n_path,)`` offsets of an explicit coupling; None: zeros.
+        joint_names: ``dof`` names of the independent joints of an explicit coupling; None: the first
+            path joint each drives (or ``q_1 .. q_dof``).
+        joint_limits: ``(dof, 2)`` limits of the independent joints of an explicit coupling; None: the
+            URDF limits of the first path joint each drives.
 
     Attributes:
         dof: number of independent joints (movable path joints, mimic joints replaced by their sources).
@@ -48,10 +58,11 @@ class Robot(PoseKinematics):
             stroke, which ``KBM.for_robot`` uses (kinds: :func:`kbm_torch.robots.kbm_joint_types`).
         path_joint_names: the ``n_path`` movable joints on the path, root to tip (mimic joints included).
         path_joint_types: ``"revolute"`` or ``"prismatic"`` per path joint.
+        path_joint_limits: ``(n_path, 2)`` float64 CPU tensor, the URDF limits of the path joints.
         coupling: ``(n_path, dof)`` float64 CPU tensor, ``coupling[i, k]`` = multiplier of independent
             joint k in path joint i.
         coupling_offset: ``(n_path,)`` float64 CPU tensor of offsets.
-        is_coupled: True when the path holds a mimic joint.
+        is_coupled: True when the path holds a mimic joint or an explicit coupling is not the identity.
         trig_orders: per independent joint, the trigonometric order of the pose in it (1 for an
             ordinary revolute joint, None for a non-integer multiplier, 0 for prismatic only; see
             :func:`kbm_torch.robots.coupling.trig_orders` and ``check_kbm_representable``).
@@ -80,9 +91,22 @@ class Robot(PoseKinematics):
         *,
         dtype: DType = None,
         device: Device = None,
+        coupling: ArrayLike | None = None,
+        coupling_offset: ArrayLike | None = None,
+        joint_names: Sequence[str] | None = None,
+        joint_limits: ArrayLike | None = None,
     ) -> None:
         self.urdf, self._xml_bytes = read_urdf_source(urdf)
         path = serial_path(parse_urdf(self._xml_bytes), end_link, root_link)
+        if coupling is not None:
+            path = explicit_coupling(
+                path, coupling, coupling_offset, joint_names=joint_names, joint_limits=joint_limits
+            )
+        elif coupling_offset is not None or joint_names is not None or joint_limits is not None:
+            raise ValueError(
+                "coupling_offset, joint_names and joint_limits describe an explicit coupling: pass coupling= "
+                "(n_path, dof) too (without it the joints and their limits come from the URDF)"
+            )
         self.root_link, self.end_link = path.root_link, path.end_link
         self.joint_names = list(path.joint_names)
         self.joint_types = list(path.joint_types)
@@ -93,7 +117,14 @@ class Robot(PoseKinematics):
         # float64 CPU masters; working copies follow dtype/device.
         self.coupling = path.coupling  # (n_path, dof)
         self.coupling_offset = path.coupling_offset  # (n_path,)
-        self.is_coupled = self.path_joint_names != self.joint_names or bool(path.coupling_offset.any())
+        eye = torch.eye(self.n_path, dtype=torch.float64)
+        self.is_coupled = (
+            self.path_joint_names != self.joint_names
+            or bool(path.coupling_offset.any())
+            or path.coupling.shape != eye.shape
+            or not bool((path.coupling == eye).all())
+        )
+        self.path_joint_limits = path.path_limits  # (n_path, 2)
         self.trig_orders = trig_orders(self.path_joint_types, self.coupling)
         self._fixed64 = path.fixed  # (n_path + 1, 4, 4)
         self._axes64 = path.axes  # (n_path, 3)
@@ -106,6 +137,8 @@ class Robot(PoseKinematics):
         self.dh_convention: str | None = None
         self.dh_base: torch.Tensor | None = None
         self.dh_tool: torch.Tensor | None = None
+        self.dh_fixed: dict[int, torch.Tensor] = {}  # constant frames after 0-based DH rows
+        self.dh_joint_types: list[str] | None = None
         self.dtype = torch.get_default_dtype()
         self.device = torch.device("cpu")
         self.to(dtype=dtype or self.dtype, device=device or self.device)

@@ -109,3 +109,44 @@ def test_clear_errors():
         DHCalibration(nominal, base=2 * torch.eye(4))
     with pytest.raises(ValueError, match="residuals"):
         DHCalibration(nominal, prior_weight=0.0).fit(theta[:2], robot.position(theta[:2]))
+
+
+def test_a_dh_from_robot_dict_with_its_4x4_tool():
+    from kbm_torch.robots import dh_from_robot
+
+    tool = torch.eye(4, dtype=torch.float64)
+    tool[:3, :3] = torch.linalg.matrix_exp(
+        torch.tensor([[0.0, -0.3, 0.2], [0.3, 0.0, -0.1], [-0.2, 0.1, 0.0]], dtype=torch.float64)
+    )
+    tool[:3, 3] = torch.tensor([0.05, 0.02, 0.1])
+    robot = from_dh(
+        [0.1, 0.2, 0.15], [1.0, -0.5, 0.3], [0.1, 0.0, 0.05], [0.1, 0.2, 0.3], tool=tool, dtype=torch.float64
+    )
+    model = DHCalibration(dh_from_robot(robot))  # tool (4, 4): its point [:3, 3] in the flange frame
+    theta = sample_intra(20, 3, DELTA, dtype=torch.float64)
+    assert float((model.nominal_positions(theta) - robot.position(theta)).abs().max()) < 1e-12
+
+
+def test_a_dict_nominal_with_a_prismatic_joint_is_refused():
+    from kbm_torch.robots import dh_from_robot
+
+    kinds = ["revolute", "prismatic", "revolute"]
+    robot = from_dh([0.1, 0.0, 0.2], [1.0, -0.5, 0.3], [0.1, 0.1, 0.05], joint_types=kinds, dtype=torch.float64)
+    params = dh_from_robot(robot)
+    params["tool"] = params["tool"][:3, 3]
+    with pytest.raises(ValueError, match="revolute joints only, but nominal joint_types"):
+        DHCalibration(params)
+
+
+def test_fixed_frame_keys_may_be_any_integer_type():
+    import numpy as np
+
+    shift = torch.eye(4, dtype=torch.float64)
+    shift[:3, 3] = torch.tensor([0.0, 0.05, 0.02])
+    base = {"a": [0.1, 0.2], "alpha": [0.3, 0.0], "d": [0.0, 0.1]}
+    model = DHCalibration({**base, "fixed": {np.int64(0): shift}})
+    robot = from_dh(base["a"], base["alpha"], base["d"], fixed={0: shift}, dtype=torch.float64)
+    theta = sample_intra(20, 2, DELTA, dtype=torch.float64)
+    assert float((model.nominal_positions(theta) - robot.position(theta)).abs().max()) < 1e-12
+    with pytest.raises(ValueError, match="0-based DH rows"):
+        DHCalibration({**base, "fixed": {1.0: shift}})
