@@ -5,7 +5,7 @@ from .._deprecation import moved_names
 from .composed import ComposedKBM
 from .exploration import ExplorationSets, exploration_sets
 from .independent import part_targets
-from .info import ConcurrentFitInfo, IndependentFitInfo
+from .info import ConcurrentFitInfo, IndependentFitInfo, PositionFitInfo
 
 __all__ = [
     "ComposedKBM",
@@ -14,6 +14,7 @@ __all__ = [
     "part_targets",
     "IndependentFitInfo",
     "ConcurrentFitInfo",
+    "PositionFitInfo",
 ]
 
 # names that left the public API in the architecture step (issue 14): still importable, with a warning

@@ -13,6 +13,7 @@ same kinematics) exactly, for any learner: :meth:`ComposedKBM.normalise` moves i
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 
 import torch
@@ -20,6 +21,7 @@ from torch import nn
 
 from .. import basis
 from .._validation import as_tensor, check_finite, check_last_dim, check_model_dtype
+from ..exceptions import NotFittedError, UnderdeterminedWarning
 from ..kinematics import PoseKinematics, check_joint_limits
 from ..models import KBM
 from ..robots.coupling import check_kbm_representable
@@ -32,10 +34,14 @@ from ..transforms import (
     twist_jacobian,
 )
 from ._parts import build_part, evaluate, fit_constant, jacobian, part_slices, resolve_splits
-from .concurrent import _prefix_suffix, concurrent_fit, resolve_parts, resolve_shares
+from .concurrent import _prefix_suffix, concurrent_fit, concurrent_fit_positions, resolve_parts, resolve_shares
 from .exploration import ExplorationSets, exploration_sets
-from .independent import fit_parts
-from .info import ConcurrentFitInfo, IndependentFitInfo
+from .independent import fit_nominal, fit_parts
+from .info import ConcurrentFitInfo, IndependentFitInfo, PositionFitInfo
+from .positions import alternating_fit
+
+#: fit_positions warns where the projected training MSE exceeds the affine chain's loss by this factor
+_PROJECTION_GAP = 2.0
 
 
 class ComposedKBM(PoseKinematics, nn.Module):
@@ -63,7 +69,8 @@ class ComposedKBM(PoseKinematics, nn.Module):
         reference: buffer ``(dof,)``, the reference configuration theta~ (zeros until a fit).
         joint_limits: buffer ``(dof, 2)``.
         gauge_left, gauge_right: buffers ``(m, 4, 4)``.
-        fit_info_: :class:`IndependentFitInfo` or :class:`ConcurrentFitInfo` of the last fit.
+        fit_info_: :class:`IndependentFitInfo`, :class:`ConcurrentFitInfo` or :class:`PositionFitInfo`
+            of the last fit.
         trained: per part, whether this composite has fitted it (for learners without a fitted flag).
 
     Example:
@@ -115,7 +122,7 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
         self.register_buffer("gauge_left", eye.clone())
         self.register_buffer("gauge_right", eye)
-        self.fit_info_: IndependentFitInfo | ConcurrentFitInfo | None = None
+        self.fit_info_: IndependentFitInfo | ConcurrentFitInfo | PositionFitInfo | None = None
         # which parts this composite has fitted, for learners that do not report it themselves
         self.trained = [False] * m
 
@@ -156,13 +163,32 @@ class ComposedKBM(PoseKinematics, nn.Module):
     def _poses(self, theta: torch.Tensor, poses) -> torch.Tensor:
         poses = as_tensor(poses, name="poses", like=self.reference)
         if poses.ndim < 2 or poses.shape[-2:] not in ((4, 4), (3, 4)):
-            raise ValueError(f"expected poses of shape (..., 4, 4) (rigid transforms), got {tuple(poses.shape)}")
+            hint = (
+                "; for measured end-effector positions (..., 3) pass measured='positions'"
+                if poses.shape[-1:] == (3,)
+                else ""
+            )
+            raise ValueError(f"expected poses of shape (..., 4, 4) (rigid transforms), got {tuple(poses.shape)}{hint}")
         if poses.shape[:-2] != theta.shape[:-1]:
             raise ValueError(
                 f"theta and poses must have the same leading (sample) dimensions, got {tuple(theta.shape[:-1])} "
                 f"and {tuple(poses.shape[:-2])}"
             )
         return check_poses(poses)
+
+    def _positions(self, theta: torch.Tensor, positions) -> torch.Tensor:
+        positions = as_tensor(positions, name="positions", like=self.reference)
+        if positions.ndim < 1 or positions.shape[-1] != 3:
+            raise ValueError(
+                f"expected positions of shape (..., 3) (measured end-effector points), got {tuple(positions.shape)}"
+            )
+        if positions.shape[:-1] != theta.shape[:-1]:
+            raise ValueError(
+                f"theta and positions must have the same leading (sample) dimensions, got {tuple(theta.shape[:-1])} "
+                f"and {tuple(positions.shape[:-1])}"
+            )
+        check_finite(positions, "positions")
+        return positions
 
     # ----------------------------------------------------------------- composition
     def _effective(self, raw: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -379,43 +405,282 @@ class ComposedKBM(PoseKinematics, nn.Module):
         self.trained = [True] * self.n_parts
         return self
 
-    def partial_fit(self, theta, poses, *, lr: float = 1.0, ratio="auto", parts=None, chunk: int = 1) -> ComposedKBM:
+    def partial_fit(
+        self,
+        theta,
+        targets=None,
+        *,
+        lr: float = 1.0,
+        ratio="auto",
+        parts=None,
+        chunk: int = 1,
+        measured: str = "poses",
+        poses=None,
+    ) -> ComposedKBM:
         """Concurrent learning (thesis Alg. 16, corrected) from arbitrary samples, e.g. online.
 
         Unfitted learning parts start as the identity pose (:meth:`init_identity`). See
         :mod:`kbm_torch.decomposition.concurrent` for the targets and the error split.
 
+        With ``measured="positions"`` the samples are end-effector positions (motion capture, laser
+        trackers): the error is the position error of the composite's end point, and each learning
+        part takes the NLMS step on its share of it (the end point is linear in one part's raw
+        features when the others are fixed; :func:`~kbm_torch.decomposition.concurrent.concurrent_fit_positions`).
+        Positions do not observe the end effector's orientation: the last part's rotation keeps its start.
+
         Args:
             theta: ``(..., dof)`` joint angles; samples in row-major order of the leading dims.
-            poses: ``(..., 4, 4)`` measured end-effector poses (SE(3): checked).
+            targets: ``(..., 4, 4)`` measured end-effector poses (SE(3): checked), or with
+                ``measured="positions"`` ``(..., 3)`` measured end-effector positions.
             lr: step size of each part's ``partial_fit`` (KBM: NLMS nu in (0, 2)).
             ratio: how the error is split between the learning parts: ``"auto"`` (default: per sample in
                 proportion to each part's squared basis norm, the minimum-norm joint step, which stays
-                stable where fixed shares diverge; see :func:`~kbm_torch.decomposition.concurrent.sample_shares`),
+                stable where fixed shares diverge; see :func:`~kbm_torch.decomposition.concurrent.sample_shares`,
+                for positions :func:`~kbm_torch.decomposition.concurrent.position_shares`),
                 the thesis's learn ratio nu in (0, 1) when two parts learn (the first absorbs nu of the
                 error, the second 1 - nu), None (equal shares) or one share per learning part (sum 1).
             parts: indices of the parts that learn (None: all; ``parts=[-1]``: only the last one,
                 the tool-use case of ch. 5.4.2).
             chunk: samples per target computation (1: each sample sees the previous updates).
+            measured: ``"poses"`` (default) or ``"positions"``: what ``targets`` holds.
+            poses: deprecated keyword name of ``targets`` (a :class:`DeprecationWarning`).
 
         Returns:
             ``self``; :attr:`fit_info_` is a :class:`ConcurrentFitInfo` (errors before each update).
         """
+        if poses is not None:
+            if targets is not None:
+                raise TypeError("partial_fit got both targets and poses (its deprecated name): pass targets only")
+            warnings.warn(
+                "partial_fit(theta, poses=...) is deprecated: the argument is now targets "
+                "(partial_fit(theta, targets) or targets=...)",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            targets = poses
+        if targets is None:
+            raise TypeError("partial_fit needs targets: the measured poses (..., 4, 4) or positions (..., 3)")
+        if measured not in ("poses", "positions"):
+            raise ValueError(f"expected measured as 'poses' or 'positions' (what targets holds), got {measured!r}")
         theta = self._theta(theta)
-        poses = self._poses(theta, poses)
+        targets = self._poses(theta, targets) if measured == "poses" else self._positions(theta, targets)
         if not (isinstance(lr, (int, float)) and not isinstance(lr, bool) and lr > 0 and math.isfinite(lr)):
             raise ValueError(f"expected lr as a finite number > 0 (the sub-models' step size), got {lr!r}")
         if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
             raise ValueError(f"expected chunk as an int >= 1, got {chunk!r}")
         learning = resolve_parts(parts, self.n_parts)
         shares = resolve_shares(ratio, len(learning))
+        if measured == "positions":
+            self.fit_info_ = concurrent_fit_positions(
+                self,
+                theta.reshape(-1, self.dof),
+                targets.reshape(-1, 3),
+                lr=lr,
+                shares=shares,
+                parts=learning,
+                chunk=chunk,
+            )
+            return self
         self.fit_info_ = concurrent_fit(
             self,
             theta.reshape(-1, self.dof),
-            poses.reshape(-1, 4, 4),
+            targets.reshape(-1, 4, 4),
             lr=lr,
             shares=shares,
             parts=learning,
             chunk=chunk,
         )
+        return self
+
+    @torch.no_grad()
+    def init_from_robot(self, robot, reference=None) -> ComposedKBM:
+        """Start from a nominal model: every part reproduces its sub-chain of a robot's (nominal) kinematics.
+
+        The parts are those independent learning yields at ``reference`` (part 1
+        ``k(theta_1, theta~_rest)``, part ``i >= 2`` ``k(theta~)^-1 k(.., theta_i, ..)``), each fitted exactly
+        on its tensor grid (a KBM part; other learners: ``fit`` on the grid ``{-2pi/3, 0, 2pi/3}^d``), so
+        the composite equals the robot. The start :meth:`fit_positions` and position
+        :meth:`partial_fit` need (calibration: the nominal model, refined from measured positions).
+
+        Args:
+            robot: a :class:`~kbm_torch.robots.Robot` (its ``pose``) or a callable ``(n, dof) -> (n, 4, 4)``.
+            reference: ``(dof,)`` reference configuration theta~; default :attr:`reference` (zeros until a fit).
+
+        Returns:
+            ``self``, gauge reset, :attr:`reference` set, :attr:`fit_info_` None.
+        """
+        fk = getattr(robot, "pose", robot)
+        if not callable(fk):
+            raise TypeError(f"expected a Robot or a callable (n, dof) -> (n, 4, 4) poses, got {type(robot).__name__}")
+        robot_dof = getattr(robot, "dof", None)
+        if robot_dof is not None and robot_dof != self.dof:
+            raise ValueError(
+                f"this ComposedKBM has {self.dof} joints (splits {self.splits}) but the robot has {robot_dof}; "
+                f"build the model as ComposedKBM.for_robot(robot, ...)"
+            )
+        if hasattr(robot, "coupling") and all(isinstance(p, KBM) for p in self.parts):
+            check_kbm_representable(robot, joint_types=self.joint_types)
+        ref = self.reference.clone() if reference is None else self._theta(reference)
+        if ref.shape != (self.dof,):
+            raise ValueError(f"expected reference of shape ({self.dof},), got {tuple(ref.shape)}")
+        # a Robot runs in its own dtype and device (a float32 model from a float64 robot); the targets are cast
+        fit_nominal(self, fk, ref, dtype=getattr(robot, "dtype", None), device=getattr(robot, "device", None))
+        self.trained = [True] * self.n_parts
+        self.fit_info_ = None
+        return self
+
+    def fit_positions(
+        self,
+        theta,
+        positions,
+        *,
+        max_iter: int = 200,
+        tol: float = 1e-10,
+        ridge: float = 1e-10,
+        ridge_space: str = "trig",
+        parts=None,
+    ) -> ComposedKBM:
+        """Batch fit from measured end-effector positions by alternating least squares.
+
+        The algorithm (block coordinate descent, :mod:`kbm_torch.decomposition.positions`): with all
+        parts but part i fixed, the end point ``p = A(theta_<i) F_i(theta_i) b(theta_>i)`` is linear in
+        part i's control points, so each block step solves part i's linear least squares exactly,
+
+            ``C_i <- argmin_C (1/n) sum_s |x_s - p_s(C)|^2 + ridge |W (C - C_i)|_F^2``,
+
+        ridge-regularised towards the part's *current* coefficients (a proximal step; ``W`` maps the
+        control points to the coefficients the ridge acts on: the trigonometric ones for
+        ``ridge_space="trig"``, the control points themselves for ``"bezier"``). Sweeps cycle over
+        the learning parts, base first, until the relative decrease of the loss over a sweep is below ``tol``.
+        The loss is the mean squared end-point error of the *affine chain* (raw rotations, not projected
+        onto SO(3); equal to :meth:`position` wherever they are rotations).
+
+        Convergence: every block step is an exact minimisation whose objective at the current
+        coefficients equals the loss, and the stretch fix after each sweep leaves every end point (so
+        the loss) unchanged: the loss is monotonically non-increasing. That the *iterates* converge
+        (to a stationary point) is not proven here: the stretch fix is a jump along the loss's flat
+        valley, not a proximal step, so results on proximal alternating minimisation (Attouch, Bolte,
+        Redont & Soubeyran 2010) do not apply as such. Nothing guarantees the global minimum either:
+        start from a nominal model (:meth:`init_from_robot` with the nominal robot, or :meth:`fit_independent`).
+
+        Projection: the sweeps minimise the affine chain's loss, the model predicts with every part's
+        rotation projected onto SO(3). With noisy positions the raw rotations drift off SO(3) and the
+        projected error exceeds the loss (measured on a 6-joint arm, 1 mm noise: 4.7x without the final
+        step). A final step therefore refits the last part's translation features against the projected
+        chain (exact least squares in them, :func:`~kbm_torch.decomposition.positions.projected_translation_step`;
+        there 2.8x, held-out RMS 2.1 instead of 2.65 mm); :attr:`PositionFitInfo.projected_loss` reports
+        the result, and a ``UserWarning`` is issued where it still exceeds twice the loss. The final step
+        is skipped for an underdetermined fit (below): there it matched the training points 10x better
+        but doubled the held-out error (10-joint arm, (5, 5), 300 samples).
+
+        Orientation: positions do not observe the end effector's orientation; the fit does not calibrate
+        it (the last part's rotation features keep their start, other parts' rotations move only as far
+        as the positions require). Calibrate orientation from poses (:meth:`partial_fit`).
+
+        Singular directions: (1) the gauge ``E_i M, M^-1 E_{i+1}`` (any constant affine ``M``, eq. 5.15)
+        leaves every end point unchanged. A block step is not singular along it (the neighbour is
+        fixed), the proximal term keeps the sweeps from wandering along it, and after each sweep the
+        stretch of ``M`` is moved back (:func:`~kbm_torch.decomposition.positions.rigidify`), so the parts stay
+        rotations where the data allow it; the remaining rigid offset :meth:`normalise` removes.
+        (2) Directions the data do not see: the last part's rotation (positions do not observe the end
+        effector's orientation), or fewer samples than unknowns (``3 n < 12 * 3**d_i``: e.g. 300 samples
+        for parts of 5 joints, 243 x 12 unknowns each). The ridge keeps those at their start;
+        ``ridge=0`` takes the minimum-norm step, which does the same. Underdetermined fits match the
+        training positions but the parts are not determined between them (and not rotations there):
+        the held-out error can end *worse* than the start's; on a 10-joint arm split (5, 5), 300 samples
+        leave it at 1.3x the nominal model's.
+
+        Args:
+            theta: ``(..., dof)`` joint angles.
+            positions: ``(..., 3)`` measured end-effector positions (the units of the model).
+            max_iter: sweeps at most; reaching it warns (:class:`~kbm_torch.exceptions.ConvergenceWarning`).
+            tol: relative decrease of the loss per sweep at which it stops (>= 0).
+            ridge: penalty per sample on each step's change of the coefficients, >= 0.
+            ridge_space: what the ridge measures: ``"trig"`` (default; the coefficients of the features
+                ``kron_j (1, cos, sin)``, as in :meth:`~kbm_torch.KBM.fit` (its default), the better
+                extrapolator) or ``"bezier"`` (the control points).
+            parts: indices of the parts that learn (None: all); the others are kept.
+
+        Returns:
+            ``self``; :attr:`fit_info_` is a :class:`PositionFitInfo` (sweeps, loss history, status).
+
+        Warns:
+            UnderdeterminedWarning: fewer position equations (``3 n``) than a learning part's observable
+                unknowns.
+
+        Raises:
+            TypeError: a part is no 12-output :class:`~kbm_torch.KBM` (the step needs its basis rows).
+            NotFittedError: a part has no start (call :meth:`init_from_robot`, :meth:`fit_independent`
+                or :meth:`init_identity` first).
+        """
+        theta = self._theta(theta)
+        x = self._positions(theta, positions)
+        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+            raise ValueError(f"expected max_iter as an int >= 1 (sweeps over the parts), got {max_iter!r}")
+        for name, value in (("tol", tol), ("ridge", ridge)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (value >= 0 and math.isfinite(value))
+            ):
+                raise ValueError(f"expected {name} as a finite number >= 0, got {value!r}")
+        if ridge_space not in ("trig", "bezier"):
+            raise ValueError(f"expected ridge_space as 'trig' or 'bezier', got {ridge_space!r}")
+        learning = resolve_parts(parts, self.n_parts)
+        for i, part in enumerate(self.parts):
+            if not (isinstance(part, KBM) and part.out_features == 12):
+                raise TypeError(
+                    f"fit_positions needs KBM parts with 12 outputs (its steps are linear in their control points); "
+                    f"part {i} is a {type(part).__name__}: use partial_fit(theta, positions, measured='positions')"
+                )
+            if not bool(part.fitted):
+                raise NotFittedError(
+                    f"part {i} has no start: fit_positions refines a nominal model; call init_from_robot(robot), "
+                    "fit_independent(...) or init_identity() first"
+                )
+        flat, x = theta.reshape(-1, self.dof), x.reshape(-1, 3)
+        if flat.shape[0] == 0:
+            raise ValueError(
+                f"no samples: fit_positions needs at least one (theta, position) pair, got {tuple(theta.shape)}"
+            )
+        underdetermined = False
+        for i in learning:  # the last part's rotation is never observed: its translation's unknowns only
+            unknowns = (3 if i == self.n_parts - 1 else 12) * self.parts[i].n_parameters
+            if 3 * flat.shape[0] < unknowns:
+                underdetermined = True
+                warnings.warn(
+                    f"{flat.shape[0]} positions give {3 * flat.shape[0]} equations for part {i}'s {unknowns} "
+                    "observable unknowns: the ridge keeps its start where the data are silent, the training "
+                    "positions are matched but the part is not determined between them (the held-out error may "
+                    "end near or above the start's); measure more configurations",
+                    UnderdeterminedWarning,
+                    stacklevel=2,
+                )
+                break
+        info = alternating_fit(
+            self,
+            flat,
+            x,
+            parts=learning,
+            max_iter=max_iter,
+            tol=float(tol),
+            ridge=float(ridge),
+            ridge_space=ridge_space,
+            final_step=not underdetermined,  # there it fits the training points better, held-out ones worse
+        )
+        for i in learning:
+            self.trained[i] = True
+        with torch.no_grad():
+            info.position_error = (self.position(flat) - x).norm(dim=-1)
+        floor = (100 * torch.finfo(x.dtype).eps) ** 2 * max(float(x.pow(2).sum(-1).mean()), 1e-300)  # rounding
+        if info.projected_loss > _PROJECTION_GAP * info.loss + floor:
+            warnings.warn(
+                f"the fitted model's training MSE {info.projected_loss:.3g} (rotations projected onto SO(3), what "
+                f"position() predicts) is {info.projected_loss / max(info.loss, 1e-300):.3g}x the loss "
+                f"{info.loss:.3g} the sweeps minimised (raw rotations): the parts are far from rotations (noisy or "
+                "too few positions); raise ridge, measure more configurations, or check fit_info_.projected_loss",
+                UserWarning,
+                stacklevel=2,
+            )
+        self.fit_info_ = info
         return self

@@ -109,6 +109,28 @@ def sample_shares(learners, angles: list[torch.Tensor]) -> torch.Tensor:
     return w / w.sum(-1, keepdim=True)
 
 
+def prepare_learners(model, parts, like: torch.Tensor) -> list:
+    """The learning parts, checked for ``partial_fit``; unfitted learning parts start as the identity pose
+    (zeros would be a singular pose), an unfitted part that does not learn is an error."""
+    learners = [model.parts[i] for i in parts]
+    for i, learner in zip(parts, learners):
+        if not callable(getattr(learner, "partial_fit", None)):
+            raise TypeError(
+                f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online"
+            )
+    eye = identity_features(dtype=like.dtype, device=like.device)
+    for i, part in enumerate(model.parts):
+        fitted = is_fitted(part)
+        if not (model.trained[i] if fitted is None else fitted):
+            if i not in parts:
+                raise RuntimeError(
+                    f"part {i} is not fitted and does not learn here; fit the decomposition first or let it learn"
+                )
+            fit_constant(part, model.splits[i], eye)  # identity start: zeros would be a singular pose
+            model.trained[i] = True
+    return learners
+
+
 def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float, shares, parts, chunk: int):
     """Run Alg. 16 over validated samples; updates the parts of ``model`` in place.
 
@@ -123,22 +145,7 @@ def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float
     Returns:
         :class:`ConcurrentFitInfo`.
     """
-    learners = [model.parts[i] for i in parts]
-    for i, learner in zip(parts, learners):
-        if not callable(getattr(learner, "partial_fit", None)):
-            raise TypeError(
-                f"part {i} ({type(learner).__name__}) has no partial_fit(theta, x, lr=): it cannot learn online"
-            )
-    eye = identity_features(dtype=theta.dtype, device=theta.device)
-    for i, part in enumerate(model.parts):
-        fitted = is_fitted(part)
-        if not (model.trained[i] if fitted is None else fitted):
-            if i not in parts:
-                raise RuntimeError(
-                    f"part {i} is not fitted and does not learn here; fit the decomposition first or let it learn"
-                )
-            fit_constant(part, model.splits[i], eye)  # identity start: zeros would be a singular pose
-            model.trained[i] = True
+    learners = prepare_learners(model, parts, theta)
     pos_err, rot_err = [], []
     left, right = model.gauge_left, model.gauge_right
     inv_left, inv_right = inverse_se3(left), inverse_se3(right)
@@ -171,6 +178,85 @@ def concurrent_fit(model, theta: torch.Tensor, poses: torch.Tensor, *, lr: float
         float(lr),
         torch.cat(pos_err) if pos_err else empty,
         torch.cat(rot_err) if rot_err else empty,
+    )
+
+
+def position_shares(learners, angles: list[torch.Tensor], levers: list[torch.Tensor]) -> torch.Tensor:
+    """Per-sample shares ``s_i = w_i / sum_j w_j``, ``w_i = |phi_i|^2 |b_i|^2``, of the learning parts for
+    position targets, ``(c, k)``: the minimum-norm step of the stacked control points that removes the
+    linearised position error (part i's design rows ``phi_i (x) K_i`` have ``X_i X_i^T = w_i I``).
+
+    Args:
+        learners: the learning parts; angles: their ``(c, d_i)`` joint angles.
+        levers: their ``(c, 4)`` vectors ``b_i = R_i n_{i+1} .. n_m e_4`` (the rest of the chain).
+    """
+    norms = []
+    for learner, t, b in zip(learners, angles, levers):
+        rows = getattr(learner, "basis_rows", None)
+        phi2 = rows(t).pow(2).sum(-1) if callable(rows) else torch.ones_like(t[:, 0])
+        norms.append(phi2 * b.pow(2).sum(-1))
+    w = torch.stack(norms, dim=-1)  # (c, k)
+    return w / w.sum(-1, keepdim=True)
+
+
+def concurrent_fit_positions(
+    model, theta: torch.Tensor, positions: torch.Tensor, *, lr: float, shares, parts, chunk: int
+) -> ConcurrentFitInfo:
+    """Concurrent NLMS from end-effector positions; updates the parts of ``model`` in place.
+
+    For a sample with position error ``e = x - p`` and part i's chain factors ``A_i = n_1 .. n_{i-1} L_i``
+    and ``b_i = R_i n_{i+1} .. n_m e_4`` (:mod:`kbm_torch.decomposition.positions`), the end point is
+    ``A_i F_i b_i``, linear in part i's raw features ``f_i`` with ``dp = K_i df``, ``K_i = A_i[:3, :3] (x) b_i^T``.
+    The smallest feature change that removes ``e`` is ``K_i^+ e = (A_i[:3, :3]^T e) b_i^T / |b_i|^2`` (a rank-one
+    change of ``[R | p]``; ``A_i`` is rigid). Part i is trained towards ``f_i + s_i K_i^+ e`` with its
+    ``partial_fit`` (for a KBM the NLMS step of eq. 4.9, then exactly the minimum-norm change of its
+    control points, scaled by ``lr s_i``). The shares ``s_i`` sum to one; ``"auto"``:
+    :func:`position_shares`. Through the projection of the rotations onto SO(3) the rotational part of
+    the step is realised only in part, but it is a descent direction.
+
+    Args:
+        model: the ComposedKBM.
+        theta: ``(n, dof)``; positions: ``(n, 3)``.
+        lr, shares, parts, chunk: as for :func:`concurrent_fit`.
+
+    Returns:
+        :class:`ConcurrentFitInfo` with ``targets="positions"`` (its ``rotation_error`` is NaN).
+    """
+    learners = prepare_learners(model, parts, theta)
+    pos_err = []
+    left, right = model.gauge_left, model.gauge_right
+    for a in range(0, theta.shape[0], chunk):
+        t, x = theta[a : a + chunk], positions[a : a + chunk]
+        with torch.no_grad():
+            raw = [evaluate(p, t[:, sl]) for p, sl in zip(model.parts, model.slices)]  # each (c, 12)
+            eff = model._effective(raw)  # each (c, 4, 4)
+            prefix, suffix = _prefix_suffix(eff)
+            err = x - (prefix[-1] @ eff[-1])[:, :3, 3]  # (c, 3)
+            pos_err.append(err.norm(dim=-1))
+            steps, levers = [], []
+            for i in parts:
+                lin = (prefix[i] @ left[i])[:, :3, :3]  # (c, 3, 3), a rotation
+                lever = (right[i] @ suffix[i])[:, :, 3]  # (c, 4)
+                u = (lin.transpose(-1, -2) @ err[..., None])[..., 0]  # (c, 3)
+                step = torch.einsum("sr,sk->srk", u, lever).reshape(-1, 12) / lever.pow(2).sum(-1, keepdim=True)
+                steps.append(step)  # K_i^+ e, (c, 12)
+                levers.append(lever)
+            if shares == "auto":
+                cols = position_shares(learners, [t[:, model.slices[i]] for i in parts], levers).unbind(-1)
+                share_cols = [c[:, None] for c in cols]  # each (c, 1)
+            else:
+                share_cols = shares
+            targets = [raw[i] + share * step for i, share, step in zip(parts, share_cols, steps)]
+        for i, learner, target in zip(parts, learners, targets):
+            learner.partial_fit(t[:, model.slices[i]], target, lr=lr)
+    errors = torch.cat(pos_err) if pos_err else theta.new_zeros(0)
+    return ConcurrentFitInfo(
+        tuple(parts),
+        shares if shares == "auto" else tuple(shares),
+        float(lr),
+        errors,
+        torch.full_like(errors, float("nan")),
+        targets="positions",
     )
 
 

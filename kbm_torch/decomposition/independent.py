@@ -11,7 +11,7 @@ import torch
 
 from .._validation import as_tensor
 from ..transforms import features_to_pose, inverse_se3, pose_error, pose_to_features
-from ._parts import evaluate
+from ._parts import evaluate, grid
 from .exploration import ExplorationSets
 from .info import IndependentFitInfo
 
@@ -60,3 +60,47 @@ def fit_parts(model, sets: ExplorationSets, poses, fit_kwargs: dict) -> Independ
     model.reset_gauge()
     model.reference.copy_(ref)
     return IndependentFitInfo(sets.counts, ref.clone(), ref_pose, torch.stack(pos_err), torch.stack(rot_err))
+
+
+@torch.no_grad()
+def fit_nominal(model, fk, reference: torch.Tensor, *, dtype=None, device=None) -> None:
+    """Make every part reproduce the sub-kinematics of a nominal forward kinematics exactly (where the
+    parts can: a KBM part does for any serial chain), with the reference ``theta~`` of independent learning.
+
+    Part 1 gets ``k(theta_1, theta~_rest)``, part ``i >= 2`` ``k(theta~)^-1 k(.., theta_i, ..)``
+    (:mod:`kbm_torch.decomposition.exploration`), each by the part's ``init_from`` (a KBM: its tensor
+    grid, an exact interpolation) or, for other learners, ``fit`` on :func:`~._parts.grid`.
+
+    Args:
+        model: the ComposedKBM (parts refitted in place; gauge reset, reference set).
+        fk: ``(n, dof) -> (n, 4, 4)`` poses, e.g. ``robot.pose``.
+        reference: ``(dof,)`` validated reference configuration.
+        dtype, device: where ``fk`` is evaluated (a robot's own dtype and device; default the model's):
+            the joint angles are cast there and the targets, computed there, cast back to the model's.
+    """
+    like = model.reference
+    at = torch.empty(0, dtype=dtype or like.dtype, device=device or like.device)  # where fk runs
+
+    def measure(theta: torch.Tensor) -> torch.Tensor:
+        poses = fk(theta.to(at))
+        if not isinstance(poses, torch.Tensor) or poses.shape != (theta.shape[0], 4, 4):
+            got = tuple(poses.shape) if isinstance(poses, torch.Tensor) else type(poses).__name__
+            raise ValueError(f"the nominal forward kinematics must return poses ({theta.shape[0]}, 4, 4), got {got}")
+        return as_tensor(poses.to(at), name="poses", like=at)
+
+    inv_ref = inverse_se3(measure(reference[None])[0])
+    for i, (part, sl, d) in enumerate(zip(model.parts, model.slices, model.splits)):
+
+        def target(angles: torch.Tensor, i=i, sl=sl) -> torch.Tensor:
+            theta = reference.expand(angles.shape[0], model.dof).clone()
+            theta[:, sl] = angles.to(like)
+            poses = measure(theta)
+            return pose_to_features(poses if i == 0 else inv_ref @ poses).to(like)
+
+        if callable(getattr(part, "init_from", None)):
+            part.init_from(target)
+        else:
+            angles = grid(d, dtype=like.dtype, device=like.device)
+            part.fit(angles, target(angles))
+    model.reset_gauge()
+    model.reference.copy_(reference)
