@@ -169,7 +169,9 @@ class BayesMixin(_ModuleBase):
         if not all(bool((v > 0).all()) for v in positive) or not bool((state_dict[prefix + "noise_std"] >= 0).all()):
             raise ValueError("corrupt checkpoint: kernel_ratio / kernel_scale must be > 0 and noise_std >= 0")
         if not bool(torch.equal(chol, chol.tril())) or not bool((chol.diagonal(dim1=-2, dim2=-1) > 0).all()):
-            raise ValueError("corrupt checkpoint: kernel_chol is not a lower-triangular factor with a positive diagonal")
+            raise ValueError(
+                "corrupt checkpoint: kernel_chol is not a lower-triangular factor with a positive diagonal"
+            )
         dev = self.control_points.device
         for name, shape in shapes.items():  # float64 as fitted (see models._kbm_kernel), noise in the model's dtype
             dt = self.control_points.dtype if name == "noise_std" else torch.float64

@@ -7,9 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from ._kbm_kernel import KERNEL_BUFFERS
-
 from .. import basis
+from ._kbm_kernel import KERNEL_BUFFERS
 
 if TYPE_CHECKING:
     from .kbm import KBM

@@ -67,7 +67,11 @@ def prior_function(prior: Any, dof: int, out_features: int) -> PriorFunction:
     own = getattr(prior, "dtype", None)
     own = own if isinstance(own, torch.dtype) and not isinstance(prior, torch.nn.Module) else None
     where = getattr(prior, "device", None)
-    where = torch.device(where) if isinstance(where, (str, torch.device)) and not isinstance(prior, torch.nn.Module) else None
+    where = (
+        torch.device(where)
+        if isinstance(where, (str, torch.device)) and not isinstance(prior, torch.nn.Module)
+        else None
+    )
 
     def checked(theta: torch.Tensor) -> torch.Tensor:
         x = fn(theta.to(dtype=own or theta.dtype, device=where or theta.device))

@@ -151,7 +151,9 @@ def test_defaults_are_filled_per_route():
 
 
 def test_not_applicable_names_every_route_of_an_option():
-    with pytest.raises(ValueError, match="max_iter applies to method='symmetry', a robust loss .* and method='bayes' only"):
+    with pytest.raises(
+        ValueError, match="max_iter applies to method='symmetry', a robust loss .* and method='bayes' only"
+    ):
         check_fit_options("pls", max_iter=5)
     with pytest.raises(ValueError, match="^symmetry_weight applies to method='symmetry' only$"):
         check_fit_options("lstsq", symmetry_weight=0.5)
