@@ -436,3 +436,48 @@ def perturbed(nominal: dict, length_std: float, angle_std: float, *, generator=N
         std = length_std if k in ("a", "d") else angle_std
         out[k] = v + std * torch.randn(v.shape, generator=generator, dtype=torch.float64)
     return out
+
+
+class OffsetCalibration(DHCalibration):
+    """Joint-offset calibration: only the joint zeros ``offset (dof,)`` are identified (with the base and
+    the tool point where asked), the DH lengths and twists stay nominal; registry-free, the options of
+    :class:`DHCalibration`.
+
+    The first calibration a robot usually gets (encoder zeros): ``dof`` unknowns (``+ 6`` with
+    ``fit_base``, ``+ 3`` with ``fit_tool``) instead of ``4 dof``, so it needs fewer measurements but
+    leaves the length and twist errors in the model. The parameter vector is ``offset (dof)``, then
+    the base correction and the tool point as in :class:`DHCalibration`; ``parameters_`` holds the full
+    DH set (nominal ``a, alpha, d``).
+
+    Example:
+        >>> import torch
+        >>> from kbm_torch.baselines.calibration import OffsetCalibration
+        >>> from kbm_torch.robots import from_dh
+        >>> arm = from_dh([0.3, 0.2], [0.0, 0.0], [0.0, 0.0], [0.01, -0.02], dtype=torch.float64)
+        >>> theta = torch.rand(20, 2, dtype=torch.float64)
+        >>> model = OffsetCalibration({"a": [0.3, 0.2], "alpha": [0.0, 0.0], "d": [0.0, 0.0]}).fit(theta, arm.position(theta))
+        >>> [round(v, 6) for v in model.parameters_["offset"].tolist()]
+        [0.01, -0.02]
+    """
+
+    name = "offset_calibration"
+
+    def parameter_names(self) -> list[str]:
+        return super().parameter_names()[3 * self.dof :]
+
+    def _full(self, p: torch.Tensor) -> torch.Tensor:
+        """The :class:`DHCalibration` vector of ``p``: nominal ``a, alpha, d`` before it."""
+        fixed = [self.nominal_[k].to(p) for k in ("a", "alpha", "d")]
+        return torch.cat((*fixed, p))
+
+    def _initial_vector(self) -> torch.Tensor:
+        return super()._initial_vector()[3 * self.dof :]
+
+    def _unpack(self, p: torch.Tensor) -> dict:
+        if p.numel() == len(self.parameter_names()):
+            p = self._full(p)
+        return super()._unpack(p)
+
+    def positions_and_jacobian(self, theta: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pos, jac = super().positions_and_jacobian(theta, self._full(p))
+        return pos, jac[..., 3 * self.dof :]
