@@ -1,13 +1,15 @@
-"""Loaders and the train/test protocol for real robot inverse-dynamics data (``tau = f(q, qd, qdd)``).
+"""Loaders and the train/test protocol for real robot inverse-dynamics data (``tau = f(q, qd, qdd)``),
+and the laser-tracker poses of an industrial arm for kinematic identification (:func:`load_laser_tracker`).
 
 The data are not shipped: pass the directory that holds each set's folder (in this repository's CI
-``../shared/data/external``); ``datasets/README.md`` says where each file comes from. Every loader
-returns a float64 :class:`DynamicsData`. scipy (for the .mat files) is imported only when a file is read.
+``../shared/data/external``); ``datasets/README.md`` says where each file comes from. Every
+dynamics loader returns a float64 :class:`DynamicsData`. scipy (for the .mat files) is imported only when a file is read.
 """
 
 from ._files import DataIntegrityWarning
 from ._types import DynamicsData
 from .differencing import central_difference, estimate_dt
+from .laser_tracker import LaserTrackerData, find_sweeps, load_laser_tracker, sweep_axes
 from .polydoros import load_baxter, load_kuka
 from .protocol import block_split, contiguous_split, nmse, trajectory_split
 from .sarcos import load_sarcos
@@ -30,4 +32,8 @@ __all__ = [
     "block_split",
     "trajectory_split",
     "nmse",
+    "LaserTrackerData",
+    "load_laser_tracker",
+    "find_sweeps",
+    "sweep_axes",
 ]
