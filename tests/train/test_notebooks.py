@@ -182,12 +182,43 @@ def check_reaching(scope, out):
     assert "notebook ran in" in out
 
 
+def check_calibration(scope, out):
+    text = " ".join(_markdown("05_calibration.ipynb").split())
+    assert scope["n"] == 36 and scope["raw"].shape == (36, 9)  # the CSV round trip: degrees and mm, 9 columns
+    assert torch.allclose(scope["theta"], scope["d"].theta, atol=1e-6)  # CSV rounding: 1e-4 deg
+    assert torch.allclose(scope["measured"], scope["d"].targets[:, 0], atol=1e-7)
+    # 3. registration
+    assert "RMS below 1 mm" in text and scope["nominal_rms_mm"] < 1
+    assert "more than a hundred times larger" in text and scope["uncoupled_rms_mm"] > 100 * scope["nominal_rms_mm"]
+    assert scope["info"].route == "kernel"
+    # 5. held-out errors
+    mean, std = scope["mean_mm"], scope["std_mm"]
+    assert "less than 60 % of the nominal's mean error" in text
+    assert mean["6-fold", "KBM, nominal prior"] < 0.6 * mean["6-fold", "nominal"]
+    assert "to within a factor of 2" in text
+    assert 0.5 < std["6-fold"] / mean["6-fold", "KBM, nominal prior"] < 2
+    assert "misses the unseen joint's sweep by more than 100 mm on average" in text
+    assert mean["leave one sweep out", "KBM, no prior"] > 100
+    assert "stays within 10 % of the nominal's error or better" in text
+    assert mean["leave one sweep out", "KBM, nominal prior"] <= 1.1 * mean["leave one sweep out", "nominal"]
+    assert len(scope["results"]["6-fold"][1]) == 36 == len(scope["results"]["leave one sweep out"][1])
+    assert torch.equal(scope["sweep"], scope["d"].sweep)  # the CSV's sweeps are the loader's six
+    assert "notebook ran in" in out
+
+
 CHECKS = {
     "tour.ipynb": (check_tour, ()),
     "01_kbm_vs_mlp.ipynb": (check_kbm_vs_mlp, ("matplotlib",)),
     "02_lightning_training.ipynb": (check_lightning_training, ("lightning",)),
     "03_dynamics.ipynb": (check_dynamics, ("matplotlib",)),
     "04_reaching.ipynb": (check_reaching, ("matplotlib",)),
+    "05_calibration.ipynb": (check_calibration, ("matplotlib",)),
+}
+# notebooks that read real data from shared/data/external beside the checkout: skipped where it is missing
+NEEDS_DATA = {
+    "05_calibration.ipynb": os.path.join(
+        os.path.dirname(ROOT), "shared", "data", "external", "laser_tracker_boby_klimchik"
+    ),
 }
 
 
@@ -207,6 +238,9 @@ def test_notebook_runs(path, capsys):
     for module in needs:
         if importlib.util.find_spec(module) is None:
             pytest.skip(f"{os.path.basename(path)} needs {module}")
+    data = NEEDS_DATA.get(os.path.basename(path))
+    if data is not None and not os.path.isdir(data):
+        pytest.skip(f"{os.path.basename(path)} needs the data in {data}")
     with open(path) as f:
         cells = EXECUTE.code_cells(json.load(f))
     scope: dict = {}
