@@ -58,6 +58,7 @@ nav:
       - Inverse kinematics: ik.md
       - Decomposition: decomposition.md
       - Bayesian KBM: bayesian.md
+      - Calibration from few measurements: calibration.md
       - Dynamics: dynamics.md
       - Lightning: lightning.md
       - GPUs, compile, export: export.md
@@ -69,6 +70,7 @@ nav:
       - Lightning training: notebooks/02_lightning_training.ipynb
       - Dynamics: notebooks/03_dynamics.ipynb
       - Reaching while learning: notebooks/04_reaching.ipynb
+      - Calibration from your own CSV: notebooks/05_calibration.ipynb
   - API reference:
       - kbm_torch: api/index.md
       - basis: api/basis.md
