@@ -230,26 +230,29 @@ def optimise_evidence(
     max_iter: int = 40,
     tolerance: float = 1e-2,
     min_noise: float = 1e-9,
+    two_starts: bool = False,
     stacklevel: int = 2,
 ) -> tuple[BayesHyper, BayesInfo]:
     """Choose the hyperparameters by maximising the total log evidence (L-BFGS on log-parameters).
 
-    Without ``init`` two starts are optimised, :func:`initial_hyper` (signal, small noise) and
-    :func:`noise_start` (mostly noise), and the one of larger evidence is kept: the evidence of the
-    residual of a good prior has both basins, and the first start alone can stop in an overfitting
-    one (noise 10x too small). The function-space route
-    (:func:`kbm_torch.solvers.kernel_bayes.optimise_evidence`) does the same, so both routes reach
-    the same optimum.
+    From :func:`initial_hyper` (signal, small noise); with ``two_starts`` also from :func:`noise_start`
+    (mostly noise), keeping the one of larger evidence. The function-space route
+    (:func:`kbm_torch.solvers.kernel_bayes.optimise_evidence`, fewer samples than parameters) always
+    takes both: there the residual of a good prior can leave the first start in an overfitting basin
+    (noise 10x too small, seen on a DH-calibrated Panda with 300 samples). Here, with at least as many
+    samples as parameters, each evaluation costs ``O(P^3)`` and one start is the default.
 
     Args:
         stats: statistics of the trigonometric features (float64 advised).
         dof: number of joints.
-        init: the one starting point (default: the two above).
+        init: the one starting point (default :func:`initial_hyper`, and :func:`noise_start` with
+            ``two_starts``).
         max_iter: cap on L-BFGS iterations.
         tolerance: stop when the negative log evidence changes by less than this (nats): differences
             of a few hundredths of a nat do not matter for the posterior.
         min_noise: absolute lower bound of the noise standard deviation; the bound used is the larger
             of this and 1e-6 times the RMS of each output (keeps noiseless data well posed).
+        two_starts: also optimise from :func:`noise_start` and keep the better optimum.
 
     The objective is evaluated from a reference at the noise floor (:class:`EvidenceReference`):
     the plain formula's rounding noise exceeds ``tolerance`` for nearly noiseless data, which
@@ -260,7 +263,10 @@ def optimise_evidence(
         :class:`~kbm_torch.exceptions.ConvergenceWarning` when L-BFGS stopped at ``max_iter`` or at
         its evaluation limit, or a step failed).
     """
-    starts = [init] if init is not None else [initial_hyper(stats, dof), noise_start(stats, dof)]
+    if init is not None:
+        starts = [init]
+    else:
+        starts = [initial_hyper(stats, dof)] + ([noise_start(stats, dof)] if two_starts else [])
     runs = [_optimise_from(stats, start, max_iter, tolerance, min_noise) for start in starts]
     hyper, info, stopped = max(runs, key=lambda r: float(r[1].log_evidence.sum()))
     if stopped:

@@ -51,3 +51,28 @@ def test_quick_results_order_the_methods_as_physics_says(record):
     # the robust handling: the outliers were rejected by every row
     for rows in (geo, ela):
         assert all(r["outliers_kept"] == 0 for r in rows.values())
+
+
+def test_a_residual_on_the_dh_calibration_does_not_overfit():
+    """The residual of a good geometric calibration is mostly noise: the evidence of the kernel route
+    has an overfitting basin next to the right one (noise 10x too small; 1.21 mm against the DH
+    calibration's 0.17 mm with one start), which the second start of the optimisation avoids."""
+    import torch
+
+    from kbm_torch import KBM
+
+    bench = load_benchmark("bench_calibration")
+    cfg = bench.settings(True)
+    nominal, dh = bench.nominal_robot("panda")
+    real = bench.real_robot(nominal, dh, "geometric", cfg, 0)
+    q = real.sample(300)
+    x = real.measure(q)
+    fits = bench.fit_rows(nominal, dh, q, x, ["dh_calibration"], lambda *a: None)
+    dh_predict, keep = fits["dh_calibration"]["predict"], fits["dh_calibration"]["inliers"]
+    test = real.sample(300)
+    truth = real.true_position(test)
+    dh_error = bench.error_mm(dh_predict, test, truth)["mean_mm"]
+    model = KBM(7, 3, dtype=torch.float64).fit(q[keep], x[keep], method="bayes", prior_mean=dh_predict)
+    assert model.fit_info_.route == "kernel"
+    assert bench.error_mm(model.predict, test, truth)["mean_mm"] < 1.05 * dh_error
+    assert float(model.fit_info_.hyper.noise.min()) > 2e-4  # the simulated noise is 5e-4 per axis
