@@ -29,12 +29,15 @@ What is measured (float64, seeded, :class:`kbm_torch.calibration.RealRobot`):
   ``dh_kbm`` (the same with the DH calibration's prediction as prior), ``dh_kbm_order2``
   (``KernelKBM(order=2, prior=DH calibration)``), ``composed_positions`` (a two-part ``ComposedKBM``
   started from the registered nominal, ``init_from_robot``, and refined by ``fit_positions``:
-  alternating least squares, at most 20 sweeps, the time budget of this row).
+  alternating least squares, at most 20 sweeps, the time budget of this row; its ridge towards the
+  start chosen from {1e-4, ..., 1} on a hold-out fifth of the training measurements, then
+  refitted on all of them: the default 1e-10 is the minimum-change step, far too weak for a few
+  hundred measurements of 2 x 3**5 x 12 unknowns).
 - outliers, for every row: the registration is Tukey-robust (noise scale from the median residual);
   samples it gives zero weight are left out of the calibrations, whose fit is then repeated on the
   samples within 5 sigma of the calibrated model (sigma from the chi-3 median of the residuals)
-  until that set stops changing; the KBM rows learn from the inliers of the model their prior
-  comes from (the registration's for ``kbm_nominal``, the DH calibration's otherwise).
+  until that set stops changing; the KBM rows learn from the registration's inliers (the residual
+  rows too: the poses a DH model without elasticity fits worst are their signal, not outliers).
 - targets (issue 16): geometric: the KBM routes within 1.2x of the DH calibration's held-out error;
   elastic: the order-2 residual >= 2x better than the DH calibration at 300 samples; the 10-joint,
   300-sample kernel Bayes fit (with evidence) in < 10 s.
@@ -73,6 +76,7 @@ ELASTIC_GAIN = 2.0  # DH calibration / KBM route, with elasticity, at CHECK_N sa
 CHECK_N = 300
 TIMING_LIMIT_S = 10.0
 COMPOSED_SWEEPS = 20  # alternating least-squares sweeps of the decomposed row (its time budget)
+COMPOSED_RIDGES = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)  # ridge of fit_positions, chosen on a hold-out fifth
 ROWS = (
     "nominal_registered",
     "offset_calibration",
@@ -198,7 +202,6 @@ def fit_rows(nominal, dh: dict, q: torch.Tensor, x: torch.Tensor, rows: list[str
     tool_point = tool_m[:3, :3] @ reg.marker + tool_m[:3, 3]
     calib_opts = dict(base=base0, tool=tool_point, fit_base=True, fit_tool=True, max_nfev=400)
     dh_model = None
-    dh_keep = reg_keep
     for name, cls in (("offset_calibration", OffsetCalibration), ("dh_calibration", DHCalibration)):
         if name not in rows and not (name == "dh_calibration" and any(r.startswith("dh_kbm") for r in rows)):
             continue
@@ -207,7 +210,7 @@ def fit_rows(nominal, dh: dict, q: torch.Tensor, x: torch.Tensor, rows: list[str
         secs = time.perf_counter() - t0
         out[name] = dict(predict=model.predict, fit_s=secs, inliers=keep, nfev=int(model.params_["nfev"]))
         if name == "dh_calibration":
-            dh_model, dh_keep = model, keep
+            dh_model = model
 
     def kbm_fit(prior, keep):
         m = KBM(dof, 3, dtype=F64).fit(q[keep], x[keep], method="bayes", prior_mean=prior)
@@ -216,12 +219,14 @@ def fit_rows(nominal, dh: dict, q: torch.Tensor, x: torch.Tensor, rows: list[str
     kernel_kbm = _kernel_kbm()
     builders = {
         "kbm_nominal": (lambda: kbm_fit(registered, reg_keep), reg_keep),
-        "dh_kbm": (lambda: kbm_fit(dh_model.predict, dh_keep), dh_keep),
+        # the residual rows learn from the registration's inliers: the poses the DH model fits worst
+        # (5-sigma outliers of a model without elasticity) are the residual's signal, not outliers
+        "dh_kbm": (lambda: kbm_fit(dh_model.predict, reg_keep), reg_keep),
         "dh_kbm_order2": (
             lambda: kernel_kbm(dof, 3, order=2, prior=dh_model.predict, dtype=F64).fit(
-                q[dh_keep], x[dh_keep], method="bayes"
+                q[reg_keep], x[reg_keep], method="bayes"
             ),
-            dh_keep,
+            reg_keep,
         ),
     }
     for name, (build, keep) in builders.items():
@@ -270,19 +275,33 @@ def _fit_composed(composed, nominal, reg, q, x, keep) -> dict:
         return reg.base @ nominal.pose(th) @ marker
 
     t0 = time.perf_counter()
-    try:
-        dof = nominal.dof
-        split = (dof - dof // 2, dof // 2)
+    qk, xk = q[keep], x[keep]
+    dof = nominal.dof
+    split = (dof - dof // 2, dof // 2)
+
+    def fit(ridge, qf, xf):
         model = composed(dof, split, dtype=F64).init_from_robot(registered_pose)
+        model.fit_positions(qf, xf, max_iter=COMPOSED_SWEEPS, ridge=ridge)
+        return model
+
+    try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            model.fit_positions(q[keep], x[keep], max_iter=COMPOSED_SWEEPS)
+            n_val = max(1, qk.shape[0] // 5)  # the last fifth (the poses are drawn independently)
+            scores = {}
+            for ridge in COMPOSED_RIDGES:
+                m = fit(ridge, qk[:-n_val], xk[:-n_val])
+                with torch.no_grad():
+                    scores[ridge] = float((m.position(qk[-n_val:]) - xk[-n_val:]).norm(dim=-1).mean())
+            ridge = min(scores, key=scores.__getitem__)
+            model = fit(ridge, qk, xk)
     except Exception as err:  # noqa: BLE001 - a failed row is recorded, not fatal
         return dict(error=f"{type(err).__name__}: {err}")
     return dict(
         predict=model.position,
         fit_s=time.perf_counter() - t0,
         inliers=keep,
+        ridge=ridge,
         warnings=[f"{type(w.message).__name__}: {w.message}" for w in caught],
     )
 
@@ -341,7 +360,7 @@ def run(cfg: dict, seed: int, log) -> dict:
                         outliers_kept=int((f["inliers"] & bad).sum()),
                         inliers_dropped=int((~f["inliers"] & ~bad).sum()),
                     )
-                    for extra in ("nfev", "log_evidence", "warnings"):
+                    for extra in ("nfev", "log_evidence", "warnings", "ridge"):
                         if extra in f:
                             r[extra] = f[extra]
                     per[name] = r

@@ -21,7 +21,13 @@ splits are reported:
   are in training; at J4 and J6 = +-360 deg two poses are the same configuration.
 - ``kfold6``: 6 folds of every 6th pose (each fold holds one pose of every sweep out).
 - ``loso``: leave one sweep out (6 folds): the held-out sweep's joint never moves in training (J1 sweep
-  out: all training poses have J1 = 47 deg), an extrapolation that only a model with a nominal can do.
+  out: all training poses have J1 = 47 deg; for the J3 sweep, J3 also moves in the J2 sweep, J3 = -J2,
+  but the elbow's DH angle -(q2 + q3) does not), an extrapolation that only a model with a nominal can do.
+- Twins: at J5 = 0 the J4 and J6 axes are collinear, so the J4 sweep (poses 18-23) and the J6 sweep
+  (30-35) reach the same marker positions to 0.1-1.2 mm, and poses 18 / 23 / 30 / 35 are one
+  configuration; a held-out pose of one of these sweeps has a physical twin in training in every
+  split (leave one pose out, 6-fold, and leave one sweep out for J4 or J6): their errors are the
+  lowest of every learner.
 
 Nominal model: the FANUC R-2000iC/165F's catalogue dimensions (J1-J2 offset 312 mm, upper arm 1075 mm,
 J3 offset 225 mm, forearm 1280 mm, J5 to flange 215 mm) as a standard DH chain in FANUC's world frame
@@ -30,7 +36,8 @@ against the horizontal). The data hold no nominal model: the robot was identifie
 scripts (which read the controller's poses in FANUC's W, P, R convention), from the coupling (the
 J2 sweep with J3 = -J2 is a rigid rotation about the J2 axis) and from the sweep axes measured here
 (their distances reproduce 312 / 1075 / 225 / 1280 mm to about 1 mm; recorded under
-``identification``). The joint directions were read off the sweep axes' measured directions. The
+``identification``). The joint directions were read off the sweep axes' measured directions (on all 36
+poses, held-out ones included: a small modelling leak into the nominal, which only fixes signs). The
 registration (tracker frame and marker offset, :func:`kbm_torch.calibration.register`) is fitted on
 the training poses of each fold.
 
@@ -371,9 +378,12 @@ def markdown(record: dict) -> str:
         "",
         "Splits: leave one pose out (36 folds; at J4 and J6 = +-360 deg two poses are one configuration); 6-fold, "
         "every 6th pose (each fold holds one pose of every sweep out); leave one sweep out (6 folds: the held-out "
-        "sweep's joint never moves in training). Nominal: the FANUC R-2000iC/165F catalogue dimensions as standard "
-        "DH with FANUC's elbow coupling (`nominal_dh` in the JSON), registered (tracker frame + marker) on each "
-        "fold's training poses; the data hold no nominal model (see Which robot).",
+        "sweep's joint never moves in training; for J3, the elbow's DH angle -(q2 + q3) does not). Twins: at J5 = 0 "
+        "the J4 and J6 axes are collinear, so the J4 sweep (poses 18-23) and the J6 sweep (30-35) reach the same "
+        "marker positions to 0.1-1.2 mm: a held-out pose of either has a twin in training in every split. Nominal: "
+        "the FANUC R-2000iC/165F catalogue dimensions as standard DH with FANUC's elbow coupling (`nominal_dh` in "
+        "the JSON; joint signs read off the sweep axes of all 36 poses), registered (tracker frame + marker) on "
+        "each fold's training poses; the data hold no nominal model (see Which robot).",
         "",
         "| learner | " + " | ".join(f"{SCHEME_LABELS[s]}: mean / max (mm)" for s in schemes) + " |",
         "| --- | " + " | ".join("---" for _ in schemes) + " |",
@@ -429,7 +439,7 @@ def markdown(record: dict) -> str:
             warned[w] = warned.get(w, 0) + count
     lines += ["", "Warnings during the fits: " + ("; ".join(f"{w} (x{n})" for w, n in warned.items()) or "none") + "."]
     lines += ["", "## Targets", ""]
-    lines += [f"- **{'PASS' if c['ok'] else 'MISS'}** {c['target']}: {c['measured']}" for c in record["checks"]]
+    lines += [f"- **{'OK' if c['ok'] else 'MISS'}** {c['target']}: {c['measured']}" for c in record["checks"]]
     return "\n".join(lines) + "\n"
 
 

@@ -66,6 +66,11 @@ def dh_description(dh) -> dict:
     if isinstance(dh, Robot):
         if dh.dh is None:
             raise ValueError("this Robot has no DH description (robot.dh is None): pass a dict with a, alpha, d")
+        if getattr(dh, "dh_fixed", None) or getattr(dh, "is_coupled", False):
+            raise ValueError(
+                "the simulator's DH chain has no fixed intermediate frames and no coupled joints, and this robot "
+                "has them: simulate an uncoupled robot without fixed frames (or one built by dh_from_robot)"
+            )
         dh = {**dh.dh, "convention": dh.dh_convention, "base": dh.dh_base, "tool": dh.dh_tool}
     if not isinstance(dh, dict):
         raise TypeError(f"expected the DH description as a dict (a, alpha, d, ...) or a from_dh Robot, got {type(dh)}")
@@ -261,6 +266,10 @@ class RealRobot:
             raise ValueError("compliance_shape scales a tool_deflection target: pass tool_deflection too")
         if compliance is not None:
             self.compliance = self._compliance_vector(compliance, "compliance")
+            if bool((self.compliance != 0).any()):
+                self.gravity_torque(
+                    self.sample(1, generator=torch.Generator().manual_seed(0))
+                )  # a robot without inertias (or no Pinocchio) fails here, not later
         elif tool_deflection is not None:
             target = _check_std(tool_deflection, "tool_deflection")
             if target > 0:

@@ -117,6 +117,23 @@ class LaserTrackerData:
         return f"LaserTrackerData(n={self.n}, dof={self.dof}, sweeps={self.n_sweeps}, source={self.source!r})"
 
 
+def _check_units(path, pairs, joints_deg) -> None:
+    """Refuse a whole file in other units, which the relative checks pass: targets on one end
+    effector are centimetres to metres apart (in this set ~244, 245 and 349 mm), and the sweeps turn
+    joints by tens of degrees."""
+    got = np.asarray(pairs, dtype=float).ravel()
+    if not bool(((got > 10.0) & (got < 1e4)).all()):
+        raise ValueError(
+            f"{path}: the median target pair distances are {np.round(got, 4).tolist()} in file units, expected "
+            "millimetres (10 mm to 10 m; this set's are about 244, 245 and 349 mm): the target columns are not in mm"
+        )
+    if float(np.abs(joints_deg).max()) < 7.0:  # radians stay within 2 pi (J4, J6 turn +-360 deg here)
+        raise ValueError(
+            f"{path}: the joint columns stay within +-{float(np.abs(joints_deg).max()):.3g}, expected degrees (the "
+            "sweeps turn joints by tens of degrees): the joint columns look like radians"
+        )
+
+
 def load_laser_tracker(
     root, *, verify_checksum: bool = True, pair_tolerance: float = 0.5e-3, dtype: torch.dtype = torch.float64
 ) -> LaserTrackerData:
@@ -161,6 +178,7 @@ def load_laser_tracker(
     table = _read_table(path)
     mm = torch.from_numpy(table[:, _TARGETS]).reshape(-1, 3, 3)  # (n, 3, 3) [mm]
     pairs, spread = _check_pair_distances(path, mm, pair_tolerance * 1e3)
+    _check_units(path, pairs, table[:, _JOINTS])
     theta = torch.from_numpy(np.radians(table[:, _JOINTS]))  # (n, 6)
     sweep, direction = find_sweeps(theta)
     return LaserTrackerData(

@@ -204,3 +204,23 @@ def test_find_sweeps_reference_loop_and_edge_cases():
     assert find_sweeps(repeated)[0].tolist() == [0, 0, 0, 1, 1, 1]
     with pytest.raises(ValueError, match=r"shape \(n, dof\)"):
         find_sweeps(torch.zeros(5, dtype=torch.float64))
+
+
+def test_a_whole_file_in_other_units_is_refused(tmp_path):
+    """Metres for the targets or radians for the joints pass the relative checks: refused by magnitude."""
+    if not (EXTERNAL / FOLDER / FILENAME).is_file():
+        pytest.skip("the laser-tracker data is not beside the checkout")
+    src = np.loadtxt(EXTERNAL / FOLDER / FILENAME)
+    for name, table in (("metres", _scaled(src, targets=1e-3)), ("radians", _scaled(src, joints=np.pi / 180))):
+        folder = tmp_path / name / FOLDER
+        folder.mkdir(parents=True)
+        np.savetxt(folder / FILENAME, table)
+        with pytest.raises(ValueError, match="not in mm" if name == "metres" else "look like radians"):
+            load_laser_tracker(tmp_path / name, verify_checksum=False)
+
+
+def _scaled(table, *, targets=1.0, joints=1.0):
+    out = table.copy()
+    out[:, :9] *= targets
+    out[:, 15:21] *= joints
+    return out
