@@ -14,15 +14,18 @@ scale ``s_o`` and noise ``noise_o``.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from ..basis.tensor import tensor_product_rows
-from ..exceptions import ConvergenceWarning, FitStatus
+from ..exceptions import FitStatus
+from .evidence_lbfgs import minimise, warn_stopped
 from .normal_equations import NormalEquations
+
+if TYPE_CHECKING:
+    from typing_extensions import Self
 
 
 @dataclass
@@ -39,8 +42,8 @@ class BayesHyper:
     scale: torch.Tensor
     noise: torch.Tensor
 
-    def to(self, *args: Any, **kwargs: Any) -> BayesHyper:
-        return BayesHyper(
+    def to(self, *args: Any, **kwargs: Any) -> Self:
+        return type(self)(
             self.ratio.to(*args, **kwargs), self.scale.to(*args, **kwargs), self.noise.to(*args, **kwargs)
         )
 
@@ -269,14 +272,14 @@ def optimise_evidence(
         starts = [initial_hyper(stats, dof)] + ([noise_start(stats, dof)] if two_starts else [])
     runs = [_optimise_from(stats, start, max_iter, tolerance, min_noise) for start in starts]
     hyper, info, stopped = max(runs, key=lambda r: float(r[1].log_evidence.sum()))
-    if stopped:
-        warnings.warn(
-            f"evidence optimisation stopped {stopped} (max_iter={max_iter} L-BFGS iterations, {len(info.history)} "
-            f"evaluations) before the change of the log evidence fell below tolerance={tolerance:g} nats; the best "
-            "point evaluated is kept (raise max_iter, or pass hyper)",
-            ConvergenceWarning,
-            stacklevel=stacklevel + 1,
-        )
+    warn_stopped(
+        stopped,
+        max_iter=max_iter,
+        evaluations=len(info.history),
+        tolerance=tolerance,
+        advice="raise max_iter, or pass hyper",
+        stacklevel=stacklevel + 1,
+    )
     return hyper, info
 
 
@@ -300,54 +303,18 @@ def _optimise_from(
         return BayesHyper(ps[0].exp(), ps[1].exp(), floor + ps[2].exp())
 
     reference = evidence_reference(stats, BayesHyper(init.ratio.to(stats.gram), init.scale.to(stats.gram), floor))
-
-    opt = torch.optim.LBFGS(
+    run = minimise(
         params,
-        lr=1.0,
+        lambda ps: -log_evidence(stats, unpack(ps), reference=reference).sum(),
         max_iter=max_iter,
-        tolerance_change=tolerance,
-        tolerance_grad=1e-5,
-        line_search_fn="strong_wolfe",
+        tolerance=tolerance,
+        step_errors=(torch.linalg.LinAlgError, ValueError, RuntimeError),
     )
-    history: list[float] = []
-    best: dict[str, Any] = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
-
-    def closure():
-        opt.zero_grad()
-        bad = torch.tensor(float("inf"), dtype=dt, device=dev)
-        if not all(bool(torch.isfinite(p).all()) for p in params):
-            history.append(float("inf"))
-            return bad
-        try:
-            loss = -log_evidence(stats, unpack(params), reference=reference).sum()
-        except (torch.linalg.LinAlgError, ValueError):  # a trial step left the well-posed region
-            history.append(float("inf"))
-            return bad
-        if not bool(torch.isfinite(loss)):
-            history.append(float("inf"))
-            return bad
-        loss.backward()
-        value = float(loss.detach())
-        history.append(value)
-        if value < best["loss"]:
-            best["loss"], best["params"] = value, [p.detach().clone() for p in params]
-        return loss
-
-    failed = False
-    try:
-        opt.step(closure)
-    except (torch.linalg.LinAlgError, ValueError, RuntimeError):
-        failed = True  # keep the best point evaluated so far
-    state = opt.state[opt.param_groups[0]["params"][0]]
-    n_iter = int(state.get("n_iter", 0))
-    limit = n_iter >= max_iter or int(state.get("func_evals", 0)) >= opt.param_groups[0]["max_eval"]
-    failed = failed or not math.isfinite(best["loss"])
     with torch.no_grad():
-        hyper = unpack(best["params"])
+        hyper = unpack(run.params)
         ev = log_evidence(stats, hyper)
-    status = FitStatus.MAX_ITERATIONS if (failed or limit) else FitStatus.CONVERGED
-    info = BayesInfo(hyper, ev, True, history, status=status, n_iter=n_iter)
-    return hyper, info, "on a failed step" if failed else "at its iteration limit" if limit else ""
+    status = FitStatus.MAX_ITERATIONS if run.stopped else FitStatus.CONVERGED
+    return hyper, BayesInfo(hyper, ev, True, run.history, status=status, n_iter=run.n_iter), run.stopped
 
 
 def scaled_statistics(stats: NormalEquations, unit: torch.Tensor) -> NormalEquations:

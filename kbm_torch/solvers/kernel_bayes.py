@@ -21,18 +21,18 @@ weight-space fit does.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
-from typing import Any
 
 import torch
 
-from ..exceptions import ConvergenceWarning, FitStatus
+from ..exceptions import FitStatus
+from .bayes import BayesHyper
+from .evidence_lbfgs import minimise, warn_stopped
 
 
-@dataclass
-class KernelHyper:
-    """Hyperparameters of the product kernel (positive).
+class KernelHyper(BayesHyper):
+    """Hyperparameters of the product kernel (positive): :class:`~kbm_torch.solvers.BayesHyper` with a
+    ratio per joint and harmonic.
 
     Attributes:
         ratio: ``(dof, h)`` variance of each joint's harmonic ``h`` (1: ``cos, sin``; 2: ``cos 2, sin 2``)
@@ -40,18 +40,6 @@ class KernelHyper:
         scale: ``(out,)`` prior variance scale per output.
         noise: ``(out,)`` observation noise standard deviation per output.
     """
-
-    ratio: torch.Tensor
-    scale: torch.Tensor
-    noise: torch.Tensor
-
-    def to(self, *args: Any, **kwargs: Any) -> KernelHyper:
-        return KernelHyper(
-            self.ratio.to(*args, **kwargs), self.scale.to(*args, **kwargs), self.noise.to(*args, **kwargs)
-        )
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"ratio": self.ratio.tolist(), "scale": self.scale.tolist(), "noise": self.noise.tolist()}
 
 
 @dataclass
@@ -198,14 +186,14 @@ def optimise_evidence(
     runs = [_optimise_from(parts, mask, y, s, max_iter, tolerance, min_noise) for s in starts]
     hyper, info, stopped = max(runs, key=lambda r: float(r[1].log_evidence.sum()))
     info.starts = [float(r[1].log_evidence.sum()) for r in runs]
-    if stopped:
-        warnings.warn(
-            f"evidence optimisation stopped {stopped} (max_iter={max_iter} L-BFGS iterations, {len(info.history)} "
-            f"evaluations) before the change of the log evidence fell below tolerance={tolerance:g} nats; the best "
-            "point evaluated is kept (raise max_iter, or pass hyper to fix the hyperparameters)",
-            ConvergenceWarning,
-            stacklevel=stacklevel + 1,
-        )
+    warn_stopped(
+        stopped,
+        max_iter=max_iter,
+        evaluations=len(info.history),
+        tolerance=tolerance,
+        advice="raise max_iter, or pass hyper to fix the hyperparameters",
+        stacklevel=stacklevel + 1,
+    )
     return hyper, info
 
 
@@ -235,53 +223,15 @@ def _optimise_from(
         log_r = log_r0.masked_scatter(mask, ps[0])
         return KernelHyper(log_r.exp(), ps[1].exp(), floor + ps[2].exp())
 
-    opt = torch.optim.LBFGS(
-        params,
-        lr=1.0,
-        max_iter=max_iter,
-        tolerance_change=tolerance,
-        tolerance_grad=1e-5,
-        line_search_fn="strong_wolfe",
+    run = minimise(
+        params, lambda ps: -log_evidence(parts, mask, y, unpack(ps)).sum(), max_iter=max_iter, tolerance=tolerance
     )
-    history: list[float] = []
-    best: dict[str, Any] = {"loss": float("inf"), "params": [p.detach().clone() for p in params]}
-    bad = torch.tensor(float("inf"), dtype=dt, device=dev)
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        if not all(bool(torch.isfinite(p).all()) for p in params):
-            history.append(float("inf"))
-            return bad
-        try:
-            loss = -log_evidence(parts, mask, y, unpack(params)).sum()
-        except (torch.linalg.LinAlgError, ValueError):  # a trial step left the positive-definite region
-            history.append(float("inf"))
-            return bad
-        if not bool(torch.isfinite(loss)):
-            history.append(float("inf"))
-            return bad
-        loss.backward()
-        value = float(loss.detach())
-        history.append(value)
-        if value < best["loss"]:
-            best["loss"], best["params"] = value, [p.detach().clone() for p in params]
-        return loss
-
-    failed = False
-    try:
-        opt.step(closure)
-    except (torch.linalg.LinAlgError, ValueError):  # a step out of the positive-definite region; other errors raise
-        failed = True
-    failed = failed or not math.isfinite(best["loss"])  # no evaluation succeeded: the start is kept, and said
-    state = opt.state[opt.param_groups[0]["params"][0]]
-    n_iter = int(state.get("n_iter", 0))
-    limit = n_iter >= max_iter or int(state.get("func_evals", 0)) >= opt.param_groups[0]["max_eval"]
     with torch.no_grad():
-        hyper = unpack(best["params"])
+        hyper = unpack(run.params)
         ev = log_evidence(parts, mask, y, hyper)
-    status = FitStatus.MAX_ITERATIONS if (failed or limit) else FitStatus.CONVERGED
-    info = KernelBayesInfo(hyper, ev, True, history, status=status, n_iter=n_iter, n_samples=y.shape[0])
-    return hyper, info, "on a failed step" if failed else "at its iteration limit" if limit else ""
+    status = FitStatus.MAX_ITERATIONS if run.stopped else FitStatus.CONVERGED
+    info = KernelBayesInfo(hyper, ev, True, run.history, status=status, n_iter=run.n_iter, n_samples=y.shape[0])
+    return hyper, info, run.stopped
 
 
 @dataclass
