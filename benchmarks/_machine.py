@@ -1,6 +1,7 @@
 """Machine facts shared by the benchmark scripts."""
 
 import json
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -40,3 +41,23 @@ def log_checks(checks: list[dict], log, ok: str = "OK  ") -> None:
     """One line per target: ``ok`` (default "OK  ") or "MISS", the target and what was measured."""
     for c in checks:
         log(f"{ok if c['ok'] else 'MISS'} {c['target']}: {c['measured']}")
+
+
+def environment(**extra) -> dict:
+    """Python, torch and kbm_torch versions, CPU, cores, torch threads, the checkout's commit and its
+    uncommitted package files (the record a result's numbers belong to), plus ``extra``."""
+    import torch
+
+    import kbm_torch
+
+    return dict(
+        python=platform.python_version(),
+        torch=torch.__version__,
+        kbm_torch=kbm_torch.__version__,
+        cpu=cpu_name(),
+        cores=os.cpu_count(),
+        torch_num_threads=torch.get_num_threads(),
+        git_commit=git("rev-parse", "--short", "HEAD"),
+        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
+        **extra,
+    )

@@ -48,7 +48,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import sys
 import time
 import traceback
@@ -57,7 +56,6 @@ from pathlib import Path
 
 import torch
 
-import kbm_torch
 from kbm_torch import KBM
 from kbm_torch.baselines.calibration import DHCalibration, OffsetCalibration
 from kbm_torch.baselines.dh_kinematics import PANDA_MODIFIED_DH
@@ -66,7 +64,7 @@ from kbm_torch.calibration.registration import CHI3_MEDIAN, OUTLIER_SIGMAS
 from kbm_torch.robots import icub_arm, panda
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import cpu_name, git, log_checks, write_record  # noqa: E402
+from _machine import environment, log_checks, write_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "calibration"
@@ -427,18 +425,6 @@ def checks(record: dict) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------- output
-def environment() -> dict:
-    return dict(
-        python=platform.python_version(),
-        torch=torch.__version__,
-        kbm_torch=kbm_torch.__version__,
-        cpu=cpu_name(),
-        cores=os.cpu_count(),
-        torch_num_threads=torch.get_num_threads(),
-        load_average_at_start=list(os.getloadavg()),
-        git_commit=git("rev-parse", "--short", "HEAD"),
-        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
-    )
 
 
 def markdown(record: dict) -> str:
@@ -592,7 +578,7 @@ def main(argv=None) -> dict:
         seed=args.seed,
         settings=cfg,
         threads_set=args.threads,
-        environment=environment(),
+        environment=environment(load_average_at_start=list(os.getloadavg())),
         results=run(cfg, args.seed, log),
     )
     record["checks"] = checks(record)

@@ -31,15 +31,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-import kbm_torch
 from kbm_torch import KBM, HalfAngleKBM
 from kbm_torch.models import consistent_quaternion_signs
 from kbm_torch.robots import panda, thesis_arm
@@ -52,7 +49,7 @@ from kbm_torch.transforms import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import cpu_name, git, log_checks, write_record  # noqa: E402
+from _machine import environment, log_checks, write_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "quaternion"
@@ -174,19 +171,6 @@ def checks(record: dict) -> list[dict]:
             )
         )
     return out
-
-
-def environment() -> dict:
-    return dict(
-        python=platform.python_version(),
-        torch=torch.__version__,
-        kbm_torch=kbm_torch.__version__,
-        cpu=cpu_name(),
-        cores=os.cpu_count(),
-        torch_num_threads=torch.get_num_threads(),
-        git_commit=git("rev-parse", "--short", "HEAD"),
-        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
-    )
 
 
 def markdown(record: dict) -> str:

@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import sys
 import time
 import warnings
@@ -37,12 +35,11 @@ from pathlib import Path
 
 import torch
 
-import kbm_torch
 from kbm_torch import KBM
 from kbm_torch.robots import thesis_arm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import cpu_name, git, log_checks, write_record  # noqa: E402
+from _machine import environment, log_checks, write_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "robust"
@@ -150,19 +147,6 @@ def checks(record: dict) -> list[dict]:
                 )
             )
     return out
-
-
-def environment() -> dict:
-    return dict(
-        python=platform.python_version(),
-        torch=torch.__version__,
-        kbm_torch=kbm_torch.__version__,
-        cpu=cpu_name(),
-        cores=os.cpu_count(),
-        torch_num_threads=torch.get_num_threads(),
-        git_commit=git("rev-parse", "--short", "HEAD"),
-        package_dirty_files=git("status", "--porcelain", "--", "kbm_torch").splitlines(),
-    )
 
 
 def markdown(record: dict) -> str:
