@@ -30,7 +30,7 @@ from .. import basis
 from .._chunks import map_rows
 from ..solvers import BayesHyper, BayesInfo, TensorDesign
 from ..solvers.kernel_bayes import KernelHyper, fit_kernel_posterior, harmonic_gram, predictive_variance
-from ..solvers.product_kernel import joint_products, weights_from_duals
+from ..solvers.product_kernel import harmonic_diagonal, harmonic_parts, weights_from_duals
 from ..solvers.tensor_lstsq import kernel_lstsq, lstsq_coordinates
 
 KERNEL_BUFFERS = ("kernel_support", "kernel_chol", "kernel_ratio", "kernel_scale")
@@ -40,11 +40,6 @@ if TYPE_CHECKING:
     _ModuleBase = torch.nn.Module
 else:
     _ModuleBase = object
-
-
-def harmonic_parts(fa: torch.Tensor, fb: torch.Tensor | None = None) -> torch.Tensor:
-    """``(dof, 1, n_a, n_b)`` order-1 parts ``f_j(a)[1:] . f_j(b)[1:]`` of features ``(n, dof, 3)``."""
-    return joint_products(fa[..., 1:], None if fb is None else fb[..., 1:])[:, None]
 
 
 class KernelRouteMixin(_ModuleBase):
@@ -177,7 +172,7 @@ class KernelRouteMixin(_ModuleBase):
         def std(t: torch.Tensor) -> torch.Tensor:
             ft = self._joint_features(t)
             cross = harmonic_gram(harmonic_parts(fs, ft), r, mask)  # (n, m)
-            diag = (1 + r[:, 0] * (ft[..., 1:] ** 2).sum(-1)).prod(-1)  # (m,)
+            diag = harmonic_diagonal(ft, r, mask)  # (m,) k_r(t, t)
             var = predictive_variance(cross, diag, chol.to(flat64), scale.to(flat64))
             return (var + noise.to(flat64) ** 2 if include_noise else var).sqrt()
 

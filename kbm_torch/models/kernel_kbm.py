@@ -48,7 +48,7 @@ from ..solvers.kernel_bayes import (
     predictive_variance,
 )
 from ..solvers.normal_equations import SolveInfo, default_rtol
-from ..solvers.product_kernel import joint_products
+from ..solvers.product_kernel import harmonic_diagonal, harmonic_parts
 from ._priors import prior_function
 
 METHODS = ("bayes", "lstsq")
@@ -255,14 +255,6 @@ class KernelKBM(nn.Module):
         orders = torch.tensor(self.orders, device=device)
         return torch.stack((orders >= 1, orders >= 2), dim=1)
 
-    @staticmethod
-    def _parts(fa: torch.Tensor, fb: torch.Tensor | None = None) -> torch.Tensor:
-        """``(dof, 2, n_a, n_b)``: the order-1 and order-2 harmonic inner products per joint."""
-        fb = fa if fb is None else fb
-        return torch.stack(
-            (joint_products(fa[..., 1:3], fb[..., 1:3]), joint_products(fa[..., 3:5], fb[..., 3:5])), dim=1
-        )
-
     # ------------------------------------------------------------------ checks
     def _theta(self, theta: ArrayLike) -> torch.Tensor:
         theta = as_tensor(theta, name="theta", like=self.joint_limits)
@@ -324,7 +316,7 @@ class KernelKBM(nn.Module):
             )
         y = flat_x - self._prior_values(flat_t)
         feats = self._features(flat_t)
-        parts = self._parts(feats)
+        parts = harmonic_parts(feats)
         mask = self._mask(parts.device)
         p = 1
         for o in self.orders:
@@ -379,7 +371,7 @@ class KernelKBM(nn.Module):
 
         def res(t: torch.Tensor) -> torch.Tensor:  # in float64, differentiable in t
             t64 = t.to(f64)
-            cross = harmonic_gram(self._parts(self._features(t64), fs), self.ratio.to(t64), mask)  # (m, n)
+            cross = harmonic_gram(harmonic_parts(self._features(t64), fs), self.ratio.to(t64), mask)  # (m, n)
             return (cross @ self.duals.to(t64)).to(t.dtype)
 
         out = map_rows(res, flat, per_row=n * (2 * self.dof + 2), empty=flat.new_zeros(0, self.out_features))
@@ -413,9 +405,8 @@ class KernelKBM(nn.Module):
         def std(t: torch.Tensor) -> torch.Tensor:
             ft = self._features(t)
             r = self.ratio.to(t)
-            cross = harmonic_gram(self._parts(fs, ft), r, mask)  # (n, m)
-            sq = torch.stack(((ft[..., 1:3] ** 2).sum(-1), (ft[..., 3:5] ** 2).sum(-1)), dim=-1)  # (m, dof, 2)
-            diag = (1 + (sq * torch.where(mask, r, torch.zeros_like(r))).sum(-1)).prod(-1)  # k_r(t, t)
+            cross = harmonic_gram(harmonic_parts(fs, ft), r, mask)  # (n, m)
+            diag = harmonic_diagonal(ft, r, mask)  # k_r(t, t)
             var = predictive_variance(cross, diag, chol.to(t), self.scale.to(t))
             return (var + self.noise_std.to(t) ** 2 if include_noise else var).sqrt()
 

@@ -43,6 +43,27 @@ def joint_products(fa: torch.Tensor, fb: torch.Tensor | None = None) -> torch.Te
     return torch.einsum("ajk,bjk->jab", fa, fb)
 
 
+def harmonic_parts(fa: torch.Tensor, fb: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-joint harmonic inner products ``(dof, h, n_a, n_b)`` of features ``(n, dof, 1 + 2 h)`` laid out
+    ``(1, c_1, s_1, ..., c_h, s_h)`` (:func:`~kbm_torch.basis.harmonic.harmonic_features` for ``h = 2``,
+    ``(1, cos, sin)`` or ``(1, s, s**2)`` for ``h = 1``): ``[j, k] = f_j(a)[2k+1 : 2k+3] . f_j(b)[2k+1 : 2k+3]``,
+    the factors of :func:`~kbm_torch.solvers.kernel_bayes.harmonic_gram`."""
+    fb = fa if fb is None else fb
+    h = (fa.shape[-1] - 1) // 2
+    return torch.stack(
+        [joint_products(fa[..., 2 * k + 1 : 2 * k + 3], fb[..., 2 * k + 1 : 2 * k + 3]) for k in range(h)], dim=1
+    )
+
+
+def harmonic_diagonal(f: torch.Tensor, ratio: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``k_r(theta, theta) = prod_j (1 + sum_k r_jk |f_j[2k+1 : 2k+3]|^2)`` ``(m,)`` of features ``(m, dof, 1 + 2 h)``
+    (the diagonal of :func:`harmonic_parts` weighted as :func:`~kbm_torch.solvers.kernel_bayes.harmonic_gram`)."""
+    h = (f.shape[-1] - 1) // 2
+    sq = torch.stack([(f[..., 2 * k + 1 : 2 * k + 3] ** 2).sum(-1) for k in range(h)], dim=-1)  # (m, dof, h)
+    r = torch.where(mask, ratio.to(f), torch.zeros((), dtype=f.dtype, device=f.device))
+    return (1 + (sq * r).sum(-1)).prod(-1)
+
+
 def weights_from_duals(features: torch.Tensor, duals: torch.Tensor, *, elements: int = CHUNK_ELEMENTS) -> torch.Tensor:
     """``w = sum_i duals_i kron_j features[i, j]`` ``(P, out)`` (the ordering of
     :func:`~kbm_torch.basis.tensor.tensor_product_rows`), accumulated over chunks of samples.
