@@ -38,7 +38,9 @@ from .subdivision import (
 )
 from .tensor import (
     contract,
+    contract_small,
     contract_with_jacobian,
+    half_index,
     kron_apply,
     split_point,
     tensor_product_row_derivatives,
@@ -69,6 +71,8 @@ __all__ = [
     "half_angle_square_features_derivative",
     "half_angle_grid",
     "contract",
+    "contract_small",
+    "half_index",
     "contract_with_jacobian",
     "kron_apply",
     "tensor_product_rows",

@@ -73,7 +73,44 @@ def contract(coeffs: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
     if h == 0:
         return t
     low = tensor_product_rows(phi[:, :h])  # (n, k**h)
-    return torch.einsum("nl,nlo->no", low, t.reshape(n, k**h, out))
+    return torch.bmm(low.unsqueeze(1), t.reshape(n, k**h, out)).squeeze(1)
+
+
+def half_index(dof: int) -> torch.Tensor:
+    """Gather indices of both halves' tensor-product rows, for :func:`contract_small`.
+
+    Returns ``(max(h, dof - h), 3**h + 3**(dof - h))`` indices into ``phi.reshape(n, 3 * dof)``
+    extended by a trailing 1 (index ``3 * dof``, padding the shorter half): the product over the
+    first axis of the gathered values is the low half's row (first ``3**h`` columns) and the high
+    half's (the rest), joint 0 the least significant digit.
+    """
+    h = split_point(dof)
+    factors = max(h, dof - h, 1)
+    cols = []
+    for joints in (list(range(h)), list(range(h, dof))):
+        n = 3 ** len(joints)
+        iota = torch.arange(n)
+        rows = [3 * j + (iota // 3**k) % 3 for k, j in enumerate(joints)]
+        rows += [torch.full((n,), 3 * dof)] * (factors - len(rows))
+        cols.append(torch.stack(rows))
+    return torch.cat(cols, dim=1)
+
+
+def contract_small(coeffs: torch.Tensor, phi: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """:func:`contract` for a few rows: both halves from one gather and one product (fewer operations
+    than the joint-by-joint products, which pays for batches of ~1-64 rows, the IK loop's regime).
+
+    Args:
+        coeffs: ``(3**dof, out)``; phi: ``(n, dof, 3)``; index: :func:`half_index` ``(dof)`` on phi's device.
+    """
+    n, dof, k = phi.shape
+    out = coeffs.shape[-1]
+    h = split_point(dof)
+    n_low = k**h
+    ext = torch.cat((phi.reshape(n, dof * k), phi.new_ones(n, 1)), dim=1)
+    both = ext[:, index].prod(1)  # (n, n_low + n_high)
+    t = both[:, n_low:] @ coeffs.reshape(k ** (dof - h), n_low * out)
+    return torch.bmm(both[:, None, :n_low], t.reshape(n, n_low, out)).squeeze(1)
 
 
 def contract_with_jacobian(
@@ -105,6 +142,9 @@ def contract_with_jacobian(
     return value, torch.cat((jac_low, jac_high), dim=2)
 
 
+DENSE_KRON_MAX = 243  # kron_apply forms the Kronecker matrix up to this size (3**5)
+
+
 def kron_apply(matrices: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """Multiply by the Kronecker product ``M_{d-1} (x) ... (x) M_0`` without forming it.
 
@@ -117,6 +157,11 @@ def kron_apply(matrices: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """
     dof, k, _ = matrices.shape
     rest = x.shape[1:]
+    if k**dof <= DENSE_KRON_MAX:  # small: form the Kronecker product (fewer, larger operations)
+        dense = matrices[dof - 1]
+        for j in range(dof - 2, -1, -1):
+            dense = torch.kron(dense, matrices[j])
+        return (dense @ x.reshape(k**dof, -1)).reshape((k**dof,) + rest)
     t = x.reshape((k,) * dof + (-1,))
     for j in range(dof):
         axis = dof - 1 - j

@@ -85,6 +85,7 @@ VARIANTS = ("bezier", "spline")
 # Bound on the elements of one materialised chunk (:mod:`kbm_torch._chunks`); read at every call,
 # so a test can shrink it here.
 CHUNK_ELEMENTS = _DEFAULT_CHUNK_ELEMENTS
+SMALL_BATCH_ROWS = 64  # forward(): up to this many rows through basis.contract_small
 
 
 class KBM(KernelRouteMixin, BayesMixin, nn.Module):
@@ -315,6 +316,14 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         h = basis.split_point(self.dof)
         return 3**h * self.out_features + 3 ** (self.dof - h) + 3**h
 
+    def _index(self, like: torch.Tensor) -> torch.Tensor:
+        """:func:`basis.half_index` of this dof on ``like``'s device (cached)."""
+        cache = self.__dict__.setdefault("_half_index", {})
+        index = cache.get(like.device)
+        if index is None:
+            index = cache[like.device] = basis.half_index(self.dof).to(like.device)
+        return index
+
     def _chunk_elements(self) -> int:
         """Elements of one chunk of intermediates (the module's ``CHUNK_ELEMENTS``, read per call)."""
         return CHUNK_ELEMENTS
@@ -333,6 +342,9 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         theta = self._theta(theta)
         self._require_fitted()
         flat = theta.reshape(-1, self.dof)
+        if host_readable(flat) and 0 < flat.shape[0] <= SMALL_BATCH_ROWS:  # traced: one path, no shape guard
+            out = basis.contract_small(self.control_points, self._joint_basis(flat, self.matrices), self._index(flat))
+            return out.reshape(*theta.shape[:-1], self.out_features)
         out = map_rows(
             lambda t: basis.contract(self.control_points, self._joint_basis(t, self.matrices)),
             flat,
@@ -466,7 +478,14 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         return basis.joint_features(theta, self.prismatic, self.stroke.to(theta))
 
     def _joint_basis(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
-        """Per-joint basis values ``(..., dof, 3)``: ``matrices`` applied to :meth:`_joint_features`."""
+        """Per-joint basis values ``(..., dof, 3)``: ``matrices`` applied to :meth:`_joint_features`.
+
+        Revolute joints: ``M[:, :, 0] + M[:, :, 1] cos + M[:, :, 2] sin`` in two fused multiply-adds
+        (no ``(1, cos, sin)`` stack and no einsum: fewer passes over the batch in ``predict``)."""
+        if not self.has_prismatic:
+            m = matrices.to(theta.dtype) if matrices.dtype != theta.dtype else matrices
+            c, s = torch.cos(theta).unsqueeze(-1), torch.sin(theta).unsqueeze(-1)
+            return torch.addcmul(torch.addcmul(m[:, :, 0], c, m[:, :, 1]), s, m[:, :, 2])
         return torch.einsum("jkl,...jl->...jk", matrices, self._joint_features(theta))
 
     def _joint_basis_derivative(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
