@@ -59,6 +59,7 @@ nav:
       - Decomposition: decomposition.md
       - Bayesian KBM: bayesian.md
       - Calibration from few measurements: calibration.md
+      - Online learning at control rates: online.md
       - Dynamics: dynamics.md
       - Lightning: lightning.md
       - GPUs, compile, export: export.md
@@ -80,6 +81,7 @@ nav:
       - robots: api/robots.md
       - ik: api/ik.md
       - calibration: api/calibration.md
+      - online: api/online.md
       - dynamics, metrics, transforms: api/contracts.md
       - baselines: api/baselines.md
       - datasets: api/datasets.md

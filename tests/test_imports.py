@@ -14,7 +14,8 @@ def run(code):
 
 def test_core_imports_none_of_the_extras():
     run(
-        "import sys, kbm_torch, kbm_torch.data, kbm_torch.active, kbm_torch.solvers, kbm_torch.basis, kbm_torch.baselines;"
+        "import sys, kbm_torch, kbm_torch.data, kbm_torch.active, kbm_torch.solvers, kbm_torch.basis, kbm_torch.baselines,"
+        " kbm_torch.online;"
         f"bad = [m for m in {OPTIONAL!r} if m in sys.modules]; assert not bad, bad"
     )
 

@@ -1,0 +1,141 @@
+"""Recursive least squares (Kalman) on a KBM's posterior, one sample per call, at the memory-bound floor.
+
+Per sample and output the Kalman update reads the ``P x P`` covariance once for ``u = S t`` and
+reads and writes it once more for ``S <- S - v v^T`` (``v = u / sqrt(noise^2 + t^T u)``,
+:mod:`kbm_torch.solvers.rls`). At ``dof = 7`` one covariance is 38 MB, far beyond the caches, so the
+step costs what moving ``S`` through memory costs. :class:`OnlineRLS` does it in one pass: the
+rank-one update of sample k is kept *pending* and applied at sample k+1, block of rows by block of
+rows, each block multiplied with the new row ``t`` while it is in cache. The floor is one rank-one
+update of the covariances (the same pass without the product), measured by
+``benchmarks/bench_core.py`` in the same run.
+
+The posterior mean and the control points are exact after every step (the gain uses the
+covariance with the pending update folded in). The covariance itself lags by that one pending
+update until :meth:`OnlineRLS.flush` (``predict_std`` reads it): :func:`~kbm_torch.online.run_stream`
+and :meth:`~OnlineRLS.sync` flush. After a flush the posterior equals ``partial_fit(method="rls")``
+sample by sample to round-off (tested). Forgetting (``forgetting < 1``) is not a per-sample
+operation here (it rescales the whole information matrix): use ``partial_fit(method="rls",
+forgetting=...)`` on blocks for it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from .. import basis
+from ..solvers.nlms import IncrementalInfo
+from ._lean import RowHalves
+
+
+class OnlineRLS:
+    """Per-sample Kalman / RLS update of a KBM's weight-space posterior, in place.
+
+    Args:
+        model: a KBM with a weight-space posterior (``fit(method="bayes", route="weight")`` or
+            ``set_prior``).
+        block_bytes: bytes of covariance rows (all outputs) updated and multiplied together: about
+            the size of a core's L2 cache.
+    """
+
+    method = "rls"
+
+    def __init__(self, model: Any, *, block_bytes: int = 1 << 21) -> None:
+        cov = getattr(model, "posterior_cov", None)
+        if cov is None:
+            kernel = getattr(model, "_buffers", {}).get("kernel_chol") is not None
+            raise RuntimeError(
+                "OnlineRLS updates a P x P weight-space posterior: "
+                + (
+                    "this one is held in function space (the kernel route); refit with "
+                    "fit(..., method='bayes', route='weight')"
+                    if kernel
+                    else "fit(method='bayes') or set_prior(hyper) first"
+                )
+            )
+        if not (isinstance(block_bytes, int) and block_bytes > 0):
+            raise ValueError(f"expected block_bytes as a positive int, got {block_bytes!r}")
+        self.model = model
+        self.mean, self.cov = model.posterior_mean, cov
+        self._cp = model.control_points
+        self.dof, self.out = int(model.dof), int(model.out_features)
+        self.p = int(cov.shape[-1])
+        self.noise_var = (model.noise_std**2).to(cov)
+        eye = torch.eye(3, dtype=cov.dtype, device=cov.device).expand(self.dof, 3, 3)
+        self._rows = RowHalves(eye, getattr(model, "prismatic", None), model.stroke, "torch")
+        self._to_cp = model._trig_to_cp().to(cov)
+        self.block = max(1, block_bytes // (self.out * self.p * cov.element_size()))
+        self._pending: torch.Tensor | None = None
+        self._u = torch.empty(self.out, self.p, dtype=cov.dtype, device=cov.device)
+        self.n_samples = 0
+        self._unsynced = 0
+        model.fit_info_ = IncrementalInfo.after(getattr(model, "fit_info_", None), "rls", 0)
+
+    def _check_model(self) -> None:
+        b = self.model._buffers
+        if b.get("posterior_cov") is not self.cov or b.get("control_points") is not self._cp:
+            raise RuntimeError(
+                "the model's posterior or control points were replaced (a fit, load_state_dict or .to()) since "
+                "this learner was built: build a new OnlineRLS for the model"
+            )
+
+    @torch.no_grad()
+    def step(self, theta: Any, x: Any) -> torch.Tensor:
+        """One Kalman update from one sample; returns the prediction error before it, ``(out,)``."""
+        self._check_model()
+        cov = self.cov
+        t_in = torch.as_tensor(theta).to(device=cov.device, dtype=cov.dtype)
+        x_in = torch.as_tensor(x).to(device=cov.device, dtype=cov.dtype)
+        if t_in.shape != (self.dof,) or x_in.shape != (self.out,):
+            raise ValueError(
+                f"expected one sample: theta of shape ({self.dof},) and x of shape ({self.out},), got "
+                f"{tuple(t_in.shape)} and {tuple(x_in.shape)}; for batches use KBM.partial_fit(method='rls')"
+            )
+        low, high = self._rows.halves(t_in)
+        row = torch.outer(high, low).flatten()  # (P,) trig row
+        u, v, block = self._u, self._pending, self.block
+        for a in range(0, self.p, block):
+            part = cov[:, a : a + block]
+            if v is not None:  # the previous sample's rank-one update, while the block is in cache
+                part.baddbmm_(v[:, a : a + block, None], v[:, None, :], alpha=-1.0)
+            torch.matmul(part, row, out=u[:, a : a + block])
+        self._pending = None
+        r = x_in - row @ self.mean
+        denom = self.noise_var + u @ row
+        gain = r / denom
+        if not (math.isfinite(float(gain.sum())) and bool((denom > 0).all())):
+            self._refuse(t_in, x_in)
+        step = u.T * gain  # (P, out)
+        self.mean.add_(step)
+        self._cp.add_(basis.kron_apply(self._to_cp, step).to(self._cp))
+        self._pending = u / denom.sqrt()[:, None]
+        self.n_samples += 1
+        self._unsynced += 1
+        return r
+
+    def _refuse(self, t: torch.Tensor, v: torch.Tensor) -> None:
+        what = [f"{n} {a.tolist()}" for n, a in (("theta", t), ("x", v)) if not bool(torch.isfinite(a).all())]
+        got = " and ".join(what) if what else "finite inputs whose update is not finite (targets far too large?)"
+        raise ValueError(
+            f"OnlineRLS.step needs finite joint angles and targets, got {got}; the posterior was not changed "
+            "(filter the sample out of the stream)"
+        )
+
+    @torch.no_grad()
+    def flush(self) -> None:
+        """Apply the pending rank-one update: the covariance is then exact (``predict_std``)."""
+        if self._pending is not None:
+            v = self._pending
+            self.cov.baddbmm_(v[:, :, None], v[:, None, :], alpha=-1.0)
+            self._pending = None
+
+    def sync(self) -> None:
+        """:meth:`flush` and record the updates in the model's ``fit_info_``."""
+        self.flush()
+        info = self.model.fit_info_
+        previous = info.previous if isinstance(info, IncrementalInfo) else info
+        base = info.n_samples if isinstance(info, IncrementalInfo) else 0
+        self.model.fit_info_ = IncrementalInfo("rls", base + self._unsynced, 1, "squared", previous)
+        self._unsynced = 0
