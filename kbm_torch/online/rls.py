@@ -1,21 +1,21 @@
-"""Recursive least squares (Kalman) on a KBM's posterior, one sample per call, at the memory-bound floor.
+"""Recursive least squares (Kalman) on a KBM's posterior, one sample per call, below the cost of one rank-one update.
 
 Per sample and output the Kalman update reads the ``P x P`` covariance once for ``u = S t`` and
 reads and writes it once more for ``S <- S - v v^T`` (``v = u / sqrt(noise^2 + t^T u)``,
 :mod:`kbm_torch.solvers.rls`). At ``dof = 7`` one covariance is 38 MB, far beyond the caches, so the
-step costs what moving ``S`` through memory costs. :class:`OnlineRLS` does it in one pass: the
-rank-one update of sample k is kept *pending* and applied at sample k+1, block of rows by block of
-rows, each block multiplied with the new row ``t`` while it is in cache. The floor is one rank-one
-update of the covariances (the same pass without the product), measured by
-``benchmarks/bench_core.py`` in the same run.
+step costs what moving ``S`` through memory costs. :class:`OnlineRLS` keeps the covariance as
+``S = S_0 - V V^T`` with the last ``k < K`` downdates ``v`` as the columns of ``V`` (a ``(P, K)``
+buffer per output): a step reads ``S_0`` once (``u = S_0 t - V (V^T t)``) and writes nothing of
+it; every ``K`` samples the pending downdates are applied at once (``S_0 -= V V^T``, one pass that
+is a GEMM with inner dimension ``K``). The floor it is measured against (``benchmarks/bench_online.py``)
+is one rank-one update of the covariances, a read *and* write pass: a step costs less.
 
-The posterior mean and the control points are exact after every step (the gain uses the
-covariance with the pending update folded in). The covariance itself lags by that one pending
-update until :meth:`OnlineRLS.flush` (``predict_std`` reads it): :func:`~kbm_torch.online.run_stream`
-and :meth:`~OnlineRLS.sync` flush. After a flush the posterior equals ``partial_fit(method="rls")``
-sample by sample to round-off (tested). Forgetting (``forgetting < 1``) is not a per-sample
-operation here (it rescales the whole information matrix): use ``partial_fit(method="rls",
-forgetting=...)`` on blocks for it.
+The posterior mean and the control points are exact after every step. The covariance in the
+model's buffer lags by the pending downdates until :meth:`OnlineRLS.flush` (``predict_std`` reads
+it): :func:`~kbm_torch.online.run_stream` and :meth:`~OnlineRLS.sync` flush. After a flush the
+posterior equals ``partial_fit(method="rls")`` sample by sample to round-off (tested). Forgetting
+(``forgetting < 1``) is not a per-sample operation here (it rescales the whole information matrix):
+use ``partial_fit(method="rls", forgetting=...)`` on blocks for it.
 """
 
 from __future__ import annotations
@@ -36,13 +36,12 @@ class OnlineRLS:
     Args:
         model: a KBM with a weight-space posterior (``fit(method="bayes", route="weight")`` or
             ``set_prior``).
-        block_bytes: bytes of covariance rows (all outputs) updated and multiplied together: about
-            the size of a core's L2 cache.
+        pending: ``K``, the downdates kept before they are applied to the covariance together.
     """
 
     method = "rls"
 
-    def __init__(self, model: Any, *, block_bytes: int = 1 << 21) -> None:
+    def __init__(self, model: Any, *, pending: int = 32) -> None:
         cov = getattr(model, "posterior_cov", None)
         if cov is None:
             kernel = getattr(model, "_buffers", {}).get("kernel_chol") is not None
@@ -55,8 +54,8 @@ class OnlineRLS:
                     else "fit(method='bayes') or set_prior(hyper) first"
                 )
             )
-        if not (isinstance(block_bytes, int) and block_bytes > 0):
-            raise ValueError(f"expected block_bytes as a positive int, got {block_bytes!r}")
+        if isinstance(pending, bool) or not (isinstance(pending, int) and pending > 0):
+            raise ValueError(f"expected pending as a positive int (downdates kept before a flush), got {pending!r}")
         self.model = model
         self.mean, self.cov = model.posterior_mean, cov
         self._cp = model.control_points
@@ -66,8 +65,9 @@ class OnlineRLS:
         eye = torch.eye(3, dtype=cov.dtype, device=cov.device).expand(self.dof, 3, 3)
         self._rows = RowHalves(eye, getattr(model, "prismatic", None), model.stroke, "torch")
         self._to_cp = model._trig_to_cp().to(cov)
-        self.block = max(1, block_bytes // (self.out * self.p * cov.element_size()))
-        self._pending: torch.Tensor | None = None
+        self.pending = pending
+        self._v = torch.zeros(self.out, self.p, pending, dtype=cov.dtype, device=cov.device)
+        self._k = 0  # pending downdates: columns 0..k-1 of _v
         self._u = torch.empty(self.out, self.p, dtype=cov.dtype, device=cov.device)
         self.n_samples = 0
         self._unsynced = 0
@@ -95,13 +95,11 @@ class OnlineRLS:
             )
         low, high = self._rows.halves(t_in)
         row = torch.outer(high, low).flatten()  # (P,) trig row
-        u, v, block = self._u, self._pending, self.block
-        for a in range(0, self.p, block):
-            part = cov[:, a : a + block]
-            if v is not None:  # the previous sample's rank-one update, while the block is in cache
-                part.baddbmm_(v[:, a : a + block, None], v[:, None, :], alpha=-1.0)
-            torch.matmul(part, row, out=u[:, a : a + block])
-        self._pending = None
+        u, k = self._u, self._k
+        torch.matmul(cov, row, out=u)  # S_0 t: the one pass over the covariance
+        if k:
+            v = self._v[:, :, :k]
+            u.sub_(torch.bmm(v, (row @ v)[:, :, None])[:, :, 0])  # - V (V^T t)
         r = x_in - row @ self.mean
         denom = self.noise_var + u @ row
         gain = r / denom
@@ -110,7 +108,10 @@ class OnlineRLS:
         step = u.T * gain  # (P, out)
         self.mean.add_(step)
         self._cp.add_(basis.kron_apply(self._to_cp, step).to(self._cp))
-        self._pending = u / denom.sqrt()[:, None]
+        torch.div(u, denom.sqrt()[:, None], out=self._v[:, :, k])
+        self._k = k + 1
+        if self._k == self.pending:
+            self.flush()
         self.n_samples += 1
         self._unsynced += 1
         return r
@@ -125,11 +126,11 @@ class OnlineRLS:
 
     @torch.no_grad()
     def flush(self) -> None:
-        """Apply the pending rank-one update: the covariance is then exact (``predict_std``)."""
-        if self._pending is not None:
-            v = self._pending
-            self.cov.baddbmm_(v[:, :, None], v[:, None, :], alpha=-1.0)
-            self._pending = None
+        """Apply the pending downdates ``S_0 -= V V^T``: the covariance is then exact (``predict_std``)."""
+        if self._k:
+            v = self._v[:, :, : self._k]
+            self.cov.baddbmm_(v, v.mT, alpha=-1.0)
+            self._k = 0
 
     def sync(self) -> None:
         """:meth:`flush` and record the updates in the model's ``fit_info_``."""

@@ -113,11 +113,11 @@ def posterior3():
     return model, theta[100:], x[100:]
 
 
-@pytest.mark.parametrize("block_bytes", [1, 4096, 1 << 22])
-def test_rls_equals_partial_fit_rls(posterior3, block_bytes):
+@pytest.mark.parametrize("pending", [1, 7, 32])
+def test_rls_equals_partial_fit_rls(posterior3, pending):
     start, theta, x = posterior3
     lean, ref = copy.deepcopy(start), copy.deepcopy(start)
-    learner = OnlineRLS(lean, block_bytes=block_bytes)
+    learner = OnlineRLS(lean, pending=pending)
     for i in range(60):
         err = learner.step(theta[i], x[i])
         torch.testing.assert_close(err, x[i] - ref.predict(theta[i]), atol=1e-12, rtol=0)
