@@ -55,6 +55,13 @@ def _inverse(pose: np.ndarray) -> np.ndarray:
     return out
 
 
+def _gauged(left: Any, pose: np.ndarray, right: Any) -> np.ndarray:
+    """``left @ pose @ right`` with None for an identity factor."""
+    if left is not None:
+        pose = left @ pose
+    return pose if right is None else pose @ right
+
+
 def _pose_error(pose: np.ndarray, target: np.ndarray) -> tuple[float, float]:
     dp = float(np.linalg.norm(pose[:3, 3] - target[:3, 3]))
     rel = pose[:3, :3].T @ target[:3, :3]
@@ -97,6 +104,8 @@ class OnlineComposed:
         self._slices = [(s.start, s.stop) for s in model.slices]
         self._left = model.gauge_left.detach().numpy()  # changed in place by normalise(): views stay current
         self._right = model.gauge_right.detach().numpy()
+        self._gauge_version = (-1, -1)
+        self._gauges: list[tuple[Any, Any, Any, Any]] = []
         self.dof = int(model.dof)
         self._np_dtype = np.float64 if model.reference.dtype == torch.float64 else np.float32
         self._pos_err: list[float] = []
@@ -123,8 +132,9 @@ class OnlineComposed:
                 f"expected one sample: theta ({self.dof},) and a pose (4, 4), got {t.shape} and {x.shape}; "
                 "for batches, or measured positions, use ComposedKBM.partial_fit(..., measured='positions')"
             )
+        gauges = self._current_gauges()
         preds = [lean.predict(t[a:b]) for lean, (a, b) in zip(self._lean, self._slices)]
-        eff = [self._left[i] @ _pose(p[0]) @ self._right[i] for i, p in enumerate(preds)]
+        eff = [_gauged(gauges[i][0], _pose(p[0]), gauges[i][1]) for i, p in enumerate(preds)]
         m = len(eff)
         prefix, acc = [], np.eye(4, dtype=x.dtype)
         for e in eff:
@@ -145,7 +155,7 @@ class OnlineComposed:
         for k, i in enumerate(self.learning):
             tgt = x if i == 0 else _inverse(prefix[i]) @ x
             tgt = tgt if i == m - 1 else tgt @ _inverse(suffix[i])
-            tgt = _inverse(self._left[i]) @ tgt @ _inverse(self._right[i])
+            tgt = _gauged(gauges[i][2], tgt, gauges[i][3])
             r = shares[k] * (tgt[:3, :].reshape(12) - preds[i][0])
             steps.append(r)
         if not (np.isfinite(dp) and all(np.isfinite(r).all() for r in steps)):
@@ -162,6 +172,22 @@ class OnlineComposed:
         self.n_samples += 1
         self._unsynced += 1
         return dp, dr
+
+    def _current_gauges(self) -> list[tuple[Any, Any, Any, Any]]:
+        """``(L_i, R_i, L_i^-1, R_i^-1)`` per part, None for an identity; recomputed when the gauge
+        buffers change (their torch version counters)."""
+        version = (self.model.gauge_left._version, self.model.gauge_right._version)
+        if version != self._gauge_version:
+            eye = np.eye(4)
+            self._gauges = []
+            for left, right in zip(self._left, self._right):
+                li = None if np.array_equal(left, eye) else left.copy()
+                ri = None if np.array_equal(right, eye) else right.copy()
+                self._gauges.append(
+                    (li, ri, None if li is None else _inverse(li), None if ri is None else _inverse(ri))
+                )
+            self._gauge_version = version
+        return self._gauges
 
     def sync(self) -> None:
         """Record the updates so far: the model's ``fit_info_`` (a :class:`ConcurrentFitInfo` of the errors

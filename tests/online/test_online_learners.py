@@ -209,3 +209,28 @@ def test_composed_refuses_bad_samples_and_other_parts(composed4):
         OnlineComposed(model, lr=0)
     with pytest.raises(TypeError, match="parts are KBMs"):
         OnlineComposed(torch.nn.Linear(2, 2))
+
+
+def test_composed_follows_a_gauge_that_changes_between_samples(composed4):
+    start, theta, poses = composed4
+    start = copy.deepcopy(start)
+    with torch.no_grad():
+        start.parts[0].control_points.mul_(1.02)
+    start.normalise()  # a non-identity gauge
+    assert not torch.equal(start.gauge_left[1], torch.eye(4, dtype=F64))
+    lean, ref = copy.deepcopy(start), copy.deepcopy(start)
+    learner = OnlineComposed(lean, lr=0.8)
+    for i in range(20):
+        learner.step(theta[i], poses[i])
+    ref.partial_fit(theta[:20], poses[:20], lr=0.8, chunk=1)
+    c = torch.eye(4, dtype=F64)  # a new base frame: n_0 -> C n_0 (a gauge pair n_0 C, C^-1 n_1 would cancel)
+    c[:3, :3] = torch.linalg.matrix_exp(torch.tensor([[0, -0.3, 0.1], [0.3, 0, -0.2], [-0.1, 0.2, 0]], dtype=F64))
+    c[:3, 3] = torch.tensor([0.05, -0.02, 0.1], dtype=F64)
+    for m in (lean, ref):  # in place, as normalise() writes the gauges
+        m.gauge_left[0] = c @ m.gauge_left[0]
+    for i in range(20, 40):
+        learner.step(theta[i], poses[i])
+    ref.partial_fit(theta[20:40], poses[20:40], lr=0.8, chunk=1)
+    for a, b in zip(lean.parts, ref.parts):
+        torch.testing.assert_close(a.control_points, b.control_points, atol=1e-11, rtol=0)
+    torch.testing.assert_close(lean.gauge_left, ref.gauge_left, atol=1e-12, rtol=0)
