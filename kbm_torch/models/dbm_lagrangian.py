@@ -22,15 +22,19 @@ dof     parameters, all torques          thesis DBM (Table 3.1 x dof)
 ======  ==============================  ===========================================
 
 (``n_parameters`` computes them.) The streamed QR factor is ``P x P`` float64, ~6 such matrices
-with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7, which needs :meth:`LagrangianDBM.partial_fit`
-(or the kernel fit of :class:`~kbm_torch.DBM`) on a 24 GiB machine. Optional friction columns (viscous ``qd_i`` and Coulomb
-``tanh(qd_i / coulomb_width)``, a smooth sign, per joint) are for real robots; rigid-body data do not need them.
+with its work space: ~4.7 GB at dof 6, ~117 GB at dof 7. :meth:`LagrangianDBM.fit` therefore
+switches to a matrix-free conjugate-gradient solve (``solver="cg"``, the default ``"auto"`` picks it
+when the QR does not fit ``max_memory``): the design is applied through its Kronecker blocks, chunk
+by chunk, never formed, so dof 7 fits in ~2 GB (:meth:`LagrangianDBM.fit`). Optional friction
+columns (viscous ``qd_i`` and Coulomb ``tanh(qd_i / coulomb_width)``, a smooth sign, per joint) are
+for real robots; rigid-body data do not need them.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -47,6 +51,7 @@ from ..basis.harmonic import (
 )
 from ..exceptions import FitStatus
 from ..solvers import StreamingQR
+from ..solvers.iterative_lstsq import IterativeSolveInfo, check_max_iter, check_tol, pcg_normal_equations
 from ._dynamics_base import (
     KINDS,
     DynamicsEstimator,
@@ -56,6 +61,7 @@ from ._dynamics_base import (
 )
 from ._dynamics_checks import (
     MEMORY_BUDGET,
+    QR_WORK,
     check_coulomb_width,
     check_dof,
     check_fit_options,
@@ -64,7 +70,9 @@ from ._dynamics_checks import (
     check_qr_memory,
     check_ridge,
     check_weight_memory,
+    one_of,
 )
+from ._lagrangian_design import _LagrangianDesign
 from .dbm_structure import mass_matrix_orders
 
 
@@ -92,8 +100,25 @@ def _check_torque_scale(scale: ArrayLike | None) -> torch.Tensor | None:
     return s
 
 
+def check_flag(value: bool) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"warm_start must be True or False, got {value!r}")
+    return value
+
+
+SOLVERS = ("auto", "qr", "cg")
+PRECONDITIONERS = ("auto", "kronecker", "none")
 # fit's options, each with its check; partial_fit's.
-FIT_OPTIONS = {"ridge": check_ridge, "torque_scale": _check_torque_scale, "max_memory": check_max_memory}
+FIT_OPTIONS: dict[str, Callable[[Any], Any]] = {
+    "ridge": check_ridge,
+    "torque_scale": _check_torque_scale,
+    "max_memory": check_max_memory,
+    "solver": one_of("solver", SOLVERS),
+    "tol": check_tol,
+    "max_iter": check_max_iter,
+    "preconditioner": one_of("preconditioner", PRECONDITIONERS),
+    "warm_start": check_flag,
+}
 PARTIAL_FIT_OPTIONS = {"lr": check_lr}
 
 
@@ -129,7 +154,9 @@ class LagrangianDBM(DynamicsEstimator):
     Attributes:
         n_parameters: all parameters (shared by the torques).
         fit_info_: a :class:`~kbm_torch.models.DynamicsFitInfo` after a fit, with one
-            part (all torques), whose ``solve`` is the QR's :class:`~kbm_torch.solvers.SolveInfo`.
+            part (all torques), whose ``solve`` is the QR's :class:`~kbm_torch.solvers.SolveInfo`
+            (method ``"lstsq"``) or CG's :class:`~kbm_torch.solvers.iterative_lstsq.IterativeSolveInfo`
+            (method ``"cg"``).
 
     Example:
         >>> model = LagrangianDBM(4)
@@ -214,6 +241,12 @@ class LagrangianDBM(DynamicsEstimator):
         return out
 
     def _evaluate(self, kinds: Sequence[str], q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+        if self.dof >= 5 and q.shape[0] > 0 and not torch.is_grad_enabled():
+            # large models without autograd: the matrix-free design (~15x faster at dof 7 than the dense rows)
+            design = _LagrangianDesign(
+                self, q, qd, qdd, torch.ones(self.dof, dtype=q.dtype, device=q.device), kinds=kinds
+            )
+            return torch.cat([design._forward(design._chunk(s), s, self.weights) for s in design.slices])
         return map_rows(
             lambda a, b, c: self._rows(a, b, c, kinds) @ self.weights,
             q,
@@ -246,39 +279,143 @@ class LagrangianDBM(DynamicsEstimator):
         ridge: float = 0.0,
         torque_scale: ArrayLike | None = None,
         max_memory: float = MEMORY_BUDGET,
+        solver: str = "auto",
+        tol: float = 1e-10,
+        max_iter: int | None = None,
+        preconditioner: str = "auto",
+        warm_start: bool = False,
     ) -> LagrangianDBM:
-        """Least squares over all ``n * dof`` torque equations (streamed QR, float64).
+        """Least squares over all ``n * dof`` torque equations, float64: a streamed QR or matrix-free CG.
+
+        ``solver="qr"`` streams the dense ``(n dof, P)`` design through a QR factor: direct, but its
+        ``~6 P^2`` float64 work space is ~117 GB at dof 7 (``P = 49,374``). A chunked normal-equations
+        accumulation with Cholesky would be as exact but does not fit 8 GB either: the ``P x P``
+        Gram matrix alone is 19.5 GB at dof 7 (9.8 GB in float32). So ``solver="cg"`` forms neither
+        the design nor the Gram matrix: it runs preconditioned conjugate gradients on the (ridged)
+        normal equations ``(A^T A + ridge n dof I) w = A^T y``
+        (:func:`~kbm_torch.solvers.iterative_lstsq.pcg_normal_equations`), applying ``A^T A`` in
+        chunks of samples through the rows' tensor-product structure (each inertia entry and the
+        potential is a Kronecker block: ``~4 n P`` flops a product instead of the ``n dof P``
+        entries of the dense rows), with a Kronecker-factored block-Jacobi preconditioner (per
+        block ``c (x)_j S_j + ridge``, ``S_j`` the block's per-joint feature moments). Memory: a few
+        vectors of ``P``, the samples, a bounded chunk work space and, when they fit half of
+        ``max_memory``, the chunks' features kept between iterations (dof 7, 21,161 samples: peak
+        RSS 2.2 GB with them, 0.64 GB without; 8-13 min on one shared CPU thread). It solves the
+        QR's problem to a relative normal-equations residual ``tol`` (recomputed at the end and
+        recorded), so on rigid-body data from exciting samples it is exact up to that tolerance:
+        the Panda at dof 7, 111 iterations, held-out relative RMS error 7.5e-10
+        (tests/models/test_lagrangian_iterative.py).
+        The iterations grow with the conditioning: samples that barely excite the joints (e.g.
+        ``|q| <= 45 deg``, where the trigonometric features are nearly collinear) need many more,
+        or the QR. ``solver="auto"`` takes the QR when its work space fits ``max_memory``, else CG.
 
         Args:
             q, qd, qdd, tau: ``(..., dof)`` samples.
             ridge: adds ``ridge * ||w||^2`` to the mean squared (scaled) torque error.
             torque_scale: ``(dof,)`` divides each joint's equations (e.g. the torques' standard
                 deviations, so that small joints count); default 1.
-            max_memory: bound on the bytes of the QR factor and its work space.
+            max_memory: bound on the bytes of the QR factor and its work space (of CG's vectors,
+                samples and chunks).
+            solver: ``"auto"``, ``"qr"`` or ``"cg"``.
+            tol: CG's relative residual test, in (0, 1).
+            max_iter: CG's iteration limit (default ``max(100, min(2 P, 1000))``); reaching it warns
+                :class:`~kbm_torch.exceptions.ConvergenceWarning` and keeps the last iterate.
+            preconditioner: CG's: ``"kronecker"`` (the blocks above), ``"none"``, or ``"auto"``:
+                Kronecker when there are at least as many equations as parameters (``n dof >= P``),
+                none otherwise. With fewer equations the normal matrix is ``ridge I`` on the
+                ``P - n dof`` directions no sample sees, one eigenvalue that plain CG settles at
+                once; a preconditioner spreads it (on 500 SARCOS rows at dof 7 plain CG reached a
+                10x smaller residual in 400 iterations than the Kronecker one).
+            warm_start: CG starts from the current weights when the model is fitted (e.g. along a
+                ridge path from large to small ridges), else from zeros.
 
         Returns:
-            ``self``; ``fit_info_`` holds the solve's details.
+            ``self``; ``fit_info_`` holds the solve's details: method ``"lstsq"`` with the QR's
+            :class:`~kbm_torch.solvers.SolveInfo`, or ``"cg"`` with an
+            :class:`~kbm_torch.solvers.iterative_lstsq.IterativeSolveInfo` (iterations, relative
+            residual, status ``CONVERGED`` or ``MAX_ITERATIONS``).
         """
-        opts = check_fit_options(FIT_OPTIONS, ridge=ridge, torque_scale=torque_scale, max_memory=max_memory)
+        opts = check_fit_options(
+            FIT_OPTIONS,
+            ridge=ridge,
+            torque_scale=torque_scale,
+            max_memory=max_memory,
+            solver=solver,
+            tol=tol,
+            max_iter=max_iter,
+            preconditioner=preconditioner,
+            warm_start=warm_start,
+        )
         p = self.n_parameters
-        check_qr_memory(p, opts["max_memory"], "use partial_fit, or DBM(structure='serial', ...).fit(method='kernel')")
+        route = opts["solver"]
+        if route == "auto":
+            route = "qr" if QR_WORK * 8 * p * p <= opts["max_memory"] else "cg"
+        if route == "qr":
+            check_qr_memory(
+                p,
+                opts["max_memory"],
+                "use solver='cg', partial_fit, or DBM(structure='serial', ...).fit(method='kernel')",
+            )
         q, qd, qdd, tau = (x.double() for x in self._samples(q, qd, qdd, tau))
         n = q.shape[0]
         scale = torch.ones(self.dof, dtype=torch.float64) if opts["torque_scale"] is None else opts["torque_scale"]
         if scale.shape != (self.dof,):
             raise ValueError(f"torque_scale must be {self.dof} finite positive numbers, got {scale.tolist()}")
         scale = scale.to(q.device)
-        stats = StreamingQR(p, 1, dtype=torch.float64, device=q.device)
-        for s in row_slices(n, 1, elements=max(chunk_rows(self.dof * p), p // self.dof + 1)):
-            rows = self._rows(q[s], qd[s], qdd[s]) / scale[:, None]
-            stats.update(rows.reshape(-1, p), (tau[s] / scale).reshape(-1, 1))
-        w, info = stats.solve(ridge * n * self.dof if ridge else None)
-        self.weights.copy_(w[:, 0].to(self.weights))
+        if route == "cg":
+            w, info = self._fit_cg(q, qd, qdd, tau, scale, ridge * n * self.dof, opts)
+            part = FitPart(tuple(range(self.dof)), KINDS, "cg", info, info.status)
+        else:
+            stats = StreamingQR(p, 1, dtype=torch.float64, device=q.device)
+            for s in row_slices(n, 1, elements=max(chunk_rows(self.dof * p), p // self.dof + 1)):
+                rows = self._rows(q[s], qd[s], qdd[s]) / scale[:, None]
+                stats.update(rows.reshape(-1, p), (tau[s] / scale).reshape(-1, 1))
+            w, qr_info = stats.solve(ridge * n * self.dof if ridge else None)
+            w = w[:, 0]
+            part = FitPart(tuple(range(self.dof)), KINDS, "lstsq", qr_info, solve_status(qr_info))
+        self.weights.copy_(w.to(self.weights))
         self.fitted.fill_(True)
-        self.fit_info_ = DynamicsFitInfo.of(
-            [FitPart(tuple(range(self.dof)), KINDS, "lstsq", info, solve_status(info))], n
-        )
+        self.fit_info_ = DynamicsFitInfo.of([part], n)
         return self
+
+    def _fit_cg(
+        self,
+        q: torch.Tensor,
+        qd: torch.Tensor,
+        qdd: torch.Tensor,
+        tau: torch.Tensor,
+        scale: torch.Tensor,
+        penalty: float,
+        opts: dict,
+    ) -> tuple[torch.Tensor, IterativeSolveInfo]:
+        """:meth:`fit`'s matrix-free route (its docstring): refuses before allocating beyond ``max_memory``."""
+        design = _LagrangianDesign(self, q, qd, qdd, scale)
+        needed = 8 * (10 * self.n_parameters + 8 * q.numel() + 3 * design.work_elements)
+        if needed + 8 * design.cache_elements <= opts["max_memory"] / 2:  # keep the chunks: ~1.6x faster
+            design._cache = {}
+        if needed > opts["max_memory"]:
+            raise MemoryError(
+                f"the CG fit of {self.n_parameters} parameters on {q.shape[0]} samples needs ~{needed / 2**30:.2g} GiB "
+                f"> max_memory {opts['max_memory'] / 2**30:.2g} GiB; fit fewer samples at a time (partial_fit), "
+                "or pass a larger max_memory="
+            )
+        rhs = design.rmatvec(tau / scale)  # A^T y of the scaled equations
+        name = opts["preconditioner"]
+        if name == "auto":
+            name = "kronecker" if q.numel() >= self.n_parameters else "none"
+        pre = design.preconditioner(penalty) if name == "kronecker" else None
+        x0 = self.weights.detach().double() if opts["warm_start"] and bool(self.fitted) else None
+        w, info = pcg_normal_equations(
+            design.normal,
+            rhs,
+            ridge=penalty,
+            precondition=pre,
+            tol=opts["tol"],
+            max_iter=opts.get("max_iter"),
+            x0=x0,
+            preconditioner_name=name,
+        )
+        return w, info
 
     @atomic
     @torch.no_grad()

@@ -3,7 +3,8 @@
 Accumulators and direct solves (``normal_equations``, ``streaming_qr``, ``kernel``, ``pls``), the
 tensor-product design streamed in chunks (``design``), its preconditioners (``whitening``), the
 KBM's least-squares routes (``tensor_lstsq``) and the table of its fit options (``fit_options``),
-iterative solvers (``symmetry`` + ``symmetry_samples``, ``robust``, ``bayes``) and incremental
+iterative solvers (``symmetry`` + ``symmetry_samples``, ``robust``, ``bayes``, matrix-free CG
+on normal equations ``iterative_lstsq``) and incremental
 updates (``nlms``, ``rls``). Every info record has a ``status`` (:class:`~kbm_torch.exceptions.FitStatus`).
 """
 
@@ -11,6 +12,7 @@ from .._deprecation import moved_names
 from .bayes import BayesHyper, BayesInfo, fit_posterior, log_evidence, optimise_evidence, posterior
 from .design import TensorDesign
 from .grid_interpolation import interpolate_on_grid
+from .iterative_lstsq import IterativeSolveInfo, pcg_normal_equations
 from .kernel import KernelSolveInfo, solve_kernel
 from .nlms import IncrementalInfo, nlms_sequence, nlms_step
 from .normal_equations import NormalEquations, RankDeficientWarning, SolveInfo, UnderdeterminedWarning
@@ -23,6 +25,8 @@ from .tensor_lstsq import min_norm_lstsq, refined_lstsq, robust_lstsq, solve_qr,
 
 __all__ = [
     "TensorDesign",
+    "IterativeSolveInfo",
+    "pcg_normal_equations",
     "interpolate_on_grid",
     "KernelSolveInfo",
     "solve_kernel",
