@@ -19,6 +19,16 @@ Theta_intra(45 deg) and Theta_extra(45 deg), eq. 6.2 / 6.5):
     python benchmarks/bench_bayes.py [--quick] [--out benchmarks/results/bench_bayes]
 
 Writes ``<out>.json``, ``<out>.md`` (tables) and ``<out>.png``; prints progress and the tables.
+
+``--dof7`` runs only the scalable-evidence section (issue 17 item 4) and writes
+``benchmarks/results/bench_bayes_dof7.json`` / ``.md``: ``KBM(7, 3).fit(method="bayes")`` with the
+evidence maximised, on n = 2P = 4374 samples of the thesis 7R arm's positions (Theta_intra(45 deg),
+0.1 mm Gaussian noise), against the floor measured in the same run (one Cholesky factorisation of a
+P x P SPD matrix plus one B^T B of the n x P feature matrix); target <= 20 s (OK / MISS), and the old
+implementation (L-BFGS through autograd, ``optimiser="lbfgs-autograd"``) against the new one at dof 6
+as the baseline ratio.
+
+    python benchmarks/bench_bayes.py --dof7
 """
 
 from __future__ import annotations
@@ -329,6 +339,200 @@ def plot(res, path):
     plt.close(fig)
 
 
+def _best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def _arm_data(dof, n, seed=0, noise_m=1e-4):
+    g = torch.Generator().manual_seed(seed)
+    theta = sample_intra(n, dof, DELTA, generator=g, dtype=F64)
+    x = thesis_arm(dof, dtype=F64).position(theta) + noise_m * torch.randn(n, 3, generator=g, dtype=F64)
+    return theta, x
+
+
+def dof7_evidence(log, target_s=20.0, one_thread=True):
+    """KBM(7, 3).fit(method="bayes") against its floor (issue 17 item 4), and old vs new at dof 6."""
+    from kbm_torch import basis
+    from kbm_torch.solvers.bayes import fit_posterior
+
+    out = {"threads": torch.get_num_threads(), "load_average_before": list(os.getloadavg())}
+    dof, p = 7, 3**7
+    n = 2 * p
+    theta, x = _arm_data(dof, n)
+    KBM(3, 3, dtype=F64).fit(*_arm_data(3, 60), method="bayes")  # warm-up (imports, first LAPACK calls)
+    rows = basis.tensor_product_rows(basis.trig_features(theta))  # (n, P)
+    spd = rows.T @ rows + torch.eye(p, dtype=F64)
+
+    def floor():
+        """One B^T B and one P x P Cholesky factorisation (best of 2 each), seconds."""
+        gram_s = _best_of(lambda: rows.T @ rows, 2)
+        chol_s = _best_of(lambda: torch.linalg.cholesky(spd), 2)
+        return gram_s, chol_s
+
+    def timed_fit(threads):
+        """The fit between two measurements of the floor at the same thread count (the machine is shared:
+        the ratio to the mean of the two is what the load changes least)."""
+        saved = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            before = floor()
+            t0 = time.perf_counter()
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                model = KBM(dof, 3, dtype=F64).fit(theta, x, method="bayes")
+            seconds = time.perf_counter() - t0
+            after = floor()
+        finally:
+            torch.set_num_threads(saved)
+        info = model.fit_info_
+        floor_s = 0.5 * (sum(before) + sum(after))
+        log(
+            f"  floor at {threads} thread(s): B^T B ({n} x {p}) {before[0]:.2f} / {after[0]:.2f} s + Cholesky "
+            f"({p} x {p}) {before[1]:.2f} / {after[1]:.2f} s (before / after the fit)"
+        )
+        return {
+            "threads": threads,
+            "fit_s": seconds,
+            "floor_before_s": {"gram": before[0], "chol": before[1]},
+            "floor_after_s": {"gram": after[0], "chol": after[1]},
+            "floor_s": floor_s,
+            "ratio_to_floor": seconds / floor_s,
+            "load_average": list(os.getloadavg()),
+            "evaluations": len(info.history),
+            "newton_steps": info.n_iter,
+            "status": info.status.name,
+            "warnings": [str(w.message)[:200] for w in caught],
+            "log_evidence": float(info.log_evidence.sum()),
+            "hyper": info.hyper.as_dict(),
+        }
+
+    fits = [timed_fit(out["threads"])]
+    if one_thread and out["threads"] != 1:
+        fits.append(timed_fit(1))
+    for f in fits:
+        f["target"] = "OK" if f["fit_s"] <= target_s else "MISS"
+        log(
+            f"  dof 7 bayes fit, {f['threads']} thread(s): {f['fit_s']:.1f} s = {f['ratio_to_floor']:.1f} x floor, "
+            f"{f['evaluations']} evaluations / {f['newton_steps']} Newton steps, target <= {target_s:g} s: {f['target']}"
+        )
+    out.update(dof=dof, P=p, n=n, noise_m=1e-4, target_s=target_s)
+    out["fits"] = fits
+
+    # baseline: the old implementation (L-BFGS through autograd) against the new one, dof 6, same statistics
+    theta6, x6 = _arm_data(6, 2 * 3**6)
+    m6 = KBM(6, 3, dtype=F64).set_feature_map(theta6)
+    stats6 = m6.trig_statistics(m6.fit_statistics(theta6, x6))
+    base = {}
+    saved = torch.get_num_threads()
+    for name in ("lbfgs-autograd", "auto"):
+        torch.set_num_threads(1)  # one thread: the least sensitive to the load of a shared machine
+        t0 = time.perf_counter()
+        try:
+            _, _, hyper, info = fit_posterior(stats6, 6, optimiser=name)
+        finally:
+            torch.set_num_threads(saved)
+        base[name] = {
+            "fit_posterior_s": time.perf_counter() - t0,
+            "evaluations": len(info.history),
+            "log_evidence": float(info.log_evidence.sum()),
+            "hyper": hyper.as_dict(),
+        }
+    old, new = base["lbfgs-autograd"], base["auto"]
+    out["dof6_baseline"] = {
+        "P": 3**6,
+        "n": 2 * 3**6,
+        "old": old,
+        "new": new,
+        "speedup": old["fit_posterior_s"] / new["fit_posterior_s"],
+        "log_evidence_new_minus_old": new["log_evidence"] - old["log_evidence"],
+        "max_log_hyper_difference": max(
+            float(np.max(np.abs(np.log(new["hyper"][k]) - np.log(old["hyper"][k]))))
+            for k in ("ratio", "scale", "noise")
+        ),
+    }
+    b = out["dof6_baseline"]
+    log(
+        f"  dof 6 evidence optimisation + posterior: old (L-BFGS, autograd) {old['fit_posterior_s']:.2f} s / "
+        f"{old['evaluations']} evaluations, new {new['fit_posterior_s']:.2f} s / {new['evaluations']}: "
+        f"{b['speedup']:.1f}x; log evidence new - old {b['log_evidence_new_minus_old']:+.3f} nats"
+    )
+    out["load_average_after"] = list(os.getloadavg())
+    return out
+
+
+def dof7_table(res) -> str:
+    r = res["dof7"]
+    lines = [
+        "## Scalable Bayesian evidence: dof 7 (issue 17 item 4)",
+        "",
+        f'KBM(7, 3).fit(method="bayes") with the evidence maximised, n = {r["n"]} samples (2P, P = {r["P"]}) of '
+        f"the thesis 7R arm (Theta_intra(45 deg), {1000 * r['noise_m']:g} mm noise). Floor measured in the same run "
+        f"just before and after each fit at its thread count: one B^T B of the {r['n']} x {r['P']} features plus one "
+        f"{r['P']} x {r['P']} Cholesky factorisation (mean of the two). The machine is shared (load average "
+        "before / after the section: "
+        + " / ".join(", ".join(f"{v:.1f}" for v in r[k]) for k in ("load_average_before", "load_average_after"))
+        + f" on {os.cpu_count()} cores): the ratio to the floor is the number the load changes least.",
+        "",
+        "| threads | fit [s] | floor [s] | x floor | evaluations | Newton steps | status | load (1 min) | target <= 20 s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in r["fits"]:
+        lines.append(
+            f"| {f['threads']} | {f['fit_s']:.1f} | {f['floor_s']:.2f} | {f['ratio_to_floor']:.1f} | "
+            f"{f['evaluations']} | {f['newton_steps']} | {f['status']} | {f['load_average'][0]:.1f} | "
+            f"{f['target']} ({f['fit_s'] / r['target_s']:.2f} of it) |"
+        )
+    b = r["dof6_baseline"]
+    lines += [
+        "",
+        f"Baseline, dof 6 (P = {b['P']}, n = {b['n']}), evidence optimisation + posterior on the same statistics, "
+        "one thread: "
+        f"old (L-BFGS through autograd) {b['old']['fit_posterior_s']:.2f} s / {b['old']['evaluations']} evaluations, "
+        f"new {b['new']['fit_posterior_s']:.2f} s / {b['new']['evaluations']}: {b['speedup']:.1f}x; "
+        f"log evidence new - old {b['log_evidence_new_minus_old']:+.3f} nats, largest difference of the "
+        f"log-hyperparameters {b['max_log_hyper_difference']:.3f}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main_dof7(out):
+    start = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - start:7.1f} s] {msg}", flush=True)
+
+    res = {
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+        },
+    }
+    log("scalable evidence: dof 7 bayes fit against its floor")
+    res["dof7"] = dof7_evidence(log)
+    res["total_s"] = time.perf_counter() - start
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out + ".json", "w") as f:
+        json.dump(res, f, indent=1)
+    text = dof7_table(res)
+    with open(out + ".md", "w") as f:
+        f.write(
+            f"# Bayesian KBM benchmark: dof 7 evidence\n\nGenerated by `python benchmarks/bench_bayes.py --dof7` "
+            f"({res['total_s']:.0f} s; {res['machine']}); numbers from {os.path.basename(out)}.json.\n\n" + text
+        )
+    print("\n" + text)
+    log(f"done; results in {out}.json / .md")
+    return res
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="small grid (a smoke run)")
@@ -336,7 +540,16 @@ def main(argv=None):
     p.add_argument("--gp-max", type=int, default=2187, help="largest training set for the GP")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "bench_bayes"))
     p.add_argument("--tables-from", metavar="JSON", help="only re-render the tables and plot from a results file")
+    p.add_argument(
+        "--dof7",
+        action="store_true",
+        help="only the scalable-evidence section: dof 7 bayes fit against its floor (results/bench_bayes_dof7.*)",
+    )
     args = p.parse_args(argv)
+    if args.dof7:
+        results = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+        default = os.path.join(results, "bench_bayes")
+        return main_dof7(os.path.join(results, "bench_bayes_dof7") if args.out == default else args.out)
     start = time.perf_counter()
     if args.tables_from:
         res = json.load(open(args.tables_from))

@@ -737,8 +737,9 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
             init: start of ``method="symmetry"``: ``"lstsq"`` (default; with a tiny ridge when the
                 normal equations are singular), ``"linear"`` (:meth:`init_linear`) or ``"current"``.
             max_iter: iteration limit: LM trial steps of ``method="symmetry"`` (default 150, as in the
-                thesis), IRLS iterations of a robust loss (default 50) or L-BFGS iterations of the
-                evidence optimisation of ``method="bayes"`` (default 40); reaching it warns
+                thesis), IRLS iterations of a robust loss (default 50) or iterations of the evidence
+                optimisation of ``method="bayes"`` (default 40: Newton steps in weight space with at
+                least as many samples as parameters, else L-BFGS iterations); reaching it warns
                 (:class:`~kbm_torch.exceptions.ConvergenceWarning`).
             tol: tolerance of ``method="symmetry"`` (default 1e-10), of a robust loss (default 1e-6,
                 relative change of the coefficients) or of ``method="bayes"`` (default 1e-2 nats of

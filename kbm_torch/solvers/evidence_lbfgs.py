@@ -8,6 +8,7 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -34,17 +35,22 @@ class LBFGSRun:
 
 def minimise(
     params: list[torch.Tensor],
-    loss_of: Callable[[list[torch.Tensor]], torch.Tensor],
+    loss_of: Callable[[list[torch.Tensor]], Any],
     *,
     max_iter: int,
     tolerance: float,
     step_errors: tuple[type[BaseException], ...] = (torch.linalg.LinAlgError, ValueError),
+    gradient: bool = False,
 ) -> LBFGSRun:
     """Minimise ``loss_of(params)`` by L-BFGS (strong Wolfe line search) from ``params`` (leaf tensors).
 
     An evaluation at non-finite parameters, one that raises ``LinAlgError`` / ``ValueError`` or gives a
     non-finite loss counts as ``inf`` (the line search backs off); ``step_errors`` raised by the step
     itself end the run as failed, keeping the best point. A run where no evaluation succeeded is failed.
+
+    With ``gradient`` ``loss_of`` returns ``(loss, grads)``, the gradient computed by the caller (one
+    tensor per parameter, e.g. in closed form), and no autograd graph is built; else the loss is
+    differentiated by autograd.
     """
     dt, dev = params[0].dtype, params[0].device
     opt = torch.optim.LBFGS(
@@ -65,14 +71,21 @@ def minimise(
             history.append(float("inf"))
             return bad
         try:
-            loss = loss_of(params)
+            if gradient:
+                loss, grads = loss_of(params)
+            else:
+                loss = loss_of(params)
         except (torch.linalg.LinAlgError, ValueError):  # a trial step left the well-posed region
             history.append(float("inf"))
             return bad
-        if not bool(torch.isfinite(loss)):
+        if not bool(torch.isfinite(loss)) or (gradient and not all(bool(torch.isfinite(g).all()) for g in grads)):
             history.append(float("inf"))
             return bad
-        loss.backward()
+        if gradient:
+            for p, g in zip(params, grads):
+                p.grad = g.detach().to(p).reshape(p.shape).clone()
+        else:
+            loss.backward()
         value = float(loss.detach())
         history.append(value)
         if value < best["loss"]:
@@ -93,12 +106,19 @@ def minimise(
 
 
 def warn_stopped(
-    stopped: str, *, max_iter: int, evaluations: int, tolerance: float, advice: str, stacklevel: int
+    stopped: str,
+    *,
+    max_iter: int,
+    evaluations: int,
+    tolerance: float,
+    advice: str,
+    stacklevel: int,
+    optimiser: str = "L-BFGS",
 ) -> None:
     """The :class:`~kbm_torch.exceptions.ConvergenceWarning` of an evidence optimisation that stopped early."""
     if stopped:
         warnings.warn(
-            f"evidence optimisation stopped {stopped} (max_iter={max_iter} L-BFGS iterations, {evaluations} "
+            f"evidence optimisation stopped {stopped} (max_iter={max_iter} {optimiser} iterations, {evaluations} "
             f"evaluations) before the change of the log evidence fell below tolerance={tolerance:g} nats; the best "
             f"point evaluated is kept ({advice})",
             ConvergenceWarning,
