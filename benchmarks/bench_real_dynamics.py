@@ -5,7 +5,7 @@ Baxter trajectories) the rows are split by :func:`kbm_torch.datasets.contiguous_
 test blocks holding 20 % of the rows (with a gap of ``--gap`` rows dropped from training on each side)
 for the single recordings SARCOS and UR10, 2 of the 10 whole trajectories for KUKA and Baxter. A
 validation part is carved out of the training rows the same way (1 block or 2 trajectories); it
-picks the DBM's ridge, and nothing is chosen on the test rows. SARCOS is split inside its 4,449-row
+picks the DBM's ridge and the residual row's weights, and nothing is chosen on the test rows. SARCOS is split inside its 4,449-row
 test file, because the training file is not available here.
 
 Learners (inputs ``x = [q, qd, qdd]``, outputs ``tau``; torques per joint scaled by the training
@@ -33,10 +33,20 @@ std and mean, put back before scoring):
 - ``URDF nominal``: the URDF's rigid-body dynamics (Pinocchio RNEA) as they are; and
   ``URDF nominal, affine``: per joint ``a_j tau_urdf + b_j`` fitted on the training rows (detects a
   unit / sign / offset convention; the ``a_j`` are reported).
+- ``DBM full + friction + MLP / GP residuals and blends``:
+  :class:`kbm_torch.models.dbm_residual.ResidualDynamics` with the ``DBM full + friction`` prior (the ridge
+  that row chose), out-of-fold residuals of all training rows, an MLP and a GP on those residuals and an
+  MLP and a GP on the torques (blends), combined per torque by convex weights chosen on the validation
+  rows (:func:`run_residual`). It contains learners of the baselines' kinds: a DBM-led ensemble.
 - ``rigid-body ID``: :class:`kbm_torch.baselines.dynamics_id.RigidBodyIdentification`, 10 inertial
   parameters per body + viscous, Coulomb and offset per joint, least squares on all training rows.
   Only for UR10 (example-robot-data ``ur_description/urdf/ur10_robot.urdf``) and Baxter
   (``baxter_description``, both arms compared); there is no URDF for SARCOS or the KUKA LWR here.
+
+Every figure is also read against a reference of the same run: each row's mean nMSE over the training
+mean's (``/ floor``), and per set the best DBM-family row over the best baseline row (``summary``: OK when
+<= 1, else MISS). ``shift`` holds data numbers (train vs test torque mean / std, test rows outside the
+training range of ``q`` / ``qd``) for sets where nothing beats the floor by much.
 
 Output: ``<out>.json`` (every number) and ``<out>.md`` (the table). Wall times are for this machine
 and run only.
@@ -65,6 +75,7 @@ from _machine import cpu_name  # noqa: E402
 from kbm_torch import DBM, LagrangianDBM  # noqa: E402
 from kbm_torch.baselines import MLPRegressor  # noqa: E402
 from kbm_torch.datasets import LOADERS, contiguous_split, nmse  # noqa: E402
+from kbm_torch.models.dbm_residual import ResidualDynamics, ResidualMLP  # noqa: E402
 
 F64 = torch.float64
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -103,6 +114,10 @@ def settings(quick: bool) -> dict:
             lagrangian_sets=[],
             lagrangian_n=0,
             lagrangian_ridges=[],
+            residual_folds=3,
+            residual_val_max=60,
+            residual_mlp_seconds=1.0,
+            residual_mlp_epochs=10,
         )
     # sized for a shared 2-core machine (DBM.predict of the 7-dof serial basis costs ~0.06 s per row there)
     # the friction rows' grids span 1e-3 to 1e4 (first runs picked both ends of narrower grids: 0.1 on SARCOS, 100 on UR10 and
@@ -128,6 +143,10 @@ def settings(quick: bool) -> dict:
         lagrangian_sets=["ur10"],
         lagrangian_n=1000,
         lagrangian_ridges=[1e-4, 1e-2, 1.0],
+        residual_folds=3,
+        residual_val_max=1000,
+        residual_mlp_seconds=90.0,
+        residual_mlp_epochs=2000,
     )
 
 
@@ -375,6 +394,100 @@ def run_gp(d, train, val, test, cfg, gen, log):
     )
 
 
+RESIDUAL_LABEL = "DBM full + friction + MLP / GP residuals and blends (convex weights chosen on validation)"
+
+
+def run_residual(d, train, val, test, cfg, gen, log, *, ridge):
+    """:class:`kbm_torch.models.dbm_residual.ResidualDynamics`: the ``DBM full + friction`` prior with the
+    ridge its own row chose on validation, fitted on at most ``full_n`` evenly spaced training rows; out-of-fold
+    residuals of all training rows (``residual_folds`` contiguous folds); four candidates: a plain-torch MLP (2x128,
+    early stopping on validation) and the GPyTorch GP (``gp_n`` rows) fitted to those residuals, and the same two
+    fitted to the torques (blends); per torque, weights of the four (tenths, >= 0, summing to at most 1, the rest
+    on the prior: ``combine="simplex"``) with the smallest MSE on the validation rows (at most
+    ``residual_val_max``), or the prior alone where they do not lower its validation MSE. The
+    blend candidates make this row a DBM-led ensemble that contains an MLP and a GP of its own."""
+    from kbm_torch.baselines.gp_torch import TorchGPRegressor
+
+    sc = Scaler(d, train)
+    val_rows = _cap(val, cfg["residual_val_max"], gen)
+    residual = {
+        "MLP": ResidualMLP(
+            128, 2, max_epochs=cfg["residual_mlp_epochs"], patience=50, time_limit=cfg["residual_mlp_seconds"], seed=0
+        ),
+        "GP": TorchGPRegressor(max_train=cfg["gp_n"], n_hyper=cfg["gp_hyper"], n_iter=cfg["gp_iter"], seed=0),
+    }
+    mlp_blend = ResidualMLP(
+        128, 2, max_epochs=cfg["residual_mlp_epochs"], patience=50, time_limit=cfg["residual_mlp_seconds"], seed=1
+    )
+    gp_blend = TorchGPRegressor(max_train=cfg["gp_n"], n_hyper=cfg["gp_hyper"], n_iter=cfg["gp_iter"], seed=1)
+    residual.update({"MLP blend": mlp_blend, "GP blend": gp_blend})
+    model = ResidualDynamics(
+        DBM(d.dof, structure="full", friction=True, dtype=F64),
+        residual,
+        n_folds=cfg["residual_folds"],
+        max_prior_samples=cfg["full_n"],
+        blend=["MLP blend", "GP blend"],
+        combine="simplex",
+    )
+    t0 = time.perf_counter()
+    model.fit(
+        *sc.inputs(d, train),
+        sc.target(d, train),
+        validation=(*sc.inputs(d, val_rows), sc.target(d, val_rows)),
+        prior_options=dict(method="kernel", ridge=ridge, max_memory=MEMORY),
+    )
+    fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pred = sc.back(model.predict(*sc.inputs(d, test)))
+    pred_s = time.perf_counter() - t0
+    rec = model.validation_
+    mlp = model.residuals["MLP"]
+    return _row(
+        RESIDUAL_LABEL,
+        d,
+        test,
+        pred,
+        fit_s,
+        pred_s,
+        train.numel(),
+        prior_ridge=ridge,
+        prior_n_train=int(min(cfg["full_n"], train.numel())),
+        n_folds=rec["n_folds"],
+        n_validation=int(val_rows.numel()),
+        choice=model.choice_,
+        prior_validation_nmse=rec["prior_validation_nmse"],
+        validation_nmse=rec["validation_nmse"],
+        residual_validation_nmse=rec["residual_validation_nmse"],
+        mlp_epochs=mlp.epochs_run,
+        mlp_seconds=mlp.fit_seconds_,
+        gp_n_train=residual["GP"].n_train_,
+        stack_coef=rec["stack_coef"],
+        mlp_blend_epochs=mlp_blend.epochs_run,
+    )
+
+
+def shift_diagnostics(d, train, val, test) -> dict:
+    """Numbers for "is the test part like the training part": per joint the torques' mean and std on train and
+    test, the test mean's distance from the training mean in training stds, the share of test rows outside
+    the training range of ``q`` / ``qd``, and the training mean's nMSE on validation (vs test in the table)."""
+    tr, te = d.tau[train], d.tau[test]
+    out = dict(
+        tau_train_mean=tr.mean(0).tolist(),
+        tau_train_std=tr.std(0).tolist(),
+        tau_test_mean=te.mean(0).tolist(),
+        tau_test_std=te.std(0).tolist(),
+        tau_mean_shift_in_train_std=((te.mean(0) - tr.mean(0)) / tr.std(0)).tolist(),
+        tau_std_ratio_test_over_train=(te.std(0) / tr.std(0)).tolist(),
+        training_mean_validation_nmse=nmse(d.tau[train].mean(0).expand(val.numel(), d.dof), d.tau[val]).tolist(),
+    )
+    for name in ("q", "qd", "qdd"):
+        x, xt = getattr(d, name)[train], getattr(d, name)[test]
+        outside = (xt < x.min(0).values) | (xt > x.max(0).values)
+        out[f"{name}_test_outside_train_range"] = outside.double().mean(0).tolist()
+        out[f"{name}_test_rows_outside_any_joint"] = float(outside.any(1).double().mean())
+    return out
+
+
 def run_rigid_body(d, train, val, test, cfg, gen, log):
     from kbm_torch.baselines.dynamics_id import RigidBodyIdentification
     from kbm_torch.robots import example_robot_data_path, from_urdf
@@ -479,6 +592,14 @@ def run_set(name, root, cfg, seed, log):
             r = fn(d, train, val, test, cfg, gen, log)
         log(f"  {r['model']}: mean nMSE {r['mean_nmse']:.4f} (fit {r['fit_seconds']:.1f} s on {r['n_train']})")
         rec["results"].append(r)
+    full = next(r for r in rec["results"] if r["model"] == "DBM full + friction (kernel)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = run_residual(d, train, val, test, cfg, gen, log, ridge=full["ridge"])
+    log(
+        f"  {r['model']}: mean nMSE {r['mean_nmse']:.4f} (fit {r['fit_seconds']:.1f} s on {r['n_train']}; {r['choice']})"
+    )
+    rec["results"].append(r)
     if name in URDFS:
         rows, extra = run_rigid_body(d, train, val, test, cfg, gen, log)
         for r in rows:
@@ -487,7 +608,42 @@ def run_set(name, root, cfg, seed, log):
         rec["rigid_body"] = extra
     else:
         rec["rigid_body"] = {"skipped": NO_URDF[name]}
+    rec["shift"] = shift_diagnostics(d, train, val, test)
+    rec["summary"] = summary(rec)
     return rec
+
+
+def is_dbm_family(model: str) -> bool:
+    return model.startswith("DBM") or model.startswith("LagrangianDBM")
+
+
+def summary(s) -> dict:
+    """Ratios inside one set's run: each learner's mean nMSE over the training-mean floor, and the best
+    DBM-family row over the best baseline row (MLP, GP, URDF nominal / affine, rigid-body ID); OK when <= 1."""
+    res = s["results"]
+    floor = next(r for r in res if r["model"].startswith("training mean"))["mean_nmse"]
+    dbm = min((r for r in res if is_dbm_family(r["model"])), key=lambda r: r["mean_nmse"])
+    base = min(
+        (r for r in res if not is_dbm_family(r["model"]) and not r["model"].startswith("training mean")),
+        key=lambda r: r["mean_nmse"],
+    )
+    ratio = dbm["mean_nmse"] / base["mean_nmse"]
+    alone = min(
+        (r for r in res if is_dbm_family(r["model"]) and r["model"] != RESIDUAL_LABEL), key=lambda r: r["mean_nmse"]
+    )
+    return dict(
+        best_dbm_alone=alone["model"],
+        best_dbm_alone_mean_nmse=alone["mean_nmse"],
+        ratio_best_dbm_alone_over_best_baseline=alone["mean_nmse"] / base["mean_nmse"],
+        floor_mean_nmse=floor,
+        vs_floor={r["model"]: r["mean_nmse"] / floor for r in res},
+        best_dbm_family=dbm["model"],
+        best_dbm_family_mean_nmse=dbm["mean_nmse"],
+        best_baseline=base["model"],
+        best_baseline_mean_nmse=base["mean_nmse"],
+        ratio_best_dbm_family_over_best_baseline=ratio,
+        verdict="OK" if ratio <= 1.0 else "MISS",
+    )
 
 
 def _git():
@@ -507,7 +663,8 @@ def markdown(record) -> str:
         f"(commit {record['git_commit']}, {record['cpu']}, {record['threads']} threads, total {record['total_seconds']:.0f} s).",
         "nMSE = MSE / variance of the test torques (1.0 = predicting the test mean). Split: SARCOS and UR10 5 contiguous "
         f"test blocks (20 % of rows, {cfg['gap']} rows dropped on each side), KUKA and Baxter 2 whole held-out trajectories; "
-        "validation (for the DBM ridge only) carved out of the training part the same way. SARCOS: only the 4,449-row test "
+        "validation (for the DBM ridges and the residual row's weights only) carved out of the training part the same way. "
+        "SARCOS: only the 4,449-row test "
         "file is available, so all of its numbers come from splitting that file.",
         f"Every learner is scored on the same rows: {'all' if cfg['test_max'] is None else 'at most ' + str(cfg['test_max']) + ' evenly spaced'} "
         "rows of the test blocks / trajectories. Train rows: what the learner was fitted on (DBM and GP: random subsets "
@@ -517,6 +674,8 @@ def markdown(record) -> str:
         "the chosen ridge and every candidate's validation nMSE are under each table. Wall times are for this run on this (shared) machine; "
         "a DBM's fit [s] is its final fit (or, when the selection fits are the final rows, their mean).",
     ]
+    if record.get("note"):
+        lines.append(f"Run note: {record['note']}")
     if record.get("merged_from"):
         lines.append(
             f"Merged with `--merge` from {len(record['merged_from'])} runs (sets "
@@ -524,8 +683,31 @@ def markdown(record) -> str:
             + f"), the first with {record['threads']} torch thread(s) "
             "(`OMP_NUM_THREADS`; see the JSON for each run)."
         )
+    lines += [
+        "",
+        "## Summary: best DBM-family row vs best baseline row, measured in the same run",
+        "",
+        "DBM family: every `DBM ...` and `LagrangianDBM ...` row; baselines: MLP, GP, URDF nominal (as is / per-joint "
+        "affine) and rigid-body identification. Both sides take their best row on the test rows; ratio = DBM-family / "
+        "baseline mean nMSE, OK when <= 1. Floor = the training mean's nMSE on the same test rows (> 1 when the test "
+        "torques' mean differs from the training one). The residual row contains an MLP and a GP of its own (as residuals "
+        "and as blend partners), so the last column gives the best DBM row without it.",
+        "",
+        "| set | best DBM-family row | mean nMSE | best baseline row | mean nMSE | ratio | verdict | DBM-family / floor | baseline / floor | best DBM row without the residual row: ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in record["sets"]:
+        sm = summary(s)
+        f = sm["floor_mean_nmse"]
+        lines.append(
+            f"| {s['set']} | {sm['best_dbm_family']} | {sm['best_dbm_family_mean_nmse']:.4f} | {sm['best_baseline']} | "
+            f"{sm['best_baseline_mean_nmse']:.4f} | {sm['ratio_best_dbm_family_over_best_baseline']:.3f} | "
+            f"{sm['verdict']} | {sm['best_dbm_family_mean_nmse'] / f:.3f} | {sm['best_baseline_mean_nmse'] / f:.3f} | "
+            f"{sm['best_dbm_alone']}: {sm['ratio_best_dbm_alone_over_best_baseline']:.3f} |"
+        )
     lines.append("")
     for s in record["sets"]:
+        sm = summary(s)
         lines += [
             f"## {s['set']} ({s['dof']} dof, {s['n_rows']} rows; train {s['n_train']}, validation {s['n_validation']}, "
             f"test {s['n_test']})",
@@ -537,14 +719,14 @@ def markdown(record) -> str:
                 "",
             ]
         head = (
-            "| model | train rows | mean nMSE | "
+            "| model | train rows | mean nMSE | / floor | "
             + " | ".join(f"j{j + 1}" for j in range(s["dof"]))
             + " | fit [s] | predict [s] |"
         )
-        lines += [head, "|" + "---|" * (s["dof"] + 5)]
+        lines += [head, "|" + "---|" * (s["dof"] + 6)]
         for r in s["results"]:
             lines.append(
-                f"| {r['model']} | {r['n_train']} | {r['mean_nmse']:.4f} | "
+                f"| {r['model']} | {r['n_train']} | {r['mean_nmse']:.4f} | {r['mean_nmse'] / sm['floor_mean_nmse']:.3f} | "
                 + " | ".join(f"{v:.4f}" for v in r["nmse"])
                 + f" | {r['fit_seconds']:.1f} | {r['predict_seconds']:.1f} |"
             )
@@ -571,7 +753,30 @@ def markdown(record) -> str:
                     f"Left vs right arm URDF: largest torque difference {rb['arms_max_abs_torque_difference_on_500_test_rows']:.2e} N m "
                     "on 500 test rows (mirror-image arms: the data cannot tell which arm it is)."
                 )
+        lines.append(
+            f"Best DBM-family / best baseline: {sm['best_dbm_family_mean_nmse']:.4f} / {sm['best_baseline_mean_nmse']:.4f} = "
+            f"{sm['ratio_best_dbm_family_over_best_baseline']:.3f} ({sm['verdict']}); / floor = mean nMSE over the training "
+            f"mean's {sm['floor_mean_nmse']:.4f}."
+        )
         for r in s["results"]:
+            if "choice" in r:
+                lines.append(
+                    f"{r['model']}: prior ridge {r['prior_ridge']:g} (from the DBM full + friction row), prior on "
+                    f"{r['prior_n_train']} rows, out-of-fold residuals of {r['n_train']} rows ({r['n_folds']} contiguous folds), "
+                    f"weights (>= 0, sum <= 1, the rest on the prior) chosen on {r['n_validation']} validation rows, per joint ["
+                    + "; ".join(
+                        "prior alone" if c is None else ", ".join(f"{k} {w[j]:.1f}" for k, w in r["stack_coef"].items())
+                        for j, c in enumerate(r["choice"])
+                    )
+                    + "]"
+                    + "; validation nMSE prior alone "
+                    + ", ".join(f"{v:.4f}" for v in r["prior_validation_nmse"])
+                    + " -> chosen "
+                    + ", ".join(f"{v:.4f}" for v in r["validation_nmse"])
+                    + f" (mean {sum(r['validation_nmse']) / len(r['validation_nmse']):.4f} on validation vs {r['mean_nmse']:.4f} "
+                    f"on test; residual MLP {r['mlp_epochs']} epochs, {r['mlp_seconds']:.0f} s; blend MLP "
+                    f"{r['mlp_blend_epochs']} epochs; GPs on {r['gp_n_train']} rows)."
+                )
             if "epochs" in r:
                 lines.append(
                     f"MLP: {r['epochs']} epochs"
@@ -585,26 +790,65 @@ def markdown(record) -> str:
                     f"chosen on validation with fits on {sel} rows "
                     f"({', '.join(f'{float(k):g}: {v:.4f}' for k, v in r['validation_mean_nmse'].items())})."
                 )
+        sh = s.get("shift")
+        if sh:
+            lines += [
+                "",
+                "Train vs test (data, not models): torques' mean / std per joint, test mean shift in training stds, "
+                "share of test rows outside the training range.",
+                "",
+                "| | " + " | ".join(f"j{j + 1}" for j in range(s["dof"])) + " |",
+                "|" + "---|" * (s["dof"] + 1),
+            ]
+            rows = [
+                ("tau mean train", "tau_train_mean", "{:.3g}"),
+                ("tau mean test", "tau_test_mean", "{:.3g}"),
+                ("tau std train", "tau_train_std", "{:.3g}"),
+                ("tau std test", "tau_test_std", "{:.3g}"),
+                ("test mean shift [train std]", "tau_mean_shift_in_train_std", "{:+.2f}"),
+                ("test / train std", "tau_std_ratio_test_over_train", "{:.2f}"),
+                ("q test outside train range", "q_test_outside_train_range", "{:.1%}"),
+                ("qd test outside train range", "qd_test_outside_train_range", "{:.1%}"),
+                ("training mean nMSE, validation", "training_mean_validation_nmse", "{:.3f}"),
+            ]
+            for label, key, fmt in rows:
+                lines.append(f"| {label} | " + " | ".join(fmt.format(v) for v in sh[key]) + " |")
+            lines += [
+                "",
+                f"Test rows with some joint outside the training range: q {sh['q_test_rows_outside_any_joint']:.1%}, "
+                f"qd {sh['qd_test_rows_outside_any_joint']:.1%}, qdd {sh['qdd_test_rows_outside_any_joint']:.1%}."
+                + (
+                    f" Consistency of q and qd (loader's dt fit, relative residual of q(t+1) - q(t) = dt (qd(t) + qd(t+1)) / 2): "
+                    f"{s['loader_info']['dt_relative_residual']:.2f}."
+                    if "dt_relative_residual" in s.get("loader_info", {})
+                    else ""
+                ),
+            ]
         lines.append("")
     return "\n".join(lines)
 
 
-def merge(paths, out) -> dict:
+def merge(paths, out, note=None) -> dict:
     """Combine the ``sets`` of several runs (same ``quick`` flag and settings) into one record."""
     records = [json.load(open(p)) for p in paths]
     first = records[0]
     for r in records[1:]:
         if r["settings"] != first["settings"] or r["quick"] != first["quick"] or r["seed"] != first["seed"]:
             raise ValueError(f"cannot merge runs with different settings, quick flags or seeds: {paths}")
+    sets = [s for r in records for s in r["sets"]]
+    for s in sets:
+        s["summary"] = summary(s)  # recomputed from the rows (a pure function of them)
     record = dict(
         first,
-        sets=[s for r in records for s in r["sets"]],
+        sets=sets,
         total_seconds=sum(r["total_seconds"] for r in records),
         git_commit=",".join(sorted({r["git_commit"] or "?" for r in records})),
         merged_from=[str(p) for p in paths],
         merged_sets=[", ".join(s["set"] for s in r["sets"]) for r in records],
         merged_threads=[r["threads"] for r in records],
     )
+    if note:
+        record["note"] = note
     out = out or str(REPO / "benchmarks" / "results" / "real_dynamics")
     write(record, out)
     print(f"wrote {out}.json and {out}.md from {len(paths)} runs")
@@ -633,9 +877,12 @@ def main(argv=None):
         metavar="JSON",
         help="do not run: combine the sets of earlier runs' JSON files (same settings) into --out",
     )
+    p.add_argument(
+        "--note", default=None, help="with --merge: a line on how the runs were made, kept in the JSON and the table"
+    )
     args = p.parse_args(argv)
     if args.merge:
-        return merge(args.merge, args.out)
+        return merge(args.merge, args.out, args.note)
     cfg = settings(args.quick)
     out = args.out or str(REPO / "benchmarks" / "results" / ("real_dynamics_quick" if args.quick else "real_dynamics"))
     pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)

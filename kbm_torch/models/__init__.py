@@ -3,6 +3,7 @@
 from ._dynamics_base import DynamicsFitInfo, FitPart
 from .dbm import DBM
 from .dbm_lagrangian import LagrangianDBM
+from .dbm_residual import ResidualDynamics, ResidualMLP
 from .half_angle import HalfAngleKBM
 from .kbm import KBM, NotFittedError
 from .kernel_kbm import KernelKBM
@@ -11,6 +12,8 @@ from .quaternion_signs import consistent_quaternion_signs
 __all__ = [
     "DBM",
     "LagrangianDBM",
+    "ResidualDynamics",
+    "ResidualMLP",
     "DynamicsFitInfo",
     "FitPart",
     "KBM",

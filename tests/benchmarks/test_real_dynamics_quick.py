@@ -137,3 +137,38 @@ def test_friction_learners_recover_an_exact_rigid_body_arm(learner):
     assert r["ridge"] == 1e-8  # the heavy ridge visibly hurts on validation
     assert r["validation_mean_nmse"][1.0] > 10 * r["validation_mean_nmse"][1e-8]
     assert r["mean_nmse"] < 1e-4 and r["n_test"] == 200
+
+
+def test_residual_row_and_ratios_in_every_set(record):
+    """The DBM + residual row with every choice from validation, and the same-run ratios (floor, best baseline)."""
+    rec, md = record
+    bench = load_benchmark("bench_real_dynamics")
+    assert "## Summary: best DBM-family row vs best baseline row" in md
+    for s in rec["sets"]:
+        res = {r["model"]: r for r in s["results"]}
+        r = res[bench.RESIDUAL_LABEL]
+        full = res["DBM full + friction (kernel)"]
+        assert r["prior_ridge"] == full["ridge"] and r["n_train"] == s["n_train"] and r["n_folds"] == 3
+        assert len(r["choice"]) == s["dof"] and sorted(r["stack_coef"]) == ["GP", "GP blend", "MLP", "MLP blend"]
+        for j, c in enumerate(r["choice"]):
+            assert c in (None, "simplex")
+            assert (
+                all(w[j] >= 0 for w in r["stack_coef"].values())
+                and sum(w[j] for w in r["stack_coef"].values()) <= 1 + 1e-9
+            )
+            assert (c is None) == all(w[j] == 0.0 for w in r["stack_coef"].values())
+            # the chosen combination is never worse than the prior alone on validation
+            assert r["validation_nmse"][j] <= r["prior_validation_nmse"][j]
+        sm = s["summary"]
+        floor = res["training mean (reference)"]["mean_nmse"]
+        assert sm["vs_floor"][r["model"]] == pytest.approx(r["mean_nmse"] / floor)
+        dbm = min(v["mean_nmse"] for k, v in res.items() if bench.is_dbm_family(k))
+        base = min(
+            v["mean_nmse"] for k, v in res.items() if not bench.is_dbm_family(k) and not k.startswith("training mean")
+        )
+        assert sm["ratio_best_dbm_family_over_best_baseline"] == pytest.approx(dbm / base)
+        assert sm["verdict"] == ("OK" if dbm <= base else "MISS")
+        assert f"| {s['set']} | {sm['best_dbm_family']} |" in md
+        sh = s["shift"]
+        assert len(sh["tau_mean_shift_in_train_std"]) == s["dof"]
+        assert all(0.0 <= v <= 1.0 for v in sh["q_test_outside_train_range"])
