@@ -119,6 +119,46 @@ def as_array(t: torch.Tensor, backend: str):
     return t.detach().numpy() if backend == "numpy" else t.detach()
 
 
+def numpy_nlms_step(lean: LeanKBM, lr: float):
+    """The whole NLMS step of an all-revolute KBM on the NumPy back end, as one closure over
+    preallocated arrays (every attribute lookup and call that can be done once is done here):
+    ``step(theta, x) -> r`` (the error before the update) or None, with nothing changed, when the
+    step is not finite. The same arithmetic as :meth:`LeanKBM.predict` + :meth:`LeanKBM.nlms`.
+    """
+    rows = lean.rows
+    dof, n_low, out = rows.dof, rows.n_low, lean.out
+    m = rows._m  # (dof, 3, 3): b_j = m[j, :, 0] + m[j, :, 1] cos + m[j, :, 2] sin
+    dt = m.dtype
+    # per-joint basis of all joints at once: ext[:3 dof] = w @ (cos t, sin t) + b0
+    w = np.zeros((3 * dof, 2 * dof), dtype=dt)
+    for j in range(dof):
+        w[3 * j : 3 * j + 3, j] = m[j, :, 1]
+        w[3 * j : 3 * j + 3, dof + j] = m[j, :, 2]
+    b0 = m[:, :, 0].reshape(-1).copy()
+    shift = np.concatenate((np.zeros(dof), np.full(dof, math.pi / 2))).astype(dt).reshape(2, dof)
+    ext, index, view = rows._ext, rows._index, lean.view
+    body = ext[:-1]
+    ger = _ger(view.dtype)
+    isfinite = math.isfinite
+
+    def step(theta: np.ndarray, x: np.ndarray):
+        np.add(w @ np.cos(theta - shift).ravel(), b0, out=body)
+        both = ext[index].prod(0)
+        low, high = both[:n_low], both[n_low:]
+        r = x - low @ (high @ view).reshape(n_low, out)
+        s = r * (lr / ((high @ high) * (low @ low)))
+        if not isfinite(s.sum()):
+            return None
+        u = (low[:, None] * s).ravel()
+        if ger is None or u.dtype != view.dtype or high.dtype != view.dtype:
+            np.add(view, np.multiply.outer(high, u), out=view)
+        else:
+            ger(1.0, u, high, a=view.T, overwrite_a=1)
+        return r
+
+    return step
+
+
 class LeanKBM:
     """A KBM's control points as the back end's ``(3**(dof-h), 3**h * out)`` view (sharing the
     model's memory) with its :class:`RowHalves`: prediction and the NLMS step of one sample."""

@@ -16,6 +16,7 @@ orthonormality per sample, as ``partial_fit`` does); a NaN / inf sample raises a
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -26,9 +27,55 @@ from ..decomposition.info import ConcurrentFitInfo
 from ..solvers.nlms import IncrementalInfo
 from ._lean import LeanKBM, backend_for
 
+_EYE4 = np.eye(4)
+
+
+def _det3(m: list[float]) -> float:
+    a, b, c, d, e, f, g, h, i = m
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _bjorck(m: list[float]) -> list[float] | None:
+    """Björck's iteration ``X <- X (3 I - X^T X) / 2`` on a 3 x 3 row-major list, in Python floats (a
+    few dozen multiplications: cheaper than any array call on a 3 x 3); None where it does not settle."""
+    x = m
+    for _ in range(12):
+        a, b, c, d, e, f, g, h, i = x
+        # s = x^T x (symmetric)
+        s00, s01, s02 = a * a + d * d + g * g, a * b + d * e + g * h, a * c + d * f + g * i
+        s11, s12, s22 = b * b + e * e + h * h, b * c + e * f + h * i, c * c + f * f + i * i
+        d0, d1, d2, o01, o02, o12 = abs(s00 - 1), abs(s11 - 1), abs(s22 - 1), abs(s01), abs(s02), abs(s12)
+        if max(d0, d1, d2, o01, o02, o12) < 1e-15:
+            return x
+        # Gershgorin: the eigenvalues of x^T x - I lie within the largest row sum; below 0.9 the
+        # singular values lie in (0.3, 1.4), inside the iteration's region of convergence (0, sqrt 3)
+        if max(d0 + o01 + o02, d1 + o01 + o12, d2 + o02 + o12) > 0.9:
+            return None
+        # k = (3 I - s) / 2, x <- x k
+        k00, k11, k22 = (3 - s00) / 2, (3 - s11) / 2, (3 - s22) / 2
+        k01, k02, k12 = -s01 / 2, -s02 / 2, -s12 / 2
+        x = [
+            a * k00 + b * k01 + c * k02, a * k01 + b * k11 + c * k12, a * k02 + b * k12 + c * k22,
+            d * k00 + e * k01 + f * k02, d * k01 + e * k11 + f * k12, d * k02 + e * k12 + f * k22,
+            g * k00 + h * k01 + i * k02, g * k01 + h * k11 + i * k12, g * k02 + h * k12 + i * k22,
+        ]  # fmt: skip
+    return None
+
 
 def _polar(m: np.ndarray) -> np.ndarray:
-    """The rotation nearest to ``m`` (3, 3): the polar factor, as :func:`kbm_torch.transforms.project_to_so3`."""
+    """The rotation nearest to ``m`` (3, 3): the polar factor, as :func:`kbm_torch.transforms.project_to_so3`.
+
+    A learned rotation is close to orthonormal: Björck's iteration (quadratic convergence to the
+    orthogonal polar factor, :func:`_bjorck`) takes it where ``det(m) > 0``. Elsewhere (far from
+    orthonormal, not settled in 12 steps, or a reflection) the SVD does, with the sign of the last
+    singular vector flipped onto SO(3)."""
+    flat = m.ravel().tolist()
+    if not math.isfinite(sum(flat)):
+        return np.full((3, 3), math.nan, dtype=m.dtype)  # refused by the caller's finiteness check
+    if _det3(flat) > 0:
+        x = _bjorck(flat)
+        if x is not None:
+            return np.array(x, dtype=m.dtype).reshape(3, 3)
     u, _, vh = np.linalg.svd(m)
     rot = u @ vh
     if np.linalg.det(rot) < 0:
@@ -41,14 +88,14 @@ def _polar(m: np.ndarray) -> np.ndarray:
 def _pose(f: np.ndarray) -> np.ndarray:
     """12 raw features (rows of [R | p]) -> a 4 x 4 pose with the rotation projected."""
     m = f.reshape(3, 4)
-    out = np.eye(4, dtype=f.dtype)
+    out = _EYE4.astype(f.dtype)
     out[:3, :3] = _polar(m[:, :3])
     out[:3, 3] = m[:, 3]
     return out
 
 
 def _inverse(pose: np.ndarray) -> np.ndarray:
-    out = np.eye(4, dtype=pose.dtype)
+    out = _EYE4.astype(pose.dtype)
     rt = pose[:3, :3].T
     out[:3, :3] = rt
     out[:3, 3] = -(rt @ pose[:3, 3])
@@ -63,12 +110,12 @@ def _gauged(left: Any, pose: np.ndarray, right: Any) -> np.ndarray:
 
 
 def _pose_error(pose: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    dp = float(np.linalg.norm(pose[:3, 3] - target[:3, 3]))
-    rel = pose[:3, :3].T @ target[:3, :3]
-    cos = min(1.0, max(-1.0, (float(np.trace(rel)) - 1) / 2))
-    skew = rel - rel.T
-    sin = float(np.linalg.norm((skew[2, 1], skew[0, 2], skew[1, 0]))) / 2
-    return dp, float(np.arctan2(sin, cos))
+    """Position error and rotation angle, as :func:`kbm_torch.transforms.pose_error` (in Python floats)."""
+    d = (pose[:3, 3] - target[:3, 3]).tolist()
+    rel = (pose[:3, :3].T @ target[:3, :3]).tolist()
+    cos = min(1.0, max(-1.0, (rel[0][0] + rel[1][1] + rel[2][2] - 1) / 2))
+    sin = math.sqrt((rel[2][1] - rel[1][2]) ** 2 + (rel[0][2] - rel[2][0]) ** 2 + (rel[1][0] - rel[0][1]) ** 2) / 2
+    return math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2), math.atan2(sin, cos)
 
 
 class OnlineComposed:
@@ -136,29 +183,31 @@ class OnlineComposed:
         preds = [lean.predict(t[a:b]) for lean, (a, b) in zip(self._lean, self._slices)]
         eff = [_gauged(gauges[i][0], _pose(p[0]), gauges[i][1]) for i, p in enumerate(preds)]
         m = len(eff)
-        prefix, acc = [], np.eye(4, dtype=x.dtype)
-        for e in eff:
+        prefix: list[Any] = [None]  # n_1 .. n_{i-1}; None: the identity
+        acc = eff[0]
+        for e in eff[1:]:
             prefix.append(acc)
             acc = acc @ e
-        suffix: list[np.ndarray] = [acc] * m
-        acc = np.eye(4, dtype=x.dtype)
-        for i in range(m - 1, -1, -1):
+        composite = acc
+        suffix: list[Any] = [None] * m  # n_{i+1} .. n_m
+        acc = eff[-1]
+        for i in range(m - 2, -1, -1):
             suffix[i] = acc
             acc = eff[i] @ acc
-        dp, dr = _pose_error(prefix[-1] @ eff[-1], x)
+        dp, dr = _pose_error(composite, x)
         if self.shares == "auto":
-            w = np.array([float((preds[i][2] @ preds[i][2]) * (preds[i][1] @ preds[i][1])) for i in self.learning])
-            shares = w / w.sum()
+            w = [float((preds[i][2] @ preds[i][2]) * (preds[i][1] @ preds[i][1])) for i in self.learning]
+            total = sum(w)
+            shares = [v / total for v in w]
         else:
-            shares = np.asarray(self.shares)
+            shares = list(self.shares)
         steps = []
         for k, i in enumerate(self.learning):
-            tgt = x if i == 0 else _inverse(prefix[i]) @ x
-            tgt = tgt if i == m - 1 else tgt @ _inverse(suffix[i])
+            tgt = x if prefix[i] is None else _inverse(prefix[i]) @ x
+            tgt = tgt if suffix[i] is None else tgt @ _inverse(suffix[i])
             tgt = _gauged(gauges[i][2], tgt, gauges[i][3])
-            r = shares[k] * (tgt[:3, :].reshape(12) - preds[i][0])
-            steps.append(r)
-        if not (np.isfinite(dp) and all(np.isfinite(r).all() for r in steps)):
+            steps.append(shares[k] * (tgt[:3, :].reshape(12) - preds[i][0]))
+        if not math.isfinite(dp + dr + sum(float(r.sum()) for r in steps)):
             raise ValueError(
                 "OnlineComposed.step needs finite joint angles and a finite pose; the model was not changed "
                 "(filter the sample out of the stream)"

@@ -23,7 +23,7 @@ import torch
 
 from ..solvers.fit_options import check_incremental_options
 from ..solvers.nlms import IncrementalInfo
-from ._lean import LeanKBM, backend_for
+from ._lean import LeanKBM, backend_for, numpy_nlms_step
 
 
 def _as_numpy(value: Any, dtype: Any) -> np.ndarray:
@@ -71,6 +71,10 @@ class OnlineNLMS:
         self.model, self.lr = model, float(lr)
         self.backend = backend_for(model.control_points, backend)
         self._lean = LeanKBM(model, self.backend)
+        self._cp = model.control_points
+        self._theta_shape, self._x_shape = (int(model.dof),), (int(model.out_features),)
+        revolute = self._lean.rows.prismatic is None
+        self._fast = numpy_nlms_step(self._lean, self.lr) if self.backend == "numpy" and revolute else None
         self.dof, self.out = int(model.dof), int(model.out_features)
         self.dtype, self.device = model.control_points.dtype, model.control_points.device
         self._np_dtype = np.float64 if self.dtype == torch.float64 else np.float32
@@ -103,6 +107,26 @@ class OnlineNLMS:
             theta: ``(dof,)`` joint angles (radians; metres for prismatic joints).
             x: ``(out,)`` the measured outputs.
         """
+        fast = self._fast
+        if fast is not None and self._cp is self.model._buffers.get("control_points"):
+            try:  # CPU tensors without grad: their memory as arrays, no copy
+                t, v = theta.numpy(), x.numpy()
+            except (AttributeError, RuntimeError, TypeError):
+                t, v = self._inputs(theta, x)
+            if t.shape != self._theta_shape or v.shape != self._x_shape:
+                t, v = self._inputs(theta, x)  # raises with the shapes
+            r = fast(t, v)
+            if r is None:
+                self._refuse(t, v)
+            self.n_samples += 1
+            self._unsynced += 1
+            if not self._fitted_marked:
+                self._mark_fitted()
+            return torch.from_numpy(r)
+        return self._step(theta, x)
+
+    def _step(self, theta: Any, x: Any) -> torch.Tensor:
+        """:meth:`step` on the general route (prismatic joints, the torch back end, a replaced model)."""
         lean = self._lean
         if lean.stale():
             raise RuntimeError(
@@ -124,9 +148,12 @@ class OnlineNLMS:
         self.n_samples += 1
         self._unsynced += 1
         if not self._fitted_marked:
-            self.model.fitted.fill_(True)
-            self._fitted_marked = True
+            self._mark_fitted()
         return torch.from_numpy(r) if self.backend == "numpy" else r
+
+    def _mark_fitted(self) -> None:
+        self.model.fitted.fill_(True)
+        self._fitted_marked = True
 
     def _refuse(self, t: Any, v: Any) -> None:
         tt, vv = torch.as_tensor(t), torch.as_tensor(v)

@@ -193,6 +193,7 @@ def test_composed_equals_partial_fit_chunk_one(composed4, ratio, parts):
     assert errors[0][0] == pytest.approx(float(ref.fit_info_.position_error[0]), abs=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # NumPy on the inf angle
 def test_composed_refuses_bad_samples_and_other_parts(composed4):
     start, theta, poses = composed4
     model = copy.deepcopy(start)
@@ -202,6 +203,10 @@ def test_composed_refuses_bad_samples_and_other_parts(composed4):
     bad[0, 3] = math.nan
     with pytest.raises(ValueError, match="finite"):
         learner.step(theta[0], bad)
+    bad_theta = theta[0].clone()
+    bad_theta[2] = math.inf
+    with pytest.raises(ValueError, match="finite"):
+        learner.step(bad_theta, poses[0])
     with pytest.raises(ValueError, match="a pose \\(4, 4\\)"):
         learner.step(theta[0], poses[0, :3])
     assert all(torch.equal(p.control_points, b) for p, b in zip(model.parts, before))
@@ -234,3 +239,22 @@ def test_composed_follows_a_gauge_that_changes_between_samples(composed4):
     for a, b in zip(lean.parts, ref.parts):
         torch.testing.assert_close(a.control_points, b.control_points, atol=1e-11, rtol=0)
     torch.testing.assert_close(lean.gauge_left, ref.gauge_left, atol=1e-12, rtol=0)
+
+
+def test_composed_polar_factor_equals_the_svd_projection():
+    from kbm_torch.online.composed import _bjorck, _polar
+    from kbm_torch.transforms import project_to_so3
+
+    gen = torch.Generator().manual_seed(5)
+    used = 0
+    for _ in range(100):
+        q, _ = torch.linalg.qr(torch.randn(3, 3, generator=gen, dtype=F64))
+        rot = q * torch.sign(torch.linalg.det(q))
+        for eps in (0.5, 0.1, 1e-3, 1e-8, 0.0):
+            m = rot + eps * torch.randn(3, 3, generator=gen, dtype=F64)
+            used += _bjorck(m.flatten().tolist()) is not None and bool(torch.linalg.det(m) > 0)
+            torch.testing.assert_close(torch.from_numpy(_polar(m.numpy())), project_to_so3(m), atol=1e-13, rtol=0)
+        refl = torch.randn(3, 3, generator=gen, dtype=F64)
+        refl = refl if torch.linalg.det(refl) < 0 else -refl  # det < 0: the SVD route
+        torch.testing.assert_close(torch.from_numpy(_polar(refl.numpy())), project_to_so3(refl), atol=1e-12, rtol=0)
+    assert used > 300  # the iteration, not the SVD, took most of the near-rotations
