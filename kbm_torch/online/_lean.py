@@ -141,19 +141,23 @@ def numpy_nlms_step(lean: LeanKBM, lr: float):
     ger = _ger(view.dtype)
     isfinite = math.isfinite
 
+    view_t = view.T  # Fortran-ordered: BLAS updates it in place
+
+    dot, cos, add = np.dot, np.cos, np.add  # (np.dot is ~0.3 us cheaper per call than @ here)
+
     def step(theta: np.ndarray, x: np.ndarray):
-        np.add(w @ np.cos(theta - shift).ravel(), b0, out=body)
+        add(dot(w, cos(theta - shift).ravel()), b0, out=body)
         both = ext[index].prod(0)
         low, high = both[:n_low], both[n_low:]
-        r = x - low @ (high @ view).reshape(n_low, out)
-        s = r * (lr / ((high @ high) * (low @ low)))
-        if not isfinite(s.sum()):
+        r = x - dot(low, dot(high, view).reshape(n_low, out))
+        gain = lr / float(dot(high, high) * dot(low, low))
+        if not isfinite(gain * float(r.sum())):
             return None
-        u = (low[:, None] * s).ravel()
+        u = (low[:, None] * r).ravel()
         if ger is None or u.dtype != view.dtype or high.dtype != view.dtype:
-            np.add(view, np.multiply.outer(high, u), out=view)
+            np.add(view, gain * np.multiply.outer(high, u), out=view)
         else:
-            ger(1.0, u, high, a=view.T, overwrite_a=1)
+            ger(gain, u, high, a=view_t, overwrite_a=1)
         return r
 
     return step

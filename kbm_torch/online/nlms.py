@@ -75,6 +75,8 @@ class OnlineNLMS:
         self._theta_shape, self._x_shape = (int(model.dof),), (int(model.out_features),)
         revolute = self._lean.rows.prismatic is None
         self._fast = numpy_nlms_step(self._lean, self.lr) if self.backend == "numpy" and revolute else None
+        if self._fast is not None:
+            self.step = self._fast_step()  # type: ignore[method-assign]  # the same contract, fewer lookups
         self.dof, self.out = int(model.dof), int(model.out_features)
         self.dtype, self.device = model.control_points.dtype, model.control_points.device
         self._np_dtype = np.float64 if self.dtype == torch.float64 else np.float32
@@ -107,23 +109,34 @@ class OnlineNLMS:
             theta: ``(dof,)`` joint angles (radians; metres for prismatic joints).
             x: ``(out,)`` the measured outputs.
         """
-        fast = self._fast
-        if fast is not None and self._cp is self.model._buffers.get("control_points"):
+        return self._step(theta, x)
+
+    def _fast_step(self):
+        """:meth:`step` of an all-revolute CPU model as a closure (every lookup done once)."""
+        fast, cp, buffers = self._fast, self._cp, self.model._buffers
+        assert fast is not None
+        tshape, xshape, from_numpy, learner = self._theta_shape, self._x_shape, torch.from_numpy, self
+
+        def step(theta: Any, x: Any) -> torch.Tensor:
+            if buffers.get("control_points") is not cp:
+                return learner._step(theta, x)  # raises: the model was replaced
             try:  # CPU tensors without grad: their memory as arrays, no copy
                 t, v = theta.numpy(), x.numpy()
             except (AttributeError, RuntimeError, TypeError):
-                t, v = self._inputs(theta, x)
-            if t.shape != self._theta_shape or v.shape != self._x_shape:
-                t, v = self._inputs(theta, x)  # raises with the shapes
+                t, v = learner._inputs(theta, x)
+            if t.shape != tshape or v.shape != xshape:
+                t, v = learner._inputs(theta, x)  # raises with the shapes
             r = fast(t, v)
             if r is None:
-                self._refuse(t, v)
-            self.n_samples += 1
-            self._unsynced += 1
-            if not self._fitted_marked:
-                self._mark_fitted()
-            return torch.from_numpy(r)
-        return self._step(theta, x)
+                learner._refuse(t, v)
+            learner.n_samples += 1
+            learner._unsynced += 1
+            if not learner._fitted_marked:
+                learner._mark_fitted()
+            return from_numpy(r)
+
+        step.__doc__ = OnlineNLMS.step.__doc__
+        return step
 
     def _step(self, theta: Any, x: Any) -> torch.Tensor:
         """:meth:`step` on the general route (prismatic joints, the torch back end, a replaced model)."""
