@@ -108,9 +108,10 @@ def contract_small(coeffs: torch.Tensor, phi: torch.Tensor, index: torch.Tensor)
     h = split_point(dof)
     n_low = k**h
     ext = torch.cat((phi.reshape(n, dof * k), phi.new_ones(n, 1)), dim=1)
-    both = ext[:, index].prod(1)  # (n, n_low + n_high)
+    # index_select on the flat index: torch's advanced indexing costs ~20 us per call at these sizes
+    both = ext.index_select(1, index.reshape(-1)).reshape(n, *index.shape).prod(1)  # (n, n_low + n_high)
     t = both[:, n_low:] @ coeffs.reshape(k ** (dof - h), n_low * out)
-    return torch.bmm(both[:, None, :n_low], t.reshape(n, n_low, out)).squeeze(1)
+    return (t.reshape(n, n_low, out) * both[:, :n_low, None]).sum(1)
 
 
 def contract_with_jacobian(

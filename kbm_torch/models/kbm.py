@@ -86,6 +86,10 @@ VARIANTS = ("bezier", "spline")
 # so a test can shrink it here.
 CHUNK_ELEMENTS = _DEFAULT_CHUNK_ELEMENTS
 SMALL_BATCH_ROWS = 64  # forward(): up to this many rows through basis.contract_small
+# Prediction chunks: intermediates of at most this many elements (8 MiB of float64) stay in a
+# last-level cache; 2**23 (the fits' CHUNK_ELEMENTS) halved the predict rate at dof 6-7
+# (benchmarks/bench_core.py section 1).
+PREDICT_CHUNK_ELEMENTS = 2**20
 
 
 class KBM(KernelRouteMixin, BayesMixin, nn.Module):
@@ -350,7 +354,7 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
             flat,
             per_row=self._contraction_width(),
             empty=flat.new_zeros(0, self.out_features),
-            elements=self._chunk_elements(),
+            elements=min(self._chunk_elements(), PREDICT_CHUNK_ELEMENTS),
         )
         return out.reshape(*theta.shape[:-1], self.out_features)
 
@@ -390,7 +394,9 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         flat = theta.reshape(-1, self.dof)
         values, jacs = [flat.new_zeros(0, self.out_features)], [flat.new_zeros(0, self.out_features, self.dof)]
         for part in row_slices(
-            flat.shape[0], self._contraction_width() * (self.dof + 1), elements=self._chunk_elements()
+            flat.shape[0],
+            self._contraction_width() * (self.dof + 1),
+            elements=min(self._chunk_elements(), PREDICT_CHUNK_ELEMENTS),
         ):
             t = flat[part]
             value, jac = basis.contract_with_jacobian(
@@ -484,8 +490,10 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         (no ``(1, cos, sin)`` stack and no einsum: fewer passes over the batch in ``predict``)."""
         if not self.has_prismatic:
             m = matrices.to(theta.dtype) if matrices.dtype != theta.dtype else matrices
-            c, s = torch.cos(theta).unsqueeze(-1), torch.sin(theta).unsqueeze(-1)
-            return torch.addcmul(torch.addcmul(m[:, :, 0], c, m[:, :, 1]), s, m[:, :, 2])
+            m0, m1, m2 = m.unbind(-1)
+            return torch.addcmul(
+                torch.addcmul(m0, torch.cos(theta).unsqueeze(-1), m1), torch.sin(theta).unsqueeze(-1), m2
+            )
         return torch.einsum("jkl,...jl->...jk", matrices, self._joint_features(theta))
 
     def _joint_basis_derivative(self, theta: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
@@ -926,7 +934,7 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
             flat,
             per_row=self._contraction_width(),
             empty=flat.new_zeros(0, self.out_features),
-            elements=self._chunk_elements(),
+            elements=min(self._chunk_elements(), PREDICT_CHUNK_ELEMENTS),
         )
         return out.reshape(*theta.shape[:-1], self.out_features)
 
