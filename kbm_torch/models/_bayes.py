@@ -28,6 +28,7 @@ import torch
 from .. import basis
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
+from .._pending import flush_pending
 from .._typing import ArrayLike
 from .._validation import check_allocation
 from ..solvers import NormalEquations
@@ -320,6 +321,7 @@ class BayesMixin(_ModuleBase):
         """
         if not self.has_posterior:
             raise RuntimeError("no posterior: fit with method='bayes' (or set_prior + partial_fit(method='rls')) first")
+        flush_pending(self)  # an OnlineRLS's pending downdates of the covariance
         theta = self._theta(theta)
         flat = theta.reshape(-1, self.dof)
         if self._buffers.get("kernel_chol") is not None:
@@ -344,6 +346,7 @@ class BayesMixin(_ModuleBase):
     # ------------------------------------------------------------------ recursive update
     @torch.no_grad()
     def _partial_fit_rls(self, theta: torch.Tensor, x: torch.Tensor, forgetting: float) -> None:
+        flush_pending(self)  # an OnlineRLS's pending downdates first
         if not self.has_posterior:
             raise RuntimeError(
                 "partial_fit(method='rls') updates a posterior: fit(method='bayes') or set_prior(hyper) first"

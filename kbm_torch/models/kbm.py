@@ -18,6 +18,7 @@ from .. import basis
 from .._chunks import CHUNK_ELEMENTS as _DEFAULT_CHUNK_ELEMENTS
 from .._chunks import map_rows, row_slices
 from .._locks import atomic
+from .._pending import flush_before_state_dict
 from .._typing import ArrayLike, Device
 from .._validation import (
     as_tensor,
@@ -197,6 +198,7 @@ class KBM(KernelRouteMixin, BayesMixin, nn.Module):
         self.register_buffer("feature_map", uniform.expand(dof, 3, 3).to(dtype=torch.float64, device=device).clone())
         self.register_buffer("fitted", torch.tensor(False, device=device))
         self.register_buffer("joint_limits", check_joint_limits(joint_limits, dof, dtype=dtype, device=device))
+        self.register_state_dict_pre_hook(flush_before_state_dict)  # an OnlineRLS's pending downdates
         self._init_posterior()  # posterior_mean, posterior_cov, noise_std: set by Bayesian fits
         self.fit_info_ = None
 

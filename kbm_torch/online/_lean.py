@@ -173,11 +173,32 @@ class LeanKBM:
         self.rows = RowHalves(model.matrices, getattr(model, "prismatic", None), model.stroke, backend)
         self.backend = backend
         self.out = int(model.out_features)
-        self.view = as_array(self.cp, backend).reshape(self.rows.n_high, self.rows.n_low * self.out)
+        if not self.cp.is_contiguous():  # pragma: no cover - the models keep them contiguous
+            raise ValueError("OnlineNLMS needs contiguous control points (a reshape would copy them)")
+        shape = (self.rows.n_high, self.rows.n_low * self.out)
+        arr = as_array(self.cp, backend)
+        self.view = arr.reshape(shape) if backend == "numpy" else arr.view(shape)  # contiguous: no copy
+        self.buffers, self.parameters = model._buffers, model._parameters
+        self.fitted, self.fitted_version = model._buffers["fitted"], -1  # (replaced only with the control points)
+        if backend == "numpy":
+            _ger(self.view.dtype)  # import SciPy's BLAS now, not inside the first timed step
 
     def stale(self) -> bool:
-        """Whether the model's control points are no longer the tensor this view shares."""
-        return self.model._buffers.get("control_points") is not self.cp
+        """Whether the model's control points are no longer the tensor this view shares (a buffer,
+        or a parameter after ``trainable()``)."""
+        cp = self.buffers.get("control_points")
+        return (cp if cp is not None else self.parameters.get("control_points")) is not self.cp
+
+    def touch(self) -> None:
+        """After an update, as ``partial_fit`` does: no posterior behind the changed control points, and
+        the model fitted (checked by version counters and dict lookups: cheap per sample)."""
+        b = self.buffers
+        if b.get("posterior_cov") is not None or b.get("kernel_chol") is not None:
+            self.model._clear_posterior()
+        fitted = self.fitted
+        if fitted._version != self.fitted_version:  # e.g. a load_state_dict of an unfitted checkpoint
+            fitted.fill_(True)
+            self.fitted_version = fitted._version
 
     def predict(self, theta):
         """``(prediction (out,), low, high)`` of one configuration (the back end's arrays)."""

@@ -216,6 +216,7 @@ class OnlineComposed:
             _, low, high = preds[i]
             if not self._lean[i].nlms(low, high, steps[k], self.lr):  # pragma: no cover - finite r above
                 raise ValueError("OnlineComposed.step: the NLMS step is not finite")
+            self._lean[i].touch()
         self._pos_err.append(dp)
         self._rot_err.append(dr)
         self.n_samples += 1

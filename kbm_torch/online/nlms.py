@@ -75,14 +75,13 @@ class OnlineNLMS:
         self._theta_shape, self._x_shape = (int(model.dof),), (int(model.out_features),)
         revolute = self._lean.rows.prismatic is None
         self._fast = numpy_nlms_step(self._lean, self.lr) if self.backend == "numpy" and revolute else None
-        if self._fast is not None:
-            self.step = self._fast_step()  # type: ignore[method-assign]  # the same contract, fewer lookups
         self.dof, self.out = int(model.dof), int(model.out_features)
         self.dtype, self.device = model.control_points.dtype, model.control_points.device
         self._np_dtype = np.float64 if self.dtype == torch.float64 else np.float32
+        if self._fast is not None:
+            self.step = self._fast_step()  # type: ignore[method-assign]  # the same contract, fewer lookups
         self.n_samples = 0  # steps taken
         self._unsynced = 0
-        self._fitted_marked = False
         model._clear_posterior()  # the control points leave any posterior behind (as partial_fit)
         model.fit_info_ = IncrementalInfo.after(getattr(model, "fit_info_", None), "nlms", 0)
 
@@ -91,7 +90,8 @@ class OnlineNLMS:
         t: Any
         v: Any
         if self.backend == "numpy":
-            t, v = _as_numpy(theta, self._np_dtype), _as_numpy(x, self._np_dtype)
+            t = _as_numpy(theta, self._np_dtype).astype(self._np_dtype, copy=False)
+            v = _as_numpy(x, self._np_dtype).astype(self._np_dtype, copy=False)
         else:
             t = torch.as_tensor(theta).to(device=self.device, dtype=self.dtype)
             v = torch.as_tensor(x).to(device=self.device, dtype=self.dtype)
@@ -113,12 +113,13 @@ class OnlineNLMS:
 
     def _fast_step(self):
         """:meth:`step` of an all-revolute CPU model as a closure (every lookup done once)."""
-        fast, cp, buffers = self._fast, self._cp, self.model._buffers
+        fast, lean = self._fast, self._lean
         assert fast is not None
         tshape, xshape, from_numpy, learner = self._theta_shape, self._x_shape, torch.from_numpy, self
+        stale, touch, dtype = lean.stale, lean.touch, self._np_dtype
 
         def step(theta: Any, x: Any) -> torch.Tensor:
-            if buffers.get("control_points") is not cp:
+            if stale():
                 return learner._step(theta, x)  # raises: the model was replaced
             try:  # CPU tensors without grad: their memory as arrays, no copy
                 t, v = theta.numpy(), x.numpy()
@@ -126,13 +127,14 @@ class OnlineNLMS:
                 t, v = learner._inputs(theta, x)
             if t.shape != tshape or v.shape != xshape:
                 t, v = learner._inputs(theta, x)  # raises with the shapes
+            if t.dtype != dtype or v.dtype != dtype:
+                t, v = t.astype(dtype), v.astype(dtype)
             r = fast(t, v)
             if r is None:
                 learner._refuse(t, v)
+            touch()
             learner.n_samples += 1
             learner._unsynced += 1
-            if not learner._fitted_marked:
-                learner._mark_fitted()
             return from_numpy(r)
 
         step.__doc__ = OnlineNLMS.step.__doc__
@@ -158,15 +160,10 @@ class OnlineNLMS:
                 ok = lean.nlms(low, high, r, self.lr)
         if not ok:
             self._refuse(t, v)
+        lean.touch()
         self.n_samples += 1
         self._unsynced += 1
-        if not self._fitted_marked:
-            self._mark_fitted()
         return torch.from_numpy(r) if self.backend == "numpy" else r
-
-    def _mark_fitted(self) -> None:
-        self.model.fitted.fill_(True)
-        self._fitted_marked = True
 
     def _refuse(self, t: Any, v: Any) -> None:
         tt, vv = torch.as_tensor(t), torch.as_tensor(v)

@@ -21,13 +21,43 @@ use ``partial_fit(method="rls", forgetting=...)`` on blocks for it.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any
 
 import torch
 
 from .. import basis
+from .._pending import register_pending
 from ..solvers.nlms import IncrementalInfo
 from ._lean import RowHalves
+
+
+class _Downdates:
+    """The pending downdates ``V`` of one posterior and the version counters of the tensors this
+    learner writes (a write it did not make, e.g. ``load_state_dict`` or ``partial_fit`` in place,
+    changes them). Held apart from the learner so that a finaliser can flush them when the learner
+    is dropped, and the model's readers through :mod:`kbm_torch._pending`."""
+
+    def __init__(self, model: Any, cov: torch.Tensor, pending: int, out: int, p: int) -> None:
+        self.model_buffers = model._buffers
+        self.cov, self.mean, self.cp, self.noise = cov, model.posterior_mean, model.control_points, model.noise_std
+        self.v = torch.zeros(out, p, pending, dtype=cov.dtype, device=cov.device)
+        self.k = 0  # pending downdates: columns 0..k-1 of v
+        self.snapshot()
+
+    def versions(self) -> tuple[int, ...]:
+        return tuple(t._version for t in (self.cov, self.mean, self.cp, self.noise))
+
+    def snapshot(self) -> None:
+        self.seen = self.versions()
+
+    @torch.no_grad()
+    def flush(self) -> None:
+        if self.k:
+            v = self.v[:, :, : self.k]
+            self.cov.baddbmm_(v, v.mT, alpha=-1.0)
+            self.k = 0
+            self.snapshot()
 
 
 class OnlineRLS:
@@ -66,19 +96,29 @@ class OnlineRLS:
         self._rows = RowHalves(eye, getattr(model, "prismatic", None), model.stroke, "torch")
         self._to_cp = model._trig_to_cp().to(cov)
         self.pending = pending
-        self._v = torch.zeros(self.out, self.p, pending, dtype=cov.dtype, device=cov.device)
-        self._k = 0  # pending downdates: columns 0..k-1 of _v
+        self._state = _Downdates(model, cov, pending, self.out, self.p)
+        register_pending(model, self._state.flush)  # predict_std / partial_fit / state_dict flush first
+        weakref.finalize(self, self._state.flush)  # a dropped learner loses no downdate
         self._u = torch.empty(self.out, self.p, dtype=cov.dtype, device=cov.device)
         self.n_samples = 0
         self._unsynced = 0
         model.fit_info_ = IncrementalInfo.after(getattr(model, "fit_info_", None), "rls", 0)
 
     def _check_model(self) -> None:
-        b = self.model._buffers
-        if b.get("posterior_cov") is not self.cov or b.get("control_points") is not self._cp:
+        b, st = self.model._buffers, self._state
+        cp = b.get("control_points")
+        if cp is None:
+            cp = self.model._parameters.get("control_points")  # after trainable()
+        if b.get("posterior_cov") is not self.cov or cp is not self._cp:
             raise RuntimeError(
-                "the model's posterior or control points were replaced (a fit, load_state_dict or .to()) since "
-                "this learner was built: build a new OnlineRLS for the model"
+                "the model's posterior or control points were replaced (a fit or .to()) since this learner was "
+                "built: build a new OnlineRLS for the model"
+            )
+        if st.versions() != st.seen:
+            raise RuntimeError(
+                "the model's posterior or control points were changed in place outside this learner (e.g. "
+                "load_state_dict or partial_fit) since its last step: its pending downdates belong to the old "
+                "posterior; build a new OnlineRLS for the model"
             )
 
     @torch.no_grad()
@@ -95,10 +135,11 @@ class OnlineRLS:
             )
         low, high = self._rows.halves(t_in)
         row = torch.outer(high, low).flatten()  # (P,) trig row
-        u, k = self._u, self._k
+        st = self._state
+        u, k = self._u, st.k
         torch.matmul(cov, row, out=u)  # S_0 t: the one pass over the covariance
         if k:
-            v = self._v[:, :, :k]
+            v = st.v[:, :, :k]
             u.sub_(torch.bmm(v, (row @ v)[:, :, None])[:, :, 0])  # - V (V^T t)
         r = x_in - row @ self.mean
         denom = self.noise_var + u @ row
@@ -108,10 +149,11 @@ class OnlineRLS:
         step = u.T * gain  # (P, out)
         self.mean.add_(step)
         self._cp.add_(basis.kron_apply(self._to_cp, step).to(self._cp))
-        torch.div(u, denom.sqrt()[:, None], out=self._v[:, :, k])
-        self._k = k + 1
-        if self._k == self.pending:
-            self.flush()
+        torch.div(u, denom.sqrt()[:, None], out=st.v[:, :, k])
+        st.k = k + 1
+        st.snapshot()
+        if st.k == self.pending:
+            st.flush()
         self.n_samples += 1
         self._unsynced += 1
         return r
@@ -124,13 +166,16 @@ class OnlineRLS:
             "(filter the sample out of the stream)"
         )
 
-    @torch.no_grad()
     def flush(self) -> None:
-        """Apply the pending downdates ``S_0 -= V V^T``: the covariance is then exact (``predict_std``)."""
-        if self._k:
-            v = self._v[:, :, : self._k]
-            self.cov.baddbmm_(v, v.mT, alpha=-1.0)
-            self._k = 0
+        """Apply the pending downdates ``S_0 -= V V^T``: the covariance is then exact. ``predict_std``,
+        ``partial_fit(method="rls")`` and ``state_dict`` of the model call it first, and so does
+        dropping the learner."""
+        self._state.flush()
+
+    @property
+    def n_pending(self) -> int:
+        """Downdates not yet applied to the model's covariance."""
+        return self._state.k
 
     def sync(self) -> None:
         """:meth:`flush` and record the updates in the model's ``fit_info_``."""

@@ -29,8 +29,10 @@ class StreamReport:
         n_samples: samples in the stream; updated: those the learner took (``n_samples - dropped``).
         missed: updates that finished after their deadline; dropped: samples skipped (``drop_late``).
         latency_s: ``(updated,)`` wall time of each update.
-        error: ``(updated, out)`` each update's prediction error before it (what the learner returned),
-            or None when the learner returns nothing.
+        error: each update's prediction error before it (what the learner returned: ``(out,)`` per
+            sample; OnlineComposed's position and rotation error), stacked, or None when the learner
+            returns nothing.
+        refused: samples the learner refused with ``on_invalid="skip"`` (counted in ``updated``).
     """
 
     budget_s: float
@@ -40,6 +42,7 @@ class StreamReport:
     dropped: int
     latency_s: torch.Tensor
     error: torch.Tensor | None
+    refused: int = 0
 
     def quantile_us(self, q: float) -> float:
         """The ``q`` quantile of the update latency, microseconds (NaN for an empty stream)."""
@@ -67,7 +70,7 @@ class StreamReport:
     def __str__(self) -> str:
         return (
             f"{self.n_samples} samples at {self.budget_s * 1e6:g} us each: {self.updated} updated, "
-            f"{self.missed} missed, {self.dropped} dropped; latency median {self.median_us:.1f} us, "
+            f"{self.missed} missed, {self.dropped} dropped, {self.refused} refused; latency median {self.median_us:.1f} us, "
             f"p99 {self.p99_us:.1f} us, max {self.max_us:.1f} us"
         )
 
@@ -92,6 +95,7 @@ def run_stream(
     *,
     budget_s: float = 1e-3,
     drop_late: bool = False,
+    on_invalid: str = "raise",
     progress: Callable[[int, int], None] | None = None,
     progress_every: int = 10000,
 ) -> StreamReport:
@@ -103,6 +107,9 @@ def run_stream(
         theta: ``(n, dof)`` joint values, in stream order; x: ``(n, ...)`` the targets.
         budget_s: time per sample, seconds (1e-3 for a 1 kHz loop).
         drop_late: skip a sample whose deadline passed before it could start (see the module docstring).
+        on_invalid: what a sample the learner refuses (a ``ValueError``: NaN / inf, a wrong shape) does:
+            ``"raise"`` (default; the learner is synced first) or ``"skip"`` (counted in ``refused``;
+            its time still counts against the deadline).
         progress: called as ``progress(done, n)`` every ``progress_every`` samples and at the end.
 
     Returns:
@@ -116,35 +123,46 @@ def run_stream(
         raise ValueError(
             f"expected theta (n, dof) and x (n, ...) with the same n, got {tuple(theta.shape)} and {tuple(x.shape)}"
         )
+    if on_invalid not in ("raise", "skip"):
+        raise ValueError(f"expected on_invalid as 'raise' or 'skip', got {on_invalid!r}")
     if not (isinstance(progress_every, int) and progress_every > 0):
         raise ValueError(f"expected progress_every as a positive int, got {progress_every!r}")
     step = _step_function(learner)
     n = theta.shape[0]
     latency: list[float] = []
     errors: list[Any] = []
-    missed = dropped = 0
+    missed = dropped = refused = 0
     clock = 0.0  # virtual time at which the learner is free
     rows_t, rows_x = theta.unbind(0), x.unbind(0)
-    for i in range(n):
-        arrival, deadline = i * budget_s, (i + 1) * budget_s
-        start = max(arrival, clock)
-        if drop_late and start >= deadline:
-            dropped += 1
-        else:
-            t0 = time.perf_counter()
-            err = step(rows_t[i], rows_x[i])
-            dt = time.perf_counter() - t0
-            latency.append(dt)
-            if err is not None and isinstance(err, torch.Tensor):
-                errors.append(err)
-            clock = start + dt
-            if clock > deadline:
-                missed += 1
-        if progress is not None and ((i + 1) % progress_every == 0 or i + 1 == n):
-            progress(i + 1, n)
-    sync = getattr(learner, "sync", None)
-    if callable(sync):
-        sync()
+    try:
+        for i in range(n):
+            arrival, deadline = i * budget_s, (i + 1) * budget_s
+            start = max(arrival, clock)
+            if drop_late and start >= deadline:
+                dropped += 1
+            else:
+                t0 = time.perf_counter()
+                try:
+                    err = step(rows_t[i], rows_x[i])
+                except ValueError:
+                    if on_invalid == "raise":
+                        raise
+                    err, refused = None, refused + 1
+                dt = time.perf_counter() - t0
+                latency.append(dt)
+                if isinstance(err, tuple):  # OnlineComposed: (position error, rotation error)
+                    err = torch.tensor(err, dtype=torch.float64)
+                if isinstance(err, torch.Tensor):
+                    errors.append(err)
+                clock = start + dt
+                if clock > deadline:
+                    missed += 1
+            if progress is not None and ((i + 1) % progress_every == 0 or i + 1 == n):
+                progress(i + 1, n)
+    finally:
+        sync = getattr(learner, "sync", None)
+        if callable(sync):
+            sync()
     error = torch.stack([e.detach().to(theta.device, torch.float64) for e in errors]) if errors else None
     return StreamReport(
         float(budget_s),
@@ -154,4 +172,5 @@ def run_stream(
         dropped,
         torch.tensor(latency, dtype=torch.float64),
         error,
+        refused,
     )
