@@ -14,16 +14,20 @@ All numbers are written to a JSON file (default ``benchmarks/results/bench_core.
 
 Sections (``P = 3**dof`` control points, robot ``kbm_torch.robots.thesis_arm(dof)``):
 
-1. Predict throughput vs pytorch-kinematics FK. The same N joint configurations go through
-   ``KBM.predict`` (a model fitted exactly to the arm's position, ``init_from(arm.position)``) and
-   through ``arm.chain.forward_kinematics(theta).get_matrix()`` (pytorch-kinematics itself).
-   Target: time(kbm) / time(pk) < 1. The ratio to ``arm.position`` (kbm_torch's own float64 FK) is
-   printed for information.
+1. Predict throughput (issue 17, item 2), float64 and float32, dof 6-7 (the ``--dofs`` >= 6). The
+   same N joint configurations go through ``KBM.predict`` (a model fitted exactly to the arm's
+   position, ``init_from(arm.position)``), through ``arm.chain.forward_kinematics(theta).get_matrix()``
+   (pytorch-kinematics itself) and through one ``2048 x 2048`` GEMM of the same dtype, the machine's
+   GEMM rate measured in the same run (the four take turns). The KBM's rate counts the multiply-adds
+   of its contraction, ``2 * 3**dof * out`` per sample. Targets: KBM rate >= 30 % of the GEMM rate,
+   time(pk) / time(kbm) >= 10. 1b: latency of batches of 1, 4 and 16 configurations (the IK loop's
+   regime) against one elementwise op on the same batch (the dispatch floor) and pk (information).
 2. Fit time vs the B^T B floor. ``KBM(dof, 3).fit(theta, x)`` on m = 3 P samples, the whole call
    (validation, feature map, chunked accumulation of the normal equations, Cholesky, conversion to
    control points), against ONE product ``B.T @ B`` of a dense float64 (m, P) basis matrix built
    beforehand: the unavoidable cost of forming the Gram matrix. The fit accumulates in float64
-   whatever the model's dtype, so the floor is float64 too. Target: ratio <= 2. A breakdown of the
+   whatever the model's dtype, so the floor is float64 too. Target: ratio <= 1.5 from dof 4 up
+   (issue 17, item 3). A breakdown of the
    fit (feature map / accumulation / solve) is printed for information. Since the exact fit (issue 18:
    refinement passes with residuals in bounded coordinates, ``kbm_torch.solvers.tensor_lstsq.refined_lstsq``) the same loop also
    times the plain normal-equation route it replaced (feature map, ``fit_statistics(solver="normal")``,
@@ -46,6 +50,15 @@ Sections (``P = 3**dof`` control points, robot ``kbm_torch.robots.thesis_arm(dof
    Target: between the two multi-chunk sizes the peak grows by less than half of what the full
    basis grows (chunking bounds it; an unchunked fit would grow ~1:1). The 3P row is information
    (for dof <= 6 its basis fits in one chunk and is materialised whole).
+5. Online learning at control rates (issue 17, item 1): ``benchmarks/bench_online.py`` (its
+   docstring lists the learners, targets and floors): lean NLMS (<= 30 us eager, <= 15 us compiled
+   at dof 7), RLS (<= 1.3x one rank-one update of the covariances), the concurrent update of a
+   ``ComposedKBM(8, (4, 4))`` (<= 200 us) and ``run_stream`` at 1 kHz.
+6. Bayesian fit with evidence at dof 7 (issue 17, item 4; not with ``--quick`` or ``--no-bayes``):
+   ``KBM(7, 3).fit(method="bayes")`` on 2 P samples against its floor in the same run, one ``B^T B``
+   plus one ``P x P`` Cholesky (``bench_bayes.dof7_evidence``). Target: <= 20 s on 2 cores. The
+   LagrangianDBM at dof 7 (item 5) is measured by ``benchmarks/bench_lagrangian_dof7.py`` and the
+   slow test ``tests/models/test_lagrangian_iterative.py`` (minutes: not part of this script).
 """
 
 from __future__ import annotations
@@ -63,8 +76,10 @@ import sys
 import time
 from pathlib import Path
 
+import bench_bayes  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+import bench_online  # noqa: E402
 import torch
-from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name  # noqa: E402
 
 import kbm_torch
 from kbm_torch import KBM, basis
@@ -77,8 +92,9 @@ DEFAULT_JSON = REPO / "benchmarks" / "results" / "bench_core.json"
 MIB = 2**20
 
 # Targets (foundation issue).
-PREDICT_RATIO_TARGET = 1.0  # time(kbm) / time(pytorch-kinematics) < 1
-FIT_RATIO_TARGET = 2.0  # time(fit) / time(B^T B) <= 2
+PREDICT_GEMM_FRACTION = 0.30  # KBM.predict GFLOP/s >= 30 % of the machine's GEMM rate (issue 17)
+PREDICT_PK_SPEEDUP = 10.0  # time(pytorch-kinematics FK) / time(KBM.predict) >= 10 (issue 17)
+FIT_RATIO_TARGET = 1.5  # time(fit) / time(B^T B) <= 1.5 from dof 4 up (issue 17)
 EXACT_FIT_RATIO_TARGET = 1.5  # time(exact fit) / time(normal-equation route) <= 1.5 (issue 18)
 NLMS_TARGET_US = 1000.0  # single-sample update, median < 1 ms ("well under" for 7 dof)
 MEMORY_GROWTH_TARGET = 0.5  # d(peak) / d(full basis) between small and large m
@@ -157,69 +173,143 @@ def chunk_rows(dof: int) -> int:
 
 
 # --------------------------------------------------------------------------- 1. predict
-def bench_predict(dofs, dtype, n, repeats):
-    rows, out = [], []
-    for dof in dofs:
-        arm = thesis_arm(dof, dtype=dtype)
-        gen = torch.Generator().manual_seed(100 + dof)
-        theta = sample_intra(n, dof, math.pi, generator=gen, dtype=dtype)
-        model = KBM(dof, 3, dtype=dtype).init_from(arm.position)
-        chain = arm.chain.to(dtype=dtype)
-        ref = arm.position(theta)
-        err_kbm = float((model.predict(theta) - ref).abs().max())
-        err_pk = float((chain.forward_kinematics(theta).get_matrix()[:, :3, 3] - ref).abs().max())
-        spread = {}
-        t = time_interleaved(
-            {
-                "kbm": lambda: model.predict(theta),
-                "pk": lambda: chain.forward_kinematics(theta).get_matrix(),
-                "own": lambda: arm.position(theta),
-            },
-            repeats,
-            spread=spread,
-        )
-        r_pk, r_own = t["kbm"] / t["pk"], t["kbm"] / t["own"]
-        ok = r_pk < PREDICT_RATIO_TARGET
-        out.append(
-            dict(
-                dof=dof,
-                n=n,
-                repeats=repeats,
-                kbm_s=t["kbm"],
-                pk_s=t["pk"],
-                own_fk_s=t["own"],
-                kbm_samples_per_s=n / t["kbm"],
-                pk_samples_per_s=n / t["pk"],
-                own_fk_samples_per_s=n / t["own"],
-                ratio_kbm_pk=r_pk,
-                ratio_kbm_own_fk=r_own,
-                max_abs_err_kbm_vs_own_fk_m=err_kbm,
-                max_abs_err_pk_vs_own_fk_m=err_pk,
-                spread_s=spread,
-                target=f"ratio_kbm_pk < {PREDICT_RATIO_TARGET}",
-                status=status(ok),
+def gemm_rate(dtype, size: int = 2048, repeats: int = 5) -> float:
+    """The machine's GEMM rate in this run, GFLOP/s: median of ``size x size`` products (after a warm-up)."""
+    a = torch.randn(size, size, dtype=dtype)
+    a @ a
+    t = median([time_call(lambda: a @ a) for _ in range(repeats)])
+    return 2 * size**3 / t / 1e9
+
+
+def bench_predict(dofs, dtypes, n, repeats, small_batches=(1, 4, 16)):
+    rows, small_rows, out = [], [], []
+    for dtype in dtypes:
+        name = str(dtype).replace("torch.", "")
+        for dof in dofs:
+            arm = thesis_arm(dof, dtype=dtype)
+            gen = torch.Generator().manual_seed(100 + dof)
+            theta = sample_intra(n, dof, math.pi, generator=gen, dtype=dtype)
+            model = KBM(dof, 3, dtype=dtype).init_from(arm.position)
+            chain = arm.chain.to(dtype=dtype)
+            ref = arm.position(theta)
+            err_kbm = float((model.predict(theta) - ref).abs().max())
+            err_pk = float((chain.forward_kinematics(theta).get_matrix()[:, :3, 3] - ref).abs().max())
+            a = torch.randn(2048, 2048, dtype=dtype)
+            spread = {}
+            t = time_interleaved(
+                {
+                    "kbm": lambda: model.predict(theta),
+                    "pk": lambda: chain.forward_kinematics(theta).get_matrix(),
+                    "own": lambda: arm.position(theta),
+                    "gemm": lambda: a @ a,
+                },
+                repeats,
+                spread=spread,
             )
-        )
-        rows.append(
-            [
-                dof,
-                n,
-                f"{t['kbm'] * 1e3:.3f}",
-                f"{t['pk'] * 1e3:.3f}",
-                f"{t['own'] * 1e3:.3f}",
-                f"{n / t['kbm'] / 1e6:.2f}",
-                f"{n / t['pk'] / 1e6:.2f}",
-                f"{r_pk:.3f}",
-                f"{r_own:.3f}",
-                f"{err_kbm:.1e}",
-                status(ok),
-            ]
-        )
+            flops = 2 * 3**dof * 3 * n  # the contraction's multiply-adds (the GEMM of contract)
+            kbm_gf, gemm_gf = flops / t["kbm"] / 1e9, 2 * 2048**3 / t["gemm"] / 1e9
+            frac, speed_pk = kbm_gf / gemm_gf, t["pk"] / t["kbm"]
+            ok_frac, ok_pk = frac >= PREDICT_GEMM_FRACTION, speed_pk >= PREDICT_PK_SPEEDUP
+            out.append(
+                dict(
+                    dtype=name,
+                    dof=dof,
+                    n=n,
+                    repeats=repeats,
+                    kbm_s=t["kbm"],
+                    pk_s=t["pk"],
+                    own_fk_s=t["own"],
+                    gemm_2048_s=t["gemm"],
+                    kbm_gflops=kbm_gf,
+                    gemm_gflops=gemm_gf,
+                    fraction_of_gemm=frac,
+                    speedup_vs_pk=speed_pk,
+                    speedup_vs_own_fk=t["own"] / t["kbm"],
+                    kbm_samples_per_s=n / t["kbm"],
+                    max_abs_err_kbm_vs_own_fk_m=err_kbm,
+                    max_abs_err_pk_vs_own_fk_m=err_pk,
+                    spread_s=spread,
+                    target=f"fraction_of_gemm >= {PREDICT_GEMM_FRACTION}, speedup_vs_pk >= {PREDICT_PK_SPEEDUP}",
+                    status_gemm=status(ok_frac),
+                    status_pk=status(ok_pk),
+                )
+            )
+            rows.append(
+                [
+                    name,
+                    dof,
+                    n,
+                    f"{t['kbm'] * 1e3:.2f}",
+                    f"{kbm_gf:.1f}",
+                    f"{gemm_gf:.1f}",
+                    f"{frac:.3f}",
+                    status(ok_frac),
+                    f"{t['pk'] * 1e3:.2f}",
+                    f"{speed_pk:.1f}",
+                    status(ok_pk),
+                    f"{t['own'] / t['kbm']:.1f}",
+                    f"{err_kbm:.1e}",
+                ]
+            )
+            for b in small_batches:
+                tb = theta[:b]
+                lat = time_interleaved(
+                    {
+                        "kbm": lambda tb=tb: model.predict(tb),
+                        "pk": lambda tb=tb: chain.forward_kinematics(tb).get_matrix(),
+                        "own": lambda tb=tb: arm.position(tb),
+                        "op": lambda tb=tb: tb + tb,
+                    },
+                    max(50, repeats * 10),
+                )
+                out[-1].setdefault("small_batch", []).append(
+                    dict(
+                        batch=b,
+                        kbm_us=lat["kbm"] * 1e6,
+                        pk_us=lat["pk"] * 1e6,
+                        own_fk_us=lat["own"] * 1e6,
+                        one_op_us=lat["op"] * 1e6,
+                    )
+                )
+                small_rows.append(
+                    [
+                        name,
+                        dof,
+                        b,
+                        f"{lat['kbm'] * 1e6:.1f}",
+                        f"{lat['op'] * 1e6:.2f}",
+                        f"{lat['kbm'] / lat['op']:.0f}",
+                        f"{lat['pk'] * 1e6:.1f}",
+                        f"{lat['pk'] / lat['kbm']:.1f}",
+                        f"{lat['own'] * 1e6:.1f}",
+                    ]
+                )
     table(
-        "1. predict throughput: KBM.predict vs pytorch-kinematics forward_kinematics (same arm, same theta)",
-        f"kbm/pk < {PREDICT_RATIO_TARGET:g}   (kbm/own: vs kbm_torch's Robot.position, information)",
-        ["dof", "N", "kbm ms", "pk ms", "own ms", "kbm Ms/s", "pk Ms/s", "kbm/pk", "kbm/own", "|err| m", "status"],
+        "1. predict throughput: KBM.predict vs the machine's GEMM rate and pytorch-kinematics FK (same arm, same theta)",
+        f"KBM GFLOP/s (2 * 3**dof * 3 per sample) / GEMM GFLOP/s (2048 x 2048, same run) >= {PREDICT_GEMM_FRACTION:g}; "
+        f"time(pk) / time(kbm) >= {PREDICT_PK_SPEEDUP:g}",
+        [
+            "dtype",
+            "dof",
+            "N",
+            "kbm ms",
+            "kbm GF/s",
+            "GEMM GF/s",
+            "fraction",
+            "status",
+            "pk ms",
+            "pk/kbm",
+            "status",
+            "own/kbm",
+            "|err| m",
+        ],
         rows,
+    )
+    table(
+        "1b. small-batch latency (the IK loop's regime): KBM.predict vs one elementwise op on the batch and pk FK",
+        "information (minimised: batches up to kbm_torch.models.kbm.SMALL_BATCH_ROWS take basis.contract_small)",
+        ["dtype", "dof", "batch", "kbm us", "one op us", "kbm/op", "pk us", "pk/kbm", "own us"],
+        small_rows,
     )
     return out
 
@@ -573,6 +663,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dofs", type=int, nargs="+", default=[4, 5, 6, 7])
     ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     ap.add_argument("--quick", action="store_true", help="small sizes and repeats (< 30 s)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile row of section 5")
+    ap.add_argument("--no-bayes", action="store_true", help="skip section 6 (the dof-7 Bayesian fit, ~30 s)")
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"results file (default {DEFAULT_JSON})")
     ap.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -584,7 +676,7 @@ def main(argv=None) -> int:
     dtype = getattr(torch, args.dtype)
     if args.quick:
         cfg = dict(
-            n=2000,
+            n=20_000,
             predict_repeats=5,
             fit_repeats=lambda d: 2 if d >= 7 else 5,
             nlms_calls=50,
@@ -594,8 +686,8 @@ def main(argv=None) -> int:
         )
     else:
         cfg = dict(
-            n=10_000,
-            predict_repeats=21,
+            n=200_000,
+            predict_repeats=7,
             fit_repeats=lambda d: 7 if d >= 7 else 21,
             nlms_calls=200,
             nlms_batch=1000,
@@ -635,18 +727,26 @@ def main(argv=None) -> int:
 
     t_start = time.perf_counter()
     results = dict(environment=env)
-    results["predict"] = bench_predict(args.dofs, dtype, cfg["n"], cfg["predict_repeats"])
+    predict_dofs = [d for d in args.dofs if d >= 6] or args.dofs
+    results["predict"] = bench_predict(predict_dofs, [torch.float64, torch.float32], cfg["n"], cfg["predict_repeats"])
     results["fit"] = bench_fit(args.dofs, dtype, cfg["fit_repeats"])
     results["nlms"] = bench_nlms(args.dofs, dtype, cfg["nlms_calls"], cfg["nlms_batch"], cfg["nlms_batch_repeats"])
+    results["online"] = bench_online.run(args.quick, compiled=not args.no_compile)
+    if not (args.quick or args.no_bayes):
+        print("\n== 6. Bayesian fit with evidence at dof 7 (bench_bayes.dof7_evidence; target <= 20 s)")
+        results["bayes_dof7"] = bench_bayes.dof7_evidence(lambda msg: print("  ", msg), one_thread=False)
+        for f in results["bayes_dof7"]["fits"]:
+            f["status"] = "PASS" if f["target"] == "OK" else "MISS"
     results["memory"] = bench_memory(args.dofs, args.dtype, cfg["memory_chunks"])
     total = time.perf_counter() - t_start
     results["total_s"] = total
 
+    online_rows = [r for sec in ("nlms", "rls") for r in results["online"][sec]] + [results["online"]["composed"]]
+    online_rows += results.get("bayes_dof7", {}).get("fits", [])
     flags = [
         r[k]
-        for sec in ("predict", "fit", "nlms", "memory")
-        for r in results[sec]
-        for k in ("status", "exact_status")
+        for r in [r for sec in ("predict", "fit", "nlms", "memory") for r in results[sec]] + online_rows
+        for k in ("status", "exact_status", "status_gemm", "status_pk", "status_eager", "status_compiled")
         if k in r
     ]
     print(f"\nsummary: {flags.count('PASS')} PASS, {flags.count('MISS')} MISS; total {total:.1f} s")

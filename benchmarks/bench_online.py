@@ -168,7 +168,7 @@ def bench_rls(dofs, calls: int) -> list[dict]:
         model = KBM(dof, 3, dtype=F64).set_prior(hyper)
         ref = KBM(dof, 3, dtype=F64).set_prior(hyper)
         learner = OnlineRLS(model)
-        cov = model.posterior_cov
+        cov = model.posterior_cov.clone()  # the floor's own copy (the learner refuses writes it did not make)
         v = torch.randn(3, p, dtype=F64) * 1e-9
         stream_t, stream_x = theta, x
         times = {"online": [], "floor": [], "partial_fit": []}

@@ -117,6 +117,7 @@ class OnlineNLMS:
         assert fast is not None
         tshape, xshape, from_numpy, learner = self._theta_shape, self._x_shape, torch.from_numpy, self
         stale, touch, dtype = lean.stale, lean.touch, self._np_dtype
+        buffers, fitted = lean.buffers, lean.fitted
 
         def step(theta: Any, x: Any) -> torch.Tensor:
             if stale():
@@ -132,7 +133,12 @@ class OnlineNLMS:
             r = fast(t, v)
             if r is None:
                 learner._refuse(t, v)
-            touch()
+            if (
+                fitted._version != lean.fitted_version
+                or buffers.get("posterior_cov") is not None
+                or buffers.get("kernel_chol") is not None
+            ):
+                touch()  # (inlined test: the common case costs two lookups)
             learner.n_samples += 1
             learner._unsynced += 1
             return from_numpy(r)
