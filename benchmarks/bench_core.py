@@ -173,14 +173,6 @@ def chunk_rows(dof: int) -> int:
 
 
 # --------------------------------------------------------------------------- 1. predict
-def gemm_rate(dtype, size: int = 2048, repeats: int = 5) -> float:
-    """The machine's GEMM rate in this run, GFLOP/s: median of ``size x size`` products (after a warm-up)."""
-    a = torch.randn(size, size, dtype=dtype)
-    a @ a
-    t = median([time_call(lambda: a @ a) for _ in range(repeats)])
-    return 2 * size**3 / t / 1e9
-
-
 def bench_predict(dofs, dtypes, n, repeats, small_batches=(1, 4, 16)):
     rows, small_rows, out = [], [], []
     for dtype in dtypes:

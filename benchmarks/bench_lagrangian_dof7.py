@@ -44,37 +44,11 @@ F64 = torch.float64
 DEFAULT_ROOT = HERE.parents[1] / "shared" / "data" / "external"
 SETS = ("sarcos", "kuka", "baxter")
 
-try:  # the held-out protocol of bench_real_dynamics.py, read-only
-    import bench_real_dynamics as _real
+import bench_real_dynamics as _real  # noqa: E402  (the held-out protocol of bench_real_dynamics.py, read-only)
 
-    _CFG = _real.settings(False)
-    PROTOCOL = dict(source="bench_real_dynamics", gap=_CFG["gap"], test_max=_CFG["test_max"], val_max=_CFG["val_max"])
-    _cap, _subset, RawScaler = _real._cap, _real._subset, _real.RawScaler
-except Exception as exc:  # noqa: BLE001 - fall back to the same values
-    PROTOCOL = dict(source=f"local copy ({type(exc).__name__}: {exc})", gap=50, test_max=1500, val_max=300)
-
-    def _cap(idx, m, gen):
-        if m is None or idx.numel() <= m:
-            return idx
-        return idx[torch.linspace(0, idx.numel() - 1, m).round().long()]
-
-    def _subset(idx, m, gen):
-        if m is None or idx.numel() <= m:
-            return idx
-        return idx[torch.randperm(idx.numel(), generator=gen)[:m]].sort().values
-
-    class RawScaler:  # type: ignore[no-redef]
-        def __init__(self, d, rows):
-            self.t_mean, self.t_std = d.tau[rows].mean(0), d.tau[rows].std(0)
-
-        def inputs(self, d, rows):
-            return d.q[rows], d.qd[rows], d.qdd[rows]
-
-        def target(self, d, rows):
-            return d.tau[rows]
-
-        def back(self, y):
-            return y
+_CFG = _real.settings(False)
+PROTOCOL = dict(source="bench_real_dynamics", gap=_CFG["gap"], test_max=_CFG["test_max"], val_max=_CFG["val_max"])
+_cap, _subset, RawScaler = _real._cap, _real._subset, _real.RawScaler
 
 
 def split(d, seed: int = 0):

@@ -114,6 +114,24 @@ class RowHalves:
         return both[: self.n_low], both[self.n_low :]
 
 
+def to_numpy(value: Any, dtype: Any) -> np.ndarray:
+    """An input as an array of ``dtype``: a CPU tensor's own memory where it already has that dtype
+    (no copy), anything else converted."""
+    if isinstance(value, torch.Tensor):
+        try:
+            arr = value.numpy()
+        except (RuntimeError, TypeError):  # requires grad, another device, or a dtype NumPy lacks
+            arr = value.detach().cpu().to(torch.float64).numpy()
+        return arr.astype(dtype, copy=False)
+    return np.asarray(value, dtype)
+
+
+def control_points_of(model: Any) -> Any:
+    """The model's control-point tensor: a buffer, or a parameter after ``trainable()``."""
+    cp = model._buffers.get("control_points")
+    return cp if cp is not None else model._parameters.get("control_points")
+
+
 def as_array(t: torch.Tensor, backend: str):
     """The back end's view of a model buffer (shares memory)."""
     return t.detach().numpy() if backend == "numpy" else t.detach()
@@ -178,7 +196,7 @@ class LeanKBM:
         shape = (self.rows.n_high, self.rows.n_low * self.out)
         arr = as_array(self.cp, backend)
         self.view = arr.reshape(shape) if backend == "numpy" else arr.view(shape)  # contiguous: no copy
-        self.buffers, self.parameters = model._buffers, model._parameters
+        self.buffers = model._buffers
         self.fitted, self.fitted_version = model._buffers["fitted"], -1  # (replaced only with the control points)
         if backend == "numpy":
             _ger(self.view.dtype)  # import SciPy's BLAS now, not inside the first timed step
@@ -186,8 +204,7 @@ class LeanKBM:
     def stale(self) -> bool:
         """Whether the model's control points are no longer the tensor this view shares (a buffer,
         or a parameter after ``trainable()``)."""
-        cp = self.buffers.get("control_points")
-        return (cp if cp is not None else self.parameters.get("control_points")) is not self.cp
+        return control_points_of(self.model) is not self.cp
 
     def touch(self) -> None:
         """After an update, as ``partial_fit`` does: no posterior behind the changed control points, and

@@ -25,7 +25,7 @@ import torch
 from ..decomposition.concurrent import prepare_learners, resolve_parts, resolve_shares
 from ..decomposition.info import ConcurrentFitInfo
 from ..solvers.nlms import IncrementalInfo
-from ._lean import LeanKBM, backend_for
+from ._lean import LeanKBM, backend_for, to_numpy
 
 _EYE4 = np.eye(4)
 
@@ -172,8 +172,8 @@ class OnlineComposed:
                 "a part's control points were replaced (fit, load_state_dict or .to()) since this learner was "
                 "built: build a new OnlineComposed"
             )
-        t = _array(theta, self._np_dtype)
-        x = _array(pose, self._np_dtype)
+        t = to_numpy(theta, self._np_dtype)
+        x = to_numpy(pose, self._np_dtype)
         if t.shape != (self.dof,) or x.shape != (4, 4):
             raise ValueError(
                 f"expected one sample: theta ({self.dof},) and a pose (4, 4), got {t.shape} and {x.shape}; "
@@ -257,12 +257,3 @@ class OnlineComposed:
             part.fit_info_ = IncrementalInfo.after(getattr(part, "fit_info_", None), "nlms", self._unsynced)
         self._pos_err, self._rot_err = [], []
         self._unsynced = 0
-
-
-def _array(value: Any, dtype: Any) -> np.ndarray:
-    if isinstance(value, torch.Tensor):
-        try:
-            return value.numpy()
-        except (RuntimeError, TypeError):
-            return value.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(value, dtype)

@@ -23,17 +23,7 @@ import torch
 
 from ..solvers.fit_options import check_incremental_options
 from ..solvers.nlms import IncrementalInfo
-from ._lean import LeanKBM, backend_for, numpy_nlms_step
-
-
-def _as_numpy(value: Any, dtype: Any) -> np.ndarray:
-    """A CPU tensor's memory as an array (no copy); anything else converted."""
-    if isinstance(value, torch.Tensor):
-        try:
-            return value.numpy()
-        except (RuntimeError, TypeError):  # requires grad, another device, or a dtype NumPy lacks
-            return value.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(value, dtype)
+from ._lean import LeanKBM, backend_for, numpy_nlms_step, to_numpy
 
 
 def _require_kbm(model: Any, what: str) -> None:
@@ -90,8 +80,7 @@ class OnlineNLMS:
         t: Any
         v: Any
         if self.backend == "numpy":
-            t = _as_numpy(theta, self._np_dtype).astype(self._np_dtype, copy=False)
-            v = _as_numpy(x, self._np_dtype).astype(self._np_dtype, copy=False)
+            t, v = to_numpy(theta, self._np_dtype), to_numpy(x, self._np_dtype)
         else:
             t = torch.as_tensor(theta).to(device=self.device, dtype=self.dtype)
             v = torch.as_tensor(x).to(device=self.device, dtype=self.dtype)
@@ -187,8 +176,5 @@ class OnlineNLMS:
     # ----------------------------------------------------------------- bookkeeping
     def sync(self) -> None:
         """Record the updates so far in the model's ``fit_info_`` (an ``IncrementalInfo``)."""
-        info = self.model.fit_info_
-        previous = info.previous if isinstance(info, IncrementalInfo) else info
-        base = info.n_samples if isinstance(info, IncrementalInfo) else 0
-        self.model.fit_info_ = IncrementalInfo("nlms", base + self._unsynced, 1, "squared", previous)
+        self.model.fit_info_ = IncrementalInfo.after(self.model.fit_info_, "nlms", self._unsynced)
         self._unsynced = 0

@@ -29,7 +29,7 @@ import torch
 from .. import basis
 from .._pending import register_pending
 from ..solvers.nlms import IncrementalInfo
-from ._lean import RowHalves
+from ._lean import RowHalves, control_points_of
 
 
 class _Downdates:
@@ -106,10 +106,7 @@ class OnlineRLS:
 
     def _check_model(self) -> None:
         b, st = self.model._buffers, self._state
-        cp = b.get("control_points")
-        if cp is None:
-            cp = self.model._parameters.get("control_points")  # after trainable()
-        if b.get("posterior_cov") is not self.cov or cp is not self._cp:
+        if b.get("posterior_cov") is not self.cov or control_points_of(self.model) is not self._cp:
             raise RuntimeError(
                 "the model's posterior or control points were replaced (a fit or .to()) since this learner was "
                 "built: build a new OnlineRLS for the model"
@@ -180,8 +177,5 @@ class OnlineRLS:
     def sync(self) -> None:
         """:meth:`flush` and record the updates in the model's ``fit_info_``."""
         self.flush()
-        info = self.model.fit_info_
-        previous = info.previous if isinstance(info, IncrementalInfo) else info
-        base = info.n_samples if isinstance(info, IncrementalInfo) else 0
-        self.model.fit_info_ = IncrementalInfo("rls", base + self._unsynced, 1, "squared", previous)
+        self.model.fit_info_ = IncrementalInfo.after(self.model.fit_info_, "rls", self._unsynced)
         self._unsynced = 0
