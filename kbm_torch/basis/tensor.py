@@ -108,7 +108,7 @@ def contract_small(coeffs: torch.Tensor, phi: torch.Tensor, index: torch.Tensor)
     h = split_point(dof)
     n_low = k**h
     ext = torch.cat((phi.reshape(n, dof * k), phi.new_ones(n, 1)), dim=1)
-    # index_select on the flat index: torch's advanced indexing costs ~20 us per call at these sizes
+    # index_select on the flat index: cheaper per call than torch's advanced indexing at these sizes
     both = ext.index_select(1, index.reshape(-1)).reshape(n, *index.shape).prod(1)  # (n, n_low + n_high)
     t = both[:, n_low:] @ coeffs.reshape(k ** (dof - h), n_low * out)
     return (t.reshape(n, n_low, out) * both[:, :n_low, None]).sum(1)

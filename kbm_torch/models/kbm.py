@@ -88,8 +88,8 @@ VARIANTS = ("bezier", "spline")
 CHUNK_ELEMENTS = _DEFAULT_CHUNK_ELEMENTS
 SMALL_BATCH_ROWS = 64  # forward(): up to this many rows through basis.contract_small
 # Prediction chunks: intermediates of at most this many elements (8 MiB of float64) stay in a
-# last-level cache; 2**23 (the fits' CHUNK_ELEMENTS) halved the predict rate at dof 6-7
-# (benchmarks/bench_core.py section 1).
+# last-level cache, where those of the fits' CHUNK_ELEMENTS (2**23, 64 MiB) spill out of it
+# (benchmarks/bench_core.py section 1 measures the predict rate).
 PREDICT_CHUNK_ELEMENTS = 2**20
 
 

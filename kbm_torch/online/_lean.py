@@ -9,9 +9,9 @@ rank-one updates of that view, so the ``3**dof`` row itself is never formed.
 
 Two back ends with the same arithmetic:
 
-- ``numpy`` (CPU tensors): NumPy views that share the model's memory. torch's dispatch costs
-  ~1.5-4 us per operation on small tensors, NumPy's ~0.5-1 us; at ~20 operations per sample
-  that decides whether a step fits in tens of microseconds.
+- ``numpy`` (CPU tensors): NumPy views that share the model's memory. At ~20 small operations
+  per sample the per-operation dispatch decides the cost, and NumPy's is several times lower than
+  torch's (``benchmarks/bench_online.py`` section 5a times the same NLMS step on both back ends).
 - ``torch`` (any device, e.g. CUDA): the same operations on tensors.
 """
 
